@@ -1,0 +1,30 @@
+# The two commands of the quick start: `make demo` and `make test`. The first use creates .venv.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+export NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
+	touch $@
+
+demo: $(STAMP)
+	$(BIN)/semmap demo --out demo_out
+
+lint: $(STAMP)
+	$(BIN)/ruff check common services tests
+	$(BIN)/mypy
+
+test: lint
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/semmap bench raycast
+
+clean:
+	rm -rf $(VENV) .cache demo_out .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,314 @@
+"""numba kernels of the voxel grid: DDA ray casting, segment tracing, OctoMap tree parsing.
+
+Only ``@njit`` code lives here. The Python API in ``grid.py``/``raycast.py``/``io.py`` validates
+inputs, allocates outputs and documents shapes; kernels fill caller-allocated arrays in one batched
+call. Coordinates inside a kernel are *grid units*: ``p = (p_metric - lower) / resolution``, so voxel
+``(i, j, k)`` is the unit cube ``[i, i+1) x [j, j+1) x [k, k+1)``.
+
+Voxel values (int8): quantised log-odds (``LOGODDS_SCALE`` steps per nat), with ``UNKNOWN`` (-128)
+for voxels never observed. A voxel is occupied when its value is >= the quantised threshold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+UNKNOWN = -128
+
+# What a ray does on reaching an unknown voxel.
+UNKNOWN_FREE = 0  # pass through (unknown treated as free; empty blocks are skipped whole)
+UNKNOWN_OCCUPIED = 1  # stop there with a hit
+UNKNOWN_STOP = 2  # stop there with no hit (OctoMap's castRay with ignoreUnknown=false)
+
+# Dense state grid codes (the benchmark's dense uint8 baseline).
+DENSE_UNKNOWN = 0
+DENSE_FREE = 1
+DENSE_OCCUPIED = 2
+
+_INF = np.inf
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _clip_to_box(p, d, shape):  # type: ignore[no-untyped-def]
+    """Ray p + t d against the box [0, shape): (t_enter, t_exit); t_enter > t_exit if it misses."""
+    t0 = 0.0
+    t1 = _INF
+    for a in range(3):
+        if d[a] == 0.0:
+            if p[a] < 0.0 or p[a] >= shape[a]:
+                return 1.0, 0.0
+        else:
+            ta = (0.0 - p[a]) / d[a]
+            tb = (shape[a] - p[a]) / d[a]
+            if ta > tb:
+                ta, tb = tb, ta
+            t0 = max(t0, ta)
+            t1 = min(t1, tb)
+    return t0, t1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dda_setup(p, d, t0, shape, ix, step, tmax, tdelta):  # type: ignore[no-untyped-def]
+    """Fill the DDA state for the voxel entered at parameter t0 (Amanatides & Woo)."""
+    for a in range(3):
+        q = p[a] + t0 * d[a]
+        i = int(np.floor(q))
+        i = min(max(i, 0), shape[a] - 1)
+        ix[a] = i
+        if d[a] > 0.0:
+            step[a] = 1
+            tdelta[a] = 1.0 / d[a]
+            tmax[a] = (i + 1 - p[a]) / d[a]
+        elif d[a] < 0.0:
+            step[a] = -1
+            tdelta[a] = -1.0 / d[a]
+            tmax[a] = (i - p[a]) / d[a]
+        else:
+            step[a] = 0
+            tdelta[a] = _INF
+            tmax[a] = _INF
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _next_axis(tmax):  # type: ignore[no-untyped-def]
+    """The axis whose boundary the ray crosses next, with OctoMap's tie-breaking."""
+    if tmax[0] < tmax[1]:
+        return 0 if tmax[0] < tmax[2] else 2
+    return 1 if tmax[1] < tmax[2] else 2
+
+
+@njit(cache=True, nogil=True)
+def _cast_sparse_one(  # type: ignore[no-untyped-def]
+    index, blocks, shift, shape, p, d, t_limit, unknown_mode, thr, ix, step, tmax, tdelta
+):
+    """One ray through the block grid. Returns (hit, t_entry, steps); the voxel is left in ix."""
+    t0, t1 = _clip_to_box(p, d, shape)
+    if t0 > t1 or t0 > t_limit:
+        return False, 0.0, 0
+    _dda_setup(p, d, t0, shape, ix, step, tmax, tdelta)
+    bmask = (1 << shift) - 1
+    t_cur = t0
+    steps = 0
+    while True:
+        slot = index[ix[0] >> shift, ix[1] >> shift, ix[2] >> shift]
+        if slot < 0:
+            if unknown_mode == UNKNOWN_OCCUPIED:
+                return True, t_cur, steps
+            if unknown_mode == UNKNOWN_STOP:
+                return False, t_cur, steps
+            # Skip the empty block: find the axis on which the ray leaves it first.
+            best = _INF
+            m = 0
+            for a in range(3):
+                if step[a] > 0:
+                    tb = tmax[a] + (bmask - (ix[a] & bmask)) * tdelta[a]
+                elif step[a] < 0:
+                    tb = tmax[a] + (ix[a] & bmask) * tdelta[a]
+                else:
+                    tb = _INF
+                if tb <= best:
+                    best = tb
+                    m = a
+            if best > t_limit:
+                return False, t_cur, steps
+            for a in range(3):
+                if a == m:
+                    continue
+                while tmax[a] < best:
+                    ix[a] += step[a]
+                    tmax[a] += tdelta[a]
+                    steps += 1
+            n_m = (bmask - (ix[m] & bmask)) + 1 if step[m] > 0 else (ix[m] & bmask) + 1
+            ix[m] += step[m] * n_m
+            tmax[m] = best + tdelta[m]
+            steps += n_m
+            t_cur = best
+            if ix[m] < 0 or ix[m] >= shape[m]:
+                return False, t_cur, steps
+            continue
+        v = blocks[slot, ix[0] & bmask, ix[1] & bmask, ix[2] & bmask]
+        if v == UNKNOWN:
+            if unknown_mode == UNKNOWN_OCCUPIED:
+                return True, t_cur, steps
+            if unknown_mode == UNKNOWN_STOP:
+                return False, t_cur, steps
+        elif v >= thr:
+            return True, t_cur, steps
+        a = _next_axis(tmax)
+        t_cur = tmax[a]
+        if t_cur > t_limit:
+            return False, t_cur, steps
+        ix[a] += step[a]
+        steps += 1
+        if ix[a] < 0 or ix[a] >= shape[a]:
+            return False, t_cur, steps
+        tmax[a] += tdelta[a]
+
+
+@njit(cache=True, nogil=True)
+def _cast_dense_one(state, shape, p, d, t_limit, unknown_mode, ix, step, tmax, tdelta):  # type: ignore[no-untyped-def]
+    """One ray through a dense uint8 state grid, voxel by voxel. Returns (hit, t_entry, steps)."""
+    t0, t1 = _clip_to_box(p, d, shape)
+    if t0 > t1 or t0 > t_limit:
+        return False, 0.0, 0
+    _dda_setup(p, d, t0, shape, ix, step, tmax, tdelta)
+    t_cur = t0
+    steps = 0
+    while True:
+        s = state[ix[0], ix[1], ix[2]]
+        if s == DENSE_OCCUPIED:
+            return True, t_cur, steps
+        if s == DENSE_UNKNOWN:
+            if unknown_mode == UNKNOWN_OCCUPIED:
+                return True, t_cur, steps
+            if unknown_mode == UNKNOWN_STOP:
+                return False, t_cur, steps
+        a = _next_axis(tmax)
+        t_cur = tmax[a]
+        if t_cur > t_limit:
+            return False, t_cur, steps
+        ix[a] += step[a]
+        steps += 1
+        if ix[a] < 0 or ix[a] >= shape[a]:
+            return False, t_cur, steps
+        tmax[a] += tdelta[a]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def raycast_sparse(  # type: ignore[no-untyped-def]
+    index, blocks, shift, shape, p, d, t_limit, unknown_mode, thr, out_voxel, out_t, out_hit, out_steps
+):
+    """Cast rays p[n] + t d[n] (grid units, d unit length) through a block grid.
+
+    index (nbx, nby, nbz) int32: block slot or -1; blocks (nslots, B, B, B) int8; shift = log2(B);
+    shape (3,) int64 voxels; t_limit: the largest entry parameter that counts (grid units).
+    Fills out_voxel (N, 3) int64, out_t (N,) entry parameter, out_hit (N,) bool, out_steps (N,) int64.
+    """
+    n = p.shape[0]
+    for r in prange(n):
+        ix = np.empty(3, np.int64)
+        step = np.empty(3, np.int64)
+        tmax = np.empty(3, np.float64)
+        tdelta = np.empty(3, np.float64)
+        hit, t, steps = _cast_sparse_one(
+            index, blocks, shift, shape, p[r], d[r], t_limit, unknown_mode, thr, ix, step, tmax, tdelta
+        )
+        out_hit[r] = hit
+        out_t[r] = t
+        out_steps[r] = steps
+        for a in range(3):
+            out_voxel[r, a] = ix[a]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def raycast_dense(state, shape, p, d, t_limit, unknown_mode, out_voxel, out_t, out_hit, out_steps):  # type: ignore[no-untyped-def]
+    """As :func:`raycast_sparse` over a dense uint8 state grid (DENSE_* codes)."""
+    n = p.shape[0]
+    for r in prange(n):
+        ix = np.empty(3, np.int64)
+        step = np.empty(3, np.int64)
+        tmax = np.empty(3, np.float64)
+        tdelta = np.empty(3, np.float64)
+        hit, t, steps = _cast_dense_one(state, shape, p[r], d[r], t_limit, unknown_mode, ix, step, tmax, tdelta)
+        out_hit[r] = hit
+        out_t[r] = t
+        out_steps[r] = steps
+        for a in range(3):
+            out_voxel[r, a] = ix[a]
+
+
+@njit(cache=True, nogil=True)
+def trace_segments(p, d, lengths, start_voxel, end_voxel, offsets, out_keys):  # type: ignore[no-untyped-def]
+    """Voxels crossed by segments p + t d, t in [0, length] (grid units), end voxel excluded.
+
+    start_voxel/end_voxel (N, 3) int64 are the voxels of the segment ends; offsets (N+1,) int64 the
+    prefix sum of the Manhattan distances between them (an upper bound of the voxels crossed).
+    Fills out_keys[offsets[n]:offsets[n+1]] and returns the count written per segment (N,).
+    """
+    n = p.shape[0]
+    counts = np.zeros(n, np.int64)
+    ix = np.empty(3, np.int64)
+    step = np.empty(3, np.int64)
+    tmax = np.empty(3, np.float64)
+    tdelta = np.empty(3, np.float64)
+    for r in range(n):
+        budget = offsets[r + 1] - offsets[r]
+        for a in range(3):
+            ix[a] = start_voxel[r, a]
+            if d[r, a] > 0.0:
+                step[a] = 1
+                tdelta[a] = 1.0 / d[r, a]
+                tmax[a] = (ix[a] + 1 - p[r, a]) / d[r, a]
+            elif d[r, a] < 0.0:
+                step[a] = -1
+                tdelta[a] = -1.0 / d[r, a]
+                tmax[a] = (ix[a] - p[r, a]) / d[r, a]
+            else:
+                step[a] = 0
+                tdelta[a] = _INF
+                tmax[a] = _INF
+        c = 0
+        base = offsets[r]
+        while c < budget:
+            if ix[0] == end_voxel[r, 0] and ix[1] == end_voxel[r, 1] and ix[2] == end_voxel[r, 2]:
+                break
+            for a in range(3):
+                out_keys[base + c, a] = ix[a]
+            c += 1
+            a = _next_axis(tmax)
+            if tmax[a] > lengths[r]:
+                break
+            ix[a] += step[a]
+            tmax[a] += tdelta[a]
+        counts[r] = c
+    return counts
+
+
+@njit(cache=True, nogil=True)
+def parse_bt_tree(data, out_code, out_depth, out_occ):  # type: ignore[no-untyped-def]
+    """Walk an OctoMap binary tree stream (depth first, 2 bytes per node with children).
+
+    Fills the leaves: out_code (Morton code of the leaf at its depth), out_depth (1..16),
+    out_occ (True = occupied). Returns (n_leaves, n_nodes, bytes_used); bytes_used = -1 if the data
+    ended before the tree did, -2 if the tree is deeper than 16 levels.
+    """
+    stack_code = np.empty(16 * 8 + 8, np.uint64)
+    stack_depth = np.empty(16 * 8 + 8, np.int64)
+    sp = 0
+    stack_code[0] = 0
+    stack_depth[0] = 0
+    sp = 1
+    pos = 0
+    n_leaves = 0
+    n_nodes = 1
+    n = data.shape[0]
+    while sp > 0:
+        sp -= 1
+        code = stack_code[sp]
+        depth = stack_depth[sp]
+        if pos + 2 > n:
+            return n_leaves, n_nodes, -1
+        b0 = np.uint64(data[pos])
+        b1 = np.uint64(data[pos + 1])
+        pos += 2
+        bits = b0 | (b1 << np.uint64(8))
+        # Push inner children in reverse so that child 0 is read next, as the stream is ordered.
+        for i in range(7, -1, -1):
+            v = (bits >> np.uint64(2 * i)) & np.uint64(3)
+            if v == 0:
+                continue
+            child = (code << np.uint64(3)) | np.uint64(i)
+            n_nodes += 1
+            if v == 3:
+                if depth + 1 >= 16:
+                    return n_leaves, n_nodes, -2
+                stack_code[sp] = child
+                stack_depth[sp] = depth + 1
+                sp += 1
+            else:
+                out_code[n_leaves] = child
+                out_depth[n_leaves] = depth + 1
+                out_occ[n_leaves] = v == 2
+                n_leaves += 1
+    return n_leaves, n_nodes, pos

@@ -1,0 +1,111 @@
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from common.camera import Camera, CameraError, gimbal_to_cam2world
+
+CAM = Camera.from_sensor(8.8, 13.2, 8.8, 1920, 1280)  # a 1" sensor (Phantom 4 Pro class), 3:2 crop
+TOP = np.array([[CAM.cx, 0.0]])  # top-centre pixel
+CENTRE = np.array([[CAM.cx, CAM.cy]])
+
+
+def test_nadir_yaw0_image_top_points_north() -> None:
+    rot = gimbal_to_cam2world(0.0, -90.0, 0.0)
+    np.testing.assert_allclose(CAM.pixel_rays(CENTRE, rot)[0], [0, 0, -1], atol=1e-12)
+    top = CAM.pixel_rays(TOP, rot)[0]
+    assert top[1] > 0.3 and abs(top[0]) < 1e-12 and top[2] < 0  # tilted north, still downwards
+    right = CAM.pixel_rays(np.array([[CAM.width - 1.0, CAM.cy]]), rot)[0]
+    assert right[0] > 0.3 and abs(right[1]) < 1e-12  # image right is east
+
+
+def test_yaw90_turns_image_top_east() -> None:
+    rot = gimbal_to_cam2world(90.0, -90.0, 0.0)
+    top = CAM.pixel_rays(TOP, rot)[0]
+    assert top[0] > 0.3 and abs(top[1]) < 1e-12
+    right = CAM.pixel_rays(np.array([[CAM.width - 1.0, CAM.cy]]), rot)[0]
+    assert right[1] < -0.3  # image right is south
+
+
+def test_level_camera_and_roll() -> None:
+    np.testing.assert_allclose(gimbal_to_cam2world(0, 0, 0) @ [0, 0, 1], [0, 1, 0], atol=1e-12)  # forward north
+    np.testing.assert_allclose(
+        gimbal_to_cam2world(0, 30, 0) @ [0, 0, 1], [0, math.cos(math.radians(30)), 0.5], atol=1e-12
+    )
+    # Roll positive = right side down: the camera's right axis gains a downward component.
+    right = gimbal_to_cam2world(0, 0, 20) @ [1, 0, 0]
+    assert right[2] == pytest.approx(-math.sin(math.radians(20)))
+    rot = gimbal_to_cam2world(37.0, -61.0, 4.0)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+
+
+@given(
+    yaw=st.floats(-180, 180),
+    pitch=st.floats(-90, 0),
+    roll=st.floats(-20, 20),
+    k1=st.floats(-0.2, 0.2),
+    k2=st.floats(-0.05, 0.05),
+)
+def test_project_and_cast_back_round_trip(yaw: float, pitch: float, roll: float, k1: float, k2: float) -> None:
+    cam = Camera.from_pinhole(1400.0, 1400.0, 959.5, 539.5, 1920, 1080, dist=[k1, k2, 0.001, -0.0005, 0.0])
+    rot = gimbal_to_cam2world(yaw, pitch, roll)
+    c_world = np.array([10.0, -20.0, 100.0])
+    rng = np.random.default_rng(abs(int(yaw * 1000)) % 2**32)
+    # points in front of the camera, within the central field of view
+    xy = rng.uniform(-0.4, 0.4, (50, 2))
+    depth = rng.uniform(20, 300, 50)
+    p_cam = np.column_stack([xy * depth[:, None], depth])
+    p_world = p_cam @ rot.T + c_world
+    rvec, _ = cv2.Rodrigues(rot.T)
+    tvec = -rot.T @ c_world
+    uv, _ = cv2.projectPoints(p_world, rvec, tvec, cam.matrix, cam.dist_coeffs)
+    uv = uv.reshape(-1, 2)
+    rays = cam.pixel_rays(uv, rot)
+    back = c_world + rays * (np.linalg.norm(p_world - c_world, axis=1))[:, None]
+    np.testing.assert_allclose(back, p_world, rtol=1e-6, atol=1e-6 * 300)
+    np.testing.assert_allclose(cam.project(p_world, rot, c_world), uv, atol=1e-6)
+
+
+def test_focal_length_matches_sensor_field_of_view() -> None:
+    hfov, vfov = CAM.fov_deg()
+    assert hfov == pytest.approx(math.degrees(2 * math.atan(13.2 / 2 / 8.8)), rel=1e-9)
+    assert vfov == pytest.approx(math.degrees(2 * math.atan(8.8 / 2 / 8.8)), rel=1e-9)
+    assert CAM.fx == pytest.approx(8.8 * 1920 / 13.2)
+
+
+def test_focal35_equivalent() -> None:
+    # Phantom 4 Pro: 8.8 mm on a 13.2 x 8.8 mm sensor is 24 mm equivalent (3:2, same as the 35 mm frame).
+    assert CAM.focal35() == pytest.approx(8.8 * 43.2666 / math.hypot(13.2, 8.8), rel=1e-4)
+    assert CAM.focal35() == pytest.approx(24.0, abs=0.1)
+    # DJI's focal_len is 35 mm-equivalent on the diagonal: a 24 mm lens sees 84 degrees diagonally.
+    c = Camera.from_focal35(24.0, 4000, 3000)
+    diag_fov = 2 * math.degrees(math.atan(math.hypot(4000, 3000) / 2 / c.fx))
+    assert diag_fov == pytest.approx(2 * math.degrees(math.atan(43.2666 / 2 / 24.0)), rel=1e-4)
+    assert c.focal35() == pytest.approx(24.0)
+
+
+def test_digital_zoom_and_resize() -> None:
+    z = CAM.with_zoom(2.0)
+    assert z.fov_deg()[0] < CAM.fov_deg()[0]
+    assert z.fx == pytest.approx(2 * CAM.fx) and z.cx == CAM.cx
+    half = CAM.scaled(960, 640)
+    assert half.fx == pytest.approx(CAM.fx / 2)
+    assert half.cx == pytest.approx(479.5)
+    np.testing.assert_allclose(half.fov_deg(), CAM.fov_deg())
+
+
+def test_bad_parameters_are_named() -> None:
+    with pytest.raises(CameraError, match="focal_mm"):
+        Camera.from_sensor(0.0, 13.2, 8.8, 100, 100)
+    with pytest.raises(CameraError, match="width"):
+        Camera.from_pinhole(100, 100, 50, 50, 0, 100)
+    with pytest.raises(CameraError, match=r"uv must have shape"):
+        CAM.pixel_rays(np.zeros((3, 3)), np.eye(3))
+    with pytest.raises(CameraError, match="gimbal pitch"):
+        gimbal_to_cam2world(0.0, float("nan"), 0.0)
