@@ -49,130 +49,210 @@ def _clip_to_box(p, d, shape):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _dda_setup(p, d, t0, shape, ix, step, tmax, tdelta):  # type: ignore[no-untyped-def]
-    """Fill the DDA state for the voxel entered at parameter t0 (Amanatides & Woo)."""
-    for a in range(3):
-        q = p[a] + t0 * d[a]
-        i = int(np.floor(q))
-        i = min(max(i, 0), shape[a] - 1)
-        ix[a] = i
-        if d[a] > 0.0:
-            step[a] = 1
-            tdelta[a] = 1.0 / d[a]
-            tmax[a] = (i + 1 - p[a]) / d[a]
-        elif d[a] < 0.0:
-            step[a] = -1
-            tdelta[a] = -1.0 / d[a]
-            tmax[a] = (i - p[a]) / d[a]
-        else:
-            step[a] = 0
-            tdelta[a] = _INF
-            tmax[a] = _INF
+def _axis_setup(p, d, t0, n):  # type: ignore[no-untyped-def]
+    """DDA state on one axis for the voxel entered at parameter t0: (index, step, t_max, t_delta)."""
+    i = int(np.floor(p + t0 * d))
+    i = min(max(i, 0), n - 1)
+    if d > 0.0:
+        return i, 1, (i + 1 - p) / d, 1.0 / d
+    if d < 0.0:
+        return i, -1, (i - p) / d, -1.0 / d
+    return i, 0, _INF, _INF
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _next_axis(tmax):  # type: ignore[no-untyped-def]
-    """The axis whose boundary the ray crosses next, with OctoMap's tie-breaking."""
-    if tmax[0] < tmax[1]:
-        return 0 if tmax[0] < tmax[2] else 2
-    return 1 if tmax[1] < tmax[2] else 2
+def _block_exit(i, st, tm, td, bmask):  # type: ignore[no-untyped-def]
+    """Parameter at which the ray leaves the current block on one axis."""
+    if st > 0:
+        return tm + (bmask - (i & bmask)) * td
+    if st < 0:
+        return tm + (i & bmask) * td
+    return _INF
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _advance_to(i, st, tm, td, t):  # type: ignore[no-untyped-def]
+    """Step one axis over every boundary crossed before parameter t: (index, t_max, steps)."""
+    if not tm < t:
+        return i, tm, 0
+    k = int((t - tm) / td) + 1
+    tm2 = tm + k * td
+    while k > 0 and tm2 - td >= t:
+        k -= 1
+        tm2 -= td
+    while tm2 < t:
+        k += 1
+        tm2 += td
+    return i + st * k, tm2, k
 
 
 @njit(cache=True, nogil=True)
-def _cast_sparse_one(  # type: ignore[no-untyped-def]
-    index, blocks, shift, shape, p, d, t_limit, unknown_mode, thr, ix, step, tmax, tdelta
-):
-    """One ray through the block grid. Returns (hit, t_entry, steps); the voxel is left in ix."""
+def _cast_sparse_one(index, blocks, shift, shape, p, d, t_limit, unknown_mode, thr):  # type: ignore[no-untyped-def]
+    """One ray through the block grid: (hit, t_entry, ix, iy, iz, steps)."""
     t0, t1 = _clip_to_box(p, d, shape)
     if t0 > t1 or t0 > t_limit:
-        return False, 0.0, 0
-    _dda_setup(p, d, t0, shape, ix, step, tmax, tdelta)
+        return False, 0.0, 0, 0, 0, 0
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    ix, sx, tmx, tdx = _axis_setup(p[0], d[0], t0, nx)
+    iy, sy, tmy, tdy = _axis_setup(p[1], d[1], t0, ny)
+    iz, sz, tmz, tdz = _axis_setup(p[2], d[2], t0, nz)
     bmask = (1 << shift) - 1
     t_cur = t0
     steps = 0
     while True:
-        slot = index[ix[0] >> shift, ix[1] >> shift, ix[2] >> shift]
+        slot = index[ix >> shift, iy >> shift, iz >> shift]
         if slot < 0:
             if unknown_mode == UNKNOWN_OCCUPIED:
-                return True, t_cur, steps
+                return True, t_cur, ix, iy, iz, steps
             if unknown_mode == UNKNOWN_STOP:
-                return False, t_cur, steps
-            # Skip the empty block: find the axis on which the ray leaves it first.
-            best = _INF
-            m = 0
-            for a in range(3):
-                if step[a] > 0:
-                    tb = tmax[a] + (bmask - (ix[a] & bmask)) * tdelta[a]
-                elif step[a] < 0:
-                    tb = tmax[a] + (ix[a] & bmask) * tdelta[a]
-                else:
-                    tb = _INF
-                if tb <= best:
-                    best = tb
-                    m = a
+                return False, t_cur, ix, iy, iz, steps
+            # Skip the empty block whole: leave it on the axis that reaches its boundary first.
+            bx = _block_exit(ix, sx, tmx, tdx, bmask)
+            by = _block_exit(iy, sy, tmy, tdy, bmask)
+            bz = _block_exit(iz, sz, tmz, tdz, bmask)
+            if bx < by:
+                m, best = (0, bx) if bx < bz else (2, bz)
+            else:
+                m, best = (1, by) if by < bz else (2, bz)
             if best > t_limit:
-                return False, t_cur, steps
-            for a in range(3):
-                if a == m:
-                    continue
-                while tmax[a] < best:
-                    ix[a] += step[a]
-                    tmax[a] += tdelta[a]
-                    steps += 1
-            n_m = (bmask - (ix[m] & bmask)) + 1 if step[m] > 0 else (ix[m] & bmask) + 1
-            ix[m] += step[m] * n_m
-            tmax[m] = best + tdelta[m]
-            steps += n_m
+                return False, t_cur, ix, iy, iz, steps
+            if m == 0:
+                k = (bmask - (ix & bmask)) + 1 if sx > 0 else (ix & bmask) + 1
+                ix += sx * k
+                tmx = best + tdx
+                iy, tmy, ky = _advance_to(iy, sy, tmy, tdy, best)
+                iz, tmz, kz = _advance_to(iz, sz, tmz, tdz, best)
+                steps += k + ky + kz
+                if ix < 0 or ix >= nx:
+                    return False, best, ix, iy, iz, steps
+            elif m == 1:
+                k = (bmask - (iy & bmask)) + 1 if sy > 0 else (iy & bmask) + 1
+                iy += sy * k
+                tmy = best + tdy
+                ix, tmx, kx = _advance_to(ix, sx, tmx, tdx, best)
+                iz, tmz, kz = _advance_to(iz, sz, tmz, tdz, best)
+                steps += k + kx + kz
+                if iy < 0 or iy >= ny:
+                    return False, best, ix, iy, iz, steps
+            else:
+                k = (bmask - (iz & bmask)) + 1 if sz > 0 else (iz & bmask) + 1
+                iz += sz * k
+                tmz = best + tdz
+                ix, tmx, kx = _advance_to(ix, sx, tmx, tdx, best)
+                iy, tmy, ky = _advance_to(iy, sy, tmy, tdy, best)
+                steps += k + kx + ky
+                if iz < 0 or iz >= nz:
+                    return False, best, ix, iy, iz, steps
             t_cur = best
-            if ix[m] < 0 or ix[m] >= shape[m]:
-                return False, t_cur, steps
             continue
-        v = blocks[slot, ix[0] & bmask, ix[1] & bmask, ix[2] & bmask]
-        if v == UNKNOWN:
-            if unknown_mode == UNKNOWN_OCCUPIED:
-                return True, t_cur, steps
-            if unknown_mode == UNKNOWN_STOP:
-                return False, t_cur, steps
-        elif v >= thr:
-            return True, t_cur, steps
-        a = _next_axis(tmax)
-        t_cur = tmax[a]
-        if t_cur > t_limit:
-            return False, t_cur, steps
-        ix[a] += step[a]
-        steps += 1
-        if ix[a] < 0 or ix[a] >= shape[a]:
-            return False, t_cur, steps
-        tmax[a] += tdelta[a]
+        # Inside an allocated block: step voxel by voxel on the flat block array until the ray
+        # leaves the block (then the outer loop looks the next block up).
+        b = bmask + 1
+        jx, jy = sx * b * b, sy * b
+        off = slot * b * b * b + ((ix & bmask) * b + (iy & bmask)) * b + (iz & bmask)
+        while True:
+            v = blocks[off]
+            if v == UNKNOWN:
+                if unknown_mode == UNKNOWN_OCCUPIED:
+                    return True, t_cur, ix, iy, iz, steps
+                if unknown_mode == UNKNOWN_STOP:
+                    return False, t_cur, ix, iy, iz, steps
+            elif v >= thr:
+                return True, t_cur, ix, iy, iz, steps
+            steps += 1
+            if tmx < tmy:
+                if tmx < tmz:
+                    t_cur = tmx
+                    ix += sx
+                    tmx += tdx
+                    if t_cur > t_limit or ix < 0 or ix >= nx:
+                        return False, t_cur, ix, iy, iz, steps
+                    if (ix & bmask) == (0 if sx > 0 else bmask):
+                        break
+                    off += jx
+                else:
+                    t_cur = tmz
+                    iz += sz
+                    tmz += tdz
+                    if t_cur > t_limit or iz < 0 or iz >= nz:
+                        return False, t_cur, ix, iy, iz, steps
+                    if (iz & bmask) == (0 if sz > 0 else bmask):
+                        break
+                    off += sz
+            elif tmy < tmz:
+                t_cur = tmy
+                iy += sy
+                tmy += tdy
+                if t_cur > t_limit or iy < 0 or iy >= ny:
+                    return False, t_cur, ix, iy, iz, steps
+                if (iy & bmask) == (0 if sy > 0 else bmask):
+                    break
+                off += jy
+            else:
+                t_cur = tmz
+                iz += sz
+                tmz += tdz
+                if t_cur > t_limit or iz < 0 or iz >= nz:
+                    return False, t_cur, ix, iy, iz, steps
+                if (iz & bmask) == (0 if sz > 0 else bmask):
+                    break
+                off += sz
 
 
 @njit(cache=True, nogil=True)
-def _cast_dense_one(state, shape, p, d, t_limit, unknown_mode, ix, step, tmax, tdelta):  # type: ignore[no-untyped-def]
-    """One ray through a dense uint8 state grid, voxel by voxel. Returns (hit, t_entry, steps)."""
+def _cast_dense_one(state, shape, p, d, t_limit, unknown_mode):  # type: ignore[no-untyped-def]
+    """One ray through a dense uint8 state grid (raveled, C order), voxel by voxel:
+    (hit, t_entry, ix, iy, iz, steps)."""
     t0, t1 = _clip_to_box(p, d, shape)
     if t0 > t1 or t0 > t_limit:
-        return False, 0.0, 0
-    _dda_setup(p, d, t0, shape, ix, step, tmax, tdelta)
+        return False, 0.0, 0, 0, 0, 0
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    ix, sx, tmx, tdx = _axis_setup(p[0], d[0], t0, nx)
+    iy, sy, tmy, tdy = _axis_setup(p[1], d[1], t0, ny)
+    iz, sz, tmz, tdz = _axis_setup(p[2], d[2], t0, nz)
+    jx, jy, jz = sx * ny * nz, sy * nz, sz  # steps of the flat index
+    flat = (ix * ny + iy) * nz + iz
     t_cur = t0
     steps = 0
     while True:
-        s = state[ix[0], ix[1], ix[2]]
+        s = state[flat]
         if s == DENSE_OCCUPIED:
-            return True, t_cur, steps
+            return True, t_cur, ix, iy, iz, steps
         if s == DENSE_UNKNOWN:
             if unknown_mode == UNKNOWN_OCCUPIED:
-                return True, t_cur, steps
+                return True, t_cur, ix, iy, iz, steps
             if unknown_mode == UNKNOWN_STOP:
-                return False, t_cur, steps
-        a = _next_axis(tmax)
-        t_cur = tmax[a]
-        if t_cur > t_limit:
-            return False, t_cur, steps
-        ix[a] += step[a]
+                return False, t_cur, ix, iy, iz, steps
         steps += 1
-        if ix[a] < 0 or ix[a] >= shape[a]:
-            return False, t_cur, steps
-        tmax[a] += tdelta[a]
+        if tmx < tmy:
+            if tmx < tmz:
+                t_cur = tmx
+                ix += sx
+                tmx += tdx
+                flat += jx
+                if t_cur > t_limit or ix < 0 or ix >= nx:
+                    return False, t_cur, ix, iy, iz, steps
+            else:
+                t_cur = tmz
+                iz += sz
+                tmz += tdz
+                flat += jz
+                if t_cur > t_limit or iz < 0 or iz >= nz:
+                    return False, t_cur, ix, iy, iz, steps
+        elif tmy < tmz:
+            t_cur = tmy
+            iy += sy
+            tmy += tdy
+            flat += jy
+            if t_cur > t_limit or iy < 0 or iy >= ny:
+                return False, t_cur, ix, iy, iz, steps
+        else:
+            t_cur = tmz
+            iz += sz
+            tmz += tdz
+            flat += jz
+            if t_cur > t_limit or iz < 0 or iz >= nz:
+                return False, t_cur, ix, iy, iz, steps
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -181,41 +261,40 @@ def raycast_sparse(  # type: ignore[no-untyped-def]
 ):
     """Cast rays p[n] + t d[n] (grid units, d unit length) through a block grid.
 
-    index (nbx, nby, nbz) int32: block slot or -1; blocks (nslots, B, B, B) int8; shift = log2(B);
+    index (nbx, nby, nbz) int32: block slot or -1; blocks: the (nslots, B, B, B) int8 block array
+    raveled (C order); shift = log2(B);
     shape (3,) int64 voxels; t_limit: the largest entry parameter that counts (grid units).
     Fills out_voxel (N, 3) int64, out_t (N,) entry parameter, out_hit (N,) bool, out_steps (N,) int64.
     """
-    n = p.shape[0]
-    for r in prange(n):
-        ix = np.empty(3, np.int64)
-        step = np.empty(3, np.int64)
-        tmax = np.empty(3, np.float64)
-        tdelta = np.empty(3, np.float64)
-        hit, t, steps = _cast_sparse_one(
-            index, blocks, shift, shape, p[r], d[r], t_limit, unknown_mode, thr, ix, step, tmax, tdelta
-        )
+    for r in prange(p.shape[0]):
+        hit, t, ix, iy, iz, steps = _cast_sparse_one(index, blocks, shift, shape, p[r], d[r], t_limit, unknown_mode, thr)
         out_hit[r] = hit
         out_t[r] = t
         out_steps[r] = steps
-        for a in range(3):
-            out_voxel[r, a] = ix[a]
+        out_voxel[r, 0] = ix
+        out_voxel[r, 1] = iy
+        out_voxel[r, 2] = iz
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def raycast_dense(state, shape, p, d, t_limit, unknown_mode, out_voxel, out_t, out_hit, out_steps):  # type: ignore[no-untyped-def]
-    """As :func:`raycast_sparse` over a dense uint8 state grid (DENSE_* codes)."""
-    n = p.shape[0]
-    for r in prange(n):
-        ix = np.empty(3, np.int64)
-        step = np.empty(3, np.int64)
-        tmax = np.empty(3, np.float64)
-        tdelta = np.empty(3, np.float64)
-        hit, t, steps = _cast_dense_one(state, shape, p[r], d[r], t_limit, unknown_mode, ix, step, tmax, tdelta)
+    """As :func:`raycast_sparse` over a dense uint8 state grid (DENSE_* codes), raveled in C order."""
+    for r in prange(p.shape[0]):
+        hit, t, ix, iy, iz, steps = _cast_dense_one(state, shape, p[r], d[r], t_limit, unknown_mode)
         out_hit[r] = hit
         out_t[r] = t
         out_steps[r] = steps
-        for a in range(3):
-            out_voxel[r, a] = ix[a]
+        out_voxel[r, 0] = ix
+        out_voxel[r, 1] = iy
+        out_voxel[r, 2] = iz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _next_axis(tmax):  # type: ignore[no-untyped-def]
+    """The axis whose boundary the ray crosses next, with OctoMap's tie-breaking."""
+    if tmax[0] < tmax[1]:
+        return 0 if tmax[0] < tmax[2] else 2
+    return 1 if tmax[1] < tmax[2] else 2
 
 
 @njit(cache=True, nogil=True)

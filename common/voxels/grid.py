@@ -276,6 +276,32 @@ class VoxelGrid:
         new = np.clip(base + (p.hit_q if occupied else p.miss_q), p.min_q, p.max_q)
         self.set_values(vox, new.astype(np.int8))
 
+    def fill_unknown(self, value: int) -> None:
+        """Set every unknown voxel of the box to the raw int8 log-odds ``value`` (e.g. ``params.min_q``
+        to declare all space not yet observed free, so that rays can stop at truly unknown space)."""
+        nb = self.index.shape
+        missing = np.argwhere(self.index < 0)
+        if len(missing):
+            need = self.n_blocks + len(missing)
+            grown = np.full((need, self.block, self.block, self.block), K.UNKNOWN, dtype=np.int8)
+            grown[: self.n_blocks] = self.blocks[: self.n_blocks]
+            keys = np.zeros((need, 3), dtype=np.int64)
+            keys[: self.n_blocks] = self.block_keys[: self.n_blocks]
+            keys[self.n_blocks :] = missing
+            self.index[missing[:, 0], missing[:, 1], missing[:, 2]] = np.arange(self.n_blocks, need, dtype=np.int32)
+            self.blocks, self.block_keys, self.n_blocks = grown, keys, need
+        data = self.blocks[: self.n_blocks]
+        data[data == K.UNKNOWN] = np.int8(value)
+        # voxels of edge blocks that lie outside the box stay unknown
+        b = self.block
+        for axis in range(3):
+            edge = int(self.shape[axis]) - (nb[axis] - 1) * b
+            if edge < b:
+                on_edge = self.block_keys[: self.n_blocks, axis] == nb[axis] - 1
+                sl: list[slice | NDArray[np.bool_]] = [on_edge, slice(None), slice(None), slice(None)]
+                sl[axis + 1] = slice(edge, None)
+                data[tuple(sl)] = K.UNKNOWN
+
     def mark_occupied(self, points: ArrayLike) -> None:
         """Set the voxels containing metric points (N, 3) to the occupied clamp (maximum likelihood)."""
         vox = self.voxel_of(points)

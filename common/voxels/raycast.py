@@ -117,7 +117,7 @@ def cast_rays(
     if n:
         K.raycast_sparse(
             grid.index,
-            grid.blocks,
+            grid.blocks.reshape(-1),
             grid.shift,
             grid.shape,
             p,
@@ -154,7 +154,7 @@ def cast_rays_dense(
     hit = np.zeros(n, dtype=np.bool_)
     steps = np.zeros(n, dtype=np.int64)
     if n:
-        K.raycast_dense(state, grid.shape, p, d, _limit(grid, max_range), unknown.value, voxel, t, hit, steps)
+        K.raycast_dense(state.ravel(), grid.shape, p, d, _limit(grid, max_range), unknown.value, voxel, t, hit, steps)
     return _finish(grid, o, d, voxel, t, hit, steps)
 
 

@@ -170,3 +170,18 @@ def test_agrees_with_slow_reference_on_random_grids(seed: int, block: int, densi
         if hit:
             assert got.distance[i] == pytest.approx(t, abs=1e-7)
             assert any((c == got.voxel[i]).all() for c in cands)
+
+
+def test_fill_unknown_makes_known_free_space_and_keeps_hits() -> None:
+    g = VoxelGrid.flat(0.0, (-10.0, 10.3), (-10.0, 10.0), 0.5, z_top=20.0)
+    o = np.array([[0.3, 0.2, 15.0], [3.0, -4.0, 15.0]])
+    d = np.array([[0.0, 0.1, -1.0], [0.2, 0.3, -1.0]])
+    before = cast_rays(g, o, d)
+    assert before.hit.all()
+    g.fill_unknown(g.params.min_q)
+    after = cast_rays(g, o, d, unknown=Unknown.STOP)
+    np.testing.assert_array_equal(before.voxel, after.voxel)
+    assert after.hit.all()
+    vox, vals = g.known_voxels()
+    assert len(vox) == np.prod(g.shape)  # every voxel of the box, none beyond it
+    assert g.inside(vox).all()

@@ -1,0 +1,1 @@
+"""Benchmarks behind `semmap bench ...`: each prints one JSON object per result line with --json."""

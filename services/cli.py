@@ -1,0 +1,84 @@
+"""`semmap ...`: the command line of DESIGN.md. Each subcommand lives in its own module."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+
+def _print_results(results: list[dict[str, Any]], as_json: bool) -> None:
+    for r in results:
+        if as_json:
+            print(json.dumps(r), flush=True)
+        else:
+            print(f"== {r.get('name')}")
+            for k, v in r.items():
+                if k != "name":
+                    print(f"  {k:40s} {v:.4g}" if isinstance(v, float) else f"  {k:40s} {v}")
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "raycast":
+        from services.bench import raycast
+
+        _print_results(raycast.run(n_rays=args.rays, n_octomap=args.octomap_rays), args.json)
+        return 0
+    print(f"semmap bench: unknown benchmark {args.what!r}", file=sys.stderr)
+    return 2
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from services.demo import footprints
+
+    res = footprints.run(Path(args.out))
+    print(
+        json.dumps(
+            {
+                "frames": res.frames,
+                "rays": res.rays,
+                "hit_fraction": round(res.hit_fraction, 4),
+                "covered_area_m2": round(res.covered_area_m2, 1),
+                "geojson": str(res.geojson),
+                "kml": str(res.kml),
+            }
+        )
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="semmap", description="Crowd regions from drone video, on a 3D map.")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="the whole system on an embedded default")
+    d.add_argument("--out", default="demo_out", help="output folder")
+    d.set_defaults(func=_cmd_demo)
+
+    b = sub.add_parser("bench", help="benchmarks (one JSON object per result line with --json)")
+    b.add_argument("what", choices=["raycast"])
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--rays", type=int, default=200_000, help="rays cast by our raycaster")
+    b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")
+    b.set_defaults(func=_cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    code: int = args.func(args)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

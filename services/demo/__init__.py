@@ -1,0 +1,1 @@
+"""`semmap demo`: the most complete end-to-end run the project can do today."""
