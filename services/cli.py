@@ -27,6 +27,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         _print_results(raycast.run(n_rays=args.rays, n_octomap=args.octomap_rays), args.json)
         return 0
+    if args.what == "model":
+        from services.bench import model
+
+        _print_results(model.run(), args.json)
+        return 0
     print(f"semmap bench: unknown benchmark {args.what!r}", file=sys.stderr)
     return 2
 
@@ -61,8 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="demo_out", help="output folder")
     d.set_defaults(func=_cmd_demo)
 
+    from services.model_cli import add_model_commands
+
+    add_model_commands(sub)
+
     b = sub.add_parser("bench", help="benchmarks (one JSON object per result line with --json)")
-    b.add_argument("what", choices=["raycast"])
+    b.add_argument("what", choices=["raycast", "model"])
     b.add_argument("--json", action="store_true")
     b.add_argument("--rays", type=int, default=200_000, help="rays cast by our raycaster")
     b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")

@@ -267,7 +267,9 @@ def raycast_sparse(  # type: ignore[no-untyped-def]
     Fills out_voxel (N, 3) int64, out_t (N,) entry parameter, out_hit (N,) bool, out_steps (N,) int64.
     """
     for r in prange(p.shape[0]):
-        hit, t, ix, iy, iz, steps = _cast_sparse_one(index, blocks, shift, shape, p[r], d[r], t_limit, unknown_mode, thr)
+        hit, t, ix, iy, iz, steps = _cast_sparse_one(
+            index, blocks, shift, shape, p[r], d[r], t_limit, unknown_mode, thr
+        )
         out_hit[r] = hit
         out_t[r] = t
         out_steps[r] = steps

@@ -2,8 +2,9 @@
 
 Terrains: a flat 400 m x 400 m ground and a hilly one (smooth random heightmap, ~40 m relief), both
 at 0.5 m, the grid box reaching 110 m up so rays start inside it; and the flat one with all the air
-above it observed free (no empty block to skip: the voxel-by-voxel cost of the sparse kernel). Rays: from 100 m above the ground
-datum, 0-60 degrees off nadir, uniform azimuth, origins over the central 300 m x 300 m.
+above it observed free (no empty block to skip: the voxel-by-voxel cost of the sparse kernel).
+Rays: from 100 m above the ground datum, 0-60 degrees off nadir, uniform azimuth, origins over the
+central 300 m x 300 m.
 """
 
 from __future__ import annotations
@@ -112,7 +113,7 @@ def bench_terrain(name: str, n_rays: int, n_octomap: int, repeat: int = 3) -> di
     grid.compact()
     state = grid.to_dense_state()
     o, d = make_rays(n_rays)
-    threads = numba.config.NUMBA_NUM_THREADS
+    threads = numba.get_num_threads()
     cast_rays(grid, o[:10], d[:10], MAX_RANGE)  # compile / load the cached kernels
     cast_rays_dense(grid, state, o[:10], d[:10], MAX_RANGE)
 

@@ -182,6 +182,6 @@ def test_fill_unknown_makes_known_free_space_and_keeps_hits() -> None:
     after = cast_rays(g, o, d, unknown=Unknown.STOP)
     np.testing.assert_array_equal(before.voxel, after.voxel)
     assert after.hit.all()
-    vox, vals = g.known_voxels()
+    vox, _ = g.known_voxels()
     assert len(vox) == np.prod(g.shape)  # every voxel of the box, none beyond it
     assert g.inside(vox).all()

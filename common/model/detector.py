@@ -1,0 +1,171 @@
+"""Fast crowd heatmaps from whole frames: ``load_detector(weights) -> Detector``.
+
+No padding to a square (the network is fully convolutional); frames are resized to the working
+scale (longest side ``max_side`` pixels by default, the authors' ~700 px), or to a scale chosen from
+telemetry so that people appear at the size seen in training. Channels-last, bf16 autocast where the
+CPU runs bf16 natively (checked at start, fp32 otherwise), ``torch.inference_mode``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from .dronenet import MEAN_BGR, RECEPTIVE_FIELD, STRIDE, DroneNet
+from .errors import ModelError
+from .train import bf16_supported
+
+__all__ = ["DEFAULT_WEIGHTS", "Detector", "Heatmap", "load_detector", "load_weights"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "dronenet_synth.pt"
+U8 = NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class Heatmap:
+    """Crowd probability per heatmap cell and the affine map from cells to frame pixels.
+
+    ``prob`` (h, w) float32 in [0, 1]. Cell (i, j) is centred on frame pixel
+    ``(u, v) = (offset[0] + stride[0] * j, offset[1] + stride[1] * i)`` (pixel (0, 0) = centre of the
+    top-left pixel); it sees a square of ``RECEPTIVE_FIELD / scale`` frame pixels around it.
+    """
+
+    prob: NDArray[np.float32]
+    frame_w: int
+    frame_h: int
+    stride: tuple[float, float]
+    offset: tuple[float, float]
+    scale: tuple[float, float]
+
+    def cell_to_pixel(self, ij: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Cells (N, 2) as (row i, column j), fractional allowed -> frame pixels (N, 2) as (u, v)."""
+        ij = np.asarray(ij, dtype=np.float64).reshape(-1, 2)
+        return np.column_stack([self.offset[0] + self.stride[0] * ij[:, 1], self.offset[1] + self.stride[1] * ij[:, 0]])
+
+    def to_uint8(self) -> U8:
+        """The probabilities as on the wire: uint8, p * 255 rounded."""
+        return np.asarray(np.clip(np.rint(self.prob * 255.0), 0, 255), dtype=np.uint8)
+
+
+def load_weights(path: str | Path) -> tuple[DroneNet, tuple[float, float, float], dict[str, Any]]:
+    """A DroneNet and its input mean from a weights file written by ``semmap train`` or
+    ``semmap model import-caffe``."""
+    p = Path(path)
+    if not p.is_file():
+        msg = f"weights file {p} not found (train one with `semmap train --synthetic N --out {p}`)"
+        raise ModelError(msg)
+    try:
+        blob = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds for a broken file
+        msg = f"could not load weights {p}: {err}"
+        raise ModelError(msg) from err
+    if not isinstance(blob, dict) or blob.get("format") != "semmap-dronenet":
+        fmt = blob.get("format") if isinstance(blob, dict) else None
+        msg = f"{p} is not a semmap DroneNet weights file (format {fmt!r})"
+        raise ModelError(msg)
+    net = DroneNet()
+    try:
+        net.load_state_dict(blob["state_dict"])
+    except RuntimeError as err:
+        msg = f"{p}: weights do not fit DroneNet: {err}"
+        raise ModelError(msg) from err
+    mean = tuple(float(x) for x in blob.get("mean_bgr", MEAN_BGR))
+    return net, (mean[0], mean[1], mean[2]), dict(blob.get("meta", {}))
+
+
+class Detector:
+    """Crowd heatmaps for frames of any size (BGR uint8, (H, W, 3))."""
+
+    def __init__(
+        self,
+        net: DroneNet,
+        mean_bgr: tuple[float, float, float] = MEAN_BGR,
+        *,
+        max_side: int = 700,
+        bf16: bool | None = None,
+        threads: int = 0,
+    ) -> None:
+        if threads > 0:
+            torch.set_num_threads(threads)
+        self.net = net.eval().to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        self.mean = torch.tensor(mean_bgr, dtype=torch.float32).view(1, 3, 1, 1)
+        self.max_side = int(max_side)
+        self.bf16 = bf16_supported() if bf16 is None else bool(bf16)
+        if self.bf16 and not bf16_supported():
+            log.warning("bf16 asked for, but this CPU has no native bf16: running fp32")
+            self.bf16 = False
+
+    @property
+    def dtype(self) -> str:
+        return "bf16" if self.bf16 else "fp32"
+
+    def scale_for(self, width: int, height: int) -> float:
+        """The default working scale: the longest side becomes ``max_side`` (never upsampled)."""
+        return min(1.0, self.max_side / max(width, height))
+
+    @staticmethod
+    def scale_from_gsd(frame_gsd_m: float, target_gsd_m: float = 0.12) -> float:
+        """Scale that brings a frame of ``frame_gsd_m`` metres per pixel (from altitude above ground,
+        focal length and sensor size: ``height / fx`` at nadir) to the training data's typical GSD."""
+        if not (math.isfinite(frame_gsd_m) and frame_gsd_m > 0):
+            msg = f"frame_gsd_m must be positive, got {frame_gsd_m!r}"
+            raise ModelError(msg)
+        return float(np.clip(frame_gsd_m / target_gsd_m, 0.05, 2.0))
+
+    def _prepare(self, frame: U8, scale: float) -> tuple[torch.Tensor, tuple[float, float]]:
+        if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+            msg = f"frame must be BGR uint8 of shape (H, W, 3), got {frame.dtype} {frame.shape}"
+            raise ModelError(msg)
+        h, w = frame.shape[:2]
+        nw, nh = max(round(w * scale), 1), max(round(h * scale), 1)
+        if min(nw, nh) < RECEPTIVE_FIELD:
+            msg = f"frame {w}x{h} at scale {scale:.3f} is {nw}x{nh}, smaller than the network's {RECEPTIVE_FIELD} px"
+            raise ModelError(msg)
+        img = frame if (nw, nh) == (w, h) else cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)
+        x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).unsqueeze(0).float()
+        return x, (nw / w, nh / h)
+
+    def _heatmap(self, prob: NDArray[np.float32], w: int, h: int, s: tuple[float, float]) -> Heatmap:
+        centre = (RECEPTIVE_FIELD - 1) / 2.0  # 63.5: centre of a cell's receptive field, network pixels
+        stride = (STRIDE / s[0], STRIDE / s[1])
+        offset = ((centre + 0.5) / s[0] - 0.5, (centre + 0.5) / s[1] - 0.5)
+        return Heatmap(prob=prob, frame_w=w, frame_h=h, stride=stride, offset=offset, scale=s)
+
+    @torch.inference_mode()
+    def infer_batch(self, frames: list[U8], scale: float | None = None) -> list[Heatmap]:
+        """Heatmaps of several frames; frames of the same size go through one forward pass."""
+        out: list[Heatmap | None] = [None] * len(frames)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, f in enumerate(frames):
+            groups.setdefault((f.shape[1], f.shape[0]), []).append(i)
+        for (w, h), idx in groups.items():
+            s = self.scale_for(w, h) if scale is None else float(scale)
+            prepared = [self._prepare(frames[i], s) for i in idx]
+            x = torch.cat([p[0] for p in prepared]) - self.mean
+            x = x.contiguous(memory_format=torch.channels_last)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+                logits = self.net(x)
+            prob = torch.softmax(logits.float(), dim=1)[:, 1].numpy().astype(np.float32)
+            for k, i in enumerate(idx):
+                out[i] = self._heatmap(prob[k], w, h, prepared[k][1])
+        return [hm for hm in out if hm is not None]
+
+    def infer(self, frame_bgr: U8, scale: float | None = None) -> Heatmap:
+        """The crowd heatmap of one frame (BGR uint8 (H, W, 3)); ``scale`` overrides the default."""
+        return self.infer_batch([frame_bgr], scale)[0]
+
+
+def load_detector(weights: str | Path | None = None, **kwargs: Any) -> Detector:
+    """A :class:`Detector` with ``weights`` (default: the shipped synthetic-data weights)."""
+    net, mean, _meta = load_weights(weights or DEFAULT_WEIGHTS)
+    return Detector(net, mean, **kwargs)

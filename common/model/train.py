@@ -1,0 +1,306 @@
+"""Multiple-loss training of DroneNet (the paper's second contribution).
+
+Loss = softmax cross-entropy + lambda * sum over the chosen convolutional layers of a Euclidean loss
+pulling each sample's representation towards the mean representation of its class. A sample's
+representation at a layer is its activation map averaged over space (a C-vector; for a 128x128 patch
+conv6 is already 1x1). The class means are estimated either per batch (``batch``: the mean of the
+batch's samples of that class, without gradient) or as running means (``running``: an exponential
+moving average over batches with momentum 0.9, the centre-loss estimate); per layer, the squared
+distance is divided by the number of channels so that layers weigh alike.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+from tqdm import tqdm
+
+from .data import make_dataset
+from .dronenet import CONV_LAYERS, MEAN_BGR, DroneNet
+from .errors import ModelError
+from .metrics import classification_metrics
+
+log = logging.getLogger(__name__)
+
+__all__ = ["TrainConfig", "TrainResult", "load_image_folder", "preprocess_batch", "train"]
+
+U8 = NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings (the command line's flags)."""
+
+    epochs: int = 8
+    batch_size: int = 64
+    lr: float = 5e-4
+    clip_norm: float = 5.0
+    weight_decay: float = 1e-4
+    lam: float = 0.01
+    layers: tuple[str, ...] = CONV_LAYERS
+    centers: str = "running"  # or "batch"
+    seed: int = 0
+    val_fraction: float = 0.1
+    patience: int = 3
+    bf16: bool = True
+    threads: int = 0  # 0: torch's default
+    max_steps: int = 0  # 0: no limit (tests use a few)
+    augment: bool = True
+
+    def __post_init__(self) -> None:
+        bad = [name for name in self.layers if name not in CONV_LAYERS]
+        if bad:
+            msg = f"layers must be among {', '.join(CONV_LAYERS)}, got {bad}"
+            raise ModelError(msg)
+        if self.centers not in ("running", "batch"):
+            msg = f"centers must be 'running' or 'batch', got {self.centers!r}"
+            raise ModelError(msg)
+        if self.lam < 0 or not math.isfinite(self.lam):
+            msg = f"lambda must be >= 0, got {self.lam!r}"
+            raise ModelError(msg)
+
+
+@dataclass
+class TrainResult:
+    """What a run produced: final held-out metrics and the history of epochs."""
+
+    metrics: dict[str, float]
+    history: list[dict[str, float]] = field(default_factory=list)
+    steps: int = 0
+    seconds: float = 0.0
+
+
+def bf16_supported() -> bool:
+    """Whether this CPU runs bf16 matrix work natively (AVX512-BF16 or AMX)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def preprocess_batch(images: U8) -> torch.Tensor:
+    """BGR uint8 (N, H, W, 3) -> network input (N, 3, H, W) float32, mean subtracted, channels-last."""
+    x = torch.from_numpy(np.ascontiguousarray(images)).float()
+    x -= torch.tensor(MEAN_BGR)
+    return x.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last)
+
+
+def _augment(images: U8, rng: np.random.Generator) -> U8:
+    """Flips, 90-degree rotations, colour jitter and blur, per sample."""
+    out = np.empty_like(images)
+    for i, img in enumerate(images):
+        a = np.rot90(img, int(rng.integers(0, 4)))
+        if rng.random() < 0.5:
+            a = a[:, ::-1]
+        f = a.astype(np.float32) * rng.uniform(0.85, 1.15, 3).astype(np.float32) + rng.uniform(-12, 12)
+        if rng.random() < 0.2:
+            f = cv2.GaussianBlur(f, (0, 0), rng.uniform(0.3, 1.0))
+        out[i] = np.clip(f, 0, 255).astype(np.uint8)
+    return out
+
+
+def load_image_folder(root: Path, size: int = 128, per_image: int = 4, seed: int = 0) -> tuple[U8, NDArray[np.int64]]:
+    """Patches from ``root/crowd/*`` (label 1) and ``root/non_crowd/*`` (label 0), any image size:
+    ``per_image`` random square crops of each, rescaled to ``size``."""
+    rng = np.random.default_rng(seed)
+    xs: list[U8] = []
+    ys: list[int] = []
+    for label, sub in ((1, "crowd"), (0, "non_crowd")):
+        folder = root / sub
+        if not folder.is_dir():
+            msg = f"training data folder {folder} is missing (expected {root}/crowd and {root}/non_crowd)"
+            raise ModelError(msg)
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+        for path in files:
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None:
+                msg = f"could not read image {path}"
+                raise ModelError(msg)
+            h, w = img.shape[:2]
+            for _ in range(per_image):
+                s = int(rng.integers(min(h, w) // 2, min(h, w) + 1)) if min(h, w) > size else min(h, w)
+                y0, x0 = int(rng.integers(0, h - s + 1)), int(rng.integers(0, w - s + 1))
+                crop = cv2.resize(img[y0 : y0 + s, x0 : x0 + s], (size, size), interpolation=cv2.INTER_AREA)
+                xs.append(np.asarray(crop, dtype=np.uint8))
+                ys.append(label)
+    if not xs:
+        msg = f"no .jpg/.png images under {root}/crowd or {root}/non_crowd"
+        raise ModelError(msg)
+    return np.stack(xs), np.asarray(ys, dtype=np.int64)
+
+
+class _Centers:
+    """Class means of the representations at each layer."""
+
+    def __init__(self, mode: str, momentum: float = 0.9) -> None:
+        self.mode = mode
+        self.momentum = momentum
+        self.means: dict[str, torch.Tensor] = {}
+
+    def loss(self, feats: dict[str, torch.Tensor], y: torch.Tensor, layers: tuple[str, ...]) -> torch.Tensor:
+        total = torch.zeros((), dtype=torch.float32)
+        for name in layers:
+            f = feats[name].float().mean(dim=(2, 3))  # (N, C)
+            with torch.no_grad():
+                batch_means = torch.stack(
+                    [f[y == c].mean(0) if bool((y == c).any()) else torch.full_like(f[0], float("nan")) for c in (0, 1)]
+                )
+                if self.mode == "running":
+                    prev = self.means.get(name)
+                    if prev is None:
+                        cur = batch_means
+                    else:
+                        cur = torch.where(
+                            torch.isnan(batch_means), prev, self.momentum * prev + (1 - self.momentum) * batch_means
+                        )
+                    self.means[name] = cur
+                else:
+                    cur = batch_means
+            target = cur[y]
+            ok = ~torch.isnan(target).any(dim=1)
+            if bool(ok.any()):
+                total = total + 0.5 * ((f[ok] - target[ok]) ** 2).sum(1).mean() / f.shape[1]
+        return total
+
+
+def _predict(model: DroneNet, images: U8, batch: int, bf16: bool) -> NDArray[np.float64]:
+    model.eval()
+    probs = []
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        for i in range(0, len(images), batch):
+            probs.append(model.probabilities(preprocess_batch(images[i : i + batch])).float().reshape(-1).numpy())
+    return np.concatenate(probs).astype(np.float64)
+
+
+def train(
+    images: U8,
+    labels: NDArray[np.int64],
+    cfg: TrainConfig,
+    out: Path | None = None,
+    *,
+    progress: bool = True,
+) -> tuple[DroneNet, TrainResult]:
+    """Train on patches (N, 128, 128, 3) BGR uint8 with labels (N,); hold out ``val_fraction``.
+
+    Deterministic for a given seed and thread count. With ``out``, writes the best weights there
+    and a checkpoint beside it after every epoch.
+    """
+    if images.ndim != 4 or images.shape[1:] != (128, 128, 3):
+        msg = f"training images must have shape (N, 128, 128, 3), got {images.shape}"
+        raise ModelError(msg)
+    if len(labels) != len(images):
+        msg = f"{len(labels)} labels for {len(images)} images"
+        raise ModelError(msg)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    order = rng.permutation(len(images))
+    n_val = max(1, int(round(cfg.val_fraction * len(images))))
+    val_idx, tr_idx = order[:n_val], order[n_val:]
+    bf16 = cfg.bf16 and bf16_supported()
+    model = DroneNet().to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = max(1, len(tr_idx) // cfg.batch_size)
+    total_steps = steps_per_epoch * cfg.epochs
+    if cfg.max_steps:
+        total_steps = min(total_steps, cfg.max_steps)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=max(total_steps, 1), pct_start=0.15)
+    ce = nn.CrossEntropyLoss()
+    centers = _Centers(cfg.centers)
+    result = TrainResult(metrics={})
+    best_loss, best_state, bad_epochs, step = math.inf, None, 0, 0
+    t0 = time.perf_counter()
+    bar = tqdm(total=total_steps, disable=not progress, desc="train", unit="step")
+    for epoch in range(cfg.epochs):
+        model.train()
+        perm = rng.permutation(tr_idx)
+        run_loss = run_ce = 0.0
+        for b in range(steps_per_epoch):
+            if step >= total_steps:
+                break
+            idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
+            batch = _augment(images[idx], rng) if cfg.augment else images[idx]
+            x = preprocess_batch(batch)
+            y = torch.from_numpy(labels[idx])
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                feats = model.features(x)
+                logits = feats["conv6"].float().flatten(1)
+                loss_ce = ce(logits, y)
+                loss = loss_ce + cfg.lam * centers.loss(feats, y, cfg.layers) if cfg.lam > 0 else loss_ce
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.clip_norm > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.clip_norm)
+            opt.step()
+            sched.step()
+            step += 1
+            run_loss += float(loss.detach())
+            run_ce += float(loss_ce.detach())
+            bar.update(1)
+            bar.set_postfix(epoch=epoch, loss=f"{run_loss / (b + 1):.3f}")
+        p_val = _predict(model, images[val_idx], 256, bf16)
+        m = classification_metrics(labels[val_idx], p_val)
+        val_loss = float(-np.mean(np.log(np.where(labels[val_idx] == 1, p_val, 1 - p_val).clip(1e-7))))
+        entry = {"epoch": float(epoch), "train_loss": run_loss / max(steps_per_epoch, 1), "val_loss": val_loss, **m}
+        result.history.append(entry)
+        log.info("epoch %d: %s", epoch, {k: round(v, 4) for k, v in entry.items()})
+        if val_loss < best_loss - 1e-4:
+            best_loss, bad_epochs = val_loss, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            if out is not None:
+                save_weights(model, out, {"config": asdict(cfg), "metrics": m, "epoch": epoch})
+        else:
+            bad_epochs += 1
+        if out is not None:
+            torch.save(
+                {"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "step": step},
+                out.with_suffix(".ckpt"),
+            )
+        if bad_epochs >= cfg.patience or step >= total_steps:
+            break
+    bar.close()
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    p_val = _predict(model, images[val_idx], 256, bf16)
+    result.metrics = classification_metrics(labels[val_idx], p_val)
+    result.steps = step
+    result.seconds = time.perf_counter() - t0
+    return model, result
+
+
+def save_weights(model: DroneNet, path: Path, meta: dict[str, Any]) -> None:
+    """Weights file: ``{"format": "semmap-dronenet", "version": 1, "state_dict", "mean_bgr", "meta"}``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(
+        {
+            "format": "semmap-dronenet",
+            "version": 1,
+            "state_dict": {k: v.float() for k, v in model.state_dict().items()},
+            "mean_bgr": list(MEAN_BGR),
+            "meta": meta,
+        },
+        path,
+    )
+
+
+def synthetic_training_set(n: int, seed: int) -> tuple[U8, NDArray[np.int64]]:
+    """``n`` generated patches with a progress bar (the `--synthetic N` of `semmap train`)."""
+    chunk = 500
+    xs, ys = [], []
+    for i in tqdm(range(0, n, chunk), desc="patches", unit="x500"):
+        x, y = make_dataset(min(chunk, n - i), seed * 1_000_003 + i)
+        xs.append(x)
+        ys.append(y)
+    return np.concatenate(xs), np.concatenate(ys)

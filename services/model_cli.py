@@ -1,0 +1,117 @@
+"""`semmap train` and `semmap model {import-caffe,eval}`: the detector's commands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.model.dronenet import CONV_LAYERS
+
+__all__ = ["add_model_commands"]
+
+
+def _data(args: argparse.Namespace) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    from common.model.train import load_image_folder, synthetic_training_set
+
+    if args.data:
+        return load_image_folder(Path(args.data), seed=args.seed)
+    return synthetic_training_set(args.synthetic, args.seed)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from common.model.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        lam=args.lam,
+        layers=tuple(x.strip() for x in args.layers.split(",") if x.strip()),
+        centers=args.centers,
+        seed=args.seed,
+        patience=args.patience,
+        bf16=not args.no_bf16,
+        threads=args.threads,
+        max_steps=args.max_steps,
+    )
+    images, labels = _data(args)
+    _, result = train(images, labels, cfg, Path(args.out))
+    line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), **result.metrics}
+    print(json.dumps(line), flush=True)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from common.model.detector import load_detector
+    from common.model.metrics import classification_metrics
+
+    det = load_detector(args.weights, bf16=None if not args.no_bf16 else False)
+    images, labels = _data(args)
+    probs: list[float] = []
+    for i in range(0, len(images), 128):
+        hms = det.infer_batch(list(images[i : i + 128]), scale=1.0)
+        probs.extend(float(h.prob.max()) for h in hms)
+    m = classification_metrics(labels, np.asarray(probs), threshold=args.threshold)
+    m["threshold"] = args.threshold
+    if args.json:
+        print(json.dumps(m))
+    else:
+        for k, v in m.items():
+            print(f"{k:10s} {v:.4f}")
+    return 0
+
+
+def _cmd_import_caffe(args: argparse.Namespace) -> int:
+    from common.model.caffe import import_caffe
+    from common.model.train import save_weights
+
+    net, mean = import_caffe(args.caffemodel, args.prototxt, args.mean)
+    save_weights(net, Path(args.out), {"source": "caffe", "caffemodel": str(args.caffemodel), "mean_bgr": mean})
+    net_mean = ", ".join(f"{m:.2f}" for m in mean)
+    print(f"wrote {args.out} (mean BGR {net_mean})", file=sys.stderr)
+    return 0
+
+
+def _data_args(p: argparse.ArgumentParser, default_seed: int) -> None:
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--data", help="folder with crowd/ and non_crowd/ images")
+    g.add_argument("--synthetic", type=int, help="generate N synthetic patches")
+    p.add_argument("--seed", type=int, default=default_seed)
+
+
+def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    t = sub.add_parser("train", help="train DroneNet with the multiple-loss regulariser")
+    _data_args(t, 0)
+    t.add_argument("--out", required=True, help="weights file to write (.pt); a .ckpt lands beside it")
+    t.add_argument("--epochs", type=int, default=8)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=5e-4)
+    t.add_argument("--lambda", dest="lam", type=float, default=0.01, help="weight of the class-mean loss (0: off)")
+    t.add_argument("--layers", default=",".join(CONV_LAYERS), help="layers the class-mean loss attaches to")
+    t.add_argument("--centers", choices=["running", "batch"], default="running", help="class-mean estimate")
+    t.add_argument("--patience", type=int, default=3, help="epochs without held-out improvement before stopping")
+    t.add_argument("--threads", type=int, default=0)
+    t.add_argument("--max-steps", type=int, default=0)
+    t.add_argument("--no-bf16", action="store_true", help="train in fp32 even where bf16 is native")
+    t.set_defaults(func=_cmd_train)
+
+    m = sub.add_parser("model", help="model tools")
+    msub = m.add_subparsers(dest="model_command", required=True)
+    e = msub.add_parser("eval", help="accuracy, ROC AUC, precision/recall on held-out patches")
+    e.add_argument("--weights", default=None, help="weights file (default: the shipped ones)")
+    _data_args(e, 10_001)
+    e.add_argument("--threshold", type=float, default=0.5)
+    e.add_argument("--json", action="store_true")
+    e.add_argument("--no-bf16", action="store_true")
+    e.set_defaults(func=_cmd_eval)
+    c = msub.add_parser("import-caffe", help="import the authors' Caffe model")
+    c.add_argument("--prototxt", required=True)
+    c.add_argument("--caffemodel", required=True)
+    c.add_argument("--mean", default=None, help="mean.npy: 3 BGR values or a mean image")
+    c.add_argument("--out", required=True)
+    c.set_defaults(func=_cmd_import_caffe)

@@ -1,0 +1,220 @@
+"""Caffe import: a caffemodel the test writes (protobuf wire format) against a numpy Caffe forward pass."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from numpy.lib.stride_tricks import sliding_window_view
+
+from common.model.caffe import CaffeFormatError, import_caffe, parse_caffemodel, parse_prototxt
+from common.model.detector import Detector
+from common.model.dronenet import output_size
+
+# -- a minimal protobuf encoder (test side) -----------------------------------------------------------
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _ld(num: int, payload: bytes) -> bytes:
+    return _varint(num << 3 | 2) + _varint(len(payload)) + payload
+
+
+def _blob(arr: np.ndarray, legacy: bool = False) -> bytes:
+    data = _ld(5, arr.astype("<f4").tobytes())
+    if legacy:  # num/channels/height/width varints
+        dims = list(arr.shape) + [1] * (4 - arr.ndim)
+        return b"".join(_varint(i + 1 << 3 | 0) + _varint(d) for i, d in enumerate(dims)) + data
+    shape = _ld(7, _ld(1, b"".join(_varint(d) for d in arr.shape)))
+    return shape + data
+
+
+def _layer(name: str, typ: str, blobs: list[np.ndarray], legacy: bool = False) -> bytes:
+    body = _ld(1, name.encode()) + _ld(2, typ.encode()) + _ld(3, b"data") + _ld(4, name.encode())
+    for b in blobs:
+        body += _ld(7, _blob(b, legacy))
+    return _ld(100, body)
+
+
+PROTOTXT = """
+name: "DroneNet"
+input: "data"
+input_dim: 1 input_dim: 3 input_dim: 128 input_dim: 128
+layer { name: "conv1" type: "Convolution" bottom: "data" top: "conv1"
+  convolution_param { num_output: 96 kernel_size: 4 stride: 2 } }
+layer { name: "Prelu1" type: "PReLU" bottom: "conv1" top: "conv1" }
+layer { name: "pool1" type: "Pooling" bottom: "conv1" top: "pool1"
+  pooling_param { pool: MAX kernel_size: 3 stride: 2 } }
+layer { name: "norm1" type: "LRN" bottom: "pool1" top: "norm1"
+  lrn_param { local_size: 5 alpha: 0.0001 beta: 0.75 } }  # across channels
+layer { name: "conv2" type: "Convolution" bottom: "norm1" top: "conv2"
+  convolution_param { num_output: 128 kernel_size: 3 group: 2 } }
+layer { name: "Prelu2" type: "PReLU" bottom: "conv2" top: "conv2" }
+layer { name: "conv3" type: "Convolution" bottom: "conv2" top: "conv3"
+  convolution_param { num_output: 256 kernel_size: 3 } }
+layer { name: "Prelu3" type: "PReLU" bottom: "conv3" top: "conv3" }
+layer { name: "conv4" type: "Convolution" bottom: "conv3" top: "conv4"
+  convolution_param { num_output: 256 kernel_size: 3 group: 2 } }
+layer { name: "Prelu4" type: "PReLU" bottom: "conv4" top: "conv4" }
+layer { name: "conv5" type: "Convolution" bottom: "conv4" top: "conv5"
+  convolution_param { num_output: 128 kernel_size: 3 group: 2 } }
+layer { name: "Prelu5" type: "PReLU" bottom: "conv5" top: "conv5" }
+layer { name: "pool5" type: "Pooling" bottom: "conv5" top: "pool5"
+  pooling_param { pool: MAX kernel_size: 3 stride: 2 } }
+layer { name: "conv6" type: "Convolution" bottom: "pool5" top: "conv6"
+  convolution_param { num_output: 2 kernel_size: 11 } }
+layer { name: "prob" type: "Softmax" bottom: "conv6" top: "prob" }
+"""
+
+SHAPES = {
+    "conv1": (96, 3, 4, 4),
+    "conv2": (128, 48, 3, 3),
+    "conv3": (256, 128, 3, 3),
+    "conv4": (256, 128, 3, 3),
+    "conv5": (128, 128, 3, 3),
+    "conv6": (2, 128, 11, 11),
+}
+PRELU = {"Prelu1": 96, "Prelu2": 128, "Prelu3": 256, "Prelu4": 256, "Prelu5": 128}
+
+
+def _random_weights(seed: int) -> dict[str, list[np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    w: dict[str, list[np.ndarray]] = {}
+    for name, shape in SHAPES.items():
+        fan_in = np.prod(shape[1:])
+        w[name] = [rng.normal(0, np.sqrt(2 / fan_in), shape).astype(np.float32), rng.normal(0, 0.05, shape[0])]
+    w["conv1"][0] /= 60.0
+    for name, n in PRELU.items():
+        w[name] = [rng.uniform(0.05, 0.4, n).astype(np.float32)]
+    return w
+
+
+def _write_caffemodel(path: Path, w: dict[str, list[np.ndarray]], legacy: bool = False) -> None:
+    order = ["conv1", "Prelu1", "conv2", "Prelu2", "conv3", "Prelu3", "conv4", "Prelu4", "conv5", "Prelu5", "conv6"]
+    buf = _ld(1, b"DroneNet") + _layer("data", "Input", [])
+    for name in order:
+        buf += _layer(name, "Convolution" if name.startswith("conv") else "PReLU", w[name], legacy)
+    path.write_bytes(buf)
+
+
+# -- numpy Caffe semantics ------------------------------------------------------------------------------
+
+
+def np_conv(x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int = 1, group: int = 1) -> np.ndarray:
+    c_in = x.shape[0] // group
+    c_out = w.shape[0] // group
+    outs = []
+    for g in range(group):
+        xs = x[g * c_in : (g + 1) * c_in].astype(np.float64)
+        win = sliding_window_view(xs, w.shape[2:], axis=(1, 2))[:, ::stride, ::stride]  # (C, H', W', kh, kw)
+        wg = w[g * c_out : (g + 1) * c_out].astype(np.float64)
+        outs.append(np.einsum("chwij,ocij->ohw", win, wg))
+    return np.concatenate(outs) + b[:, None, None]
+
+
+def np_prelu(x: np.ndarray, a: np.ndarray) -> np.ndarray:
+    return np.where(x > 0, x, x * a[:, None, None])
+
+
+def np_maxpool_ceil(x: np.ndarray, k: int = 3, s: int = 2) -> np.ndarray:
+    c, h, w = x.shape
+    oh = int(np.ceil((h - k) / s)) + 1
+    ow = int(np.ceil((w - k) / s)) + 1
+    if (oh - 1) * s >= h:
+        oh -= 1
+    if (ow - 1) * s >= w:
+        ow -= 1
+    out = np.empty((c, oh, ow))
+    for i in range(oh):
+        for j in range(ow):
+            out[:, i, j] = x[:, i * s : min(i * s + k, h), j * s : min(j * s + k, w)].max(axis=(1, 2))
+    return out
+
+
+def np_lrn(x: np.ndarray, n: int = 5, alpha: float = 1e-4, beta: float = 0.75) -> np.ndarray:
+    sq = np.pad(x**2, ((n // 2, n // 2), (0, 0), (0, 0)))
+    acc = sum(sq[i : i + x.shape[0]] for i in range(n))
+    return x / (1 + alpha / n * acc) ** beta
+
+
+def np_forward(img_bgr: np.ndarray, w: dict[str, list[np.ndarray]], mean: tuple[float, float, float]) -> np.ndarray:
+    x = img_bgr.astype(np.float64).transpose(2, 0, 1) - np.array(mean)[:, None, None]
+    x = np_prelu(np_conv(x, *w["conv1"], stride=2), w["Prelu1"][0])
+    x = np_lrn(np_maxpool_ceil(x))
+    x = np_prelu(np_conv(x, *w["conv2"], group=2), w["Prelu2"][0])
+    x = np_prelu(np_conv(x, *w["conv3"]), w["Prelu3"][0])
+    x = np_prelu(np_conv(x, *w["conv4"], group=2), w["Prelu4"][0])
+    x = np_prelu(np_conv(x, *w["conv5"], group=2), w["Prelu5"][0])
+    x = np_conv(np_maxpool_ceil(x), *w["conv6"])
+    e = np.exp(x - x.max(0))
+    return (e / e.sum(0))[1]
+
+
+@pytest.mark.parametrize("legacy", [False, True])
+def test_import_matches_numpy_caffe_forward(tmp_path: Path, legacy: bool) -> None:
+    w = _random_weights(3)
+    _write_caffemodel(tmp_path / "crowd.caffemodel", w, legacy=legacy)
+    (tmp_path / "deploy.prototxt").write_text(PROTOTXT)
+    np.save(tmp_path / "mean.npy", np.array([100.0, 110.0, 120.0]))
+    net, mean = import_caffe(tmp_path / "crowd.caffemodel", tmp_path / "deploy.prototxt", tmp_path / "mean.npy")
+    assert mean == (100.0, 110.0, 120.0)
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (139, 147, 3)).astype(np.uint8)  # odd sizes exercise ceil pooling
+    want = np_forward(img, w, mean)
+    det = Detector(net, mean, bf16=False, max_side=10_000)
+    got = det.infer(img, scale=1.0)
+    assert got.prob.shape == want.shape == output_size(139, 147) == (3, 4)
+    np.testing.assert_allclose(got.prob, want, atol=1e-5)
+
+
+def test_caffemodel_blobs_and_prototxt_are_parsed(tmp_path: Path) -> None:
+    w = _random_weights(1)
+    _write_caffemodel(tmp_path / "m.caffemodel", w)
+    layers = parse_caffemodel(tmp_path / "m.caffemodel")
+    by = {lay.name: lay for lay in layers}
+    assert by["conv2"].blobs[0].shape == (128, 48, 3, 3)
+    np.testing.assert_array_equal(by["Prelu3"].blobs[0].data, w["Prelu3"][0])
+    net = parse_prototxt(PROTOTXT)
+    assert [lay["name"][0] for lay in net["layer"]][:3] == ["conv1", "Prelu1", "pool1"]
+    assert net["layer"][0]["convolution_param"][0]["stride"] == ["2"]
+
+
+def test_wrong_network_is_refused_with_the_layer_named(tmp_path: Path) -> None:
+    w = _random_weights(1)
+    _write_caffemodel(tmp_path / "m.caffemodel", w)
+    (tmp_path / "bad.prototxt").write_text(
+        PROTOTXT.replace("num_output: 256 kernel_size: 3 group: 2", "num_output: 256 kernel_size: 5 group: 2")
+    )
+    with pytest.raises(CaffeFormatError, match="conv4 has kernel_size 5"):
+        import_caffe(tmp_path / "m.caffemodel", tmp_path / "bad.prototxt")
+    w["conv3"][0] = w["conv3"][0][:, :64]
+    _write_caffemodel(tmp_path / "small.caffemodel", w)
+    with pytest.raises(CaffeFormatError, match="conv3"):
+        import_caffe(tmp_path / "small.caffemodel")
+    (tmp_path / "junk.caffemodel").write_bytes(b"\xff\xff\xff")
+    with pytest.raises(CaffeFormatError, match="junk.caffemodel"):
+        import_caffe(tmp_path / "junk.caffemodel")
+
+
+def test_weights_round_trip_through_semmap_format(tmp_path: Path) -> None:
+    from common.model.detector import load_weights
+    from common.model.train import save_weights
+
+    w = _random_weights(2)
+    _write_caffemodel(tmp_path / "m.caffemodel", w)
+    net, mean = import_caffe(tmp_path / "m.caffemodel")
+    save_weights(net, tmp_path / "w.pt", {"source": "caffe"})
+    net2, mean2, meta = load_weights(tmp_path / "w.pt")
+    assert meta == {"source": "caffe"} and mean2 == mean
+    for (k, a), (_, b) in zip(net.state_dict().items(), net2.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k

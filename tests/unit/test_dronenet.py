@@ -1,0 +1,145 @@
+"""DroneNet's layer arithmetic, the patch generator, and a few training steps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from common.model.data import Ground, draw_people, ground_texture, make_dataset, make_patch
+from common.model.detector import Detector, load_weights
+from common.model.dronenet import DroneNet, output_size
+from common.model.errors import ModelError
+from common.model.metrics import classification_metrics, roc_auc
+from common.model.train import TrainConfig, _Centers, train
+
+
+def test_128_input_gives_one_output() -> None:
+    net = DroneNet().eval()
+    with torch.inference_mode():
+        out = net(torch.zeros(2, 3, 128, 128))
+    assert out.shape == (2, 2, 1, 1)
+    assert output_size(128, 128) == (1, 1)
+    with pytest.raises(ValueError, match="smaller than"):
+        output_size(100, 300)
+
+
+def test_full_hd_heatmap_size_follows_the_layer_arithmetic() -> None:
+    # conv1: (1080-4)/2+1 = 539; pool ceil: 269; conv2-5: 261; pool: 130; conv6: 120 (and 225 across)
+    assert output_size(1080, 1920) == (120, 225)
+    net = DroneNet().eval()
+    with torch.inference_mode():
+        out = net(torch.zeros(1, 3, 1080, 1920))
+    assert out.shape[2:] == (120, 225)
+
+
+def test_parameter_count_matches_the_layer_definitions() -> None:
+    convs = [(96, 3, 4), (128, 48, 3), (256, 128, 3), (256, 128, 3), (128, 128, 3), (2, 128, 11)]
+    expected = sum(o * i * k * k + o for o, i, k in convs) + (96 + 128 + 256 + 256 + 128)
+    n = sum(p.numel() for p in DroneNet().parameters())
+    assert n == expected == 829_890
+
+
+def test_patch_generator_is_deterministic_and_labels_crowds() -> None:
+    a, ya = make_dataset(24, seed=5)
+    b, yb = make_dataset(24, seed=5)
+    c, _ = make_dataset(24, seed=6)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(ya, yb)
+    assert not np.array_equal(a, c)
+    assert a.shape == (24, 128, 128, 3) and a.dtype == np.uint8
+    rng = np.random.default_rng(0)
+    pos = [make_patch(rng, True)[1] for _ in range(20)]
+    neg = [make_patch(rng, False)[1] for _ in range(40)]
+    assert all(s.crowd and s.people >= 12 for s in pos)
+    assert all(not s.crowd and s.people <= 3 * len(s.distractors) for s in neg)
+    assert {s.ground for s in neg} - {Ground.GRASS, Ground.ASPHALT, Ground.PAVING, Ground.SAND, Ground.SOIL}
+    assert all(0.02 <= s.gsd <= 0.3 for s in pos + neg)
+
+
+def test_draw_people_paints_at_the_given_places() -> None:
+    rng = np.random.default_rng(1)
+    img = ground_texture(Ground.ASPHALT, 200, 200, rng, 0.05)
+    before = img.copy()
+    draw_people(img, np.array([[50.0, 60.0], [150.0, 140.0]]), 0.05, rng, shadow_dir=(1.0, 0.0))
+    diff = np.abs(img - before).sum(axis=2)
+    assert diff[55:66, 45:56].mean() > 20  # a person of ~9 px at 5 cm/px
+    assert diff[0:30, 170:200].max() == 0  # nothing elsewhere
+
+
+def test_metrics_against_hand_computed_values() -> None:
+    y = np.array([0, 0, 1, 1])
+    assert roc_auc(y, [0.1, 0.4, 0.35, 0.8]) == pytest.approx(0.75)
+    assert roc_auc(y, [0.5, 0.5, 0.5, 0.5]) == pytest.approx(0.5)
+    m = classification_metrics(y, [0.1, 0.6, 0.7, 0.2])
+    assert m["accuracy"] == 0.5 and m["precision"] == 0.5 and m["recall"] == 0.5
+
+
+def test_class_mean_loss_pulls_towards_class_means() -> None:
+    feats = {"conv5": torch.tensor([[1.0, 0.0], [3.0, 0.0], [0.0, 5.0], [0.0, 7.0]]).view(4, 2, 1, 1)}
+    y = torch.tensor([0, 0, 1, 1])
+    loss = _Centers("batch").loss(feats, y, ("conv5",))
+    # class means (2, 0) and (0, 6); every sample is 1 away: 0.5 * 1 / 2 channels
+    assert float(loss) == pytest.approx(0.25)
+    running = _Centers("running", momentum=0.5)
+    running.loss(feats, y, ("conv5",))
+    shifted = {"conv5": feats["conv5"] + 2.0}
+    running.loss(shifted, y, ("conv5",))
+    np.testing.assert_allclose(running.means["conv5"].numpy(), [[3.0, 1.0], [1.0, 7.0]])
+
+
+def test_a_few_training_steps_write_loadable_weights(tmp_path: Path) -> None:
+    x, y = make_dataset(96, seed=3)
+    cfg = TrainConfig(epochs=1, batch_size=16, max_steps=4, threads=1, lam=0.01, seed=7)
+    net, res = train(x, y, cfg, tmp_path / "w.pt", progress=False)
+    assert res.steps == 4 and len(res.history) == 1
+    assert set(res.metrics) >= {"accuracy", "roc_auc", "precision", "recall"}
+    assert (tmp_path / "w.ckpt").is_file()
+    loaded, mean, meta = load_weights(tmp_path / "w.pt")
+    assert meta["config"]["lam"] == 0.01
+    det = Detector(loaded, mean, bf16=False)
+    hm = det.infer(x[0], scale=1.0)
+    assert hm.prob.shape == (1, 1) and 0.0 <= float(hm.prob[0, 0]) <= 1.0
+    net2, _ = train(x, y, cfg, None, progress=False)
+    for a, b in zip(net.state_dict().values(), net2.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)  # same seed, same weights
+
+
+def test_bad_training_settings_are_named() -> None:
+    with pytest.raises(ModelError, match="layers must be among"):
+        TrainConfig(layers=("conv9",))
+    with pytest.raises(ModelError, match="centers"):
+        TrainConfig(centers="median")
+    with pytest.raises(ModelError, match="shape"):
+        train(np.zeros((4, 64, 64, 3), np.uint8), np.zeros(4, np.int64), TrainConfig(), progress=False)
+
+
+def test_heatmap_cells_map_to_frame_pixels() -> None:
+    det = Detector(DroneNet(), bf16=False, max_side=700)
+    frame = np.zeros((1080, 1920, 3), np.uint8)
+    hm = det.infer(frame)
+    s = 700 / 1920
+    assert hm.prob.shape == output_size(round(1080 * s), 700)
+    assert hm.stride[0] == pytest.approx(8 / s)
+    # cell (0, 0) is centred on network pixel 63.5, i.e. frame pixel (63.5 + 0.5) / s - 0.5
+    u, v = hm.cell_to_pixel(np.array([[0.0, 0.0]]))[0]
+    assert u == pytest.approx(64 / s - 0.5) and v == pytest.approx(64 / (round(1080 * s) / 1080) - 0.5)
+    one = det.infer(frame[:128, :128], scale=1.0)
+    np.testing.assert_allclose(one.cell_to_pixel(np.array([[0.0, 0.0]])), [[63.5, 63.5]])
+    with pytest.raises(ModelError, match="smaller than the network"):
+        det.infer(frame[:100, :100], scale=1.0)
+    with pytest.raises(ModelError, match="BGR uint8"):
+        det.infer(np.zeros((200, 200), np.uint8))
+
+
+def test_batched_inference_equals_single_frames() -> None:
+    torch.manual_seed(0)
+    det = Detector(DroneNet(), bf16=False)
+    rng = np.random.default_rng(2)
+    frames = [rng.integers(0, 255, (300, 400, 3)).astype(np.uint8) for _ in range(3)]
+    frames.append(rng.integers(0, 255, (260, 350, 3)).astype(np.uint8))
+    batch = det.infer_batch(frames)
+    for f, hm in zip(frames, batch, strict=True):
+        np.testing.assert_allclose(det.infer(f).prob, hm.prob, atol=1e-5)
