@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.model_cli import add_model_commands
 
     add_model_commands(sub)
+    from services.sim_cli import add_sim_commands
+
+    add_sim_commands(sub)
 
     b = sub.add_parser("bench", help="benchmarks (one JSON object per result line with --json)")
     b.add_argument("what", choices=["raycast", "model"])

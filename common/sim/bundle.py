@@ -1,0 +1,245 @@
+"""`semmap simulate`: render a flight over a scene and write a flight bundle (DESIGN.md).
+
+The bundle: ``bundle.json``; ``video.mp4`` (or ``frames/NNNNNN.jpg``); telemetry as a generic CSV
+(``telemetry.csv``) and as a DJI subtitle file of the 2021+ generation (``video.SRT``, one block per
+frame with ``FrameCnt``, the aircraft's local clock, ``focal_len``, ``latitude``/``longitude``,
+``rel_alt``/``abs_alt`` and ``gb_yaw``/``gb_pitch``/``gb_roll``); the terrain as ``terrain.npz`` and
+OctoMap ``terrain.bt``; ``truth.geojson`` (crowd polygons, WGS84); ``overview.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from shapely.geometry import Polygon, mapping
+from tqdm import tqdm
+
+from common.camera import Camera, gimbal_to_cam2world
+from common.voxels import heightmap_ground, save_npz, write_bt
+
+from .flight import FlightPlan, Telemetry, fly, frame_times, sample_telemetry
+from .overview import camera_footprint, draw_overview
+from .render import Renderer
+from .scene import Scene, build_scene
+
+__all__ = ["BUNDLE_VERSION", "SimResult", "simulate", "write_srt", "write_telemetry_csv"]
+
+log = logging.getLogger(__name__)
+
+BUNDLE_VERSION = 1
+F64 = NDArray[np.float64]
+LOCAL_UTC_OFFSET_H = 3  # the aircraft clock of the synthetic flights (Greek summer time, no zone written)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    out: Path
+    frames: int
+    seconds: float
+    scene: Scene
+
+
+def default_camera(width: int = 1280, height: int = 720) -> tuple[Camera, dict[str, float]]:
+    """A 1/1.3" 16:9 camera, 6.72 mm lens (about 26 mm equivalent), like current DJI drones."""
+    spec = {"focal_mm": 6.72, "sensor_w_mm": 9.6, "sensor_h_mm": 5.4}
+    cam = Camera.from_sensor(spec["focal_mm"], spec["sensor_w_mm"], spec["sensor_h_mm"], width, height)
+    return cam, spec
+
+
+def polygon_to_wgs84(scene: Scene, poly: Polygon) -> Polygon:
+    """An ENU polygon -> the same polygon in (lon, lat), exterior counter-clockwise, holes clockwise."""
+    from shapely.geometry.polygon import orient
+
+    def ring(coords: F64) -> list[tuple[float, float]]:
+        xy = np.asarray(coords)[:, :2]
+        z = scene.height_at(xy[:, 0], xy[:, 1])
+        lat, lon, _ = scene.origin.to_geodetic(np.column_stack([xy, z]))
+        return list(zip(lon.tolist(), lat.tolist(), strict=True))
+
+    poly = orient(poly, sign=1.0)
+    return Polygon(ring(np.asarray(poly.exterior.coords)), [ring(np.asarray(h.coords)) for h in poly.interiors])
+
+
+def write_truth(scene: Scene, path: Path) -> None:
+    features = []
+    for c in scene.crowds:
+        geo = polygon_to_wgs84(scene, c.polygon)
+        features.append(
+            {
+                "type": "Feature",
+                "properties": {
+                    "label": "crowd",
+                    "name": c.name,
+                    "density_per_m2": c.density,
+                    "area_m2": c.polygon.area,
+                },
+                "geometry": mapping(geo),
+            }
+        )
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}, indent=1))
+
+
+def write_telemetry_csv(tel: Telemetry, focal35: float, path: Path) -> None:
+    """The generic CSV: one row per sample, heights in metres above the WGS84 ellipsoid."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "stamp_ns",
+                "t_video",
+                "lat",
+                "lon",
+                "alt",
+                "alt_ref",
+                "rel_alt",
+                "gimbal_yaw",
+                "gimbal_pitch",
+                "gimbal_roll",
+                "focal_mm35",
+            ]
+        )
+        for i in range(len(tel.t_video)):
+            w.writerow(
+                [
+                    int(tel.stamp_ns[i]),
+                    f"{tel.t_video[i]:.3f}",
+                    f"{tel.lat[i]:.8f}",
+                    f"{tel.lon[i]:.8f}",
+                    f"{tel.alt[i]:.3f}",
+                    "ellipsoid",
+                    f"{tel.rel_alt[i]:.3f}",
+                    f"{tel.yaw[i]:.2f}",
+                    f"{tel.pitch[i]:.2f}",
+                    f"{tel.roll[i]:.2f}",
+                    f"{focal35:.2f}",
+                ]
+            )
+
+
+def _timecode(t: float) -> str:
+    ms = round(t * 1000)
+    h, rem = divmod(ms, 3_600_000)
+    m, rem = divmod(rem, 60_000)
+    s, ms = divmod(rem, 1000)
+    return f"{h:02d}:{m:02d}:{s:02d},{ms:03d}"
+
+
+def write_srt(tel: Telemetry, fps: float, n_frames: int, focal35: float, geoid_n: float, path: Path) -> None:
+    """A DJI-style SRT (2021+ generation) with one block per video frame, values from the telemetry."""
+    t = frame_times(n_frames, fps)
+    yr = np.radians(tel.yaw)
+    yaw = np.degrees(np.arctan2(np.interp(t, tel.t_video, np.sin(yr)), np.interp(t, tel.t_video, np.cos(yr))))
+    vals = {k: np.interp(t, tel.t_video, getattr(tel, k)) for k in ("lat", "lon", "alt", "rel_alt", "pitch", "roll")}
+    stamp = np.interp(t, tel.t_video, tel.stamp_ns.astype(np.float64))
+    diff_ms = round(1000 / fps)
+    lines = []
+    for i in range(n_frames):
+        local = dt.datetime.fromtimestamp(stamp[i] / 1e9, tz=dt.UTC) + dt.timedelta(hours=LOCAL_UTC_OFFSET_H)
+        clock = local.strftime("%Y-%m-%d %H:%M:%S.") + f"{local.microsecond // 1000:03d}"
+        lines += [
+            str(i + 1),
+            f"{_timecode(t[i])} --> {_timecode(t[i] + 1 / fps)}",
+            f'<font size="28">FrameCnt: {i + 1}, DiffTime: {diff_ms}ms',
+            clock,
+            f"[iso: 100] [shutter: 1/1000.0] [fnum: 1.7] [ev: 0] [color_md: default] [focal_len: {focal35:.2f}] "
+            f"[dzoom_ratio: 1.00], [latitude: {vals['lat'][i]:.6f}] [longitude: {vals['lon'][i]:.6f}] "
+            f"[rel_alt: {vals['rel_alt'][i]:.3f} abs_alt: {vals['alt'][i] - geoid_n:.3f}] "
+            f"[gb_yaw: {yaw[i]:.1f} gb_pitch: {vals['pitch'][i]:.1f} gb_roll: {vals['roll'][i]:.1f}] </font>",
+            "",
+        ]
+    path.write_text("\n".join(lines))
+
+
+def simulate(
+    out: Path,
+    *,
+    scene_name: str = "square",
+    seed: int = 0,
+    frames: int = 200,
+    width: int = 1280,
+    height: int = 720,
+    plan: FlightPlan | None = None,
+    frames_dir: bool = False,
+    drone: str = "sim1",
+    progress: bool = True,
+) -> SimResult:
+    """Render ``frames`` frames of a flight over a preset scene and write the bundle into ``out``."""
+    import time
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    plan = plan or FlightPlan(pattern="orbit" if scene_name == "festival" else "lawnmower")
+    scene = build_scene(scene_name, seed)
+    cam, spec = default_camera(width, height)
+    traj = fly(scene, plan, frames)
+    duration = frames / plan.fps
+    tel = sample_telemetry(scene, traj, plan, duration + 1.0, seed)
+    renderer = Renderer(scene, cam)
+    ft = frame_times(frames, plan.fps)
+    poses = traj.at(ft)
+    writer = None
+    if frames_dir:
+        (out / "frames").mkdir(exist_ok=True)
+    else:
+        writer = cv2.VideoWriter(str(out / "video.mp4"), cv2.VideoWriter.fourcc(*"mp4v"), plan.fps, (width, height))
+        if not writer.isOpened():
+            msg = f"could not open a video writer for {out / 'video.mp4'} (no mp4v encoder?)"
+            raise RuntimeError(msg)
+    footprints = []
+    for i in tqdm(range(frames), desc="render", unit="frame", disable=not progress):
+        rot = gimbal_to_cam2world(float(poses.yaw[i]), float(poses.pitch[i]), float(poses.roll[i]))
+        img = renderer.render(poses.pos[i], rot)
+        if writer is not None:
+            writer.write(img)
+        else:
+            cv2.imwrite(str(out / "frames" / f"{i:06d}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
+        if i % max(frames // 12, 1) == 0:
+            fp = camera_footprint(scene, cam, poses.pos[i], rot)
+            if fp is not None:
+                footprints.append(fp)
+    if writer is not None:
+        writer.release()
+    focal35 = cam.focal35()
+    write_telemetry_csv(tel, focal35, out / "telemetry.csv")
+    write_srt(tel, plan.fps, frames, focal35, scene.origin.geoid_undulation, out / "video.SRT")
+    z_top = float(scene.heights.max()) + plan.altitude + 20.0
+    grid = heightmap_ground(scene.heights, (scene.hx0, scene.hx0), scene.cell, 0.5, z_top=z_top)
+    save_npz(grid, out / "terrain.npz")
+    write_bt(grid, out / "terrain.bt")
+    write_truth(scene, out / "truth.geojson")
+    overview = draw_overview(
+        scene,
+        path_xy=traj.pos[:, :2],
+        footprints=footprints,
+        layers=[([c.polygon for c in scene.crowds], (0, 0, 255), "truth")],
+    )
+    cv2.imwrite(str(out / "overview.png"), overview)
+    takeoff_h = float(scene.height_at(np.array([0.0]), np.array([0.0]))[0])
+    meta = {
+        "format": "semmap-bundle",
+        "version": BUNDLE_VERSION,
+        "drone": drone,
+        "origin": {"lat": scene.origin.lat, "lon": scene.origin.lon, "h": scene.origin.h, "geoid_undulation": 0.0},
+        "camera": {"width": width, "height": height, **spec, "focal_mm35": focal35},
+        "video": "frames/" if frames_dir else "video.mp4",
+        "fps": plan.fps,
+        "frames": frames,
+        "video_start_ns": plan.start_ns,
+        "telemetry": {"csv": "telemetry.csv", "srt": "video.SRT"},
+        "terrain": {"npz": "terrain.npz", "bt": "terrain.bt", "resolution": grid.resolution, "frame": "enu"},
+        "truth": "truth.geojson",
+        "overview": "overview.png",
+        "takeoff": {"x": 0.0, "y": 0.0, "z": takeoff_h, "h_ellipsoid": scene.origin.h + takeoff_h},
+        "scene": {"name": scene.name, "seed": seed, "people": scene.people, "isolated_people": len(scene.isolated)},
+        "flight": plan.as_dict(),
+    }
+    (out / "bundle.json").write_text(json.dumps(meta, indent=1))
+    return SimResult(out, frames, time.perf_counter() - t0, scene)

@@ -1,0 +1,163 @@
+"""Synthetic flights: a path (lawn-mower or orbit), the gimbal, the clocks, and noisy telemetry.
+
+Video frames are rendered from the *true* poses at the frame times; the telemetry a drone records
+(10 Hz by default) is sampled from the same trajectory, then given GPS and angle noise and a clock
+offset between the telemetry clock and the video clock, as real logs have.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .scene import Scene
+
+__all__ = ["FlightPlan", "Telemetry", "Trajectory", "fly", "frame_times", "sample_telemetry"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """``altitude``: metres above the take-off ground; ``pitch``: gimbal degrees (-90 nadir);
+    ``yaw``: ``follow`` (camera along the flight direction) or ``fixed`` (``fixed_yaw`` degrees);
+    noise: GPS sigma (m, horizontal / vertical), angle sigma (degrees); ``clock_offset_s``: telemetry
+    clock minus video clock."""
+
+    pattern: str = "lawnmower"
+    altitude: float = 100.0
+    speed: float = 6.0
+    pitch: float = -75.0
+    yaw: str = "follow"
+    fixed_yaw: float = 0.0
+    fps: float = 10.0
+    telemetry_hz: float = 10.0
+    gps_sigma_h: float = 0.5
+    gps_sigma_v: float = 0.3
+    angle_sigma: float = 0.3
+    clock_offset_s: float = 0.12
+    start_ns: int = 1_781_000_000_000_000_000  # 2026-06-09, the clock of the synthetic flight
+
+    def __post_init__(self) -> None:
+        if self.pattern not in ("lawnmower", "orbit"):
+            msg = f"pattern must be 'lawnmower' or 'orbit', got {self.pattern!r}"
+            raise ValueError(msg)
+        if self.yaw not in ("follow", "fixed"):
+            msg = f"yaw must be 'follow' or 'fixed', got {self.yaw!r}"
+            raise ValueError(msg)
+        if not 30.0 <= self.altitude <= 300.0:
+            msg = f"altitude must be within 30-300 m, got {self.altitude!r}"
+            raise ValueError(msg)
+        if not -90.0 <= self.pitch <= -30.0:
+            msg = f"pitch must be within -90..-30 degrees, got {self.pitch!r}"
+            raise ValueError(msg)
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """True poses: times (s, video clock), positions (N, 3) ENU, gimbal yaw/pitch/roll (degrees)."""
+
+    t: F64
+    pos: F64
+    yaw: F64
+    pitch: F64
+    roll: F64
+
+    def at(self, t: F64) -> Trajectory:
+        """Poses interpolated at times ``t`` (s); yaw interpolated on the circle."""
+        t = np.asarray(t, dtype=np.float64)
+        pos = np.column_stack([np.interp(t, self.t, self.pos[:, k]) for k in range(3)])
+        yr = np.radians(self.yaw)
+        yaw = np.degrees(np.arctan2(np.interp(t, self.t, np.sin(yr)), np.interp(t, self.t, np.cos(yr))))
+        return Trajectory(t, pos, yaw, np.interp(t, self.t, self.pitch), np.interp(t, self.t, self.roll))
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the drone logs, per sample: ``stamp_ns`` on the telemetry clock, ``t_video`` the video
+    time it belongs to, WGS84 position with ellipsoidal height and take-off relative height,
+    gimbal angles (degrees)."""
+
+    stamp_ns: NDArray[np.int64]
+    t_video: F64
+    lat: F64
+    lon: F64
+    alt: F64
+    rel_alt: F64
+    yaw: F64
+    pitch: F64
+    roll: F64
+
+
+def _lawnmower(scene: Scene, plan: FlightPlan) -> F64:
+    """Waypoints (M, 2) of a lawn-mower over the scene, line spacing from the camera footprint."""
+    half = scene.half * 0.75
+    spacing = max(plan.altitude * 0.6, 30.0)
+    xs = np.arange(-half, half + 1e-6, spacing)
+    pts = []
+    for k, x in enumerate(xs):
+        ys = (-half, half) if k % 2 == 0 else (half, -half)
+        pts += [(x, ys[0]), (x, ys[1])]
+    return np.asarray(pts, dtype=np.float64)
+
+
+def fly(scene: Scene, plan: FlightPlan, n_frames: int) -> Trajectory:
+    """The true trajectory sampled at 100 Hz over the flight's duration."""
+    duration = n_frames / plan.fps
+    t = np.arange(0.0, duration + 1.0, 0.01)
+    takeoff_h = float(scene.height_at(np.array([0.0]), np.array([0.0]))[0])
+    z = takeoff_h + plan.altitude
+    if plan.pattern == "orbit":
+        radius = scene.half * 0.35
+        omega = plan.speed / radius
+        ang = omega * t
+        xy = np.column_stack([radius * np.sin(ang), radius * np.cos(ang)])
+        heading = np.degrees(ang) + 90.0  # clockwise orbit: moving tangentially
+    else:
+        wp = _lawnmower(scene, plan)
+        seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+        s_wp = np.concatenate([[0.0], np.cumsum(seg)])
+        s = np.mod(plan.speed * t, s_wp[-1])
+        xy = np.column_stack([np.interp(s, s_wp, wp[:, 0]), np.interp(s, s_wp, wp[:, 1])])
+        d = np.gradient(xy, axis=0)
+        heading = np.degrees(np.arctan2(d[:, 0], d[:, 1]))  # clockwise from north
+    yaw = heading if plan.yaw == "follow" else np.full_like(t, plan.fixed_yaw)
+    yaw = (yaw + 180.0) % 360.0 - 180.0
+    pos = np.column_stack([xy, np.full(len(t), z)])
+    return Trajectory(t, pos, yaw, np.full(len(t), plan.pitch), np.zeros(len(t)))
+
+
+def sample_telemetry(scene: Scene, traj: Trajectory, plan: FlightPlan, duration: float, seed: int) -> Telemetry:
+    """Telemetry at ``plan.telemetry_hz`` with noise and the clock offset applied."""
+    rng = np.random.default_rng([seed, 77])
+    t = np.arange(0.0, duration, 1.0 / plan.telemetry_hz)
+    true = traj.at(t)
+    # GPS noise is correlated over seconds (a random walk filtered), angles are white
+    walk = np.cumsum(rng.normal(0, 1, (len(t), 3)), axis=0)
+    walk -= np.linspace(0, 1, len(t))[:, None] * walk[-1]
+    walk /= max(float(np.std(walk)), 1e-9)
+    noise = walk * np.array([plan.gps_sigma_h, plan.gps_sigma_h, plan.gps_sigma_v])
+    pos = true.pos + noise
+    lat, lon, h = scene.origin.to_geodetic(pos)
+    takeoff_h = float(scene.height_at(np.array([0.0]), np.array([0.0]))[0])
+    stamp = plan.start_ns + np.round((t + plan.clock_offset_s) * 1e9).astype(np.int64)
+    return Telemetry(
+        stamp_ns=stamp,
+        t_video=t,
+        lat=lat,
+        lon=lon,
+        alt=h,
+        rel_alt=pos[:, 2] - takeoff_h,
+        yaw=(true.yaw + rng.normal(0, plan.angle_sigma, len(t)) + 180.0) % 360.0 - 180.0,
+        pitch=np.clip(true.pitch + rng.normal(0, plan.angle_sigma, len(t)), -90.0, 30.0),
+        roll=true.roll + rng.normal(0, plan.angle_sigma, len(t)),
+    )
+
+
+def frame_times(n_frames: int, fps: float) -> F64:
+    return np.arange(n_frames, dtype=np.float64) / fps

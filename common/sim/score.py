@@ -1,0 +1,163 @@
+"""`semmap score`: compare predicted regions with the truth, in square metres of a local metric frame.
+
+Both files (GeoJSON or KML, WGS84 lon/lat) are projected to a local ENU frame about the centre of the
+truth's bounding box (never measured in degrees); then: intersection over union, precision (the
+share of the prediction inside the truth), recall (the share of the truth predicted), both areas,
+and the mean distance between the boundaries (symmetric: the mean over points sampled every 0.5 m
+along each boundary of their distance to the other boundary).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon, shape
+from shapely.geometry.base import BaseGeometry
+
+from common.geodesy import GeoOrigin
+
+__all__ = ["Score", "ScoreError", "read_regions", "score_files", "score_regions"]
+
+KML_NS = "{http://www.opengis.net/kml/2.2}"
+
+
+class ScoreError(ValueError):
+    """A region file that cannot be read (names the file and what is wrong)."""
+
+
+@dataclass(frozen=True)
+class Score:
+    iou: float
+    precision: float
+    recall: float
+    truth_area_m2: float
+    pred_area_m2: float
+    intersection_m2: float
+    boundary_distance_m: float
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def _polys(geom: BaseGeometry) -> list[Polygon]:
+    if isinstance(geom, Polygon):
+        return [geom]
+    if isinstance(geom, MultiPolygon):
+        return list(geom.geoms)
+    if hasattr(geom, "geoms"):
+        return [p for g in geom.geoms for p in _polys(g)]
+    return []
+
+
+def _kml_ring(text: str | None, path: Path) -> list[tuple[float, float]]:
+    pts = []
+    for tup in (text or "").split():
+        parts = tup.split(",")
+        try:
+            lon, lat = float(parts[0]), float(parts[1])
+        except (IndexError, ValueError):
+            msg = f"{path}: bad KML coordinate tuple {tup!r} (expected lon,lat[,alt])"
+            raise ScoreError(msg) from None
+        pts.append((lon, lat))
+    return pts
+
+
+def read_regions(path: str | Path) -> list[Polygon]:
+    """Polygons (lon, lat) of a GeoJSON (Feature, FeatureCollection or geometry) or a KML file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as err:
+        msg = f"could not read {p}: {err}"
+        raise ScoreError(msg) from err
+    if p.suffix.lower() == ".kml" or text.lstrip().startswith("<"):
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError as err:
+            msg = f"{p}: not valid KML: {err}"
+            raise ScoreError(msg) from err
+        out = []
+        for poly in root.iter(f"{KML_NS}Polygon"):
+            outer = poly.find(f"{KML_NS}outerBoundaryIs/{KML_NS}LinearRing/{KML_NS}coordinates")
+            if outer is None:
+                msg = f"{p}: a Polygon without outerBoundaryIs/LinearRing/coordinates"
+                raise ScoreError(msg)
+            holes = [
+                _kml_ring(h.text, p)
+                for h in poly.findall(f"{KML_NS}innerBoundaryIs/{KML_NS}LinearRing/{KML_NS}coordinates")
+            ]
+            out.append(Polygon(_kml_ring(outer.text, p), holes))
+        return out
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as err:
+        msg = f"{p}: not valid JSON: line {err.lineno}: {err.msg}"
+        raise ScoreError(msg) from err
+    feats = doc.get("features") if doc.get("type") == "FeatureCollection" else [doc]
+    out = []
+    for i, f in enumerate(feats or []):
+        geom = f.get("geometry") if f.get("type") == "Feature" else f
+        if geom is None:
+            continue
+        try:
+            out += _polys(shape(geom))
+        except (ValueError, TypeError, AttributeError) as err:
+            msg = f"{p}: feature {i}: bad geometry: {err}"
+            raise ScoreError(msg) from err
+    return out
+
+
+def _to_local(polys: list[Polygon], origin: GeoOrigin) -> BaseGeometry:
+    def ring(coords: object) -> np.ndarray:
+        a = np.asarray(coords)[:, :2]
+        return origin.to_enu(a[:, 1], a[:, 0], np.zeros(len(a)))[:, :2]
+
+    local = [Polygon(ring(p.exterior.coords), [ring(h.coords) for h in p.interiors]).buffer(0) for p in polys]
+    return shapely.union_all(local) if local else Polygon()
+
+
+def _boundary_distance(a: BaseGeometry, b: BaseGeometry, step: float = 0.5) -> float:
+    if a.is_empty or b.is_empty:
+        return math.nan
+
+    def sample(g: BaseGeometry) -> list[shapely.Point]:
+        line = g.boundary
+        n = max(int(line.length / step), 4)
+        return [line.interpolate(i / n, normalized=True) for i in range(n)]
+
+    ba, bb = a.boundary, b.boundary
+    da = [bb.distance(pt) for pt in sample(a)]
+    db = [ba.distance(pt) for pt in sample(b)]
+    return float(np.mean(da + db))
+
+
+def score_regions(truth: list[Polygon], pred: list[Polygon]) -> Score:
+    """Scores of predicted vs true polygons (lon, lat)."""
+    if not truth:
+        msg = "the truth holds no polygon"
+        raise ScoreError(msg)
+    minx, miny, maxx, maxy = shapely.union_all(truth).bounds
+    origin = GeoOrigin((miny + maxy) / 2, (minx + maxx) / 2, 0.0)
+    t = _to_local(truth, origin)
+    p = _to_local(pred, origin)
+    inter = t.intersection(p).area if not p.is_empty else 0.0
+    union = t.union(p).area
+    return Score(
+        iou=inter / union if union > 0 else 0.0,
+        precision=inter / p.area if p.area > 0 else 0.0,
+        recall=inter / t.area if t.area > 0 else 0.0,
+        truth_area_m2=float(t.area),
+        pred_area_m2=float(p.area),
+        intersection_m2=float(inter),
+        boundary_distance_m=_boundary_distance(t, p),
+    )
+
+
+def score_files(truth: str | Path, pred: str | Path) -> Score:
+    return score_regions(read_regions(truth), read_regions(pred))

@@ -1,0 +1,89 @@
+"""Scoring against polygons with known answers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import simplekml
+from shapely.geometry import Polygon, mapping
+
+from common.geodesy import GeoOrigin
+from common.sim.score import ScoreError, read_regions, score_files, score_regions
+
+ORIGIN = GeoOrigin(40.63, 22.95, 0.0)
+
+
+def _geo(poly_enu: Polygon) -> Polygon:
+    def ring(c: object) -> list[tuple[float, float]]:
+        a = np.asarray(c)
+        lat, lon, _ = ORIGIN.to_geodetic(np.column_stack([a, np.zeros(len(a))]))
+        return list(zip(lon, lat, strict=True))
+
+    return Polygon(ring(poly_enu.exterior.coords), [ring(h.coords) for h in poly_enu.interiors])
+
+
+def _square(x0: float, y0: float, s: float) -> Polygon:
+    return Polygon([(x0, y0), (x0 + s, y0), (x0 + s, y0 + s), (x0, y0 + s)])
+
+
+def test_identical_regions_score_one() -> None:
+    t = [_geo(_square(0, 0, 20))]
+    s = score_regions(t, t)
+    assert s.iou == pytest.approx(1.0) and s.precision == pytest.approx(1.0) and s.recall == pytest.approx(1.0)
+    assert s.truth_area_m2 == pytest.approx(400.0, rel=1e-6)
+    assert s.boundary_distance_m == pytest.approx(0.0, abs=1e-6)
+
+
+def test_shifted_squares_hand_computed() -> None:
+    # 20 m squares shifted by 5 m east: overlap 15 x 20 = 300, union 500
+    s = score_regions([_geo(_square(0, 0, 20))], [_geo(_square(5, 0, 20))])
+    assert s.iou == pytest.approx(300 / 500, rel=1e-5)
+    assert s.precision == pytest.approx(300 / 400, rel=1e-5)
+    assert s.recall == pytest.approx(300 / 400, rel=1e-5)
+    # a prediction inside the truth: precision 1, recall = its share
+    s = score_regions([_geo(_square(0, 0, 20))], [_geo(_square(5, 5, 10))])
+    assert s.precision == pytest.approx(1.0, rel=1e-6) and s.recall == pytest.approx(100 / 400, rel=1e-5)
+    # boundary distance of two squares shifted by 5 m: on the shifted sides 5 m, elsewhere mixed
+    assert 0 < score_regions([_geo(_square(0, 0, 20))], [_geo(_square(5, 0, 20))]).boundary_distance_m < 5
+
+
+def test_holes_count_and_disjoint_prediction_scores_zero() -> None:
+    ring = Polygon(_square(0, 0, 30).exterior.coords, [_square(10, 10, 10).exterior.coords])
+    s = score_regions([_geo(ring)], [_geo(_square(0, 0, 30))])
+    assert s.truth_area_m2 == pytest.approx(800, rel=1e-5)
+    assert s.precision == pytest.approx(800 / 900, rel=1e-5) and s.recall == pytest.approx(1.0, rel=1e-6)
+    far = score_regions([_geo(ring)], [_geo(_square(100, 100, 10))])
+    assert far.iou == 0.0 and far.precision == 0.0 and far.recall == 0.0
+    empty = score_regions([_geo(ring)], [])
+    assert empty.iou == 0.0 and empty.pred_area_m2 == 0.0 and np.isnan(empty.boundary_distance_m)
+
+
+def test_reads_geojson_and_kml(tmp_path: Path) -> None:
+    t = _geo(_square(0, 0, 20))
+    p = _geo(_square(5, 0, 20))
+    (tmp_path / "t.geojson").write_text(
+        json.dumps(
+            {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}, "geometry": mapping(t)}]}
+        )
+    )
+    kml = simplekml.Kml()
+    kml.newpolygon(outerboundaryis=list(p.exterior.coords))
+    kml.save(str(tmp_path / "p.kml"))
+    assert len(read_regions(tmp_path / "p.kml")) == 1
+    s = score_files(tmp_path / "t.geojson", tmp_path / "p.kml")
+    assert s.iou == pytest.approx(0.6, rel=1e-5)
+
+
+def test_bad_files_are_named(tmp_path: Path) -> None:
+    (tmp_path / "bad.geojson").write_text("{ not json")
+    with pytest.raises(ScoreError, match="bad.geojson: not valid JSON: line 1"):
+        read_regions(tmp_path / "bad.geojson")
+    (tmp_path / "bad.kml").write_text(
+        '<kml xmlns="http://www.opengis.net/kml/2.2"><Polygon><outerBoundaryIs><LinearRing>'
+        "<coordinates>1,2 x,y</coordinates></LinearRing></outerBoundaryIs></Polygon></kml>"
+    )
+    with pytest.raises(ScoreError, match="bad KML coordinate tuple 'x,y'"):
+        read_regions(tmp_path / "bad.kml")
