@@ -24,7 +24,8 @@ test: lint
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/semmap bench raycast
+	$(BIN)/semmap bench raycast --json
+	$(BIN)/semmap bench model --json
 
 clean:
 	rm -rf $(VENV) .cache demo_out .pytest_cache .mypy_cache .ruff_cache

@@ -27,6 +27,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         _print_results(raycast.run(n_rays=args.rays, n_octomap=args.octomap_rays), args.json)
         return 0
+    if args.what == "ablation":
+        from services.bench import ablation
+
+        _print_results(ablation.run(), args.json)
+        return 0
     if args.what == "model":
         from services.bench import model
 
@@ -39,21 +44,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from services.demo import footprints
+    from services.demo import offline
 
-    res = footprints.run(Path(args.out))
-    print(
-        json.dumps(
-            {
-                "frames": res.frames,
-                "rays": res.rays,
-                "hit_fraction": round(res.hit_fraction, 4),
-                "covered_area_m2": round(res.covered_area_m2, 1),
-                "geojson": str(res.geojson),
-                "kml": str(res.kml),
-            }
-        )
-    )
+    res = offline.run(Path(args.out), frames=args.frames)
+    summary = {
+        "frames": res.frames,
+        "regions": res.regions,
+        **{k: round(v, 4) for k, v in res.score.as_dict().items()},
+        "kml": str(res.kml),
+        "geojson": str(res.geojson),
+        "preview": str(res.preview),
+    }
+    print(json.dumps(summary))
     return 0
 
 
@@ -64,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="the whole system on an embedded default")
     d.add_argument("--out", default="demo_out", help="output folder")
+    d.add_argument("--frames", type=int, default=100, help="frames of the synthetic flight")
     d.set_defaults(func=_cmd_demo)
 
     from services.model_cli import add_model_commands
@@ -74,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_sim_commands(sub)
 
     b = sub.add_parser("bench", help="benchmarks (one JSON object per result line with --json)")
-    b.add_argument("what", choices=["raycast", "model"])
+    b.add_argument("what", choices=["raycast", "model", "ablation"])
     b.add_argument("--json", action="store_true")
     b.add_argument("--rays", type=int, default=200_000, help="rays cast by our raycaster")
     b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")
@@ -88,7 +91,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    code: int = args.func(args)
+    try:
+        code: int = args.func(args)
+    except (ValueError, OSError) as err:  # our error classes are ValueErrors naming the field and value
+        print(f"semmap {args.command}: error: {err}", file=sys.stderr)
+        return 2
     return code
 
 

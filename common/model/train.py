@@ -32,7 +32,7 @@ from .metrics import classification_metrics
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TrainConfig", "TrainResult", "load_image_folder", "preprocess_batch", "train"]
+__all__ = ["TrainConfig", "TrainResult", "load_image_folder", "predict_patches", "preprocess_batch", "train"]
 
 U8 = NDArray[np.uint8]
 
@@ -174,7 +174,7 @@ class _Centers:
         return total
 
 
-def _predict(model: DroneNet, images: U8, batch: int, bf16: bool) -> NDArray[np.float64]:
+def predict_patches(model: DroneNet, images: U8, batch: int, bf16: bool) -> NDArray[np.float64]:
     model.eval()
     probs = []
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -250,7 +250,7 @@ def train(
             run_ce += float(loss_ce.detach())
             bar.update(1)
             bar.set_postfix(epoch=epoch, loss=f"{run_loss / (b + 1):.3f}")
-        p_val = _predict(model, images[val_idx], 256, bf16)
+        p_val = predict_patches(model, images[val_idx], 256, bf16)
         m = classification_metrics(labels[val_idx], p_val)
         val_loss = float(-np.mean(np.log(np.where(labels[val_idx] == 1, p_val, 1 - p_val).clip(1e-7))))
         entry = {"epoch": float(epoch), "train_loss": run_loss / max(steps_per_epoch, 1), "val_loss": val_loss, **m}
@@ -273,7 +273,7 @@ def train(
     bar.close()
     if best_state is not None:
         model.load_state_dict(best_state)
-    p_val = _predict(model, images[val_idx], 256, bf16)
+    p_val = predict_patches(model, images[val_idx], 256, bf16)
     result.metrics = classification_metrics(labels[val_idx], p_val)
     result.steps = step
     result.seconds = time.perf_counter() - t0

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -97,6 +98,25 @@ def _limit(grid: VoxelGrid, max_range: float) -> float:
     return float(max_range) / grid.resolution if max_range > 0 else np.inf
 
 
+def _run(
+    grid: VoxelGrid,
+    origins: ArrayLike,
+    directions: ArrayLike,
+    kernel: Callable[[NDArray[np.float64], NDArray[np.float64], tuple[NDArray[Any], ...]], None],
+) -> RayHits:
+    """Validate rays, convert them to grid units, let ``kernel(p, d, outputs)`` fill the outputs."""
+    o, d = _prepare(origins, directions)
+    n = len(o)
+    p = np.ascontiguousarray((o - grid.lower) / grid.resolution)
+    voxel = np.zeros((n, 3), dtype=np.int64)
+    t = np.zeros(n, dtype=np.float64)
+    hit = np.zeros(n, dtype=np.bool_)
+    steps = np.zeros(n, dtype=np.int64)
+    if n:
+        kernel(p, d, (voxel, t, hit, steps))
+    return _finish(grid, o, d, voxel, t, hit, steps)
+
+
 def cast_rays(
     grid: VoxelGrid,
     origins: ArrayLike,
@@ -107,30 +127,15 @@ def cast_rays(
 ) -> RayHits:
     """Cast rays from metric ``origins`` (N, 3) along ``directions`` (N, 3, any length) through
     ``grid``; the first occupied voxel each meets within ``max_range`` metres (<= 0: unlimited)."""
-    o, d = _prepare(origins, directions)
-    n = len(o)
-    p = np.ascontiguousarray((o - grid.lower) / grid.resolution)
-    voxel = np.zeros((n, 3), dtype=np.int64)
-    t = np.zeros(n, dtype=np.float64)
-    hit = np.zeros(n, dtype=np.bool_)
-    steps = np.zeros(n, dtype=np.int64)
-    if n:
+    limit = _limit(grid, max_range)
+    blocks = grid.blocks.reshape(-1)
+
+    def kernel(p: NDArray[np.float64], d: NDArray[np.float64], out: tuple[NDArray[Any], ...]) -> None:
         K.raycast_sparse(
-            grid.index,
-            grid.blocks.reshape(-1),
-            grid.shift,
-            grid.shape,
-            p,
-            d,
-            _limit(grid, max_range),
-            unknown.value,
-            grid.params.threshold_q,
-            voxel,
-            t,
-            hit,
-            steps,
+            grid.index, blocks, grid.shift, grid.shape, p, d, limit, unknown.value, grid.params.threshold_q, *out
         )
-    return _finish(grid, o, d, voxel, t, hit, steps)
+
+    return _run(grid, origins, directions, kernel)
 
 
 def cast_rays_dense(
@@ -146,16 +151,13 @@ def cast_rays_dense(
     if state.shape != tuple(int(x) for x in grid.shape) or state.dtype != np.uint8:
         msg = f"state must be a uint8 array of shape {grid.shape.tolist()}, got {state.dtype} {state.shape}"
         raise VoxelError(msg)
-    o, d = _prepare(origins, directions)
-    n = len(o)
-    p = np.ascontiguousarray((o - grid.lower) / grid.resolution)
-    voxel = np.zeros((n, 3), dtype=np.int64)
-    t = np.zeros(n, dtype=np.float64)
-    hit = np.zeros(n, dtype=np.bool_)
-    steps = np.zeros(n, dtype=np.int64)
-    if n:
-        K.raycast_dense(state.ravel(), grid.shape, p, d, _limit(grid, max_range), unknown.value, voxel, t, hit, steps)
-    return _finish(grid, o, d, voxel, t, hit, steps)
+    limit = _limit(grid, max_range)
+    flat = state.ravel()
+
+    def kernel(p: NDArray[np.float64], d: NDArray[np.float64], out: tuple[NDArray[Any], ...]) -> None:
+        K.raycast_dense(flat, grid.shape, p, d, limit, unknown.value, *out)
+
+    return _run(grid, origins, directions, kernel)
 
 
 def raycast(

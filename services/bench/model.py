@@ -4,6 +4,8 @@
 - ``default``: ours: no padding, the working scale (longest side 700 px), bf16 where native, channels-last.
 - ``default_fp32``: ours at the same scale in fp32 (the bf16 accuracy reference).
 - ``default_batch3``: three drones' frames in one forward pass (frames per second counts all three).
+Frames: the simulator's `square` scene seen from four poses, crowds in view, so that the bf16 vs
+fp32 comparison covers probabilities across the whole range.
 Also: achieved GFLOP/s (layer arithmetic) against this machine's measured matrix-multiply peak.
 """
 
@@ -51,11 +53,18 @@ def matmul_peak_gflops(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> floa
 
 
 def _frames(n: int, seed: int = 0) -> list[np.ndarray]:
-    from common.model.data import Ground, ground_texture
+    """1920x1080 frames of the simulator's `square` scene with its crowds in view (nadir and oblique)."""
+    from common.camera import Camera, gimbal_to_cam2world
+    from common.sim.render import Renderer
+    from common.sim.scene import build_scene
 
-    rng = np.random.default_rng(seed)
-    base = np.clip(ground_texture(Ground.GRASS, H, W, rng, 0.1), 0, 255).astype(np.uint8)
-    return [np.roll(base, 37 * i, axis=1) for i in range(n)]
+    scene = build_scene("square", seed)
+    renderer = Renderer(scene, Camera.from_sensor(6.72, 9.6, 5.4, W, H))
+    poses = [((-12.0, 12.0, 100.0), (0.0, -90.0)), ((-12.0, -40.0, 90.0), (0.0, -60.0)),
+             ((30.0, 40.0, 120.0), (-90.0, -75.0)), ((-40.0, 60.0, 70.0), (45.0, -85.0))]  # fmt: skip
+    return [
+        renderer.render(np.array(pos), gimbal_to_cam2world(yaw, pitch, 0.0)) for pos, (yaw, pitch) in poses[:n]
+    ]
 
 
 def _time(fn: Any, frames: list[np.ndarray], reps: int) -> float:

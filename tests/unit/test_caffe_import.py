@@ -218,3 +218,30 @@ def test_weights_round_trip_through_semmap_format(tmp_path: Path) -> None:
     assert meta == {"source": "caffe"} and mean2 == mean
     for (k, a), (_, b) in zip(net.state_dict().items(), net2.state_dict().items(), strict=True):
         assert torch.equal(a, b), k
+
+
+def test_import_and_eval_commands(tmp_path: Path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    w = _random_weights(4)
+    _write_caffemodel(tmp_path / "m.caffemodel", w)
+    (tmp_path / "deploy.prototxt").write_text(PROTOTXT)
+    run = [sys.executable, "-m", "services.cli", "model"]
+    subprocess.run(
+        [*run, "import-caffe", "--prototxt", str(tmp_path / "deploy.prototxt"), "--caffemodel",
+         str(tmp_path / "m.caffemodel"), "--out", str(tmp_path / "w.pt")],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    out = subprocess.run(
+        [*run, "eval", "--weights", str(tmp_path / "w.pt"), "--synthetic", "40", "--json"],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    m = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(m) >= {"accuracy", "roc_auc", "precision", "recall"}
+    assert 0.0 <= m["accuracy"] <= 1.0 and m["n"] == 40
+    bad = subprocess.run(
+        [*run, "eval", "--weights", str(tmp_path / "missing.pt"), "--synthetic", "4"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "missing.pt not found" in bad.stderr and "Traceback" not in bad.stderr
