@@ -26,6 +26,12 @@ def _height(heights, x0, y0, cell, x, y):  # type: ignore[no-untyped-def]
     return (1 - ay) * ((1 - ax) * h00 + ax * h10) + ay * ((1 - ax) * h01 + ax * h11)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _above(heights, x0, y0, cell, origin, dx, dy, dz, t):  # type: ignore[no-untyped-def]
+    """How far the ray point at parameter t lies above the terrain (m)."""
+    return origin[2] + t * dz - _height(heights, x0, y0, cell, origin[0] + t * dx, origin[1] + t * dy)
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def march_heightfield(  # type: ignore[no-untyped-def]
     origin, dirs, heights, x0, y0, cell, z_lo, z_hi, step, out_xyz, out_hit
@@ -41,34 +47,28 @@ def march_heightfield(  # type: ignore[no-untyped-def]
         out_hit[r] = False
         if dz >= -1e-9:
             continue
-        t0 = max((z_hi - origin[2]) / dz, 0.0)
+        t_prev = max((z_hi - origin[2]) / dz, 0.0)
         t1 = (z_lo - origin[2]) / dz
-        t_prev = t0
-        f_prev = origin[2] + t0 * dz - _height(heights, x0, y0, cell, origin[0] + t0 * dx, origin[1] + t0 * dy)
-        if f_prev <= 0.0:
-            out_hit[r] = True
-            out_xyz[r, 0] = origin[0] + t0 * dx
-            out_xyz[r, 1] = origin[1] + t0 * dy
-            out_xyz[r, 2] = origin[2] + t0 * dz
-            continue
-        t = t0
-        while t < t1:
+        f_prev = _above(heights, x0, y0, cell, origin, dx, dy, dz, t_prev)
+        t_hit = t_prev if f_prev <= 0.0 else -1.0  # the ray starts below the surface
+        t = t_prev
+        while t_hit < 0.0 and t < t1:
             t = min(t + step, t1)
-            f = origin[2] + t * dz - _height(heights, x0, y0, cell, origin[0] + t * dx, origin[1] + t * dy)
+            f = _above(heights, x0, y0, cell, origin, dx, dy, dz, t)
             if f <= 0.0:
                 a, b, fa, fb = t_prev, t, f_prev, f
                 for _ in range(10):
                     m = 0.5 * (a + b)
-                    fm = origin[2] + m * dz - _height(heights, x0, y0, cell, origin[0] + m * dx, origin[1] + m * dy)
+                    fm = _above(heights, x0, y0, cell, origin, dx, dy, dz, m)
                     if fm > 0.0:
                         a, fa = m, fm
                     else:
                         b, fb = m, fm
-                tm = a + (b - a) * fa / (fa - fb) if fa != fb else 0.5 * (a + b)  # secant on the last bracket
-                out_hit[r] = True
-                out_xyz[r, 0] = origin[0] + tm * dx
-                out_xyz[r, 1] = origin[1] + tm * dy
-                out_xyz[r, 2] = origin[2] + tm * dz
-                break
+                t_hit = a + (b - a) * fa / (fa - fb) if fa != fb else 0.5 * (a + b)  # secant on the last bracket
             t_prev = t
             f_prev = f
+        if t_hit >= 0.0:
+            out_hit[r] = True
+            out_xyz[r, 0] = origin[0] + t_hit * dx
+            out_xyz[r, 1] = origin[1] + t_hit * dy
+            out_xyz[r, 2] = origin[2] + t_hit * dz
