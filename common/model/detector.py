@@ -122,6 +122,23 @@ class Detector:
             raise ModelError(msg)
         return float(np.clip(frame_gsd_m / target_gsd_m, 0.05, 2.0))
 
+    @staticmethod
+    def frame_gsd(height_above_ground_m: float, pitch_deg: float, fx_px: float) -> float:
+        """Ground sampling distance (m/px) at the image centre of a camera ``height_above_ground_m``
+        up, gimbal pitch ``pitch_deg`` (-90 = nadir), focal length ``fx_px`` pixels (flat ground)."""
+        down = math.sin(math.radians(-pitch_deg))
+        if not (height_above_ground_m > 0 and down > 0.05 and fx_px > 0):
+            msg = (
+                f"need a camera above ground looking down: height {height_above_ground_m!r} m, "
+                f"pitch {pitch_deg!r} deg, fx {fx_px!r} px"
+            )
+            raise ModelError(msg)
+        return height_above_ground_m / down / fx_px
+
+    def scale_from_telemetry(self, height_above_ground_m: float, pitch_deg: float, fx_px: float) -> float:
+        """The inference scale that shows people at the training data's size, from telemetry."""
+        return self.scale_from_gsd(self.frame_gsd(height_above_ground_m, pitch_deg, fx_px))
+
     def _prepare(self, frame: U8, scale: float) -> tuple[torch.Tensor, tuple[float, float]]:
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             msg = f"frame must be BGR uint8 of shape (H, W, 3), got {frame.dtype} {frame.shape}"

@@ -143,3 +143,14 @@ def test_batched_inference_equals_single_frames() -> None:
     batch = det.infer_batch(frames)
     for f, hm in zip(frames, batch, strict=True):
         np.testing.assert_allclose(det.infer(f).prob, hm.prob, atol=1e-5)
+
+
+def test_scale_from_telemetry_brings_people_to_the_training_size() -> None:
+    det = Detector(DroneNet(), bf16=False)
+    # 100 m up at nadir with fx = 1000 px: 10 cm/px; training's typical 12 cm/px -> shrink by 0.83
+    assert Detector.frame_gsd(100.0, -90.0, 1000.0) == pytest.approx(0.1)
+    assert det.scale_from_telemetry(100.0, -90.0, 1000.0) == pytest.approx(0.1 / 0.12)
+    # oblique: the slant range at pitch -30 is twice the height
+    assert Detector.frame_gsd(100.0, -30.0, 1000.0) == pytest.approx(0.2)
+    with pytest.raises(ModelError, match="looking down"):
+        Detector.frame_gsd(100.0, 0.0, 1000.0)
