@@ -30,7 +30,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "ablation":
         from services.bench import ablation
 
-        _print_results(ablation.run(), args.json)
+        lambdas = tuple(float(x) for x in args.lambdas.split(","))
+        _print_results(ablation.run(lambdas=lambdas), args.json)
         return 0
     if args.what == "model":
         from services.bench import model
@@ -81,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--rays", type=int, default=200_000, help="rays cast by our raycaster")
     b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")
+    b.add_argument("--lambdas", default="0,0.01", help="ablation: the lambda values to compare")
     b.set_defaults(func=_cmd_bench)
     return p
 

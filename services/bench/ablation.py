@@ -18,14 +18,18 @@ from common.model.train import TrainConfig, bf16_supported, predict_patches, syn
 
 
 def run(
-    n_train: int = 2400, n_eval: int = 1000, epochs: int = 3, seeds: tuple[int, ...] = (0, 1, 2), lam: float = 0.01
+    n_train: int = 2400,
+    n_eval: int = 1000,
+    epochs: int = 3,
+    seeds: tuple[int, ...] = (0, 1, 2),
+    lambdas: tuple[float, ...] = (0.0, 0.01),
 ) -> list[dict[str, Any]]:
     x_eval, y_eval = synthetic_training_set(n_eval, 10_001)
     machine = f"{platform.machine()} {os.cpu_count()} cpus, torch {torch.__version__}"
     results: list[dict[str, Any]] = []
     for seed in seeds:
         x, y = synthetic_training_set(n_train, 100 + seed)
-        for lam_value in (0.0, lam):
+        for lam_value in lambdas:
             cfg = TrainConfig(epochs=epochs, seed=seed, lam=lam_value, patience=epochs, threads=0)
             net, res = train(x, y, cfg, None, progress=False)
             m = classification_metrics(y_eval, predict_patches(net, x_eval, 256, cfg.bf16 and bf16_supported()))
@@ -44,7 +48,7 @@ def run(
                     "machine": machine,
                 }
             )
-    for lam_value in (0.0, lam):
+    for lam_value in lambdas:
         rows = [r for r in results if r["lambda"] == lam_value]
         acc = [float(r["accuracy"]) for r in rows]
         auc = [float(r["roc_auc"]) for r in rows]

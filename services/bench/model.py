@@ -62,9 +62,7 @@ def _frames(n: int, seed: int = 0) -> list[np.ndarray]:
     renderer = Renderer(scene, Camera.from_sensor(6.72, 9.6, 5.4, W, H))
     poses = [((-12.0, 12.0, 100.0), (0.0, -90.0)), ((-12.0, -40.0, 90.0), (0.0, -60.0)),
              ((30.0, 40.0, 120.0), (-90.0, -75.0)), ((-40.0, 60.0, 70.0), (45.0, -85.0))]  # fmt: skip
-    return [
-        renderer.render(np.array(pos), gimbal_to_cam2world(yaw, pitch, 0.0)) for pos, (yaw, pitch) in poses[:n]
-    ]
+    return [renderer.render(np.array(pos), gimbal_to_cam2world(yaw, pitch, 0.0)) for pos, (yaw, pitch) in poses[:n]]
 
 
 def _time(fn: Any, frames: list[np.ndarray], reps: int) -> float:
