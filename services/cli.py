@@ -31,7 +31,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from services.bench import ablation
 
         lambdas = tuple(float(x) for x in args.lambdas.split(","))
-        _print_results(ablation.run(lambdas=lambdas), args.json)
+        layers = tuple(x for x in args.layers.split(",") if x)
+        _print_results(ablation.run(lambdas=lambdas, layers=layers, centers=args.centers), args.json)
         return 0
     if args.what == "model":
         from services.bench import model
@@ -83,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rays", type=int, default=200_000, help="rays cast by our raycaster")
     b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")
     b.add_argument("--lambdas", default="0,0.01", help="ablation: the lambda values to compare")
+    b.add_argument("--layers", default="conv1,conv2,conv3,conv4,conv5,conv6", help="ablation: class-mean loss layers")
+    b.add_argument("--centers", choices=["running", "batch"], default="running", help="ablation: class means")
     b.set_defaults(func=_cmd_bench)
     return p
 

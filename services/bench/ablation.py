@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.model.dronenet import CONV_LAYERS
 from common.model.metrics import classification_metrics
 from common.model.train import TrainConfig, bf16_supported, predict_patches, synthetic_training_set, train
 
@@ -23,6 +24,8 @@ def run(
     epochs: int = 3,
     seeds: tuple[int, ...] = (0, 1, 2),
     lambdas: tuple[float, ...] = (0.0, 0.01),
+    layers: tuple[str, ...] = CONV_LAYERS,
+    centers: str = "running",
 ) -> list[dict[str, Any]]:
     x_eval, y_eval = synthetic_training_set(n_eval, 10_001)
     machine = f"{platform.machine()} {os.cpu_count()} cpus, torch {torch.__version__}"
@@ -30,7 +33,7 @@ def run(
     for seed in seeds:
         x, y = synthetic_training_set(n_train, 100 + seed)
         for lam_value in lambdas:
-            cfg = TrainConfig(epochs=epochs, seed=seed, lam=lam_value, patience=epochs, threads=0)
+            cfg = TrainConfig(epochs=epochs, seed=seed, lam=lam_value, patience=epochs, layers=layers, centers=centers)
             net, res = train(x, y, cfg, None, progress=False)
             m = classification_metrics(y_eval, predict_patches(net, x_eval, 256, cfg.bf16 and bf16_supported()))
             results.append(
@@ -38,6 +41,8 @@ def run(
                     "name": f"ablation_seed{seed}_lambda{lam_value:g}",
                     "seed": seed,
                     "lambda": lam_value,
+                    "layers": ",".join(layers),
+                    "centers": centers,
                     "train_patches": n_train,
                     "eval_patches": n_eval,
                     "epochs": epochs,

@@ -85,9 +85,15 @@ def test_occupancy_parameters_validate() -> None:
     assert p.miss_q == round(np.log(0.4 / 0.6) * 32)
 
 
-pyoctomap = pytest.importorskip("pyoctomap")
+try:  # OctoMap itself, for the compatibility tests (in the dev extra; optional elsewhere)
+    import pyoctomap
+except ImportError:  # pragma: no cover - depends on the environment
+    pyoctomap = None
+
+needs_octomap = pytest.mark.skipif(pyoctomap is None, reason="pyoctomap is not installed")
 
 
+@needs_octomap
 def test_point_cloud_insertion_matches_octomap() -> None:
     rng = np.random.default_rng(5)
     sensor = np.array([0.3, -0.2, 15.0])

@@ -101,7 +101,12 @@ def test_bt_errors_name_the_problem(tmp_path: Path) -> None:
         read_bt(p)
 
 
-pyoctomap = pytest.importorskip("pyoctomap")
+try:  # OctoMap itself, for the compatibility tests (in the dev extra; optional elsewhere)
+    import pyoctomap
+except ImportError:  # pragma: no cover - depends on the environment
+    pyoctomap = None
+
+needs_octomap = pytest.mark.skipif(pyoctomap is None, reason="pyoctomap is not installed")
 
 
 def _octomap_leaves(tree) -> tuple[set[tuple[int, ...]], set[tuple[int, ...]]]:  # type: ignore[no-untyped-def]
@@ -122,6 +127,7 @@ def _octomap_leaves(tree) -> tuple[set[tuple[int, ...]], set[tuple[int, ...]]]: 
     return occ, free
 
 
+@needs_octomap
 def test_reads_a_file_written_by_octomap(tmp_path: Path) -> None:
     rng = np.random.default_rng(11)
     tree = pyoctomap.OcTree(0.2)
@@ -145,6 +151,7 @@ def test_reads_a_file_written_by_octomap(tmp_path: Path) -> None:
     assert got_free == free
 
 
+@needs_octomap
 def test_octomap_reads_our_file(tmp_path: Path) -> None:
     g = _random_grid(6, res=0.25)
     write_bt(g, tmp_path / "ours.bt")
