@@ -185,3 +185,32 @@ def test_fill_unknown_makes_known_free_space_and_keeps_hits() -> None:
     vox, _ = g.known_voxels()
     assert len(vox) == np.prod(g.shape)  # every voxel of the box, none beyond it
     assert g.inside(vox).all()
+
+
+try:
+    import pyoctomap
+except ImportError:  # pragma: no cover - depends on the environment
+    pyoctomap = None
+
+
+@pytest.mark.skipif(pyoctomap is None, reason="pyoctomap is not installed")
+def test_hits_match_octomap_castray_on_hilly_terrain() -> None:
+    from common.voxels import heightmap_ground
+    from services.bench.raycast import hilly_heights
+
+    grid = heightmap_ground(hilly_heights(3, n=21, cell=5.0), (-50.0, -50.0), 5.0, 0.5, z_top=60.0)
+    tree = pyoctomap.OcTree(0.5)
+    tree.updateNodes(grid.occupied_centres(), True)
+    rng = np.random.default_rng(4)
+    n = 400
+    o = np.column_stack([rng.uniform(-30, 30, (n, 2)), np.full(n, 50.0)])
+    off, az = np.radians(rng.uniform(0, 50, n)), rng.uniform(0, 2 * np.pi, n)
+    d = np.column_stack([np.sin(off) * np.cos(az), np.sin(off) * np.sin(az), -np.cos(off)])
+    ours = cast_rays(grid, o, d, max_range=150.0)
+    end = np.zeros(3)
+    same = 0
+    for i in range(n):
+        hit = tree.castRay(o[i], d[i], end, True, 150.0)
+        same += hit == ours.hit[i] and (not hit or np.allclose(end, ours.centre[i]))
+    assert ours.hit.mean() > 0.9
+    assert same / n >= 0.999
