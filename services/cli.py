@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")
     b.add_argument("--lambdas", default="0,0.01", help="ablation: the lambda values to compare")
     b.add_argument("--layers", default="conv1,conv2,conv3,conv4,conv5,conv6", help="ablation: class-mean loss layers")
-    b.add_argument("--centers", choices=["running", "batch"], default="running", help="ablation: class means")
+    b.add_argument("--centers", choices=["running", "batch"], default="batch", help="ablation: class means")
     b.set_defaults(func=_cmd_bench)
     return p
 

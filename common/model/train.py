@@ -4,7 +4,7 @@ Loss = softmax cross-entropy + lambda * sum over the chosen convolutional layers
 pulling each sample's representation towards the mean representation of its class. A sample's
 representation at a layer is its activation map averaged over space (a C-vector; for a 128x128 patch
 conv6 is already 1x1). The class means are estimated either per batch (``batch``: the mean of the
-batch's samples of that class, without gradient) or as running means (``running``: an exponential
+batch's samples of that class, without gradient; the default) or as running means (``running``: an exponential
 moving average over batches with momentum 0.9, the centre-loss estimate); per layer, the squared
 distance is divided by the number of channels so that layers weigh alike.
 """
@@ -48,7 +48,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     lam: float = 0.01
     layers: tuple[str, ...] = CONV_LAYERS
-    centers: str = "running"  # or "batch"
+    centers: str = "batch"  # or "running"; batch measured better (docs/benchmarks.md, ablation)
     seed: int = 0
     val_fraction: float = 0.1
     patience: int = 3

@@ -25,7 +25,7 @@ def run(
     seeds: tuple[int, ...] = (0, 1, 2),
     lambdas: tuple[float, ...] = (0.0, 0.01),
     layers: tuple[str, ...] = CONV_LAYERS,
-    centers: str = "running",
+    centers: str = "batch",
 ) -> list[dict[str, Any]]:
     x_eval, y_eval = synthetic_training_set(n_eval, 10_001)
     machine = f"{platform.machine()} {os.cpu_count()} cpus, torch {torch.__version__}"
