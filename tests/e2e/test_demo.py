@@ -28,7 +28,7 @@ def test_demo_finds_the_crowds_and_writes_kml_geojson_preview_and_score(tmp_path
     score = json.loads((out / "score.json").read_text())
     assert score["iou"] == pytest.approx(summary["iou"], abs=1e-4)
     # the synthetic crowds are found where they are: a real end-to-end check of the geometry chain
-    # (measured on this flight: iou 0.41, precision 0.84, recall 0.45)
+    # (measured on this flight with the shipped weights: iou 0.40, precision 0.77, recall 0.45)
     assert score["precision"] > 0.6, score
     assert score["recall"] > 0.3, score
     assert score["iou"] > 0.25, score
