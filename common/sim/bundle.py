@@ -19,10 +19,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from shapely.geometry import Polygon, mapping
+from shapely.geometry import mapping
 from tqdm import tqdm
 
 from common.camera import Camera, gimbal_to_cam2world
+from common.geopolygons import enu_to_lonlat
 from common.voxels import heightmap_ground, save_npz, write_bt
 
 from .flight import FlightPlan, Telemetry, fly, frame_times, sample_telemetry
@@ -54,24 +55,10 @@ def default_camera(width: int = 1280, height: int = 720) -> tuple[Camera, dict[s
     return cam, spec
 
 
-def polygon_to_wgs84(scene: Scene, poly: Polygon) -> Polygon:
-    """An ENU polygon -> the same polygon in (lon, lat), exterior counter-clockwise, holes clockwise."""
-    from shapely.geometry.polygon import orient
-
-    def ring(coords: F64) -> list[tuple[float, float]]:
-        xy = np.asarray(coords)[:, :2]
-        z = scene.height_at(xy[:, 0], xy[:, 1])
-        lat, lon, _ = scene.origin.to_geodetic(np.column_stack([xy, z]))
-        return list(zip(lon.tolist(), lat.tolist(), strict=True))
-
-    poly = orient(poly, sign=1.0)
-    return Polygon(ring(np.asarray(poly.exterior.coords)), [ring(np.asarray(h.coords)) for h in poly.interiors])
-
-
 def write_truth(scene: Scene, path: Path) -> None:
     features = []
     for c in scene.crowds:
-        geo = polygon_to_wgs84(scene, c.polygon)
+        geo = enu_to_lonlat(c.polygon, scene.origin, scene.height_at)
         features.append(
             {
                 "type": "Feature",

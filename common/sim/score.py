@@ -21,6 +21,7 @@ from shapely.geometry import MultiPolygon, Polygon, shape
 from shapely.geometry.base import BaseGeometry
 
 from common.geodesy import GeoOrigin
+from common.geopolygons import lonlat_to_enu
 
 __all__ = ["Score", "ScoreError", "read_regions", "score_files", "score_regions"]
 
@@ -114,11 +115,7 @@ def read_regions(path: str | Path) -> list[Polygon]:
 
 
 def _to_local(polys: list[Polygon], origin: GeoOrigin) -> BaseGeometry:
-    def ring(coords: object) -> np.ndarray:
-        a = np.asarray(coords)[:, :2]
-        return origin.to_enu(a[:, 1], a[:, 0], np.zeros(len(a)))[:, :2]
-
-    local = [Polygon(ring(p.exterior.coords), [ring(h.coords) for h in p.interiors]).buffer(0) for p in polys]
+    local = [lonlat_to_enu(p, origin).buffer(0) for p in polys]
     return shapely.union_all(local) if local else Polygon()
 
 

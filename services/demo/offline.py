@@ -24,11 +24,11 @@ import shapely
 import simplekml
 from numpy.typing import NDArray
 from shapely.geometry import Polygon, mapping
-from shapely.geometry.polygon import orient
 from tqdm import tqdm
 
 from common.camera import Camera, gimbal_to_cam2world
 from common.geodesy import GeoOrigin
+from common.geopolygons import enu_to_lonlat
 from common.model.detector import load_detector
 from common.sim.bundle import simulate
 from common.sim.flight import FlightPlan
@@ -99,20 +99,10 @@ def _write_maps(polys: list[Polygon], origin: GeoOrigin, out: Path) -> tuple[Pat
     features = []
     kml = simplekml.Kml(name="semmap: crowds")
     for i, p in enumerate(polys):
-        p = orient(p, sign=1.0)
-
-        def ring(coords: object) -> list[tuple[float, float]]:
-            a = np.asarray(coords)
-            lat, lon, _ = origin.to_geodetic(np.column_stack([a, np.zeros(len(a))]))
-            return list(zip(lon.tolist(), lat.tolist(), strict=True))
-
-        ext, holes = ring(p.exterior.coords), [ring(h.coords) for h in p.interiors]
+        geo = enu_to_lonlat(p, origin)
+        ext, holes = list(geo.exterior.coords), [list(h.coords) for h in geo.interiors]
         features.append(
-            {
-                "type": "Feature",
-                "properties": {"label": "crowd", "area_m2": p.area},
-                "geometry": mapping(Polygon(ext, holes)),
-            }
+            {"type": "Feature", "properties": {"label": "crowd", "area_m2": p.area}, "geometry": mapping(geo)}
         )
         pol = kml.newpolygon(name=f"crowd {i + 1}", outerboundaryis=ext, innerboundaryis=holes)
         pol.altitudemode = simplekml.AltitudeMode.clamptoground

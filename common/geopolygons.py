@@ -1,0 +1,46 @@
+"""Polygons between the local ENU frame (metres) and WGS84 (lon, lat degrees).
+
+GeoJSON and KML want longitude first, exteriors counter-clockwise and holes clockwise; areas and
+distances are measured in ENU, never in degrees.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from shapely.geometry import Polygon
+from shapely.geometry.polygon import orient
+
+from .geodesy import GeoOrigin
+
+__all__ = ["enu_to_lonlat", "lonlat_to_enu"]
+
+HeightFn = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
+
+
+def enu_to_lonlat(poly: Polygon, origin: GeoOrigin, height: HeightFn | None = None) -> Polygon:
+    """An ENU polygon (x, y metres) -> (lon, lat) degrees, exterior counter-clockwise, holes clockwise.
+
+    ``height(x, y)`` gives each vertex's ENU height (the terrain); 0 (the origin's height) if omitted.
+    """
+
+    def ring(coords: object) -> list[tuple[float, float]]:
+        xy = np.asarray(coords, dtype=np.float64)[:, :2]
+        z = height(xy[:, 0], xy[:, 1]) if height is not None else np.zeros(len(xy))
+        lat, lon, _ = origin.to_geodetic(np.column_stack([xy, z]))
+        return list(zip(lon.tolist(), lat.tolist(), strict=True))
+
+    poly = orient(poly, sign=1.0)
+    return Polygon(ring(poly.exterior.coords), [ring(h.coords) for h in poly.interiors])
+
+
+def lonlat_to_enu(poly: Polygon, origin: GeoOrigin) -> Polygon:
+    """A (lon, lat) polygon -> ENU (x, y metres), its vertices taken at the origin's height."""
+
+    def ring(coords: object) -> NDArray[np.float64]:
+        a = np.asarray(coords, dtype=np.float64)[:, :2]
+        return origin.to_enu(a[:, 1], a[:, 0], np.full(len(a), origin.h))[:, :2]
+
+    return Polygon(ring(poly.exterior.coords), [ring(h.coords) for h in poly.interiors])
