@@ -161,25 +161,19 @@ def _cast_sparse_one(index, blocks, shift, shape, p, d, t_limit, unknown_mode, t
                 return True, t_cur, ix, iy, iz, steps
             steps += 1
             if tmx < tmy:
-                if tmx < tmz:
-                    t_cur = tmx
-                    ix += sx
-                    tmx += tdx
-                    if t_cur > t_limit or ix < 0 or ix >= nx:
-                        return False, t_cur, ix, iy, iz, steps
-                    if (ix & bmask) == (0 if sx > 0 else bmask):
-                        break
-                    off += jx
-                else:
-                    t_cur = tmz
-                    iz += sz
-                    tmz += tdz
-                    if t_cur > t_limit or iz < 0 or iz >= nz:
-                        return False, t_cur, ix, iy, iz, steps
-                    if (iz & bmask) == (0 if sz > 0 else bmask):
-                        break
-                    off += sz
-            elif tmy < tmz:
+                a = 0 if tmx < tmz else 2
+            else:
+                a = 1 if tmy < tmz else 2
+            if a == 0:
+                t_cur = tmx
+                ix += sx
+                tmx += tdx
+                if t_cur > t_limit or ix < 0 or ix >= nx:
+                    return False, t_cur, ix, iy, iz, steps
+                if (ix & bmask) == (0 if sx > 0 else bmask):
+                    break
+                off += jx
+            elif a == 1:
                 t_cur = tmy
                 iy += sy
                 tmy += tdy
@@ -225,21 +219,17 @@ def _cast_dense_one(state, shape, p, d, t_limit, unknown_mode):  # type: ignore[
                 return False, t_cur, ix, iy, iz, steps
         steps += 1
         if tmx < tmy:
-            if tmx < tmz:
-                t_cur = tmx
-                ix += sx
-                tmx += tdx
-                flat += jx
-                if t_cur > t_limit or ix < 0 or ix >= nx:
-                    return False, t_cur, ix, iy, iz, steps
-            else:
-                t_cur = tmz
-                iz += sz
-                tmz += tdz
-                flat += jz
-                if t_cur > t_limit or iz < 0 or iz >= nz:
-                    return False, t_cur, ix, iy, iz, steps
-        elif tmy < tmz:
+            a = 0 if tmx < tmz else 2
+        else:
+            a = 1 if tmy < tmz else 2
+        if a == 0:
+            t_cur = tmx
+            ix += sx
+            tmx += tdx
+            flat += jx
+            if t_cur > t_limit or ix < 0 or ix >= nx:
+                return False, t_cur, ix, iy, iz, steps
+        elif a == 1:
             t_cur = tmy
             iy += sy
             tmy += tdy
