@@ -221,11 +221,11 @@ class Projector:
             log.warning("%s heatmap %d: %s", hm.drone, hm.seq, err)
             self._drop(ctx, p, "geometry")
             return
-        work_ms = (time.perf_counter() - t0) * 1e3
+        polygons, footprint = self._geo(world, proj.regions), self._geo(world, proj.footprint)
+        work_ms = (time.perf_counter() - t0) * 1e3  # the projection, WGS84 included
         t1 = time.perf_counter()
-        msg = Regions(drone=hm.drone, seq=hm.seq, stamp_ns=hm.stamp_ns, label=hm.label,
-                      polygons=self._geo(world, proj.regions), footprint=self._geo(world, proj.footprint),
-                      confidence=proj.confidence)  # fmt: skip
+        msg = Regions(drone=hm.drone, seq=hm.seq, stamp_ns=hm.stamp_ns, label=hm.label, polygons=polygons,
+                      footprint=footprint, confidence=proj.confidence)  # fmt: skip
         ctx.bus.put(ctx.bus.keys.regions(hm.drone, hm.label), msg, Qos.DATA, history=self.s.regions_history)
         encode_ms = (time.perf_counter() - t1) * 1e3
         self.counters.inc("regions.published")

@@ -66,6 +66,8 @@ class FrameTracker:
             self.latencies.add("analyzer", (p.done_ns - p.arrive_ns) / 1e6)
             self.latencies.add("analyzer.infer", p.work_ms)
             self.latencies.add("codec", st.encode_ms + p.decode_ms + p.encode_ms)
+            self.latencies.add("codec.source", st.encode_ms)
+            self.latencies.add("codec.analyzer", p.decode_ms + p.encode_ms)
         elif p.stage == "projector":
             if p.label in st.projector:
                 self.duplicates += 1
@@ -77,6 +79,7 @@ class FrameTracker:
                 self.latencies.add("transport.heatmap", (p.arrive_ns - st.analyzer.done_ns) / 1e6)
             self.latencies.add("projector", (p.done_ns - p.arrive_ns) / 1e6)
             self.latencies.add("codec", p.decode_ms + p.encode_ms)
+            self.latencies.add("codec.projector", p.decode_ms + p.encode_ms)
         else:
             if p.label in st.mapper:
                 self.duplicates += 1
@@ -89,6 +92,7 @@ class FrameTracker:
                 self.latencies.add("transport.regions", (p.arrive_ns - prj.done_ns) / 1e6)
             self.latencies.add("mapper", (p.done_ns - p.arrive_ns) / 1e6)
             self.latencies.add("codec", p.decode_ms)
+            self.latencies.add("codec.mapper", p.decode_ms)
         self._check(p.drone, p.seq, st)
 
     def _label_done(self, st: _FrameState, label: str) -> bool:
