@@ -242,18 +242,14 @@ class Analyzer:
             return d.key.rsplit("/", 3)[-3]
 
         frames = Intake("frames", self.s.queue_size, overflow, self.counters, group=drone_of)
-        side = Intake("side", 4096, Overflow.DROP_OLDEST, self.counters)
-        bus.subscribe(keys.all_telemetry, side)
+        # telemetry (small) applied on arrival: a frame is taken from its queue only after every
+        # camera, GPS and gimbal sample that came before it, so its scale does not depend on timing
+        bus.listen(keys.all_telemetry, lambda item: self._on_telemetry(ctx, item))
         # Progress applied on arrival, in order with the liveliness changes a handover reacts to
         bus.listen(keys.progress_of_stage("analyzer"), self._on_progress)
         self.share.attach(bus, frames.put)
         bus.subscribe(keys.all_frames, frames)
 
-        async def side_loop() -> None:
-            async for item in side:
-                self._on_telemetry(ctx, item)
-
-        side_task = asyncio.create_task(side_loop())
         stop_task = asyncio.create_task(ctx.stopping.wait())
         ctx.ready()
         try:
@@ -292,8 +288,6 @@ class Analyzer:
                     await self._process(ctx, [(item, frame)])
         finally:
             frames.close()
-            side.close()
-            side_task.cancel()
             stop_task.cancel()
             if self.overlay is not None:
                 self.overlay.stop()

@@ -150,14 +150,14 @@ class Replay:
         seq = enc.index + self._seq0
         msg = Frame(drone=self.drone, seq=seq, stamp_ns=self.bundle.frame_stamp_ns(enc.index) + self._shift_ns,
                     width=enc.width, height=enc.height, encoding=self.s.encoding, data=enc.data)  # fmt: skip
+        if self.counters.get("frames.published") % 100 == 0:  # before the first frame, then every 100th
+            ctx.bus.put(ctx.bus.keys.camera_info(self.drone), camera_message(self.bundle, self.drone, msg.stamp_ns),
+                        Qos.DATA)  # fmt: skip
         self.tracker.published(self.drone, seq, time.time_ns(), enc.encode_ms)
         ctx.bus.put(ctx.bus.keys.frame(self.drone), msg, qos)
         if self.s.lossless:
             self._unfinished[seq] = msg
         self.counters.inc("frames.published")
-        if self.counters.get("frames.published") % 100 == 1:
-            ctx.bus.put(ctx.bus.keys.camera_info(self.drone), camera_message(self.bundle, self.drone, msg.stamp_ns),
-                        Qos.DATA)  # fmt: skip
 
     def _publish_telemetry(self, ctx: Context, upto_ns: int) -> None:
         keys = ctx.bus.keys
