@@ -38,10 +38,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bf16=not args.no_bf16,
         threads=args.threads,
         max_steps=args.max_steps,
+        init=args.init or "",
+        mine_share=args.mine,
     )
+    miner, meta = None, {}
+    if args.backgrounds:
+        from common.model.backgrounds import BackgroundLibrary
+        from common.model.mining import NegativeMiner
+
+        library = BackgroundLibrary.from_folder(args.backgrounds)
+        miner = NegativeMiner(library, min_p=args.mine_min_p)
+        meta = {"backgrounds": library.manifest(), "mine_min_p": args.mine_min_p}
+    if args.init:
+        meta["init"] = str(args.init)
     images, labels = _data(args)
-    _, result = train(images, labels, cfg, Path(args.out))
-    line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), **result.metrics}
+    _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta)
+    line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,
+            **result.metrics}  # fmt: skip
     print(json.dumps(line), flush=True)
     return 0
 
@@ -145,6 +158,16 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     t.add_argument("--threads", type=int, default=0)
     t.add_argument("--max-steps", type=int, default=0)
     t.add_argument("--no-bf16", action="store_true", help="train in fp32 even where bf16 is native")
+    t.add_argument("--init", default=None, help="weights file to start from (default: random initialisation)")
+    t.add_argument(
+        "--backgrounds", default=None, help="folder of real photos without crowds: false alarms there become negatives"
+    )
+    t.add_argument(
+        "--mine", type=float, default=0.125, help="with --backgrounds: share of each batch given to mined false alarms"
+    )
+    t.add_argument(
+        "--mine-min-p", type=float, default=0.3, help="with --backgrounds: windows with p above this are mined"
+    )
     t.set_defaults(func=_cmd_train)
 
     m = sub.add_parser("model", help="model tools")

@@ -16,7 +16,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -29,6 +29,9 @@ from .data import make_dataset
 from .dronenet import CONV_LAYERS, MEAN_BGR, DroneNet
 from .errors import ModelError
 from .metrics import classification_metrics
+
+if TYPE_CHECKING:
+    from .mining import NegativeMiner
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +59,10 @@ class TrainConfig:
     threads: int = 0  # 0: torch's default
     max_steps: int = 0  # 0: no limit (tests use a few)
     augment: bool = True
+    init: str = ""  # weights file to start from ("": He initialisation)
+    mine_share: float = 0.125  # share of each batch given to mined hard negatives (when a miner is given)
+    mine_from_epoch: int = 0  # first epoch that mines (at its start)
+    mine_pool: int = 3000  # mined windows kept, newest first
 
     def __post_init__(self) -> None:
         bad = [name for name in self.layers if name not in CONV_LAYERS]
@@ -68,6 +75,9 @@ class TrainConfig:
         if self.lam < 0 or not math.isfinite(self.lam):
             msg = f"lambda must be >= 0, got {self.lam!r}"
             raise ModelError(msg)
+        if not 0.0 <= self.mine_share < 1.0:
+            msg = f"mine share must be within [0, 1), got {self.mine_share!r}"
+            raise ModelError(msg)
 
 
 @dataclass
@@ -78,6 +88,7 @@ class TrainResult:
     history: list[dict[str, float]] = field(default_factory=list)
     steps: int = 0
     seconds: float = 0.0
+    mined: int = 0  # hard negatives mined over the run
 
 
 def bf16_supported() -> bool:
@@ -190,11 +201,17 @@ def train(
     out: Path | None = None,
     *,
     progress: bool = True,
+    miner: NegativeMiner | None = None,
+    data_meta: dict[str, Any] | None = None,
 ) -> tuple[DroneNet, TrainResult]:
     """Train on patches (N, 128, 128, 3) BGR uint8 with labels (N,); hold out ``val_fraction``.
 
     Deterministic for a given seed and thread count. With ``out``, writes the best weights there
-    and a checkpoint beside it after every epoch.
+    and a checkpoint beside it after every epoch, with ``data_meta`` in their metadata. ``cfg.init``
+    starts from a weights file (a fine-tune) instead of a random initialisation. With ``miner``,
+    every epoch from ``cfg.mine_from_epoch`` on starts by mining false alarms on the real photos of
+    its library; ``cfg.mine_share`` of every batch after that comes from the newest
+    ``cfg.mine_pool`` of them, as negatives (the held-out patches stay the generator's).
     """
     if images.ndim != 4 or images.shape[1:] != (128, 128, 3):
         msg = f"training images must have shape (N, 128, 128, 3), got {images.shape}"
@@ -210,7 +227,13 @@ def train(
     n_val = max(1, int(round(cfg.val_fraction * len(images))))
     val_idx, tr_idx = order[:n_val], order[n_val:]
     bf16 = cfg.bf16 and bf16_supported()
-    model = DroneNet().to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    model = DroneNet()
+    if cfg.init:
+        from .detector import load_weights  # the detector imports this module
+
+        start, _, _ = load_weights(cfg.init)
+        model.load_state_dict(start.state_dict())
+    model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = max(1, len(tr_idx) // cfg.batch_size)
     total_steps = steps_per_epoch * cfg.epochs
@@ -223,7 +246,13 @@ def train(
     best_loss, best_state, bad_epochs, step = math.inf, None, 0, 0
     t0 = time.perf_counter()
     bar = tqdm(total=total_steps, disable=not progress, desc="train", unit="step")
+    pool = np.zeros((0, 128, 128, 3), np.uint8)
     for epoch in range(cfg.epochs):
+        if miner is not None and epoch >= cfg.mine_from_epoch and cfg.mine_share > 0:
+            fresh = miner.mine(model, rng, bf16)
+            result.mined += len(fresh)
+            pool = np.concatenate([fresh, pool])[: cfg.mine_pool]
+            log.info("epoch %d: mined %d hard negatives (pool %d)", epoch, len(fresh), len(pool))
         model.train()
         perm = rng.permutation(tr_idx)
         run_loss = run_ce = 0.0
@@ -231,9 +260,14 @@ def train(
             if step >= total_steps:
                 break
             idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            batch = _augment(images[idx], rng) if cfg.augment else images[idx]
+            raw, lab = images[idx], labels[idx]
+            k = min(int(round(cfg.mine_share * len(idx))), len(pool))
+            if k > 0:  # the last k samples of the batch: mined negatives instead
+                raw = np.concatenate([raw[: len(idx) - k], pool[rng.integers(0, len(pool), k)]])
+                lab = np.concatenate([lab[: len(idx) - k], np.zeros(k, np.int64)])
+            batch = _augment(raw, rng) if cfg.augment else raw
             x = preprocess_batch(batch)
-            y = torch.from_numpy(labels[idx])
+            y = torch.from_numpy(lab)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                 feats = model.features(x)
                 logits = feats["conv6"].float().flatten(1)
@@ -260,7 +294,8 @@ def train(
             best_loss, bad_epochs = val_loss, 0
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             if out is not None:
-                save_weights(model, out, {"config": asdict(cfg), "metrics": m, "epoch": epoch})
+                meta = {"config": asdict(cfg), "metrics": m, "epoch": epoch, "mined": result.mined, **(data_meta or {})}
+                save_weights(model, out, meta)
         else:
             bad_epochs += 1
         if out is not None:
