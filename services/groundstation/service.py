@@ -137,6 +137,10 @@ class GroundStation:
         bus, keys = ctx.bus, ctx.bus.keys
         intake = Intake("maps", 64, Overflow.DROP_OLDEST, self.counters, group=lambda d: d.key)
         bus.subscribe(keys.all_maps, intake)
+        # a mapper declares its queryable before its liveliness token: once the token is seen here,
+        # the query reaches it (a query sent as the session connects could miss it)
+        if await bus.wait_alive(["mapper"], timeout=self.s.query_timeout_s):
+            log.info("no mapper alive after %.0f s: joining without the current maps", self.s.query_timeout_s)
         try:
             replies = await bus.get(keys.all_maps + "?format=msgpack", timeout=self.s.query_timeout_s)
         except RuntimeError as err:

@@ -15,7 +15,7 @@ class GroundStationSettings:
     refresh_s: float = field(default=2.0, metadata={"help": "Google Earth reloads live.kml this often, seconds"})
     preview: bool = field(default=True, metadata={"help": "draw preview.png on every map update"})
     preview_size: int = field(default=1000, metadata={"help": "preview.png side, pixels"})
-    query_timeout_s: float = field(default=5.0, metadata={"help": "how long the start-up query waits for the mapper"})
+    query_timeout_s: float = field(default=5.0, metadata={"help": "start-up: wait for a mapper, then its answer"})
 
     def __post_init__(self) -> None:
         if not self.refresh_s > 0 or self.preview_size < 100 or not self.query_timeout_s > 0:

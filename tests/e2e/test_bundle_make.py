@@ -24,8 +24,7 @@ from pathlib import Path
 from common.camera import Camera
 from common.model.detector import Detector
 from common.sim.bundle import simulate
-from common.sim.flight import FlightPlan, cover_frames
-from common.sim.scene import build_scene
+from common.sim.flight import FlightPlan
 from common.sim.score import score_files
 from services.process import ProcessOptions, process
 
@@ -40,10 +39,11 @@ def _round_positions(path: Path, decimals: int) -> None:
 
 
 def test_the_map_made_through_the_srt_bundle_equals_the_one_made_through_the_csv(tmp_path: Path) -> None:
-    # semmap simulate --pattern cover --speed 10 --fps 1 --frames 0 --gps-noise 0 --angle-noise 0
+    # semmap simulate --pattern cover --speed 10 --fps 1 --frames 20 --gps-noise 0 --angle-noise 0: the
+    # first 20 frames of the cover flight already see the crowds (the comparison needs a map, not all of it)
     plan = FlightPlan(pattern="cover", speed=10.0, fps=1.0, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
     sim = tmp_path / "sim"
-    simulate(sim, plan=plan, frames=cover_frames(build_scene("square", 0), plan), progress=False)
+    simulate(sim, plan=plan, frames=20, progress=False)
     meta = json.loads((sim / "bundle.json").read_text())
     o = meta["origin"]
     # the simulator's terrain is in ENU about its origin; its SRT's abs_alt is the ellipsoidal height - N,
