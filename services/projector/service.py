@@ -30,7 +30,7 @@ from services.share import DroneShare
 from .geometry import GroundPolygon, Projection, project_heatmap
 from .settings import ProjectorSettings
 from .sync import WAIT, Pose, TelemetryBuffer
-from .world import World, flat_world, load_world
+from .world import World, build_flat_world, flat_ground_of, load_world
 
 __all__ = ["Projector", "make"]
 
@@ -52,6 +52,7 @@ class Projector:
         self.s = settings
         self.counters = Counters()
         self.world: World | None = None
+        self._world_task: asyncio.Future[World] | None = None  # flat ground being built off the loop
         self.buffers: dict[str, TelemetryBuffer] = collections.defaultdict(lambda: TelemetryBuffer(settings.keep_s))
         self.cameras: dict[str, CameraInfo] = {}
         self.pending: dict[str, collections.deque[_Pending]] = collections.defaultdict(collections.deque)
@@ -92,10 +93,13 @@ class Projector:
             self.counters.inc(f"telemetry.dropped.{getattr(err, 'reason', 'key')}")
             log.warning("telemetry on %s dropped: %s", item.key, err)
             return
-        if isinstance(msg, Gps) and self.world is None:
+        if isinstance(msg, Gps) and self.world is None and self._world_task is None:
             try:
-                self.world = flat_world(msg, self.s)
-                log.info("flat ground at %.2f m (ellipsoid) about %.6f, %.6f", self.world.origin.h, msg.lat, msg.lon)
+                origin, ground = flat_ground_of(msg, self.s)
+                # seconds of work: in a thread, so that the loop keeps taking telemetry and heatmaps
+                # (a heatmap's wait for its telemetry must not run out while the loop is blocked)
+                self._world_task = asyncio.ensure_future(asyncio.to_thread(build_flat_world, origin, ground, self.s))
+                self._world_task.add_done_callback(self._world_built)
             except ConfigError as err:
                 self.counters.inc("telemetry.dropped.no_ground")
                 log.warning("%s", err)
@@ -103,6 +107,13 @@ class Projector:
         self.buffers[pk.drone].add(msg)
         self.counters.inc(f"telemetry.{pk.stream.value}")
         self._kick(ctx, pk.drone)
+
+    def _world_built(self, task: asyncio.Future[World]) -> None:
+        if task.cancelled():
+            return
+        self.world = task.result()
+        o = self.world.origin
+        log.info("flat ground at %.2f m (ellipsoid) about %.6f, %.6f", o.h, o.lat, o.lon)
 
     @staticmethod
     def _check_drone(from_key: str, in_msg: str) -> None:
@@ -210,6 +221,8 @@ class Projector:
     async def _handle(self, ctx: Context, p: _Pending, pose: Pose) -> None:
         hm = p.heatmap
         cam = self.cameras.get(hm.drone)
+        if self.world is None and self._world_task is not None:
+            await asyncio.wait({self._world_task})  # the flat ground of the first fix, being built
         world = self.world
         if cam is None or world is None:
             self._drop(ctx, p, "no_camera" if cam is None else "no_ground")

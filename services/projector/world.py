@@ -67,7 +67,14 @@ def load_world(s: ProjectorSettings) -> World | None:
 
 
 def flat_world(first: Gps, s: ProjectorSettings) -> World:
-    """Flat ground at the take-off height, about the first fix ``first``."""
+    """Flat ground at the take-off height, about the first fix ``first`` (seconds of work for the
+    default extent: :func:`flat_ground_of` checks the fix first, quickly)."""
+    return build_flat_world(*flat_ground_of(first, s), s)
+
+
+def flat_ground_of(first: Gps, s: ProjectorSettings) -> tuple[GeoOrigin, float]:
+    """The origin and ground height of flat ground about the first fix; ``ConfigError`` if the fix
+    cannot tell where the ground is."""
     probe = GeoOrigin(first.lat, first.lon, 0.0, s.geoid_undulation)
     if s.ground_h is not None:
         ground = float(s.ground_h)
@@ -77,7 +84,10 @@ def flat_world(first: Gps, s: ProjectorSettings) -> World:
         msg = (f"drone {first.drone}: no terrain, no ground_h and no rel_alt in the first fix: "
                "cannot tell where the ground is")  # fmt: skip
         raise ConfigError(msg)
-    origin = GeoOrigin(first.lat, first.lon, ground, s.geoid_undulation)
+    return GeoOrigin(first.lat, first.lon, ground, s.geoid_undulation), ground
+
+
+def build_flat_world(origin: GeoOrigin, ground: float, s: ProjectorSettings) -> World:
     e = s.flat_extent_m
     grid = flat_ground(0.0, (-e, e), (-e, e), s.flat_resolution_m, z_top=1000.0)
     return World(origin, grid, ground)
