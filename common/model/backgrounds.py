@@ -21,7 +21,6 @@ __all__ = ["BackgroundLibrary"]
 
 U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
-_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
 @dataclass(frozen=True)
@@ -34,14 +33,9 @@ class BackgroundLibrary:
 
     @classmethod
     def from_folder(cls, folder: str | Path) -> BackgroundLibrary:
-        root = Path(folder)
-        if not root.is_dir():
-            msg = f"backgrounds folder {root} not found"
-            raise ModelError(msg)
-        files = sorted(p for p in root.iterdir() if p.suffix.lower() in _SUFFIXES)
-        if not files:
-            msg = f"no .jpg/.png images in backgrounds folder {root}"
-            raise ModelError(msg)
+        from .realeval import real_images  # the same folder rules as `model eval --real`
+
+        files = real_images(Path(folder))
         images, hashes = [], []
         for path in files:
             data = path.read_bytes()
