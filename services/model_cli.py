@@ -49,8 +49,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
         library = BackgroundLibrary.from_folder(args.backgrounds)
         miner = NegativeMiner(library, min_p=args.mine_min_p)
         meta = {"backgrounds": library.manifest(), "mine_min_p": args.mine_min_p}
-    if args.init:
-        meta["init"] = str(args.init)
     images, labels = _data(args)
     _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta)
     line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,

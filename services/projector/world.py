@@ -23,7 +23,7 @@ from common.voxels import VoxelGrid, flat_ground, load_npz, read_bt
 from .settings import ProjectorSettings
 from .sync import Pose
 
-__all__ = ["World", "flat_world", "load_world"]
+__all__ = ["World", "build_flat_world", "flat_ground_of", "load_world"]
 
 F64 = NDArray[np.float64]
 
@@ -66,15 +66,9 @@ def load_world(s: ProjectorSettings) -> World | None:
     return None
 
 
-def flat_world(first: Gps, s: ProjectorSettings) -> World:
-    """Flat ground at the take-off height, about the first fix ``first`` (seconds of work for the
-    default extent: :func:`flat_ground_of` checks the fix first, quickly)."""
-    return build_flat_world(*flat_ground_of(first, s), s)
-
-
 def flat_ground_of(first: Gps, s: ProjectorSettings) -> tuple[GeoOrigin, float]:
-    """The origin and ground height of flat ground about the first fix; ``ConfigError`` if the fix
-    cannot tell where the ground is."""
+    """The origin and ground height of flat ground about the first fix (quick); ``ConfigError`` if
+    the fix cannot tell where the ground is. :func:`build_flat_world` then makes its grid (seconds)."""
     probe = GeoOrigin(first.lat, first.lon, 0.0, s.geoid_undulation)
     if s.ground_h is not None:
         ground = float(s.ground_h)
