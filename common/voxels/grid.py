@@ -222,7 +222,12 @@ class VoxelGrid:
         slots = self.index[bk[:, 0], bk[:, 1], bk[:, 2]].astype(np.int64)
         missing = slots < 0
         if np.any(missing):
-            new = np.unique(bk[missing], axis=0)
+            # the distinct missing blocks in lexicographic order, as np.unique(axis=0) gives them,
+            # by marking the block index (a row-wise unique sorts N rows: 4 s for 4 M voxels)
+            mark = np.zeros(self.index.shape, dtype=np.bool_)
+            mb = bk[missing]
+            mark[mb[:, 0], mb[:, 1], mb[:, 2]] = True
+            new = np.argwhere(mark)
             need = self.n_blocks + len(new)
             if need > len(self.blocks):
                 cap = max(need, 2 * len(self.blocks), 64)
