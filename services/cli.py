@@ -75,7 +75,7 @@ def _process_options(args: argparse.Namespace) -> Any:
 
     return ProcessOptions(fusion=args.fusion, analyzers=args.analyzers, clock_offset_s=args.clock_offset,
                           analyzer_args=tuple(args.analyzer_arg or ()), projector_args=tuple(args.projector_arg or ()),
-                          mapper_args=tuple(args.mapper_arg or ()))  # fmt: skip
+                          mapper_args=tuple(args.mapper_arg or ()), heatmap_cache=args.heatmap_cache)  # fmt: skip
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -102,6 +102,8 @@ def _add_process_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--clock-offset", type=float, default=None, help="telemetry clock minus video clock, s (default: each bundle's)"
     )
+    p.add_argument("--heatmap-cache", default="", metavar="DIR",
+                   help="keep the heatmaps in DIR and reuse them when a flight is mapped again")  # fmt: skip
     p.add_argument("--analyzer-arg", action="append", metavar="FLAG", help="extra flag for the analyzer (repeat)")
     p.add_argument("--projector-arg", action="append", metavar="FLAG", help="extra flag for the projector (repeat)")
     p.add_argument("--mapper-arg", action="append", metavar="FLAG", help="extra flag for the mapper (repeat)")

@@ -62,6 +62,7 @@ class ProcessOptions:
     mapper_args: tuple[str, ...] = ()
     replay_args: tuple[str, ...] = ()
     clock_offset_s: float | None = None
+    heatmap_cache: str = ""  # the analyzers keep and reuse heatmaps there (a flight mapped again)
     warm_timeout_s: float = 300.0
     replay_timeout_s: float = 3600.0
     groundstation: bool = True
@@ -236,7 +237,8 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
             mapper = await top.start("mapper", "mapper", "--out", str(out), "--fusion", opts.fusion, *opts.mapper_args)
             projector = await top.start("projector", "projector", "--bundle", str(first.path), "--lossless", *offsets,
                                         *opts.projector_args)  # fmt: skip
-            analyzers = [await top.start(f"analyzer{i + 1}", "analyzer", "--lossless", *opts.analyzer_args)
+            memo = (f"--heatmap-cache={opts.heatmap_cache}",) if opts.heatmap_cache else ()
+            analyzers = [await top.start(f"analyzer{i + 1}", "analyzer", "--lossless", *memo, *opts.analyzer_args)
                          for i in range(opts.analyzers)]  # fmt: skip
             gs = []
             if opts.groundstation:

@@ -24,8 +24,10 @@ import torch
 from numpy.typing import NDArray
 
 from .backends import BACKENDS, Backend, build_backend
+from .cache import machine_key, net_digest
 from .dronenet import MEAN_BGR, RECEPTIVE_FIELD, STRIDE, DroneNet
 from .errors import ModelError
+from .memo import HeatmapMemo
 from .selection import Bounds, select_backend
 from .train import bf16_supported
 
@@ -98,7 +100,9 @@ class Detector:
     that working size (``bounds``, real frames from ``check_dir``); later sizes keep the choice.
     ``threads`` (0: torch's default, the physical cores) sets torch's and ONNX Runtime's intra-op
     threads. ``max_batch``: most frames of one size in one pass (backends that batch).
-    ``candidates``: the backends auto-selection may choose from.
+    ``candidates``: the backends auto-selection may choose from. ``memo_dir``: keep every heatmap
+    there by its network input (:mod:`common.model.memo`) and reuse it when the same input comes
+    again on the same backend (a recorded flight mapped again); None (default): always compute.
     """
 
     def __init__(
@@ -115,6 +119,7 @@ class Detector:
         cache_dir: str | Path | None = None,
         max_batch: int = 8,
         candidates: Sequence[str] = BACKENDS,
+        memo_dir: str | Path | None = None,
     ) -> None:
         if isinstance(backend, str) and backend != "auto" and backend not in BACKENDS:
             msg = f"backend must be one of auto, {', '.join(BACKENDS)}; got {backend!r}"
@@ -138,6 +143,8 @@ class Detector:
         self.selection: list[dict[str, Any]] = []  # what auto-selection measured, one record per candidate
         self._backend: Backend | None = None
         self._resolving = threading.Lock()
+        self.memo = HeatmapMemo(memo_dir) if memo_dir is not None else None
+        self._memo_context = ""
         if not isinstance(backend, str):
             self._backend = backend
         elif backend != "auto":
@@ -235,14 +242,35 @@ class Detector:
             prepared = [self._prepare(frames[i], s) for i in idx]
             nh, nw = prepared[0][0].shape[:2]
             backend = self._resolve(nw, nh)
+            probs: list[NDArray[np.float32] | None] = [None] * len(idx)
+            keys = self._memo_keys(backend, [p[0] for p in prepared])
+            if self.memo is not None:
+                probs = [self.memo.get(k) for k in keys]
+            todo = [k for k, p in enumerate(probs) if p is None]
             step = self.max_batch if backend.batching else 1
-            for k0 in range(0, len(idx), step):
-                chunk = prepared[k0 : k0 + step]
-                x = chunk[0][0][None] if len(chunk) == 1 else np.stack([p[0] for p in chunk])
+            for k0 in range(0, len(todo), step):
+                chunk = todo[k0 : k0 + step]
+                x = prepared[chunk[0]][0][None] if len(chunk) == 1 else np.stack([prepared[k][0] for k in chunk])
                 prob = backend(x)
-                for k, (_, sk) in enumerate(chunk):
-                    out[idx[k0 + k]] = self._heatmap(prob[k], w, h, sk)
+                for j, k in enumerate(chunk):
+                    probs[k] = prob[j]
+                    if self.memo is not None:
+                        self.memo.put(keys[k], prob[j])
+            for k, i in enumerate(idx):
+                p = probs[k]
+                assert p is not None
+                out[i] = self._heatmap(p, w, h, prepared[k][1])
         return [hm for hm in out if hm is not None]
+
+    def _memo_keys(self, backend: Backend, images: list[U8]) -> list[str]:
+        """The memo's record names of network inputs on ``backend`` (none without a memo)."""
+        if self.memo is None:
+            return []
+        if not self._memo_context.startswith(f"{backend.name}|{backend.dtype}|"):
+            self._memo_context = "|".join(
+                (backend.name, backend.dtype, str(self.threads), net_digest(self.net, self.mean), machine_key())
+            )
+        return [self.memo.key(self._memo_context, img) for img in images]
 
     def infer(self, frame_bgr: U8, scale: float | None = None) -> Heatmap:
         """The crowd heatmap of one frame (BGR uint8 (H, W, 3)); ``scale`` overrides the default."""
@@ -296,6 +324,6 @@ def load_detector(
     or ``"eager"``, ``"compile"``, ``"onnx"``, ``"int8"``; ``bf16``: None = where native, False = fp32
     only (what a board without bf16 runs); ``threads``: 0 = torch's default (the physical cores).
     Other keyword arguments go to :class:`Detector` (``max_side``, ``max_batch``, ``bounds``,
-    ``check_dir``, ``cache_dir``, ``candidates``)."""
+    ``check_dir``, ``cache_dir``, ``candidates``, ``memo_dir``)."""
     net, mean, _meta = load_weights(weights or DEFAULT_WEIGHTS)
     return Detector(net, mean, backend=backend, bf16=bf16, threads=threads, **kwargs)

@@ -82,7 +82,7 @@ class Analyzer:
             models = []
             for label, weights in self.s.model_list():
                 det = load_detector(weights or None, backend=self.s.backend, max_side=self.s.max_side, bf16=bf16,
-                                    threads=self.s.threads)  # fmt: skip
+                                    threads=self.s.threads, memo_dir=self.s.heatmap_cache or None)  # fmt: skip
                 # the backend chosen (measured correct here) and its first frame paid before going live
                 log.info("%s: %s backend, %s", label, det.warm_up(1280, 720), det.dtype)
                 models.append((label, det))
@@ -158,6 +158,7 @@ class Analyzer:
         for i, ((frame, scale), img) in enumerate(zip(batch, images, strict=True)):
             if img is not None:
                 groups[(frame.width, frame.height, scale)].append(i)
+        reused = self._reused()
         for (_, _, scale), idx in groups.items():
             t1 = time.perf_counter()
             per_model = [(label, det.infer_batch([images[i] for i in idx], scale)) for label, det in self.models]
@@ -169,7 +170,13 @@ class Analyzer:
                     img_i = images[i]
                     assert img_i is not None
                     self.overlay.update(batch[i][0].drone, img_i, hms[0][1])
+        if self.s.heatmap_cache:
+            self.counters.inc("heatmaps.reused", self._reused() - reused)
         return out
+
+    def _reused(self) -> int:
+        """Heatmaps taken from the heatmap cache so far, all models together."""
+        return sum(det.memo.hits for _, det in self.models if det.memo is not None)
 
     async def _process(self, ctx: Context, items: list[tuple[Delivery, Frame]]) -> None:
         bus, keys = ctx.bus, ctx.bus.keys

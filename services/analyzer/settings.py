@@ -33,6 +33,9 @@ class AnalyzerSettings:
     handover_buffer: int = field(default=16, metadata={"help": "frames kept per unassigned drone for a handover"})
     overlay_port: int = field(default=0, metadata={"help": "serve the newest frame + heatmap as MJPEG on this port"})
     overlay_dir: str = field(default="", metadata={"help": "write the newest frame + heatmap as PNGs here"})
+    heatmap_cache: str = field(
+        default="", metadata={"help": "keep heatmaps here by network input and reuse them (a flight mapped again)"}
+    )
 
     def __post_init__(self) -> None:
         for m in self.models:

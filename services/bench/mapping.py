@@ -6,6 +6,9 @@ For each scene (``square``, ``hills``, ``festival``): a ``cover`` flight (the de
 2 m horizontal / 1.2 m vertical as a correlated walk, gimbal angles 1 degree), into
 ``.cache/bench/``; each through ``semmap process`` once with ``--fusion evidence`` and once with
 ``--fusion union``. One line per run: IoU, precision, recall, ``iou_observed`` against the whole truth.
+The two runs of a flight share a heatmap cache (the fusion rule does not change what the detector
+sees): the second reuses the first's heatmaps where the backend chosen is the same
+(``heatmaps_reused``), so its ``fps`` is the mapping's, not the detector's.
 """
 
 from __future__ import annotations
@@ -45,12 +48,17 @@ def run(scenes: tuple[str, ...] = ("square", "hills", "festival"), fusions: tupl
     for scene in scenes:
         for noise in noises:
             bundle = _bundle(scene, noise)
-            for fusion in fusions:
-                with tempfile.TemporaryDirectory(prefix="semmap-bench-") as tmp:
-                    rep = process([bundle], Path(tmp), ProcessOptions(fusion=fusion, groundstation=False))
-                out.append({
-                    "name": f"mapping.{scene}.{noise}.{fusion}",
-                    **{k: rep.get(k) for k in ("iou", "precision", "recall", "iou_observed", "truth_observed_fraction",
-                                               "truth_area_m2", "pred_area_m2", "frames", "fps")},
-                })  # fmt: skip
+            with tempfile.TemporaryDirectory(prefix="semmap-bench-heatmaps-") as memo:
+                for fusion in fusions:
+                    with tempfile.TemporaryDirectory(prefix="semmap-bench-") as tmp:
+                        opts = ProcessOptions(fusion=fusion, groundstation=False, heatmap_cache=memo)
+                        rep = process([bundle], Path(tmp), opts)
+                    reused = sum(c.get("heatmaps.reused", 0) for c in rep.get("services", {}).values())
+                    out.append({
+                        "name": f"mapping.{scene}.{noise}.{fusion}",
+                        **{k: rep.get(k) for k in ("iou", "precision", "recall", "iou_observed",
+                                                   "truth_observed_fraction", "truth_area_m2", "pred_area_m2",
+                                                   "frames", "fps")},
+                        "heatmaps_reused": reused,
+                    })  # fmt: skip
     return out

@@ -78,13 +78,21 @@ def bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def run(bundle: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+def memo(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """The heatmap cache of this module's runs: the flight's frames are analysed once (by `run`), and
+    the runs that map them again with other telemetry take the heatmaps from it (the analyzer counts
+    ``heatmaps.reused``); the link-cut test does not use it (its cut must fall mid-flight)."""
+    return str(tmp_path_factory.mktemp("heatmaps"))
+
+
+@pytest.fixture(scope="module")
+def run(bundle: Path, memo: str, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("processed")
     # one backend for every run of this module: "auto" picks the fastest correct one by timing, so two
     # runs may pick different ones (bf16 and fp32 heatmaps differ a little) and their maps differ by
     # a few cells; the crash and link-cut tests compare their maps with this one (the automatic choice
     # is tested in tests/unit/test_backends.py and by the demo)
-    return out, process([bundle], out, ProcessOptions(analyzer_args=(EAGER,)))
+    return out, process([bundle], out, ProcessOptions(analyzer_args=(EAGER,), heatmap_cache=memo))
 
 
 def test_the_map_matches_the_truth_and_the_report_says_so(bundle: Path, run: tuple[Path, dict[str, Any]]) -> None:
@@ -142,8 +150,9 @@ def _perturb(src: Path, dst: Path, column: str, delta: float) -> Path:
     # "clock offset ignored" (0.5 s off) runs with `pytest -m slow`: "clock +0.3 s" takes the same path
     ["yaw +5 deg", "pitch +1.5 deg", "clock +0.3 s", pytest.param("clock offset ignored", marks=pytest.mark.slow)],
 )
-def test_the_check_fails_when_the_geometry_is_wrong(bundle: Path, tmp_path: Path, error: str) -> None:
-
+def test_the_check_fails_when_the_geometry_is_wrong(
+    bundle: Path, memo: str, run: tuple[Path, dict[str, Any]], tmp_path: Path, error: str
+) -> None:
     offset = None
     if error.startswith("yaw"):
         flight = _perturb(bundle, tmp_path / "b", "gimbal_yaw", 5.0)
@@ -152,16 +161,19 @@ def test_the_check_fails_when_the_geometry_is_wrong(bundle: Path, tmp_path: Path
     else:
         flight = bundle
         offset = OFFSET_S + 0.3 if "0.3" in error else 0.0
-    opts = ProcessOptions(clock_offset_s=offset, groundstation=False, analyzer_args=(EAGER,))
+    opts = ProcessOptions(clock_offset_s=offset, groundstation=False, analyzer_args=(EAGER,), heatmap_cache=memo)
     out = tmp_path / "out"
-    process([flight], out, opts)
+    report = process([flight], out, opts)
     problems = map_problems(out / "truth.geojson", out / "crowd.geojson")
     assert problems, f"{error}: the end-to-end check did not notice"
+    if not error.startswith("pitch"):  # the same frames at the same scale: mapped again, not analysed again
+        assert report["services"]["analyzer/analyzer1"].get("heatmaps.reused") == report["frames"], report["services"]
 
 
-async def _run_with_a_crash(bundle: Path, out: Path, victim: str) -> dict[str, Any]:
+async def _run_with_a_crash(bundle: Path, out: Path, victim: str, memo: str) -> dict[str, Any]:
     """The services as `semmap process` runs them; once the mapper has fused 15 frames, ``victim``
-    is killed with SIGKILL and started again (same name, same folder), and the replay goes on."""
+    is killed with SIGKILL and started again (same name, same folder), and the replay goes on. The
+    kill waits for the mapper's progress, not for time, so heatmaps from the cache test the same."""
     import asyncio
     import signal
 
@@ -174,7 +186,7 @@ async def _run_with_a_crash(bundle: Path, out: Path, victim: str) -> dict[str, A
     args = {
         "mapper": ("mapper", "--out", str(out)),
         "projector": ("projector", "--bundle", str(bundle), "--lossless"),
-        "analyzer": ("analyzer", "--lossless", EAGER),
+        "analyzer": ("analyzer", "--lossless", EAGER, f"--heatmap-cache={memo}"),
     }
     try:
         await top.start("router", "router")
@@ -213,14 +225,14 @@ async def _run_with_a_crash(bundle: Path, out: Path, victim: str) -> dict[str, A
     ["mapper", pytest.param("analyzer", marks=pytest.mark.slow), pytest.param("projector", marks=pytest.mark.slow)],
 )
 def test_a_service_killed_mid_flight_and_restarted_loses_nothing(
-    bundle: Path, run: tuple[Path, dict[str, Any]], tmp_path: Path, victim: str
+    bundle: Path, memo: str, run: tuple[Path, dict[str, Any]], tmp_path: Path, victim: str
 ) -> None:
     import asyncio
 
     from common.sim.score import score_files
 
     out = tmp_path / "out"
-    rep = asyncio.run(_run_with_a_crash(bundle, out, victim))
+    rep = asyncio.run(_run_with_a_crash(bundle, out, victim, memo))
     assert rep["frames_done"] == rep["frames_published"], rep  # every frame finished, none given up
     same = score_files(run[0] / "crowd.geojson", out / "crowd.geojson")
     assert same.iou >= 0.99, same
