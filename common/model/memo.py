@@ -12,6 +12,7 @@ a few tens of KB per frame); nothing is evicted: the folder is the user's, to de
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -32,6 +33,7 @@ class HeatmapMemo:
         self.directory = Path(directory)
         self.hits = 0
         self.misses = 0
+        self.write_errors = 0
 
     def key(self, context: str, image: NDArray[np.uint8]) -> str:
         """The record name of the network input ``image`` (working scale, BGR uint8) on the network
@@ -65,10 +67,19 @@ class HeatmapMemo:
         return np.asarray(prob, dtype=np.float32)
 
     def put(self, key: str, prob: NDArray[np.float32]) -> None:
-        """Record ``prob`` under ``key`` (written whole or not at all: a temporary file renamed)."""
+        """Record ``prob`` under ``key`` (written whole or not at all: a temporary file renamed). A
+        record that cannot be written (a full disk, a folder that is a file) is logged once and
+        counted in ``write_errors``: the heatmap itself is not lost, only its reuse."""
         path = self._path(key)
-        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with tmp.open("wb") as f:
-            np.save(f, np.ascontiguousarray(prob, dtype=np.float32), allow_pickle=False)
-        os.replace(tmp, path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with tmp.open("wb") as f:
+                np.save(f, np.ascontiguousarray(prob, dtype=np.float32), allow_pickle=False)
+            os.replace(tmp, path)
+        except OSError as err:
+            if not self.write_errors:
+                log.warning("heatmap cache %s: cannot write records (%s); going on without", self.directory, err)
+            self.write_errors += 1
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)

@@ -110,6 +110,17 @@ def test_a_damaged_record_is_computed_again_and_rewritten(weights: Weights, phot
     assert not list(tmp_path.rglob("*.tmp"))
 
 
+def test_a_cache_that_cannot_be_written_loses_no_heatmap(weights: Weights, photo: U8, tmp_path: Path) -> None:
+    blocked = tmp_path / "not_a_folder"
+    blocked.write_text("a file where the cache folder should be")
+    det, b = _detector(weights, blocked)
+    hm = det.infer(photo, 0.8)
+    det.infer(photo, 0.8)
+    assert det.memo is not None and det.memo.write_errors == 2 and b.frames == 2  # computed both times
+    plain = Detector(weights[0], weights[1], backend=Counting(*weights))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(plain.infer(photo, 0.8).prob, hm.prob)
+
+
 def test_records_are_named_by_context_and_pixels(tmp_path: Path) -> None:
     memo = HeatmapMemo(tmp_path)
     img = np.zeros((4, 5, 3), np.uint8)
