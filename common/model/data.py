@@ -26,6 +26,7 @@ __all__ = [
     "PatchSpec",
     "crowd_positions",
     "draw_car",
+    "draw_car_park",
     "draw_people",
     "draw_road_marking",
     "draw_tree",
@@ -38,6 +39,7 @@ U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
 
 GSD_RANGE = (0.02, 0.30)  # metres per pixel
+CAR_PARK_FRACTION = 0.1  # of the negatives: rows of parked cars (issue 9)
 _SHIFT = 4  # cv2 sub-pixel bits
 _SCALE = 1 << _SHIFT
 
@@ -187,10 +189,15 @@ def draw_people(
         _ellipse(img, x, hy, head * 0.5 * s, head * 0.5 * s, 0.0, hair[i])
 
 
-def draw_car(img: F32, x: float, y: float, angle_deg: float, gsd: float, rng: np.random.Generator) -> None:
-    """A car (about 1.8 m x 4.5 m) centred at pixel (x, y), with windows and a shadow."""
+def draw_car(
+    img: F32, x: float, y: float, angle_deg: float, gsd: float, rng: np.random.Generator,
+    colour: NDArray[np.float32] | None = None,
+) -> None:  # fmt: skip
+    """A car (about 1.8 m x 4.5 m) centred at pixel (x, y), with windows and a shadow; its body
+    ``colour`` (BGR) random among bright ones unless given."""
     length, width = rng.uniform(3.8, 5.0) / gsd, rng.uniform(1.6, 1.9) / gsd
-    colour = _CLOTHES[rng.integers(0, len(_CLOTHES))] * rng.uniform(0.6, 1.0)
+    if colour is None:
+        colour = _CLOTHES[rng.integers(0, len(_CLOTHES))] * rng.uniform(0.6, 1.0)
     rect = ((x + 0.3 * width, y + 0.2 * width), (length, width), angle_deg)
     shade = np.zeros(img.shape[:2], np.float32)
     cv2.fillPoly(shade, [np.round(cv2.boxPoints(rect) * _SCALE).astype(np.int32)], 1.0, cv2.LINE_AA, _SHIFT)
@@ -199,6 +206,52 @@ def draw_car(img: F32, x: float, y: float, angle_deg: float, gsd: float, rng: np
     cv2.fillPoly(img, [np.round(body * _SCALE).astype(np.int32)], colour.tolist(), cv2.LINE_AA, _SHIFT)
     wind = cv2.boxPoints(((x, y), (length * 0.45, width * 0.8), angle_deg))
     cv2.fillPoly(img, [np.round(wind * _SCALE).astype(np.int32)], (40, 35, 30), cv2.LINE_AA, _SHIFT)
+
+
+# what parked cars are painted: mostly white, silver, grey and black, some colours (BGR)
+_CAR_PAINT = np.array(
+    [
+        (235, 235, 235), (225, 228, 230), (190, 190, 185), (160, 160, 160), (110, 110, 110), (35, 35, 35),
+        (25, 25, 30), (40, 40, 170), (140, 70, 30), (60, 80, 50), (150, 185, 200), (30, 30, 110),
+    ],
+    dtype=np.float32,
+)  # fmt: skip
+_CAR_PAINT_P = np.array([0.2, 0.1, 0.14, 0.1, 0.1, 0.12, 0.06, 0.06, 0.04, 0.03, 0.03, 0.02])
+
+
+def draw_car_park(img: F32, gsd: float, rng: np.random.Generator) -> int:
+    """Rows of parked cars over the whole of ``img`` (float32 BGR, modified in place): stalls 2.4-2.8 m
+    wide with painted lines, rows back to back across aisles of 6-7 m, most stalls taken, the cars'
+    paint mostly white, grey and black. A look-alike of a dense crowd at a coarse scale (many
+    similar blobs packed in a grid) that is not one. Returns the number of cars drawn."""
+    h, w = img.shape[:2]
+    theta = rng.uniform(0, math.pi)
+    u = np.array([math.cos(theta), math.sin(theta)])  # along a row
+    v = np.array([-u[1], u[0]])  # across the rows
+    stall, depth, aisle = rng.uniform(2.4, 2.8) / gsd, rng.uniform(4.8, 5.4) / gsd, rng.uniform(6.0, 7.0) / gsd
+    taken = rng.uniform(0.6, 0.97)
+    line = np.array([225, 225, 225], np.float32) * rng.uniform(0.8, 1.0)
+    centre = np.array([w / 2, h / 2]) + rng.uniform(-0.5, 0.5, 2) * [stall, depth]
+    reach = math.hypot(w, h) / 2 + depth
+    period = 2 * depth + aisle  # two rows back to back, then an aisle
+    n_along = int(reach / stall) + 1
+    cars = 0
+    for k in range(-int(reach / period) - 1, int(reach / period) + 2):
+        for side in (-0.5, 0.5):  # the two rows of a pair, their fronts towards the aisles
+            row = centre + v * (k * period + side * depth)
+            for i in range(-n_along, n_along + 1):
+                a = row + u * (i * stall)
+                end = a + u * (stall / 2)
+                p0, p1 = end - v * depth / 2, end + v * depth / 2
+                cv2.line(img, _pt(*p0), _pt(*p1), line.tolist(), max(round(0.12 / gsd), 1), cv2.LINE_AA, _SHIFT)
+                if not (-depth < a[0] < w + depth and -depth < a[1] < h + depth) or rng.random() > taken:
+                    continue
+                paint = _CAR_PAINT[rng.choice(len(_CAR_PAINT), p=_CAR_PAINT_P)] * rng.uniform(0.85, 1.05)
+                jitter = rng.normal(0, 0.1 / gsd, 2)
+                angle = math.degrees(theta) + 90.0 + rng.normal(0, 2.0)
+                draw_car(img, float(a[0] + jitter[0]), float(a[1] + jitter[1]), angle, gsd, rng, paint)
+                cars += 1
+    return cars
 
 
 def draw_tree(img: F32, x: float, y: float, radius_m: float, gsd: float, rng: np.random.Generator) -> None:
@@ -283,9 +336,16 @@ def make_patch(rng: np.random.Generator, crowd: bool, size: int = 128) -> tuple[
     grounds = [Ground.GRASS, Ground.ASPHALT, Ground.PAVING, Ground.SAND, Ground.SOIL]
     if not crowd:
         grounds += [Ground.ROOF, Ground.GRAVEL, Ground.WATER, Ground.GRASS, Ground.GRAVEL]
+    car_park = not crowd and rng.random() < CAR_PARK_FRACTION
+    if car_park:  # from far enough that whole cars are in view
+        gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(GSD_RANGE[1]))))
+        grounds = [Ground.ASPHALT, Ground.PAVING]
     ground = grounds[rng.integers(0, len(grounds))]
     img = ground_texture(ground, h, w, rng, gsd)
     distractors: list[str] = []
+    if car_park:
+        draw_car_park(img, gsd, rng)
+        distractors.append("car_park")
     n_people = 0
     oblique = 0.0
     horizon = False
