@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from common.model.data import Ground, draw_people, ground_texture, make_dataset, make_patch
+from common.model.data import Ground, draw_car_park, draw_people, ground_texture, make_dataset, make_patch
 from common.model.detector import Detector, load_weights
 from common.model.dronenet import DroneNet, output_size
 from common.model.errors import ModelError
@@ -57,6 +57,21 @@ def test_patch_generator_is_deterministic_and_labels_crowds() -> None:
     assert all(not s.crowd and s.people <= 3 * len(s.distractors) for s in neg)
     assert {s.ground for s in neg} - {Ground.GRASS, Ground.ASPHALT, Ground.PAVING, Ground.SAND, Ground.SOIL}
     assert all(0.02 <= s.gsd <= 0.3 for s in pos + neg)
+
+
+def test_car_parks_are_negatives_full_of_whole_cars() -> None:
+    rng = np.random.default_rng(3)
+    neg = [make_patch(rng, False)[1] for _ in range(300)]
+    parks = [s for s in neg if "car_park" in s.distractors]
+    assert 12 <= len(parks) <= 50  # a tenth of the negatives (binomial: 30 +- 5)
+    assert all(s.gsd >= 0.06 and s.ground in (Ground.ASPHALT, Ground.PAVING) for s in parks)
+    assert not any("car_park" in make_patch(rng, True)[1].distractors for _ in range(100))
+    img = ground_texture(Ground.ASPHALT, 160, 160, rng, 0.15)
+    before = img.copy()
+    cars = draw_car_park(img, 0.15, rng)
+    assert cars >= 8  # 24 x 24 m of stalls 2.4-2.8 x 4.8-5.4 m, most of them taken
+    changed = np.abs(img - before).sum(axis=2) > 30
+    assert changed.mean() > 0.25  # cars and lines over much of the ground, not a few blobs
 
 
 def test_draw_people_paints_at_the_given_places() -> None:
