@@ -20,7 +20,7 @@ def _data(args: argparse.Namespace) -> tuple[NDArray[np.uint8], NDArray[np.int64
 
     if args.data:
         return load_image_folder(Path(args.data), seed=args.seed)
-    return synthetic_training_set(args.synthetic, args.seed)
+    return synthetic_training_set(args.synthetic, args.seed, args.car_parks)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -41,14 +41,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
         init=args.init or "",
         mine_share=args.mine,
     )
-    miner, meta = None, {}
+    if not 0.0 <= args.car_parks <= 1.0:
+        msg = f"--car-parks must be a share of the negatives in [0, 1], got {args.car_parks}"
+        raise ValueError(msg)
+    miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
     if args.backgrounds:
         from common.model.backgrounds import BackgroundLibrary
         from common.model.mining import NegativeMiner
 
         library = BackgroundLibrary.from_folder(args.backgrounds)
         miner = NegativeMiner(library, min_p=args.mine_min_p)
-        meta = {"backgrounds": library.manifest(), "mine_min_p": args.mine_min_p}
+        meta = {**meta, "backgrounds": library.manifest(), "mine_min_p": args.mine_min_p}
     images, labels = _data(args)
     _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta)
     line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,
@@ -166,6 +169,10 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     t.add_argument(
         "--mine-min-p", type=float, default=0.3, help="with --backgrounds: windows with p above this are mined"
     )
+    t.add_argument(
+        "--car-parks", type=float, default=0.0,
+        help="with --synthetic: share of the negatives drawn as car parks (0: the shipped recipe's patches)",
+    )  # fmt: skip
     t.set_defaults(func=_cmd_train)
 
     m = sub.add_parser("model", help="model tools")

@@ -39,7 +39,6 @@ U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
 
 GSD_RANGE = (0.02, 0.30)  # metres per pixel
-CAR_PARK_FRACTION = 0.1  # of the negatives: rows of parked cars (issue 9)
 _SHIFT = 4  # cv2 sub-pixel bits
 _SCALE = 1 << _SHIFT
 
@@ -328,15 +327,19 @@ def _positions_in(rng: np.random.Generator, n: int, h: int, w: int, margin: floa
     return np.column_stack([rng.uniform(-margin, w + margin, n), rng.uniform(-margin, h + margin, n)])
 
 
-def make_patch(rng: np.random.Generator, crowd: bool, size: int = 128) -> tuple[U8, PatchSpec]:
-    """One training patch (size, size, 3) BGR uint8: a crowd filling the view, or a hard negative."""
+def make_patch(
+    rng: np.random.Generator, crowd: bool, size: int = 128, *, car_parks: float = 0.0
+) -> tuple[U8, PatchSpec]:
+    """One training patch (size, size, 3) BGR uint8: a crowd filling the view, or a hard negative;
+    ``car_parks`` of the negatives are car parks (0, the default, draws the same patches as before
+    car parks existed: the shipped weights' recipe)."""
     gsd = _sample_gsd(rng)
     pad = 16
     h = w = size + 2 * pad  # drawn larger and cropped, so objects can cross the border
     grounds = [Ground.GRASS, Ground.ASPHALT, Ground.PAVING, Ground.SAND, Ground.SOIL]
     if not crowd:
         grounds += [Ground.ROOF, Ground.GRAVEL, Ground.WATER, Ground.GRASS, Ground.GRAVEL]
-    car_park = not crowd and rng.random() < CAR_PARK_FRACTION
+    car_park = not crowd and car_parks > 0 and rng.random() < car_parks
     if car_park:  # from far enough that whole cars are in view
         gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(GSD_RANGE[1]))))
         grounds = [Ground.ASPHALT, Ground.PAVING]
@@ -403,8 +406,11 @@ def make_patch(rng: np.random.Generator, crowd: bool, size: int = 128) -> tuple[
     return out, spec
 
 
-def make_dataset(n: int, seed: int, size: int = 128, crowd_fraction: float = 0.5) -> tuple[U8, NDArray[np.int64]]:
-    """``n`` patches (n, size, size, 3) BGR uint8 and labels (n,) (1 = crowd), deterministic in ``seed``."""
+def make_dataset(
+    n: int, seed: int, size: int = 128, crowd_fraction: float = 0.5, *, car_parks: float = 0.0
+) -> tuple[U8, NDArray[np.int64]]:
+    """``n`` patches (n, size, size, 3) BGR uint8 and labels (n,) (1 = crowd), deterministic in ``seed``;
+    ``car_parks``: the share of the negatives that are car parks (see :func:`make_patch`)."""
     root = np.random.SeedSequence(seed)
     children = root.spawn(n)
     images = np.zeros((n, size, size, 3), np.uint8)
@@ -412,6 +418,6 @@ def make_dataset(n: int, seed: int, size: int = 128, crowd_fraction: float = 0.5
     for i, ss in enumerate(children):
         rng = np.random.default_rng(ss)
         crowd = bool(rng.random() < crowd_fraction)
-        images[i], _ = make_patch(rng, crowd, size)
+        images[i], _ = make_patch(rng, crowd, size, car_parks=car_parks)
         labels[i] = int(crowd)
     return images, labels

@@ -338,12 +338,13 @@ def save_weights(
     )
 
 
-def synthetic_training_set(n: int, seed: int) -> tuple[U8, NDArray[np.int64]]:
-    """``n`` generated patches with a progress bar (the `--synthetic N` of `semmap train`)."""
+def synthetic_training_set(n: int, seed: int, car_parks: float = 0.0) -> tuple[U8, NDArray[np.int64]]:
+    """``n`` generated patches with a progress bar (the `--synthetic N` of `semmap train`; ``car_parks``
+    its `--car-parks`)."""
     chunk = 500
     xs, ys = [], []
     for i in tqdm(range(0, n, chunk), desc="patches", unit="x500"):
-        x, y = make_dataset(min(chunk, n - i), seed * 1_000_003 + i)
+        x, y = make_dataset(min(chunk, n - i), seed * 1_000_003 + i, car_parks=car_parks)
         xs.append(x)
         ys.append(y)
     return np.concatenate(xs), np.concatenate(ys)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -61,11 +63,17 @@ def test_patch_generator_is_deterministic_and_labels_crowds() -> None:
 
 def test_car_parks_are_negatives_full_of_whole_cars() -> None:
     rng = np.random.default_rng(3)
-    neg = [make_patch(rng, False)[1] for _ in range(300)]
+    neg = [make_patch(rng, False, car_parks=0.1)[1] for _ in range(300)]
     parks = [s for s in neg if "car_park" in s.distractors]
     assert 12 <= len(parks) <= 50  # a tenth of the negatives (binomial: 30 +- 5)
     assert all(s.gsd >= 0.06 and s.ground in (Ground.ASPHALT, Ground.PAVING) for s in parks)
-    assert not any("car_park" in make_patch(rng, True)[1].distractors for _ in range(100))
+    assert not any("car_park" in make_patch(rng, True, car_parks=0.1)[1].distractors for _ in range(100))
+    # without them (the default) the generator draws exactly the patches it drew before car parks existed
+    a, _ = make_dataset(12, seed=7)
+    b, _ = make_dataset(12, seed=7, car_parks=0.0)
+    c, _ = make_dataset(12, seed=7, car_parks=0.5)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
     img = ground_texture(Ground.ASPHALT, 160, 160, rng, 0.15)
     before = img.copy()
     cars = draw_car_park(img, 0.15, rng)
@@ -169,3 +177,10 @@ def test_scale_from_telemetry_brings_people_to_the_training_size() -> None:
     assert Detector.frame_gsd(100.0, -30.0, 1000.0) == pytest.approx(0.2)
     with pytest.raises(ModelError, match="looking down"):
         Detector.frame_gsd(100.0, 0.0, 1000.0)
+
+
+def test_train_names_a_bad_car_park_share(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "services.cli", "train", "--synthetic", "8", "--car-parks", "1.5",
+                          "--out", str(tmp_path / "w.pt")], capture_output=True, text=True)  # fmt: skip
+    assert out.returncode != 0 and "--car-parks" in out.stderr and "1.5" in out.stderr, out.stderr
+    assert not (tmp_path / "w.pt").exists()
