@@ -40,6 +40,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         init=args.init or "",
         mine_share=args.mine,
+        equivariance=args.equivariance,
     )
     if not 0.0 <= args.car_parks <= 1.0:
         msg = f"--car-parks must be a share of the negatives in [0, 1], got {args.car_parks}"
@@ -169,6 +170,10 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     t.add_argument(
         "--mine-min-p", type=float, default=0.3, help="with --backgrounds: windows with p above this are mined"
     )
+    t.add_argument(
+        "--equivariance", type=float, default=0.0,
+        help="weight of the turn-consistency loss: a patch and its turned copy get the same verdict (0: off)",
+    )  # fmt: skip
     t.add_argument(
         "--car-parks", type=float, default=0.0,
         help="with --synthetic: share of the negatives drawn as car parks (0: the shipped recipe's patches)",

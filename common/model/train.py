@@ -63,6 +63,10 @@ class TrainConfig:
     mine_share: float = 0.125  # share of each batch given to mined hard negatives (when a miner is given)
     mine_from_epoch: int = 0  # first epoch that mines (at its start)
     mine_pool: int = 3000  # mined windows kept, newest first
+    # weight of the turn-consistency loss (0: off): half of each batch also goes through the network
+    # turned by 90, 180 or 270 degrees, and the squared difference of the two crowd probabilities is
+    # added, so that a window's verdict, and with it the heatmap, turns with the image
+    equivariance: float = 0.0
 
     def __post_init__(self) -> None:
         bad = [name for name in self.layers if name not in CONV_LAYERS]
@@ -77,6 +81,9 @@ class TrainConfig:
             raise ModelError(msg)
         if not 0.0 <= self.mine_share < 1.0:
             msg = f"mine share must be within [0, 1), got {self.mine_share!r}"
+            raise ModelError(msg)
+        if not (math.isfinite(self.equivariance) and self.equivariance >= 0):
+            msg = f"equivariance weight must be >= 0, got {self.equivariance!r}"
             raise ModelError(msg)
 
 
@@ -273,6 +280,8 @@ def train(
                 logits = feats["conv6"].float().flatten(1)
                 loss_ce = ce(logits, y)
                 loss = loss_ce + cfg.lam * centers.loss(feats, y, cfg.layers) if cfg.lam > 0 else loss_ce
+                if cfg.equivariance > 0:
+                    loss = loss + cfg.equivariance * _turn_consistency(model, x, logits, int(rng.integers(1, 4)))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.clip_norm > 0:
@@ -313,6 +322,16 @@ def train(
     result.steps = step
     result.seconds = time.perf_counter() - t0
     return model, result
+
+
+def _turn_consistency(model: DroneNet, x: torch.Tensor, logits: torch.Tensor, quarter_turns: int) -> torch.Tensor:
+    """Mean squared difference between the crowd probability of the first half of the batch ``x``
+    (its ``logits``) and that of the same patches turned by ``quarter_turns`` x 90 degrees."""
+    n = max(len(x) // 2, 1)
+    turned = torch.rot90(x[:n], quarter_turns, dims=(2, 3)).contiguous(memory_format=torch.channels_last)
+    p_turned = torch.softmax(model.features(turned)["conv6"].float().flatten(1), dim=1)[:, 1]
+    p = torch.softmax(logits[:n], dim=1)[:, 1]
+    return torch.mean((p - p_turned) ** 2)
 
 
 def save_weights(
