@@ -11,11 +11,11 @@ import pytest
 import torch
 
 from common.model.data import Ground, draw_car_park, draw_people, ground_texture, make_dataset, make_patch
-from common.model.detector import Detector, load_weights
+from common.model.detector import DEFAULT_WEIGHTS, Detector, load_weights
 from common.model.dronenet import DroneNet, output_size
 from common.model.errors import ModelError
 from common.model.metrics import classification_metrics, roc_auc
-from common.model.train import TrainConfig, _Centers, train
+from common.model.train import TrainConfig, _Centers, save_weights, train
 
 
 def test_128_input_gives_one_output() -> None:
@@ -184,3 +184,40 @@ def test_train_names_a_bad_car_park_share(tmp_path: Path) -> None:
                           "--out", str(tmp_path / "w.pt")], capture_output=True, text=True)  # fmt: skip
     assert out.returncode != 0 and "--car-parks" in out.stderr and "1.5" in out.stderr, out.stderr
     assert not (tmp_path / "w.pt").exists()
+
+
+def test_the_turn_consistency_loss_is_zero_for_symmetric_patches_and_pulls_turned_verdicts_together(
+    tmp_path: Path,
+) -> None:
+    from common.model.train import _turn_consistency, preprocess_batch
+
+    net, _, _ = load_weights(DEFAULT_WEIGHTS)
+    net.eval()
+    flat = preprocess_batch(np.full((4, 128, 128, 3), (90, 120, 100), np.uint8))  # every turn leaves it as it is
+    with torch.no_grad():
+        assert float(_turn_consistency(net, flat, net.features(flat)["conv6"].float().flatten(1), 1)) == 0.0
+    # on real patches the verdicts differ, and a gradient step on the loss brings them together
+    x, y = make_dataset(48, seed=21)
+    xb = preprocess_batch(x[:16])
+
+    def loss() -> torch.Tensor:
+        return _turn_consistency(net, xb, net.features(xb)["conv6"].float().flatten(1), 2)
+
+    before = loss()
+    assert float(before) > 0.0
+    opt = torch.optim.SGD(net.parameters(), lr=0.5)
+    opt.zero_grad()
+    before.backward()
+    opt.step()
+    with torch.no_grad():
+        assert float(loss()) < float(before)
+    # and train() adds it: the same seed and batches end elsewhere with it than without
+    save_weights(load_weights(DEFAULT_WEIGHTS)[0], tmp_path / "start.pt", {})
+    ends = []
+    for w in (0.0, 5.0):
+        cfg = TrainConfig(epochs=1, batch_size=16, max_steps=1, threads=1, seed=3, bf16=False,
+                          init=str(tmp_path / "start.pt"), equivariance=w)  # fmt: skip
+        ends.append(train(x, y, cfg, None, progress=False)[0].conv6.weight.detach().clone())
+    assert not torch.equal(ends[0], ends[1])
+    with pytest.raises(ModelError, match="equivariance"):
+        TrainConfig(equivariance=-1.0)
