@@ -20,6 +20,9 @@ def _data(args: argparse.Namespace) -> tuple[NDArray[np.uint8], NDArray[np.int64
 
     if args.data:
         return load_image_folder(Path(args.data), seed=args.seed)
+    if not 0.0 <= args.car_parks <= 1.0:
+        msg = f"--car-parks must be a share of the negatives in [0, 1], got {args.car_parks}"
+        raise ValueError(msg)
     return synthetic_training_set(args.synthetic, args.seed, args.car_parks)
 
 
@@ -42,9 +45,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
         mine_share=args.mine,
         equivariance=args.equivariance,
     )
-    if not 0.0 <= args.car_parks <= 1.0:
-        msg = f"--car-parks must be a share of the negatives in [0, 1], got {args.car_parks}"
-        raise ValueError(msg)
     miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
     if args.backgrounds:
         from common.model.backgrounds import BackgroundLibrary
@@ -144,6 +144,10 @@ def _data_args(p: argparse.ArgumentParser, default_seed: int, real: bool = False
     if real:
         g.add_argument("--real", help="folder of real frames without crowds: the fraction of each called crowd")
     p.add_argument("--seed", type=int, default=default_seed)
+    p.add_argument(
+        "--car-parks", type=float, default=0.0,
+        help="with --synthetic: share of the negatives drawn as car parks (0: the shipped recipe's patches)",
+    )  # fmt: skip
 
 
 def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -173,10 +177,6 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     t.add_argument(
         "--equivariance", type=float, default=0.0,
         help="weight of the turn-consistency loss: a patch and its turned copy get the same verdict (0: off)",
-    )  # fmt: skip
-    t.add_argument(
-        "--car-parks", type=float, default=0.0,
-        help="with --synthetic: share of the negatives drawn as car parks (0: the shipped recipe's patches)",
     )  # fmt: skip
     t.set_defaults(func=_cmd_train)
 
