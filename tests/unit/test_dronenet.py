@@ -204,13 +204,13 @@ def test_the_turn_consistency_loss_is_zero_for_symmetric_patches_and_pulls_turne
         return _turn_consistency(net, xb, net.features(xb)["conv6"].float().flatten(1), 2)
 
     before = loss()
-    assert float(before) > 0.0
+    assert float(before.detach()) > 0.0
     opt = torch.optim.SGD(net.parameters(), lr=0.5)
     opt.zero_grad()
     before.backward()
     opt.step()
     with torch.no_grad():
-        assert float(loss()) < float(before)
+        assert float(loss()) < float(before.detach())
     # and train() adds it: the same seed and batches end elsewhere with it than without
     save_weights(load_weights(DEFAULT_WEIGHTS)[0], tmp_path / "start.pt", {})
     ends = []
