@@ -14,10 +14,12 @@ analyzer has reported (Progress), so a handover loses nothing the buffer holds.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import collections
 import logging
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
@@ -38,15 +40,32 @@ __all__ = ["Analyzer", "make"]
 
 log = logging.getLogger(__name__)
 U8 = NDArray[np.uint8]
+VIEW_SAMPLES = 256  # telemetry samples kept per drone and series for the inference scale (~25 s at 10 Hz)
 
 
 @dataclass
 class DroneView:
-    """What the analyzer knows of a drone's camera and height, for the inference scale."""
+    """What the analyzer knows of a drone's camera, height and gimbal pitch, for the inference scale:
+    the camera as last announced; heights and pitches as short series by ``stamp_ns``, so that a frame
+    is scaled by the samples of its own time, not by whatever arrived last (lossless replay sends
+    telemetry ahead of the frames, by a margin that depends on timing)."""
 
     camera: CameraInfo | None = None
-    rel_alt: float | None = None
-    pitch: float | None = None
+    heights: list[tuple[int, float]] = field(default_factory=list)
+    pitches: list[tuple[int, float]] = field(default_factory=list)
+
+    def add(self, series: list[tuple[int, float]], stamp_ns: int, value: float) -> None:
+        bisect.insort(series, (stamp_ns, value))
+        if len(series) > VIEW_SAMPLES:
+            del series[0]
+
+    @staticmethod
+    def at(series: list[tuple[int, float]], stamp_ns: int) -> float | None:
+        """The newest value stamped at or before ``stamp_ns`` (the oldest if all are later), or None."""
+        if not series:
+            return None
+        i = bisect.bisect_right(series, (stamp_ns, math.inf))
+        return series[i - 1][1] if i > 0 else series[0][1]
 
 
 def decode_image(frame: Frame) -> U8:
@@ -103,9 +122,12 @@ class Analyzer:
             if pk.stream is Stream.CAMERA:
                 view.camera = decode(item.payload, CameraInfo)
             elif pk.stream is Stream.GPS:
-                view.rel_alt = decode(item.payload, Gps).rel_alt
+                gps = decode(item.payload, Gps)
+                if gps.rel_alt is not None:
+                    view.add(view.heights, gps.stamp_ns, gps.rel_alt)
             elif pk.stream is Stream.GIMBAL:
-                view.pitch = decode(item.payload, Gimbal).pitch
+                gimbal = decode(item.payload, Gimbal)
+                view.add(view.pitches, gimbal.stamp_ns, gimbal.pitch)
         except (MessageError, KeyExprError) as err:
             self.counters.inc(f"telemetry.dropped.{getattr(err, 'reason', 'key')}")
             log.debug("telemetry %s dropped: %s", item.key, err)
@@ -118,20 +140,24 @@ class Analyzer:
             return
         self.share.finished(p.drone, p.seq, p.instance)
 
-    def scale_for(self, drone: str, width: int, height: int) -> float | None:
-        """The inference scale of a ``drone``'s frame: from telemetry when its camera, height above
-        the take-off point and gimbal pitch are known (and ``scale = telemetry``), else the default."""
+    def scale_for(self, drone: str, width: int, height: int, stamp_ns: int) -> float | None:
+        """The inference scale of a ``drone``'s frame captured at ``stamp_ns``: from telemetry when its
+        camera, height above the take-off point and gimbal pitch are known (and ``scale =
+        telemetry``), else the default. The samples are those at or before the frame's stamp."""
         if self.s.scale == "default":
             return None
         if self.s.scale != "telemetry":
             return float(self.s.scale)
         v = self.views.get(drone)
-        if v is None or v.camera is None or v.rel_alt is None or v.pitch is None:
+        if v is None or v.camera is None:
+            return None
+        rel_alt, pitch = v.at(v.heights, stamp_ns), v.at(v.pitches, stamp_ns)
+        if rel_alt is None or pitch is None:
             return None
         det = self.models[0][1]
         try:
             fx = camera_for_frame(v.camera, width, height).fx
-            gsd = det.frame_gsd(v.rel_alt, v.pitch, fx)
+            gsd = det.frame_gsd(rel_alt, pitch, fx)
             return float(det.scale_from_gsd(gsd, self.s.target_gsd))
         except ValueError as err:  # camera pointing at the horizon, below ground, ...
             log.debug("%s: default scale (%s)", drone, err)
@@ -180,7 +206,7 @@ class Analyzer:
 
     async def _process(self, ctx: Context, items: list[tuple[Delivery, Frame]]) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
-        batch = [(f, self.scale_for(f.drone, f.width, f.height)) for _, f in items]
+        batch = [(f, self.scale_for(f.drone, f.width, f.height, f.stamp_ns)) for _, f in items]
         results = await asyncio.to_thread(self._work, batch)
         for (item, frame), (res, decode_ms, work_ms) in zip(items, results, strict=True):
             labels: list[str] = []

@@ -1,0 +1,66 @@
+"""The analyzer's inference scale comes from the telemetry of the frame's own time: lossless replay
+sends telemetry ahead of the frames by a margin that depends on timing, so the newest sample would
+scale the same frame differently from run to run (seen through the heatmap cache: the noisy flights
+of `semmap bench mapping` analysed a third of their frames at another working size the second time)."""
+
+from __future__ import annotations
+
+import pytest
+
+from common.camera import camera_for_frame
+from common.messages import CameraInfo
+from common.model import load_detector
+from common.model.detector import Detector
+from services.analyzer.service import Analyzer, DroneView
+from services.analyzer.settings import AnalyzerSettings
+
+S = 1_000_000_000
+
+
+@pytest.fixture(scope="module")
+def analyzer() -> Analyzer:
+    an = Analyzer(AnalyzerSettings(backend="eager", share=False))
+    an.models = [("crowd", load_detector(backend="eager"))]
+    return an
+
+
+def _expected(height: float, pitch: float) -> float:
+    cam = CameraInfo(drone="d1", stamp_ns=0, width=1280, height=720, focal_mm=6.72, sensor_w_mm=9.6, sensor_h_mm=5.4)
+    fx = camera_for_frame(cam, 1280, 720).fx
+    return Detector.scale_from_gsd(Detector.frame_gsd(height, pitch, fx))
+
+
+@pytest.mark.parametrize("order", ["in order", "reversed"])
+def test_a_frame_is_scaled_by_the_telemetry_of_its_time_not_the_newest(analyzer: Analyzer, order: str) -> None:
+    drone = f"d-{order.replace(' ', '')}"
+    view = analyzer.views[drone]
+    view.camera = CameraInfo(drone=drone, stamp_ns=0, width=1280, height=720, focal_mm=6.72, sensor_w_mm=9.6,
+                             sensor_h_mm=5.4)  # fmt: skip
+    heights = [(0, 100.0), (1 * S, 100.0), (2 * S, 50.0)]  # descending after 2 s
+    pitches = [(0, -75.0), (2 * S, -60.0)]
+    for t, h in heights if order == "in order" else heights[::-1]:
+        view.add(view.heights, t, h)
+    for t, p in pitches if order == "in order" else pitches[::-1]:
+        view.add(view.pitches, t, p)
+    # everything up to 2 s has arrived; the frame of 1.5 s is scaled by the samples of 1 s and 0 s
+    assert analyzer.scale_for(drone, 1280, 720, int(1.5 * S)) == pytest.approx(_expected(100.0, -75.0))
+    assert analyzer.scale_for(drone, 1280, 720, int(2.5 * S)) == pytest.approx(_expected(50.0, -60.0))
+    # a frame older than every sample takes the oldest one
+    assert analyzer.scale_for(drone, 1280, 720, -S) == pytest.approx(_expected(100.0, -75.0))
+    assert _expected(100.0, -75.0) != pytest.approx(_expected(50.0, -60.0))  # the two are told apart
+
+
+def test_without_height_or_camera_the_default_scale_is_used(analyzer: Analyzer) -> None:
+    view = analyzer.views["d-nothing"]
+    view.add(view.pitches, 0, -75.0)
+    assert analyzer.scale_for("d-nothing", 1280, 720, S) is None  # no camera, no height
+    assert DroneView.at([], S) is None
+
+
+def test_the_series_keep_a_bounded_window() -> None:
+    from services.analyzer.service import VIEW_SAMPLES
+
+    view = DroneView()
+    for i in range(VIEW_SAMPLES + 10):
+        view.add(view.heights, i * S, float(i))
+    assert len(view.heights) == VIEW_SAMPLES and view.heights[0] == (10 * S, 10.0)
