@@ -18,7 +18,8 @@ import torch
 from numpy.typing import NDArray
 
 from .backgrounds import BackgroundLibrary
-from .dronenet import MEAN_BGR, RECEPTIVE_FIELD, STRIDE, DroneNet
+from .dronenet import RECEPTIVE_FIELD, STRIDE, DroneNet
+from .train import preprocess_batch
 
 __all__ = ["NegativeMiner"]
 
@@ -39,7 +40,6 @@ class NegativeMiner:
         across all photos and zooms (each photo and zoom contributes at most a fair share)."""
         found: list[tuple[float, U8]] = []
         share = max(self.per_round // max(len(self.library.images) * len(self.zooms) // 2, 1), 8)
-        mean = torch.tensor(MEAN_BGR, dtype=torch.float32).view(1, 3, 1, 1)
         was_training = model.training
         model.eval()
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -49,10 +49,9 @@ class NegativeMiner:
                     nw, nh = round(w * zoom), round(h * zoom)
                     if min(nw, nh) < RECEPTIVE_FIELD:
                         continue
-                    small = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA if zoom < 1 else cv2.INTER_LINEAR)
-                    small = np.ascontiguousarray(np.rot90(small, int(rng.integers(0, 4))))
-                    x = torch.from_numpy(small).permute(2, 0, 1).unsqueeze(0).float() - mean
-                    prob = model.probabilities(x.contiguous(memory_format=torch.channels_last))[0].float().numpy()
+                    resized = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA if zoom < 1 else cv2.INTER_LINEAR)
+                    small: U8 = np.ascontiguousarray(np.rot90(resized, int(rng.integers(0, 4))), dtype=np.uint8)
+                    prob = model.probabilities(preprocess_batch(small[None]))[0].float().numpy()
                     ii, jj = np.nonzero(prob > self.min_p)
                     if len(ii) == 0:
                         continue
