@@ -20,7 +20,6 @@ from .errors import ModelError
 __all__ = ["BackgroundLibrary"]
 
 U8 = NDArray[np.uint8]
-F32 = NDArray[np.float32]
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,9 @@ class DroneView:
     heights: list[tuple[int, float]] = field(default_factory=list)
     pitches: list[tuple[int, float]] = field(default_factory=list)
 
-    def add(self, series: list[tuple[int, float]], stamp_ns: int, value: float) -> None:
+    @staticmethod
+    def add(series: list[tuple[int, float]], stamp_ns: int, value: float) -> None:
+        """Insert a sample in stamp order, keeping the newest ``VIEW_SAMPLES``."""
         bisect.insort(series, (stamp_ns, value))
         if len(series) > VIEW_SAMPLES:
             del series[0]
