@@ -25,12 +25,13 @@ from common.counters import Counters
 from common.keys import KeyExprError, Stream
 from common.messages import CameraInfo, GeoPolygon, Gimbal, Gps, Heatmap, MessageError, Progress, Regions, decode
 from common.runtime import Context
+from common.voxels import VoxelGrid
 from services.share import DroneShare
 
 from .geometry import GroundPolygon, Projection, project_heatmap
 from .settings import ProjectorSettings
 from .sync import WAIT, Pose, TelemetryBuffer
-from .world import World, build_flat_world, flat_ground_of, load_world
+from .world import World, flat_grid, flat_ground_of, load_world
 
 __all__ = ["Projector", "make"]
 
@@ -52,7 +53,7 @@ class Projector:
         self.s = settings
         self.counters = Counters()
         self.world: World | None = None
-        self._world_task: asyncio.Future[World] | None = None  # flat ground being built off the loop
+        self._flat: VoxelGrid | None = None  # without terrain: the flat ground's grid, made at start
         self.buffers: dict[str, TelemetryBuffer] = collections.defaultdict(lambda: TelemetryBuffer(settings.keep_s))
         self.cameras: dict[str, CameraInfo] = {}
         self.pending: dict[str, collections.deque[_Pending]] = collections.defaultdict(collections.deque)
@@ -63,6 +64,8 @@ class Projector:
 
     async def warm_up(self) -> None:
         self.world = await asyncio.to_thread(load_world, self.s)
+        if self.world is None:  # seconds of work on a large extent: before the service is alive
+            self._flat = await asyncio.to_thread(flat_grid, self.s)
         offset = self.s.clock_offset_s
         if offset is None and self.s.bundle:
             from common.bundle import load_bundle
@@ -70,10 +73,11 @@ class Projector:
             offset = load_bundle(self.s.bundle).clock_offset_s
         self.offset_ns = round((offset or 0.0) * 1e9)
         self.drone_offsets_ns = {d: round(v * 1e9) for d, v in self.s.offsets().items()}
-        if self.world is not None:  # the first raycast compiles / loads the numba kernels
+        grid = self.world.grid if self.world is not None else self._flat
+        if grid is not None:  # the first raycast compiles / loads the numba kernels
             from common.voxels import raycast
 
-            raycast(self.world.grid, np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]]), 10.0)
+            raycast(grid, np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]]), 10.0)
         log.info("projector: %s, clock offset %.3f s", "terrain" if self.world else "flat ground at first fix",
                  self.offset_ns / 1e9)  # fmt: skip
 
@@ -93,27 +97,18 @@ class Projector:
             self.counters.inc(f"telemetry.dropped.{getattr(err, 'reason', 'key')}")
             log.warning("telemetry on %s dropped: %s", item.key, err)
             return
-        if isinstance(msg, Gps) and self.world is None and self._world_task is None:
+        if isinstance(msg, Gps) and self.world is None and self._flat is not None:
             try:
                 origin, ground = flat_ground_of(msg, self.s)
-                # seconds of work: in a thread, so that the loop keeps taking telemetry and heatmaps
-                # (a heatmap's wait for its telemetry must not run out while the loop is blocked)
-                self._world_task = asyncio.ensure_future(asyncio.to_thread(build_flat_world, origin, ground, self.s))
-                self._world_task.add_done_callback(self._world_built)
             except ConfigError as err:
                 self.counters.inc("telemetry.dropped.no_ground")
                 log.warning("%s", err)
                 return
+            self.world = World(origin, self._flat, ground)
+            log.info("flat ground at %.2f m (ellipsoid) about %.6f, %.6f", origin.h, origin.lat, origin.lon)
         self.buffers[pk.drone].add(msg)
         self.counters.inc(f"telemetry.{pk.stream.value}")
         self._kick(ctx, pk.drone)
-
-    def _world_built(self, task: asyncio.Future[World]) -> None:
-        if task.cancelled():
-            return
-        self.world = task.result()
-        o = self.world.origin
-        log.info("flat ground at %.2f m (ellipsoid) about %.6f, %.6f", o.h, o.lat, o.lon)
 
     @staticmethod
     def _check_drone(from_key: str, in_msg: str) -> None:
@@ -221,8 +216,6 @@ class Projector:
     async def _handle(self, ctx: Context, p: _Pending, pose: Pose) -> None:
         hm = p.heatmap
         cam = self.cameras.get(hm.drone)
-        if self.world is None and self._world_task is not None:
-            await asyncio.wait({self._world_task})  # the flat ground of the first fix, being built
         world = self.world
         if cam is None or world is None:
             self._drop(ctx, p, "no_camera" if cam is None else "no_ground")

@@ -2,8 +2,10 @@
 
 Given a bundle (``--bundle``: its ``terrain.npz`` or ``.bt`` and its origin) or a terrain file and
 an origin, the world is fixed at start. Without terrain the ground is flat at the take-off height:
-the world is made at the first position fix, with its origin there and the ground at that fix's
-ellipsoidal height minus its height above take-off (``rel_alt``) or at ``ground_h``.
+its grid (:func:`flat_grid`, which the fix does not change) is built at start, before the projector
+declares itself alive, so that a grid the settings cannot make stops the start with the settings
+named; the world is made from it at the first position fix, with its origin there and the ground at
+that fix's ellipsoidal height minus its height above take-off (``rel_alt``) or at ``ground_h``.
 """
 
 from __future__ import annotations
@@ -18,12 +20,12 @@ from common.bundle import load_bundle
 from common.config import ConfigError
 from common.geodesy import GeoOrigin
 from common.messages import Gps
-from common.voxels import VoxelGrid, flat_ground, load_npz, read_bt
+from common.voxels import VoxelError, VoxelGrid, flat_ground, load_npz, read_bt
 
 from .settings import ProjectorSettings
 from .sync import Pose
 
-__all__ = ["World", "build_flat_world", "flat_ground_of", "load_world"]
+__all__ = ["World", "flat_grid", "flat_ground_of", "load_world"]
 
 F64 = NDArray[np.float64]
 
@@ -68,7 +70,7 @@ def load_world(s: ProjectorSettings) -> World | None:
 
 def flat_ground_of(first: Gps, s: ProjectorSettings) -> tuple[GeoOrigin, float]:
     """The origin and ground height of flat ground about the first fix (quick); ``ConfigError`` if
-    the fix cannot tell where the ground is. :func:`build_flat_world` then makes its grid (seconds)."""
+    the fix cannot tell where the ground is. The world is then ``World(origin, flat_grid(s), ground)``."""
     probe = GeoOrigin(first.lat, first.lon, 0.0, s.geoid_undulation)
     if s.ground_h is not None:
         ground = float(s.ground_h)
@@ -81,7 +83,13 @@ def flat_ground_of(first: Gps, s: ProjectorSettings) -> tuple[GeoOrigin, float]:
     return GeoOrigin(first.lat, first.lon, ground, s.geoid_undulation), ground
 
 
-def build_flat_world(origin: GeoOrigin, ground: float, s: ProjectorSettings) -> World:
+def flat_grid(s: ProjectorSettings) -> VoxelGrid:
+    """Flat ground at height 0 over +-``flat_extent_m`` at ``flat_resolution_m`` (about a second for
+    the default 2 x 2 km at 1 m); ``ConfigError`` naming both settings if no grid can be made so."""
     e = s.flat_extent_m
-    grid = flat_ground(0.0, (-e, e), (-e, e), s.flat_resolution_m, z_top=1000.0)
-    return World(origin, grid, ground)
+    try:
+        return flat_ground(0.0, (-e, e), (-e, e), s.flat_resolution_m, z_top=1000.0)
+    except (VoxelError, MemoryError) as err:
+        msg = (f"projector.flat_extent_m {e!r} with projector.flat_resolution_m {s.flat_resolution_m!r}: "
+               f"cannot make the flat ground ({type(err).__name__}: {err})")  # fmt: skip
+        raise ConfigError(msg) from err

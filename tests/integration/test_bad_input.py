@@ -5,6 +5,8 @@ by its reason and dropped, and the counters answer on ``@stats``."""
 from __future__ import annotations
 
 import asyncio
+import subprocess
+import sys
 
 import cv2
 import msgpack
@@ -155,3 +157,15 @@ def test_the_projector_drops_bad_heatmaps_and_telemetry_and_places_every_good_on
         "telemetry.dropped.drone_mismatch",
     ):
         assert counters.get(reason, 0) == 1, (reason, counters)  # fmt: skip
+
+
+def test_a_flat_ground_the_settings_cannot_make_stops_the_projector_at_start(endpoint: str) -> None:
+    """Without terrain the flat ground's grid is made at start, before the projector is alive: settings
+    that cannot make it (here 2e8 x 2e8 columns) end the start with both settings named, instead of
+    a projector that looks alive and drops every heatmap as ``no_ground``."""
+    out = subprocess.run([sys.executable, "-m", "services.cli", "run", "projector", "--listen", endpoint,
+                          "--flat-extent-m", "1e6", "--flat-resolution-m", "0.01"],
+                         capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert "projector.flat_extent_m 1000000.0 with projector.flat_resolution_m 0.01" in out.stderr, out.stderr
+    assert "warm in" not in out.stderr  # it never declared itself warm
