@@ -53,8 +53,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
         library = BackgroundLibrary.from_folder(args.backgrounds)
         miner = NegativeMiner(library, min_p=args.mine_min_p)
         meta = {**meta, "backgrounds": library.manifest(), "mine_min_p": args.mine_min_p}
+    edges = None
+    if args.edge_windows < 0:
+        msg = f"--edge-windows must be >= 0, got {args.edge_windows}"
+        raise ValueError(msg)
+    if args.edge_windows:
+        if args.equivariance <= 0:
+            msg = f"--edge-windows {args.edge_windows} needs --equivariance > 0 (their use), got {args.equivariance}"
+            raise ValueError(msg)
+        from common.sim.crops import edge_windows
+
+        edges, truth = edge_windows(args.edge_windows, seed=args.seed)
+        meta = {**meta, "edge_windows": args.edge_windows, "edge_crowd_share": round(float(truth.mean()), 3)}
     images, labels = _data(args)
-    _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta)
+    _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta, edges=edges)
     line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,
             **result.metrics}  # fmt: skip
     print(json.dumps(line), flush=True)
@@ -177,6 +189,11 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     t.add_argument(
         "--equivariance", type=float, default=0.0,
         help="weight of the turn-consistency loss: a patch and its turned copy get the same verdict (0: off)",
+    )  # fmt: skip
+    t.add_argument(
+        "--edge-windows", type=int, default=0,
+        help="with --equivariance: N windows across crowd edges of simulated frames (scene seeds 1-2), "
+        "unlabelled, also held to the turn-consistency loss",
     )  # fmt: skip
     t.set_defaults(func=_cmd_train)
 

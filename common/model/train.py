@@ -210,6 +210,7 @@ def train(
     progress: bool = True,
     miner: NegativeMiner | None = None,
     data_meta: dict[str, Any] | None = None,
+    edges: U8 | None = None,
 ) -> tuple[DroneNet, TrainResult]:
     """Train on patches (N, 128, 128, 3) BGR uint8 with labels (N,); hold out ``val_fraction``.
 
@@ -218,13 +219,19 @@ def train(
     starts from a weights file (a fine-tune) instead of a random initialisation. With ``miner``,
     every epoch from ``cfg.mine_from_epoch`` on starts by mining false alarms on the real photos of
     its library; ``cfg.mine_share`` of every batch after that comes from the newest
-    ``cfg.mine_pool`` of them, as negatives (the held-out patches stay the generator's).
+    ``cfg.mine_pool`` of them, as negatives (the held-out patches stay the generator's). With
+    ``edges`` (unlabelled windows (M, 128, 128, 3), e.g. across crowd edges) and ``cfg.equivariance``,
+    every step also takes half a batch of them through the network plain and turned or mirrored, and
+    adds their turn-consistency loss with the same weight.
     """
     if images.ndim != 4 or images.shape[1:] != (128, 128, 3):
         msg = f"training images must have shape (N, 128, 128, 3), got {images.shape}"
         raise ModelError(msg)
     if len(labels) != len(images):
         msg = f"{len(labels)} labels for {len(images)} images"
+        raise ModelError(msg)
+    if edges is not None and (edges.ndim != 4 or edges.shape[1:] != (128, 128, 3) or len(edges) == 0):
+        msg = f"edge windows must have shape (M > 0, 128, 128, 3), got {edges.shape}"
         raise ModelError(msg)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -282,6 +289,8 @@ def train(
                 loss = loss_ce + cfg.lam * centers.loss(feats, y, cfg.layers) if cfg.lam > 0 else loss_ce
                 if cfg.equivariance > 0:
                     loss = loss + cfg.equivariance * _turn_consistency(model, x, logits, int(rng.integers(1, 4)))
+                if cfg.equivariance > 0 and edges is not None:
+                    loss = loss + cfg.equivariance * _edge_consistency(model, edges, len(idx) // 2, rng, cfg.augment)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.clip_norm > 0:
@@ -324,14 +333,29 @@ def train(
     return model, result
 
 
-def _turn_consistency(model: DroneNet, x: torch.Tensor, logits: torch.Tensor, quarter_turns: int) -> torch.Tensor:
-    """Mean squared difference between the crowd probability of the first half of the batch ``x``
-    (its ``logits``) and that of the same patches turned by ``quarter_turns`` x 90 degrees."""
-    n = max(len(x) // 2, 1)
-    turned = torch.rot90(x[:n], quarter_turns, dims=(2, 3)).contiguous(memory_format=torch.channels_last)
+def _turn_consistency(
+    model: DroneNet, x: torch.Tensor, logits: torch.Tensor, quarter_turns: int, mirror: bool = False, n: int = 0
+) -> torch.Tensor:
+    """Mean squared difference between the crowd probability of the first ``n`` (default: half) of
+    the batch ``x`` (its ``logits``) and that of the same patches turned by ``quarter_turns`` x 90
+    degrees (and then mirrored left-right with ``mirror``)."""
+    n = n or max(len(x) // 2, 1)
+    turned = torch.rot90(x[:n], quarter_turns, dims=(2, 3))
+    if mirror:
+        turned = torch.flip(turned, dims=(3,))
+    turned = turned.contiguous(memory_format=torch.channels_last)
     p_turned = torch.softmax(model.features(turned)["conv6"].float().flatten(1), dim=1)[:, 1]
     p = torch.softmax(logits[:n], dim=1)[:, 1]
     return torch.mean((p - p_turned) ** 2)
+
+
+def _edge_consistency(model: DroneNet, edges: U8, n: int, rng: np.random.Generator, augment: bool) -> torch.Tensor:
+    """The turn-consistency loss on ``n`` random windows of ``edges``, under one of the seven turns
+    and mirrorings that are not the identity."""
+    raw = edges[rng.integers(0, len(edges), max(n, 1))]
+    x = preprocess_batch(_augment(raw, rng) if augment else raw)
+    k = int(rng.integers(1, 8))  # 1..7: quarter turns k % 4, mirrored when k >= 4
+    return _turn_consistency(model, x, model.features(x)["conv6"].float().flatten(1), k % 4, k >= 4, n=len(x))
 
 
 def save_weights(

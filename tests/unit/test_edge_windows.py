@@ -1,0 +1,84 @@
+"""Windows across crowd edges for the turn-consistency loss (`semmap train --edge-windows N`)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from common.model.data import make_dataset
+from common.model.detector import DEFAULT_WEIGHTS, load_weights
+from common.model.errors import ModelError
+from common.model.train import TrainConfig, _edge_consistency, _turn_consistency, preprocess_batch, save_weights, train
+from common.sim.crops import edge_windows
+
+
+@pytest.fixture(scope="module")
+def windows() -> tuple[np.ndarray, np.ndarray]:  # windows and their truth
+    return edge_windows(24, seed=4, seeds=(1,), names=("square",), progress=False)
+
+
+def test_edge_windows_hold_part_crowd_and_part_ground(windows: tuple[np.ndarray, np.ndarray]) -> None:
+    wins, truth = windows
+    assert wins.shape == (24, 128, 128, 3) and wins.dtype == np.uint8 and truth.shape == (24, 128, 128)
+    # centred by a crowd edge: the middle (the edge pixel is within 6 px of the centre) holds both
+    middle = truth[:, 56:72, 56:72].reshape(24, -1)
+    assert np.all(middle.any(axis=1) & ~middle.all(axis=1)), middle.mean(axis=1)
+    share = truth.reshape(24, -1).mean(axis=1)
+    assert 0.15 < float(share.mean()) < 0.85, share
+    assert np.all(wins.reshape(24, -1).std(axis=1) > 5.0)  # rendered content, not sky or a flat fill
+    again, _ = edge_windows(24, seed=4, seeds=(1,), names=("square",), progress=False)
+    assert np.array_equal(wins, again)  # deterministic for a seed
+    with pytest.raises(ValueError, match="edge windows must be > 0, got 0"):
+        edge_windows(0)
+
+
+def test_edge_consistency_is_positive_on_edges_and_a_step_on_it_reduces_it(
+    windows: tuple[np.ndarray, np.ndarray],
+) -> None:
+    net, _, _ = load_weights(DEFAULT_WEIGHTS)
+    net.eval()
+    flat = preprocess_batch(np.full((4, 128, 128, 3), (90, 120, 100), np.uint8))
+    with torch.no_grad():  # a flat patch is its own mirror image as well
+        assert float(_turn_consistency(net, flat, net.features(flat)["conv6"].float().flatten(1), 1, True)) == 0.0
+    wins = windows[0]
+    x = preprocess_batch(wins)
+
+    def loss() -> torch.Tensor:  # a fixed transform (a half turn, mirrored) so that the two are comparable
+        return _turn_consistency(net, x, net.features(x)["conv6"].float().flatten(1), 2, True, n=len(x))
+
+    before = loss()
+    assert float(before.detach()) > 0.0
+    opt = torch.optim.SGD(net.parameters(), lr=0.5)
+    opt.zero_grad()
+    before.backward()
+    opt.step()
+    with torch.no_grad():
+        assert float(loss()) < float(before.detach())
+        drawn = _edge_consistency(net, wins, 8, np.random.default_rng(0), augment=True)
+    assert drawn.ndim == 0 and float(drawn) >= 0.0
+
+
+def test_train_adds_the_edge_term_and_refuses_bad_windows(
+    tmp_path: Path, windows: tuple[np.ndarray, np.ndarray]
+) -> None:
+    x, y = make_dataset(32, seed=21)
+    save_weights(load_weights(DEFAULT_WEIGHTS)[0], tmp_path / "start.pt", {})
+    cfg = TrainConfig(epochs=1, batch_size=16, max_steps=1, threads=1, seed=3, bf16=False,
+                      init=str(tmp_path / "start.pt"), equivariance=5.0)  # fmt: skip
+    plain = train(x, y, cfg, None, progress=False)[0].conv6.weight.detach().clone()
+    edged = train(x, y, cfg, None, progress=False, edges=windows[0])[0].conv6.weight.detach().clone()
+    assert not torch.equal(plain, edged)
+    with pytest.raises(ModelError, match=r"edge windows must have shape .*\(5, 64, 64, 3\)"):
+        train(x, y, cfg, None, progress=False, edges=np.zeros((5, 64, 64, 3), np.uint8))
+
+
+def test_the_command_line_refuses_edge_windows_without_the_consistency_loss(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "services.cli", "train", "--synthetic", "8", "--edge-windows", "5",
+                          "--out", str(tmp_path / "w.pt")], capture_output=True, text=True, check=False)  # fmt: skip
+    assert out.returncode != 0 and "--edge-windows 5 needs --equivariance" in out.stderr, out.stderr
+    assert not (tmp_path / "w.pt").exists()
