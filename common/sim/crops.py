@@ -10,6 +10,8 @@ crowd's true edge crosses the frame.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 import shapely
@@ -20,13 +22,18 @@ from common.camera import gimbal_to_cam2world
 
 from .bundle import default_camera
 from .render import Renderer, ground_points
-from .scene import SCENES, build_scene
+from .scene import SCENES, Scene, build_scene
 
 __all__ = ["PATCH", "edge_windows"]
 
 PATCH = 128  # the training patches' side
 WIDTHS = (640, 960, 1280)  # frame widths (16:9): people from about 4 to 30 px long
 PER_FRAME = 8  # windows cut from one frame
+
+
+@functools.lru_cache(maxsize=8)
+def _scene(name: str, seed: int) -> Scene:
+    return build_scene(name, seed)  # seconds each: kept for the next call (the six of the default, 170 MB)
 
 
 def _pose(rng: np.random.Generator, cx: float, cy: float) -> tuple[NDArray[np.float64], float, float]:
@@ -48,7 +55,7 @@ def edge_windows(
         msg = f"the number of edge windows must be > 0, got {n}"
         raise ValueError(msg)
     rng = np.random.default_rng(seed)
-    scenes = [build_scene(name, s) for s in seeds for name in names]
+    scenes = [_scene(name, s) for s in seeds for name in names]
     out: list[NDArray[np.uint8]] = []
     truth: list[NDArray[np.bool_]] = []
     bar = tqdm(total=n, desc="edge windows", unit="win", disable=not progress)
