@@ -10,8 +10,9 @@ whatever the content, so they leave the crowd in some of the versions.
 The bound is one heatmap cell (stride 8 network pixels; the frames are analysed at scale 1, so 8 px,
 about 1.8 m on the ground here): finer than a cell the heatmap cannot place anything, and thresholding
 a blob of cells moves its centroid by a fraction of a cell at most. The issue-3 weights measured up
-to 1.75 cells in the oblique view (flipped left-right) and fail; the fine-tuned weights shipped with
-this test measure up to 0.86 (docs/benchmarks.md).
+to 1.75 cells in the oblique view (flipped left-right) and fail; the first fine-tune (`ft1`) measured
+0.86, the car-park fine-tunes 1.5-1.9 (they fail), and the weights shipped now, trained with the
+turn-consistency loss on crowd-edge windows, 0.50 (docs/benchmarks.md).
 """
 
 from __future__ import annotations
