@@ -17,6 +17,8 @@ from common.model.errors import ModelError
 from common.model.metrics import classification_metrics, roc_auc
 from common.model.train import TrainConfig, _Centers, save_weights, train
 
+from .steps import assert_one_step_reduces
+
 
 def test_128_input_gives_one_output() -> None:
     net = DroneNet().eval()
@@ -203,14 +205,7 @@ def test_the_turn_consistency_loss_is_zero_for_symmetric_patches_and_pulls_turne
     def loss() -> torch.Tensor:
         return _turn_consistency(net, xb, net.features(xb)["conv6"].float().flatten(1), 2)
 
-    before = loss()
-    assert float(before.detach()) > 0.0
-    opt = torch.optim.SGD(net.parameters(), lr=0.5)
-    opt.zero_grad()
-    before.backward()
-    opt.step()
-    with torch.no_grad():
-        assert float(loss()) < float(before.detach())
+    assert_one_step_reduces(net, loss)
     # and train() adds it: the same seed and batches end elsewhere with it than without
     save_weights(load_weights(DEFAULT_WEIGHTS)[0], tmp_path / "start.pt", {})
     ends = []

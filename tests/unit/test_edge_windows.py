@@ -16,6 +16,8 @@ from common.model.errors import ModelError
 from common.model.train import TrainConfig, _edge_consistency, _turn_consistency, preprocess_batch, save_weights, train
 from common.sim.crops import edge_windows
 
+from .steps import assert_one_step_reduces
+
 
 @pytest.fixture(scope="module")
 def windows() -> tuple[np.ndarray, np.ndarray]:  # windows and their truth
@@ -51,14 +53,8 @@ def test_edge_consistency_is_positive_on_edges_and_a_step_on_it_reduces_it(
     def loss() -> torch.Tensor:  # a fixed transform (a half turn, mirrored) so that the two are comparable
         return _turn_consistency(net, x, net.features(x)["conv6"].float().flatten(1), 2, True, n=len(x))
 
-    before = loss()
-    assert float(before.detach()) > 0.0
-    opt = torch.optim.SGD(net.parameters(), lr=0.5)
-    opt.zero_grad()
-    before.backward()
-    opt.step()
+    assert_one_step_reduces(net, loss)
     with torch.no_grad():
-        assert float(loss()) < float(before.detach())
         drawn = _edge_consistency(net, wins, 8, np.random.default_rng(0), augment=True)
     assert drawn.ndim == 0 and float(drawn) >= 0.0
 
