@@ -21,7 +21,7 @@ from tqdm import tqdm
 from common.camera import gimbal_to_cam2world
 
 from .bundle import default_camera
-from .render import Renderer, ground_points
+from .render import Renderer
 from .scene import SCENES, Scene, build_scene
 
 __all__ = ["PATCH", "edge_windows"]
@@ -60,6 +60,7 @@ def edge_windows(
     truth: list[NDArray[np.bool_]] = []
     bar = tqdm(total=n, desc="edge windows", unit="win", disable=not progress)
     kernel = np.ones((3, 3), np.uint8)
+    renderers: dict[tuple[int, int], Renderer] = {}  # per scene and frame width
     frames, budget = 0, 20 + 4 * n
     while len(out) < n:
         frames += 1
@@ -72,11 +73,11 @@ def edge_windows(
         cam, _ = default_camera(width, width * 9 // 16)
         origin, yaw, pitch = _pose(rng, crowd.polygon.centroid.x, crowd.polygon.centroid.y)
         rot = gimbal_to_cam2world(yaw, pitch, 0.0)
-        frame = Renderer(scene, cam).render(origin, rot)
-        v, u = np.mgrid[0 : cam.height, 0 : cam.width]
-        uv = np.column_stack([u.ravel(), v.ravel()]).astype(np.float64)
-        xyz, hit = ground_points(scene, origin, cam.pixel_rays(uv, rot))
-        inside = np.zeros(len(uv), bool)
+        key = (id(scene), width)
+        if key not in renderers:
+            renderers[key] = Renderer(scene, cam)
+        frame, xyz, hit = renderers[key].render_with_ground(origin, rot)
+        inside = np.zeros(len(hit), bool)
         for other in scene.crowds:
             inside[hit] |= shapely.contains_xy(other.polygon, xyz[hit, 0], xyz[hit, 1])
         mask = inside.reshape(cam.height, cam.width).astype(np.uint8)

@@ -60,6 +60,11 @@ class Renderer:
 
     def render(self, cam_in_world: F64, cam2world: F64) -> NDArray[np.uint8]:
         """One frame from camera position (3,) ENU and rotation cam2world (3, 3)."""
+        return self.render_with_ground(cam_in_world, cam2world)[0]
+
+    def render_with_ground(self, cam_in_world: F64, cam2world: F64) -> tuple[NDArray[np.uint8], F64, NDArray[np.bool_]]:
+        """The frame of :meth:`render`, and the ground point (N, 3) ENU each pixel sees (row-major)
+        with whether it sees ground at all (N,), for truth in image space without a second march."""
         cam = self.camera
         dirs = self._rays_cam @ np.asarray(cam2world).T
         xyz, hit = ground_points(self.scene, np.asarray(cam_in_world, dtype=np.float64), dirs)
@@ -84,4 +89,4 @@ class Renderer:
         )
         sky = ~hit.reshape(cam.height, cam.width)
         img[sky] = SKY_BGR
-        return np.asarray(img, dtype=np.uint8)
+        return np.asarray(img, dtype=np.uint8), xyz, hit
