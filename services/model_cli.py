@@ -158,7 +158,7 @@ def _data_args(p: argparse.ArgumentParser, default_seed: int, real: bool = False
     p.add_argument("--seed", type=int, default=default_seed)
     p.add_argument(
         "--car-parks", type=float, default=0.0,
-        help="with --synthetic: share of the negatives drawn as car parks (0: the shipped recipe's patches)",
+        help="with --synthetic: share of the negatives drawn as car parks (0: none, the issue-3 training's patches)",
     )  # fmt: skip
 
 

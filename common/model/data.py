@@ -332,7 +332,7 @@ def make_patch(
 ) -> tuple[U8, PatchSpec]:
     """One training patch (size, size, 3) BGR uint8: a crowd filling the view, or a hard negative;
     ``car_parks`` of the negatives are car parks (0, the default, draws the same patches as before
-    car parks existed: the shipped weights' recipe)."""
+    car parks existed: those of the issue-3 training; the shipped fine-tune used 0.1)."""
     gsd = _sample_gsd(rng)
     pad = 16
     h = w = size + 2 * pad  # drawn larger and cropped, so objects can cross the border
