@@ -15,7 +15,7 @@ from common.model.detector import DEFAULT_WEIGHTS, Detector, load_weights
 from common.model.dronenet import DroneNet, output_size
 from common.model.errors import ModelError
 from common.model.metrics import classification_metrics, roc_auc
-from common.model.train import TrainConfig, _Centers, save_weights, train
+from common.model.train import TrainConfig, _Centers, train
 
 from .steps import assert_one_step_reduces
 
@@ -188,9 +188,7 @@ def test_train_names_a_bad_car_park_share(tmp_path: Path) -> None:
     assert not (tmp_path / "w.pt").exists()
 
 
-def test_the_turn_consistency_loss_is_zero_for_symmetric_patches_and_pulls_turned_verdicts_together(
-    tmp_path: Path,
-) -> None:
+def test_the_turn_consistency_loss_is_zero_for_symmetric_patches_and_pulls_turned_verdicts_together() -> None:
     from common.model.train import _turn_consistency, preprocess_batch
 
     net, _, _ = load_weights(DEFAULT_WEIGHTS)
@@ -207,11 +205,10 @@ def test_the_turn_consistency_loss_is_zero_for_symmetric_patches_and_pulls_turne
 
     assert_one_step_reduces(net, loss)
     # and train() adds it: the same seed and batches end elsewhere with it than without
-    save_weights(load_weights(DEFAULT_WEIGHTS)[0], tmp_path / "start.pt", {})
     ends = []
     for w in (0.0, 5.0):
         cfg = TrainConfig(epochs=1, batch_size=16, max_steps=1, threads=1, seed=3, bf16=False,
-                          init=str(tmp_path / "start.pt"), equivariance=w)  # fmt: skip
+                          init=str(DEFAULT_WEIGHTS), equivariance=w)  # fmt: skip
         ends.append(train(x, y, cfg, None, progress=False)[0].conv6.weight.detach().clone())
     assert not torch.equal(ends[0], ends[1])
     with pytest.raises(ModelError, match="equivariance"):

@@ -13,7 +13,7 @@ import torch
 from common.model.data import make_dataset
 from common.model.detector import DEFAULT_WEIGHTS, load_weights
 from common.model.errors import ModelError
-from common.model.train import TrainConfig, _edge_consistency, _turn_consistency, preprocess_batch, save_weights, train
+from common.model.train import TrainConfig, _edge_consistency, _turn_consistency, preprocess_batch, train
 from common.sim.crops import edge_windows
 
 from .steps import assert_one_step_reduces
@@ -59,13 +59,10 @@ def test_edge_consistency_is_positive_on_edges_and_a_step_on_it_reduces_it(
     assert drawn.ndim == 0 and float(drawn) >= 0.0
 
 
-def test_train_adds_the_edge_term_and_refuses_bad_windows(
-    tmp_path: Path, windows: tuple[np.ndarray, np.ndarray]
-) -> None:
+def test_train_adds_the_edge_term_and_refuses_bad_windows(windows: tuple[np.ndarray, np.ndarray]) -> None:
     x, y = make_dataset(32, seed=21)
-    save_weights(load_weights(DEFAULT_WEIGHTS)[0], tmp_path / "start.pt", {})
     cfg = TrainConfig(epochs=1, batch_size=16, max_steps=1, threads=1, seed=3, bf16=False,
-                      init=str(tmp_path / "start.pt"), equivariance=5.0)  # fmt: skip
+                      init=str(DEFAULT_WEIGHTS), equivariance=5.0)  # fmt: skip
     plain = train(x, y, cfg, None, progress=False)[0].conv6.weight.detach().clone()
     edged = train(x, y, cfg, None, progress=False, edges=windows[0])[0].conv6.weight.detach().clone()
     assert not torch.equal(plain, edged)
