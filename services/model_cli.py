@@ -44,6 +44,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         init=args.init or "",
         mine_share=args.mine,
         equivariance=args.equivariance,
+        edge_labels=args.edge_labels,
     )
     miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
     if args.backgrounds:
@@ -57,16 +58,24 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.edge_windows < 0:
         msg = f"--edge-windows must be >= 0, got {args.edge_windows}"
         raise ValueError(msg)
+    if args.edge_labels and not args.edge_windows:
+        msg = f"--edge-labels {args.edge_labels} needs --edge-windows N (the windows it labels)"
+        raise ValueError(msg)
+    truth = None
     if args.edge_windows:
-        if args.equivariance <= 0:
-            msg = f"--edge-windows {args.edge_windows} needs --equivariance > 0 (their use), got {args.equivariance}"
+        if args.equivariance <= 0 and args.edge_labels <= 0:
+            msg = (f"--edge-windows {args.edge_windows} needs --equivariance > 0 or --edge-labels > 0 (their use), "
+                   f"got {args.equivariance} and {args.edge_labels}")  # fmt: skip
             raise ValueError(msg)
         from common.sim.crops import edge_windows
 
         edges, truth = edge_windows(args.edge_windows, seed=args.seed)
         meta = {**meta, "edge_windows": args.edge_windows, "edge_crowd_share": round(float(truth.mean()), 3)}
+        if args.edge_labels:
+            meta = {**meta, "edge_labels": args.edge_labels}
     images, labels = _data(args)
-    _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta, edges=edges)
+    _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta, edges=edges,
+                      edge_truth=truth if args.edge_labels else None)  # fmt: skip
     line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,
             **result.metrics}  # fmt: skip
     print(json.dumps(line), flush=True)
@@ -192,8 +201,13 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     )  # fmt: skip
     t.add_argument(
         "--edge-windows", type=int, default=0,
-        help="with --equivariance: N windows across crowd edges of simulated frames (scene seeds 1-2), "
-        "unlabelled, also held to the turn-consistency loss",
+        help="with --equivariance and/or --edge-labels: N windows across crowd edges of simulated frames "
+        "(scene seeds 1-2), held to the turn-consistency loss and/or labelled by their truth",
+    )  # fmt: skip
+    t.add_argument(
+        "--edge-labels", type=float, default=0.0,
+        help="with --edge-windows: weight of their cross-entropy against the share of crowd in each window's "
+        "central heatmap cell (0: off), so that p crosses 0.5 at the crowd's edge",
     )  # fmt: skip
     t.set_defaults(func=_cmd_train)
 

@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 __all__ = ["TrainConfig", "TrainResult", "load_image_folder", "predict_patches", "preprocess_batch", "train"]
 
 U8 = NDArray[np.uint8]
+PATCH_CENTRE = 64  # a 128-px window's centre: its verdict is the heatmap cell of pixels 60..67
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,10 @@ class TrainConfig:
     # turned by 90, 180 or 270 degrees, and the squared difference of the two crowd probabilities is
     # added, so that a window's verdict, and with it the heatmap, turns with the image
     equivariance: float = 0.0
+    # weight of the labelled edge term (0: off): with edge windows and their truth, the cross-entropy
+    # of each window's crowd probability against the share of its central heatmap cell (8 x 8 px)
+    # that shows crowd, so that p crosses 0.5 where the crowd's edge is (dense or sparse)
+    edge_labels: float = 0.0
 
     def __post_init__(self) -> None:
         bad = [name for name in self.layers if name not in CONV_LAYERS]
@@ -84,6 +89,9 @@ class TrainConfig:
             raise ModelError(msg)
         if not (math.isfinite(self.equivariance) and self.equivariance >= 0):
             msg = f"equivariance weight must be >= 0, got {self.equivariance!r}"
+            raise ModelError(msg)
+        if not (math.isfinite(self.edge_labels) and self.edge_labels >= 0):
+            msg = f"edge label weight must be >= 0, got {self.edge_labels!r}"
             raise ModelError(msg)
 
 
@@ -211,6 +219,7 @@ def train(
     miner: NegativeMiner | None = None,
     data_meta: dict[str, Any] | None = None,
     edges: U8 | None = None,
+    edge_truth: NDArray[np.bool_] | None = None,
 ) -> tuple[DroneNet, TrainResult]:
     """Train on patches (N, 128, 128, 3) BGR uint8 with labels (N,); hold out ``val_fraction``.
 
@@ -222,7 +231,9 @@ def train(
     ``cfg.mine_pool`` of them, as negatives (the held-out patches stay the generator's). With
     ``edges`` (unlabelled windows (M, 128, 128, 3), e.g. across crowd edges) and ``cfg.equivariance``,
     every step also takes half a batch of them through the network plain and turned or mirrored, and
-    adds their turn-consistency loss with the same weight.
+    adds their turn-consistency loss with the same weight. With ``edge_truth`` (their masks (M, 128,
+    128): which pixels show crowd) and ``cfg.edge_labels``, the same windows also add that weight x
+    the cross-entropy against the share of crowd in their central 8 x 8 pixels (``edge_targets``).
     """
     if images.ndim != 4 or images.shape[1:] != (128, 128, 3):
         msg = f"training images must have shape (N, 128, 128, 3), got {images.shape}"
@@ -233,6 +244,15 @@ def train(
     if edges is not None and (edges.ndim != 4 or edges.shape[1:] != (128, 128, 3) or len(edges) == 0):
         msg = f"edge windows must have shape (M > 0, 128, 128, 3), got {edges.shape}"
         raise ModelError(msg)
+    if cfg.edge_labels > 0 and (edges is None or edge_truth is None):
+        msg = "the labelled edge term (edge_labels > 0) needs edge windows and their truth"
+        raise ModelError(msg)
+    targets = None
+    if edges is not None and edge_truth is not None:
+        if edge_truth.shape != edges.shape[:3]:
+            msg = f"edge truth must have shape {edges.shape[:3]} (one mask per window), got {edge_truth.shape}"
+            raise ModelError(msg)
+        targets = edge_targets(edge_truth)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
@@ -289,8 +309,8 @@ def train(
                 loss = loss_ce + cfg.lam * centers.loss(feats, y, cfg.layers) if cfg.lam > 0 else loss_ce
                 if cfg.equivariance > 0:
                     loss = loss + cfg.equivariance * _turn_consistency(model, x, logits, int(rng.integers(1, 4)))
-                if cfg.equivariance > 0 and edges is not None:
-                    loss = loss + cfg.equivariance * _edge_consistency(model, edges, len(idx) // 2, rng, cfg.augment)
+                if edges is not None and (cfg.equivariance > 0 or cfg.edge_labels > 0):
+                    loss = loss + _edge_terms(model, edges, targets, len(idx) // 2, rng, cfg)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.clip_norm > 0:
@@ -349,13 +369,34 @@ def _turn_consistency(
     return torch.mean((p - p_turned) ** 2)
 
 
-def _edge_consistency(model: DroneNet, edges: U8, n: int, rng: np.random.Generator, augment: bool) -> torch.Tensor:
-    """The turn-consistency loss on ``n`` random windows of ``edges``, under one of the seven turns
-    and mirrorings that are not the identity."""
-    raw = edges[rng.integers(0, len(edges), max(n, 1))]
-    x = preprocess_batch(_augment(raw, rng) if augment else raw)
-    k = int(rng.integers(1, 8))  # 1..7: quarter turns k % 4, mirrored when k >= 4
-    return _turn_consistency(model, x, model.features(x)["conv6"].float().flatten(1), k % 4, k >= 4, n=len(x))
+def edge_targets(truth: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """Per window (M, 128, 128) of crowd truth: the share of crowd in its central 8 x 8 pixels, the
+    heatmap cell that a 128-px window's verdict stands for (unchanged by the augmentation's turns and
+    mirrorings, which map that block onto itself)."""
+    c = PATCH_CENTRE
+    return np.asarray(truth[:, c - 4 : c + 4, c - 4 : c + 4].mean(axis=(1, 2)), dtype=np.float32)
+
+
+def _edge_terms(
+    model: DroneNet, edges: U8, targets: NDArray[np.float32] | None, n: int, rng: np.random.Generator,
+    cfg: TrainConfig,
+) -> torch.Tensor:  # fmt: skip
+    """On ``n`` random windows of ``edges``: ``cfg.equivariance`` x the turn-consistency loss under one
+    of the seven turns and mirrorings that are not the identity, plus ``cfg.edge_labels`` x the
+    cross-entropy against ``targets`` (soft labels) where given."""
+    pick = rng.integers(0, len(edges), max(n, 1))
+    raw = edges[pick]
+    x = preprocess_batch(_augment(raw, rng) if cfg.augment else raw)
+    logits = model.features(x)["conv6"].float().flatten(1)
+    loss = torch.zeros((), dtype=torch.float32)
+    if cfg.equivariance > 0:
+        k = int(rng.integers(1, 8))  # 1..7: quarter turns k % 4, mirrored when k >= 4
+        loss = loss + cfg.equivariance * _turn_consistency(model, x, logits, k % 4, k >= 4, n=len(x))
+    if cfg.edge_labels > 0 and targets is not None:
+        y = torch.from_numpy(targets[pick])
+        logp = torch.log_softmax(logits, dim=1)
+        loss = loss + cfg.edge_labels * torch.mean(-(y * logp[:, 1] + (1 - y) * logp[:, 0]))
+    return loss
 
 
 def save_weights(
