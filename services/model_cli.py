@@ -1,4 +1,4 @@
-"""`semmap train` and `semmap model {import-caffe,eval}`: the detector's commands."""
+"""`semmap train` and `semmap model {eval,import-caffe,export,average}`: the detector's commands."""
 
 from __future__ import annotations
 
@@ -158,6 +158,16 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_average(args: argparse.Namespace) -> int:
+    from common.model.average import average_weights
+    from common.model.train import save_weights
+
+    net, mean, meta = average_weights(args.a, args.b, args.share)
+    save_weights(net, Path(args.out), meta, mean)
+    print(f"wrote {args.out}: {1 - args.share:g} x {args.a} + {args.share:g} x {args.b}", file=sys.stderr)
+    return 0
+
+
 def _data_args(p: argparse.ArgumentParser, default_seed: int, real: bool = False) -> None:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--data", help="folder with crowd/ and non_crowd/ images")
@@ -236,3 +246,9 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     x.add_argument("--onnx", required=True, help="ONNX file to write")
     x.add_argument("--weights", default=None, help="weights file (default: the shipped ones)")
     x.set_defaults(func=_cmd_export)
+    a = msub.add_parser("average", help="average two fine-tunes of one start, parameter by parameter (a model soup)")
+    a.add_argument("a", help="first weights file")
+    a.add_argument("b", help="second weights file")
+    a.add_argument("--share", type=float, default=0.5, help="share of the second file, in [0, 1]")
+    a.add_argument("--out", required=True, help="weights file to write")
+    a.set_defaults(func=_cmd_average)
