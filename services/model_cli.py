@@ -71,8 +71,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         edges, truth = edge_windows(args.edge_windows, seed=args.seed)
         meta = {**meta, "edge_windows": args.edge_windows, "edge_crowd_share": round(float(truth.mean()), 3)}
-        if args.edge_labels:
-            meta = {**meta, "edge_labels": args.edge_labels}
     images, labels = _data(args)
     _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta, edges=edges,
                       edge_truth=truth if args.edge_labels else None)  # fmt: skip

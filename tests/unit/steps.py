@@ -11,8 +11,8 @@ def assert_one_step_reduces(net: torch.nn.Module, loss: Callable[[], torch.Tenso
                             tries: int = 6) -> None:  # fmt: skip
     """``loss()`` is positive, and one SGD step along its gradient lowers it: a step of ``lr``, or,
     where that overshoots (how far depends on the weights' curvature, not on the loss's wiring), of
-    ``lr / 4``, ``lr / 16``, ... (``tries`` in all, from the same start). A loss that is cut off from
-    the parameters or pushes them uphill fails at every step size."""
+    ``lr / 4``, ``lr / 16``, ... (``tries`` in all, from the same start). A loss cut off from the
+    parameters (no gradient reaches them) fails at every step size."""
     start = {k: v.detach().clone() for k, v in net.state_dict().items()}
     before = float(loss().detach())
     assert before > 0.0

@@ -11,8 +11,9 @@ The bound is one heatmap cell (stride 8 network pixels; the frames are analysed 
 about 1.8 m on the ground here): finer than a cell the heatmap cannot place anything, and thresholding
 a blob of cells moves its centroid by a fraction of a cell at most. The issue-3 weights measured up
 to 1.75 cells in the oblique view (flipped left-right) and fail; the first fine-tune (`ft1`) measured
-0.86, the car-park fine-tunes 1.5-1.9 (they fail), and the weights shipped now, trained with the
-turn-consistency loss on crowd-edge windows, 0.50 (docs/benchmarks.md).
+0.86, the car-park fine-tunes 1.5-1.9 (they fail), `ed2` (turn-consistency loss on crowd-edge
+windows) 0.50, and the weights shipped now (`so5`, `ed2` averaged with its edge-labelled twin) 0.69
+(docs/benchmarks.md).
 """
 
 from __future__ import annotations
