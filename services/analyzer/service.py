@@ -18,7 +18,10 @@ import bisect
 import collections
 import logging
 import math
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -83,6 +86,17 @@ def decode_image(frame: Frame) -> U8:
     return np.asarray(img, dtype=np.uint8)
 
 
+def lower_priority(nice: int) -> None:
+    """Raise the calling thread's niceness by ``nice`` (Linux: per thread, and inherited by the
+    threads it starts, so the detector's OpenMP team started from here yields too). Lowering it
+    again would need privileges, hence a thread of its own."""
+    if nice > 0 and hasattr(os, "setpriority"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0) + nice)
+        except OSError as err:  # a platform without per-thread priorities: run as the others
+            log.warning("inference priority not lowered: %s", err)
+
+
 class Analyzer:
     name = "analyzer"
 
@@ -93,6 +107,9 @@ class Analyzer:
         self.views: dict[str, DroneView] = collections.defaultdict(DroneView)
         self.overlay: Any = None
         self.share = DroneShare(self.name, "", enabled=False, buffer=1, counters=self.counters, name="frames")
+        # the detector's own thread, niced: inference takes the cores that transport, decoding and
+        # the other stages leave, instead of making them wait (2 cores: every stage's time doubled)
+        self.pool = ThreadPoolExecutor(1, "infer", initializer=lower_priority, initargs=(settings.nice,))
 
     async def warm_up(self) -> None:
         from common.model import load_detector
@@ -109,7 +126,7 @@ class Analyzer:
                 models.append((label, det))
             return models
 
-        self.models = await asyncio.to_thread(load)
+        self.models = await asyncio.get_running_loop().run_in_executor(self.pool, load)
         if self.s.overlay_port or self.s.overlay_dir:
             from .overlay import Overlay
 
@@ -166,25 +183,29 @@ class Analyzer:
             return None
 
     # -- frames --------------------------------------------------------------------------------
-    def _work(
-        self, batch: list[tuple[Frame, float | None]]
-    ) -> list[tuple[list[tuple[str, Any]] | MessageError, float, float]]:
-        """Decode and run every model on a batch of frames; frames of the same size and scale go
-        through each model in one pass. Per frame: (label, heatmap) pairs or the decoding error,
-        and the decode and inference milliseconds (the batch's inference shared out)."""
-        out: list[tuple[list[tuple[str, Any]] | MessageError, float, float]] = []
-        images: list[U8 | None] = []
+    @staticmethod
+    def _decode(batch: list[tuple[Frame, float | None]]) -> list[tuple[U8 | MessageError, float]]:
+        """Each frame's image or its decoding error, and the decode milliseconds."""
+        out: list[tuple[U8 | MessageError, float]] = []
         for frame, _ in batch:
             t0 = time.perf_counter()
             try:
-                images.append(decode_image(frame))
-                out.append(([], (time.perf_counter() - t0) * 1e3, 0.0))
+                img: U8 | MessageError = decode_image(frame)
             except MessageError as err:
-                images.append(None)
-                out.append((err, (time.perf_counter() - t0) * 1e3, 0.0))
+                img = err
+            out.append((img, (time.perf_counter() - t0) * 1e3))
+        return out
+
+    def _infer(
+        self, batch: list[tuple[Frame, float | None]], images: list[U8 | MessageError]
+    ) -> list[tuple[list[tuple[str, Any]], float]]:
+        """Every model on the decoded frames; frames of the same size and scale go through each model
+        in one pass. Per frame: (label, heatmap) pairs and the inference milliseconds (the batch's
+        shared out); nothing for a frame that did not decode."""
+        out: list[tuple[list[tuple[str, Any]], float]] = [([], 0.0) for _ in batch]
         groups: dict[tuple[int, int, float | None], list[int]] = collections.defaultdict(list)
         for i, ((frame, scale), img) in enumerate(zip(batch, images, strict=True)):
-            if img is not None:
+            if not isinstance(img, MessageError):
                 groups[(frame.width, frame.height, scale)].append(i)
         reused = self._reused()
         for (_, _, scale), idx in groups.items():
@@ -193,14 +214,24 @@ class Analyzer:
             share = (time.perf_counter() - t1) * 1e3 / len(idx)
             for k, i in enumerate(idx):
                 hms = [(label, hms_[k]) for label, hms_ in per_model]
-                out[i] = (hms, out[i][1], share)
+                out[i] = (hms, share)
                 if self.overlay is not None:
-                    img_i = images[i]
-                    assert img_i is not None
-                    self.overlay.update(batch[i][0].drone, img_i, hms[0][1])
+                    self.overlay.update(batch[i][0].drone, images[i], hms[0][1])
         if self.s.heatmap_cache:
             self.counters.inc("heatmaps.reused", self._reused() - reused)
         return out
+
+    async def _work(
+        self, batch: list[tuple[Frame, float | None]]
+    ) -> list[tuple[list[tuple[str, Any]] | MessageError, float, float]]:
+        """Decode (a thread at the services' priority) and run every model (the detector's niced
+        thread) on a batch of frames. Per frame: (label, heatmap) pairs or the decoding error, and the
+        decode and inference milliseconds."""
+        decoded = await asyncio.to_thread(self._decode, batch)
+        images = [img for img, _ in decoded]
+        inferred = await asyncio.get_running_loop().run_in_executor(self.pool, self._infer, batch, images)
+        return [(img if isinstance(img, MessageError) else hms, dms, ims)
+                for (img, dms), (hms, ims) in zip(decoded, inferred, strict=True)]  # fmt: skip
 
     def _reused(self) -> int:
         """Heatmaps taken from the heatmap cache so far, all models together."""
@@ -209,7 +240,7 @@ class Analyzer:
     async def _process(self, ctx: Context, items: list[tuple[Delivery, Frame]]) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
         batch = [(f, self.scale_for(f.drone, f.width, f.height, f.stamp_ns)) for _, f in items]
-        results = await asyncio.to_thread(self._work, batch)
+        results = await self._work(batch)
         for (item, frame), (res, decode_ms, work_ms) in zip(items, results, strict=True):
             labels: list[str] = []
             encode_ms = 0.0
@@ -326,6 +357,7 @@ class Analyzer:
             stop_task.cancel()
             if self.overlay is not None:
                 self.overlay.stop()
+            self.pool.shutdown(wait=True)
 
 
 def make(settings: AnalyzerSettings) -> Analyzer:

@@ -21,6 +21,9 @@ class AnalyzerSettings:
     target_gsd: float = field(default=0.12, metadata={"help": "ground sampling distance (m/px) the scale aims at"})
     max_side: int = field(default=700, metadata={"help": "longest side of the working image without telemetry"})
     threads: int = field(default=0, metadata={"help": "torch threads (0: torch's default)"})
+    nice: int = field(
+        default=10, metadata={"help": "niceness added to the detector's threads (0: none): inference yields to I/O"}
+    )
     backend: str = field(
         default="auto",
         metadata={"help": "detector backend: auto (the fastest measured correct here), eager, compile, onnx, int8",
@@ -59,6 +62,8 @@ class AnalyzerSettings:
             raise ConfigError(f"analyzer.backend must be auto, eager, compile, onnx or int8, got {self.backend!r}")
         if self.bf16 not in ("auto", "on", "off"):
             raise ConfigError(f"analyzer.bf16 must be auto, on or off, got {self.bf16!r}")
+        if not 0 <= self.nice <= 19:
+            raise ConfigError(f"analyzer.nice must be within [0, 19], got {self.nice}")
         if self.queue < 0 or self.batch < 1 or self.handover_buffer < 0:
             raise ConfigError(
                 f"analyzer.queue/batch/handover_buffer out of range: {self.queue}, {self.batch}, {self.handover_buffer}"
