@@ -75,7 +75,8 @@ def _process_options(args: argparse.Namespace) -> Any:
 
     return ProcessOptions(fusion=args.fusion, analyzers=args.analyzers, clock_offset_s=args.clock_offset,
                           analyzer_args=tuple(args.analyzer_arg or ()), projector_args=tuple(args.projector_arg or ()),
-                          mapper_args=tuple(args.mapper_arg or ()), heatmap_cache=args.heatmap_cache)  # fmt: skip
+                          mapper_args=tuple(args.mapper_arg or ()), heatmap_cache=args.heatmap_cache,
+                          frame_encoding=args.frame_encoding)  # fmt: skip
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -104,6 +105,8 @@ def _add_process_flags(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--heatmap-cache", default="", metavar="DIR",
                    help="keep the heatmaps in DIR and reuse them when a flight is mapped again")  # fmt: skip
+    p.add_argument("--frame-encoding", choices=["bgr8", "jpeg", "png"], default="bgr8",
+                   help="how the replay sends frames (bgr8: raw, no codec: every service is local)")  # fmt: skip
     p.add_argument("--analyzer-arg", action="append", metavar="FLAG", help="extra flag for the analyzer (repeat)")
     p.add_argument("--projector-arg", action="append", metavar="FLAG", help="extra flag for the projector (repeat)")
     p.add_argument("--mapper-arg", action="append", metavar="FLAG", help="extra flag for the mapper (repeat)")
@@ -153,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--centers", choices=["running", "batch"], default="batch", help="ablation: class means")
     b.add_argument("--frames", type=int, default=150, help="pipeline: frames of the flight")
     b.add_argument("--window", type=int, default=2, help="pipeline: frames in flight (lossless credits)")
-    b.add_argument("--encoding", choices=["jpeg", "png", "bgr8"], default="jpeg", help="pipeline: frame encoding")
+    b.add_argument("--encoding", choices=["jpeg", "png", "bgr8"], default="bgr8",
+                   help="pipeline: frame encoding (semmap process's default)")  # fmt: skip
     b.add_argument("--scenes", default="square,hills,festival", help="mapping: the scenes")
     b.add_argument("--minutes", type=float, default=3.0, help="overload: how long")
     b.add_argument("--factor", type=float, default=2.0, help="overload: input rate over what the analyzer sustains")

@@ -61,6 +61,9 @@ class ProcessOptions:
     projector_args: tuple[str, ...] = ()
     mapper_args: tuple[str, ...] = ()
     replay_args: tuple[str, ...] = ()
+    # every service on this machine: raw pixels, no second lossy codec after the video's own
+    # (JPEG q90 cost 0.05-0.06 IoU on hills and festival, and twice the transport time)
+    frame_encoding: str = "bgr8"
     clock_offset_s: float | None = None
     heatmap_cache: str = ""  # the analyzers keep and reuse heatmaps there (a flight mapped again)
     warm_timeout_s: float = 300.0
@@ -257,7 +260,8 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
             replays = []
             for b in bundles:
                 rep = out / "logs" / f"replay-{b.drone}.json"
-                args = ("--bundle", str(b.path), "--lossless", "--report", str(rep), *opts.replay_args)
+                args = ("--bundle", str(b.path), "--lossless", "--report", str(rep),
+                        f"--encoding={opts.frame_encoding}", *opts.replay_args)  # fmt: skip
                 replays.append((rep, await top.start(f"replay-{b.drone}", "replay", *args)))
             t_replay = time.perf_counter()
             for _, rp in replays:
@@ -290,6 +294,7 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
         "bundles": [str(b.path) for b in bundles],
         "drones": [b.drone for b in bundles],
         "fusion": opts.fusion,
+        "frame_encoding": opts.frame_encoding,
         "frames": frames,
         "frames_done": sum(r["frames_done"] for r in reports),
         "seconds": time.perf_counter() - t0,

@@ -65,14 +65,15 @@ def _detector_only(bundle_dir: Path, n: int) -> tuple[float, float | None]:
     return k / (time.perf_counter() - t0), scale
 
 
-def run(frames: int = 150, window: int = 2, encoding: str = "jpeg") -> list[dict[str, Any]]:
-    """``encoding``: how the replay publishes frames (``jpeg``, the default; ``bgr8``: raw pixels,
-    no codec, for services on one machine)."""
+def run(frames: int = 150, window: int = 2, encoding: str = "bgr8") -> list[dict[str, Any]]:
+    """``encoding``: how the replay publishes frames (``bgr8``, raw pixels, no codec: what `semmap
+    process` sends between services on one machine; ``jpeg``: what crosses a network link)."""
     from services.process import ProcessOptions, process
 
     bundle = _bundle(frames)
     with tempfile.TemporaryDirectory(prefix="semmap-bench-") as tmp:
-        opts = ProcessOptions(groundstation=False, replay_args=(f"--window={window}", f"--encoding={encoding}"))
+        opts = ProcessOptions(groundstation=False, frame_encoding=encoding,
+                              replay_args=(f"--window={window}",))  # fmt: skip
         rep = process([bundle], Path(tmp) / "out", opts)
     det_fps, scale = _detector_only(bundle, frames)
     lat = rep["latency"]

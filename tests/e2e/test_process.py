@@ -198,8 +198,10 @@ async def _run_with_a_crash(bundle: Path, out: Path, victim: str, memo: str) -> 
             for name in args:
                 assert not await watch(top, asyncio.ensure_future(bus.wait_alive([name], 300.0)), name)
             report = out / "replay.json"
+            # the frames as `semmap process` sends them, so the map can be compared with its run
             replay = await top.start("replay", "replay", "--bundle", str(bundle), "--lossless", "--report",
-                                     str(report), "--idle-timeout-s", "60")  # fmt: skip
+                                     str(report), "--idle-timeout-s", "60",
+                                     f"--encoding={ProcessOptions().frame_encoding}")  # fmt: skip
             top.procs.remove(replay)
             for _ in range(15):
                 assert await asyncio.wait_for(progress.get(), 120.0) is not None
@@ -306,7 +308,8 @@ def test_a_radio_link_cut_for_30_s_loses_nothing_and_the_map_catches_up(
         start(drone, "projector", "run", "projector", *peer, "--bundle", str(bundle), "--lossless")
         start(drone, "analyzer", "run", "analyzer", *peer, "--lossless", EAGER)
         replay = start(drone, "replay", "run", "replay", *peer, "--bundle", str(bundle), "--lossless",
-                       "--idle-timeout-s", "180", "--report", str(tmp_path / "replay.json"))  # fmt: skip
+                       "--idle-timeout-s", "180", "--report", str(tmp_path / "replay.json"),
+                       f"--encoding={ProcessOptions().frame_encoding}")  # fmt: skip
         # the replay waits for every service's token itself; the test waits for the replay's
         health = subprocess.run(["ip", "netns", "exec", ground, *py, "health", "replay", "--connect", ep,
                                  "--timeout", "240"], capture_output=True, check=False)  # fmt: skip
