@@ -49,7 +49,7 @@ log = logging.getLogger(__name__)
 
 U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
-INT8_VERSION = 1  # bump when quantize.py changes what it makes: names the cached int8 files
+INT8_VERSION = 2  # bump when quantize.py changes what it makes: names the cached int8 files
 
 
 class BackendUnavailableError(ModelError):

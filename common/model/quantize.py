@@ -1,11 +1,14 @@
 """int8 post-training quantisation of the exported network, calibrated on procedural frames.
 
 ONNX Runtime's static QDQ quantisation: conv2..conv5 (96 % of the multiply-adds) get int8 weights
-per output channel and uint8 activations per tensor with min-max ranges observed on
-``calibration_frames`` (mosaics of the synthetic training patches of :mod:`common.model.data`, a
-fixed seed: the same weights always give the same int8 model). conv1 (raw 0-255 input), the LRN's
-window sum and conv6 (the logits) stay fp32: they are cheap and the most sensitive. ONNX Runtime
-runs the int8 convolutions with VNNI on x86 and dot-product instructions on ARM.
+per output channel and uint8 activations per tensor, each range the 99.99th percentile of what
+the activation takes on ``calibration_frames`` (mosaics of the synthetic training patches of
+:mod:`common.model.data`, a fixed seed: the same weights always give the same int8 model). Clipping
+the rarest 0.01 % gives the other values finer steps: against fp32 on the real frames, max |dp|
+0.029 -> 0.019 (val) and 0.018 -> 0.013 (train), on rendered crowds 0.059 -> 0.036
+(docs/benchmarks.md; 99.999 and 99.9, entropy and rendered-scene calibration measured worse).
+conv1 (raw 0-255 input), the LRN's window sum and conv6 (the logits) stay fp32: they are cheap and
+the most sensitive. ONNX Runtime runs the int8 convolutions with VNNI on x86 and dot-product instructions on ARM.
 """
 
 from __future__ import annotations
@@ -20,11 +23,12 @@ from numpy.typing import NDArray
 from .errors import ModelError
 from .export import INPUT_NAME
 
-__all__ = ["CALIBRATION_SEED", "QUANTIZED_CONVS", "calibration_frames", "quantize_onnx"]
+__all__ = ["CALIBRATION_PERCENTILE", "CALIBRATION_SEED", "QUANTIZED_CONVS", "calibration_frames", "quantize_onnx"]
 
 CALIBRATION_SEED = 20_011
 QUANTIZED_CONVS = ("conv2", "conv3", "conv4", "conv5")
 PATCH = 128
+CALIBRATION_PERCENTILE = 99.99
 
 
 def calibration_frames(
@@ -69,7 +73,8 @@ def quantize_onnx(fp32_path: str | Path, out_path: str | Path, frames: list[NDAr
         msg = f"{src}: expected the convolutions {', '.join(QUANTIZED_CONVS)} in the graph"
         raise ModelError(msg)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    opts: dict[str, Any] = {"ActivationSymmetric": False, "WeightSymmetric": True}
+    opts: dict[str, Any] = {"ActivationSymmetric": False, "WeightSymmetric": True,
+                            "CalibPercentile": CALIBRATION_PERCENTILE}  # fmt: skip
     quantize_static(
         str(src),
         str(tmp),
@@ -80,7 +85,7 @@ def quantize_onnx(fp32_path: str | Path, out_path: str | Path, frames: list[NDAr
         weight_type=QuantType.QInt8,
         op_types_to_quantize=["Conv"],
         nodes_to_exclude=keep,
-        calibrate_method=CalibrationMethod.MinMax,
+        calibrate_method=CalibrationMethod.Percentile,
         extra_options=opts,
     )
     tmp.replace(out)

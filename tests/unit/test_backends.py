@@ -100,9 +100,10 @@ def test_int8_heatmap_near_fp32(weights: Weights, frames: list[U8], expected: li
     check = check_backend(backend, frames, expected)
     assert backend.dtype == "int8"
     assert check.flipped_fraction <= 0.005
-    # Measured 0.05-0.08 on 700 px real frames: above the 0.02 (docs/benchmarks.md), which is
-    # why auto-selection refuses int8 at the default bounds; a broken quantisation is off by > 0.3.
-    assert check.max_abs_dp <= 0.15
+    # On these two frames: 0.007 with the percentile ranges, 0.014 with the min-max ranges used
+    # before (a broken quantisation is off by > 0.3); on the 700 px real frames 0.013-0.019, under
+    # the 0.02 (docs/benchmarks.md).
+    assert check.max_abs_dp <= 0.01
 
 
 def test_int8_calibration_is_reproducible(weights: Weights, tmp_path: Path) -> None:
