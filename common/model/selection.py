@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .backends import BACKENDS, Backend, BackendUnavailableError, build_backend, reference_backend
+from .backends import BACKENDS, INT8_VERSION, Backend, BackendUnavailableError, build_backend, reference_backend
 from .cache import PROJECT_ROOT, cache_root, machine_key, net_digest
 from .dronenet import DroneNet
 from .errors import ModelError
@@ -140,8 +140,10 @@ def _time_ms(backends: Sequence[Backend], frame: U8, reps: int) -> list[float]:
 def _choice_file(cache: Path, net: DroneNet, mean: tuple[float, float, float], width: int, height: int,
                  bf16: bool, bounds: Bounds) -> Path:  # fmt: skip
     b = f"{bounds.max_abs_dp:g}-{bounds.max_flipped:g}"
+    # the int8 model's version too: a choice made when int8 was refused must not outlive its change
     name = (
         f"v{CHOICE_VERSION}-{machine_key()}-{net_digest(net, mean)}-{width}x{height}-{'bf16' if bf16 else 'fp32'}-{b}"
+        f"-int8v{INT8_VERSION}"
     )
     return cache / "detector" / f"choice-{name}.json"
 

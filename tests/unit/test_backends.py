@@ -217,6 +217,20 @@ def test_auto_detector_chooses_caches_and_warms_up(tmp_path: Path) -> None:
     assert np.abs(a.prob - b.prob).max() < 1e-4
 
 
+def test_a_choice_made_before_the_int8_model_changed_is_not_reused(
+    weights: Weights, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A machine whose cached choice refused int8 would otherwise keep it after int8 got better (as
+    `semmap bench model` showed: the fp32 path kept `compile` with the new int8 passing)."""
+    from common.model import selection
+
+    net, mean = weights
+    now = selection._choice_file(tmp_path, net, mean, W, H, False, Bounds())
+    monkeypatch.setattr(selection, "INT8_VERSION", selection.INT8_VERSION + 1)
+    later = selection._choice_file(tmp_path, net, mean, W, H, False, Bounds())
+    assert now != later and now.parent == later.parent
+
+
 def test_compile_backend_serves_every_size_with_one_graph(frames: list[U8]) -> None:
     from torch._dynamo.utils import counters
 
