@@ -153,10 +153,20 @@ def _choice(values: Sequence[str]) -> Checker:
     return check
 
 
-def _bytes(fname: str, v: Any) -> bytes:
-    if not isinstance(v, bytes | bytearray | memoryview):
-        raise _fail(fname, v, "must be bytes", "type")
-    return bytes(v)
+def _bytes(fname: str, v: Any) -> bytes | memoryview:
+    """``v`` as bytes; a contiguous memoryview stays a (flat, byte-wise) view of its buffer: a raw
+    1280x720 frame is 2.7 MB, and each copy of it cost 0.5-2 ms beside the detector."""
+    if isinstance(v, bytes):
+        return v
+    if isinstance(v, memoryview):
+        if v.ndim == 1 and v.format == "B":
+            return v
+        if v.c_contiguous:
+            return v.cast("B")
+        return bytes(v)
+    if isinstance(v, bytearray):
+        return bytes(v)
+    raise _fail(fname, v, "must be bytes", "type")
 
 
 def _floats(max_n: int) -> Checker:
@@ -284,7 +294,8 @@ _SIDE = _int(1, MAX_IMAGE_SIDE)
 
 @dataclass(frozen=True, kw_only=True)
 class Frame(Message):
-    """A video frame: ``data`` is a JPEG or PNG file's bytes, or raw ``bgr8`` (height, width, 3)."""
+    """A video frame: ``data`` is a JPEG or PNG file's bytes, or raw ``bgr8`` (height, width, 3);
+    a sender may pass a memoryview of its pixels (packed without a copy); a receiver gets bytes."""
 
     KIND: ClassVar[str] = "frame"
     SPEC: ClassVar[dict[str, Checker]] = {
@@ -296,7 +307,7 @@ class Frame(Message):
     width: int
     height: int
     encoding: str
-    data: bytes
+    data: bytes | memoryview
 
     def validate(self) -> None:
         if self.encoding == "bgr8" and len(self.data) != self.width * self.height * 3:
@@ -513,7 +524,10 @@ def encode(msg: Message) -> bytes:
     for f in fields(msg):
         if f.name != "v":
             wire[f.name] = _wire(getattr(msg, f.name))
-    _build(type(msg), wire)  # the same checks as the receiver's
+    checked = _build(type(msg), wire)  # the same checks as the receiver's
+    for name, check in msg.SPEC.items():
+        if check is _bytes and name in wire:  # a memoryview as checked: flat and contiguous
+            wire[name] = getattr(checked, name)
     out: bytes = msgpack.packb(wire, use_bin_type=True)
     return out
 

@@ -82,7 +82,7 @@ def camera_message(bundle: Bundle, drone: str, stamp_ns: int) -> CameraInfo:
 @dataclass
 class _Encoded:
     index: int
-    data: bytes
+    data: bytes | memoryview
     width: int
     height: int
     encode_ms: float
@@ -133,7 +133,7 @@ class Replay:
             self._next_index = i + step
             t0 = time.perf_counter()
             if self.s.encoding == "bgr8":
-                data = np.ascontiguousarray(img).tobytes()
+                data: bytes | memoryview = np.ascontiguousarray(img).reshape(-1).data  # a view: no copy
             else:
                 ext, params = (".jpg", [cv2.IMWRITE_JPEG_QUALITY, self.s.jpeg_quality]) if self.s.encoding == "jpeg" \
                     else (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1])  # fmt: skip
@@ -141,7 +141,7 @@ class Replay:
                 if not ok:
                     self.counters.inc("frames.encode_failed")
                     continue
-                data = buf.tobytes()
+                data = buf.reshape(-1).data
             return _Encoded(i, data, img.shape[1], img.shape[0], (time.perf_counter() - t0) * 1e3)
         return None
 

@@ -119,6 +119,28 @@ def test_frame_bgr8_size_and_polygon_ranges_are_checked() -> None:
     assert err.value.field.startswith("polygons[0].exterior") or err.value.field.startswith("footprint")
 
 
+def test_a_frame_of_a_memoryview_packs_the_pixels_without_a_copy_and_arrives_as_bytes() -> None:
+    img = np.random.default_rng(4).integers(0, 255, (6, 8, 3), dtype=np.uint8)
+    view = img.reshape(-1).data
+
+    def frame(data: object) -> Frame:
+        return Frame(drone="d", seq=1, stamp_ns=5, width=8, height=6, encoding="bgr8", data=data)  # type: ignore[arg-type]
+
+    wire = encode(frame(view))
+    assert wire == encode(frame(img.tobytes()))
+    got = decode(wire, Frame)
+    assert isinstance(got.data, bytes) and got.data == img.tobytes()
+    # the checked value is a view of the sender's buffer, not a copy of it
+    built = decode.__globals__["_build"](Frame, msgpack.unpackb(wire) | {"data": view})
+    assert isinstance(built.data, memoryview) and built.data.obj is view.obj
+    # a 3-D view is flattened byte-wise, a strided one copied: both give the same bytes
+    assert encode(frame(memoryview(img))) == wire
+    assert decode(encode(frame(memoryview(np.asfortranarray(img)))), Frame).data == np.asfortranarray(img).tobytes()
+    with pytest.raises(MessageError, match="field 'data'") as err:
+        encode(frame(img[:5].reshape(-1).data))  # one row short
+    assert err.value.field == "data"
+
+
 def test_camera_info_needs_the_pinhole_together_and_a_valid_distortion() -> None:
     kw = dict(drone="d", stamp_ns=0, width=1280, height=720, focal_mm=6.7, sensor_w_mm=9.6, sensor_h_mm=5.4)
     assert decode(encode(CameraInfo(**kw)), CameraInfo).fx is None  # type: ignore[arg-type]
