@@ -92,7 +92,8 @@ def lower_priority(nice: int) -> None:
     again would need privileges, hence a thread of its own."""
     if nice > 0 and hasattr(os, "setpriority"):
         try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0) + nice)
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
         except OSError as err:  # a platform without per-thread priorities: run as the others
             log.warning("inference priority not lowered: %s", err)
 
