@@ -154,16 +154,10 @@ def _choice(values: Sequence[str]) -> Checker:
 
 
 def _bytes(fname: str, v: Any) -> bytes | memoryview:
-    """``v`` as bytes; a contiguous memoryview stays a (flat, byte-wise) view of its buffer: a raw
-    1280x720 frame is 2.7 MB, and each copy of it cost 0.5-2 ms beside the detector."""
-    if isinstance(v, bytes):
+    """``v`` as bytes; a memoryview (a sender's, made flat by :func:`_wire`) stays a view of its
+    buffer: a raw 1280x720 frame is 2.7 MB, and each copy of it cost 0.5-2 ms beside the detector."""
+    if isinstance(v, bytes | memoryview):
         return v
-    if isinstance(v, memoryview):
-        if v.ndim == 1 and v.format == "B":
-            return v
-        if v.c_contiguous:
-            return v.cast("B")
-        return bytes(v)
     if isinstance(v, bytearray):
         return bytes(v)
     raise _fail(fname, v, "must be bytes", "type")
@@ -515,6 +509,8 @@ def _wire(value: Any) -> Any:
         return int(value)
     if isinstance(value, np.floating):
         return float(value)
+    if isinstance(value, memoryview):  # packed byte-wise from the sender's buffer, not copied
+        return value.cast("B") if value.c_contiguous else value.tobytes()
     return value
 
 
@@ -524,10 +520,7 @@ def encode(msg: Message) -> bytes:
     for f in fields(msg):
         if f.name != "v":
             wire[f.name] = _wire(getattr(msg, f.name))
-    checked = _build(type(msg), wire)  # the same checks as the receiver's
-    for name, check in msg.SPEC.items():
-        if check is _bytes and name in wire:  # a memoryview as checked: flat and contiguous
-            wire[name] = getattr(checked, name)
+    _build(type(msg), wire)  # the same checks as the receiver's
     out: bytes = msgpack.packb(wire, use_bin_type=True)
     return out
 
