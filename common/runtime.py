@@ -84,7 +84,8 @@ class Context:
             "uptime_s": (time.time_ns() - self.started_ns) / 1e9,
             "counters": self.counters.snapshot(),
             "latencies": self.latencies.summary(),
-            **self.extra_stats,
+            # a callable is read when the stats are asked for (a live view, not the one at start)
+            **{k: (v() if callable(v) else v) for k, v in self.extra_stats.items()},
         }
 
 

@@ -303,6 +303,7 @@ class Analyzer:
         bus, keys = ctx.bus, ctx.bus.keys
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
                                 counters=self.counters, name="frames")  # fmt: skip
+        ctx.extra_stats["share"] = self.share.stats
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
 
         def drone_of(d: Delivery) -> str:

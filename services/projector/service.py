@@ -243,6 +243,7 @@ class Projector:
         bus, keys = ctx.bus, ctx.bus.keys
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
                                 counters=self.counters, name="heatmaps")  # fmt: skip
+        ctx.extra_stats["share"] = self.share.stats
         self.work: asyncio.Queue[tuple[_Pending, Pose]] = asyncio.Queue()
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
         heat = Intake("heatmaps", self.s.queue_size, overflow, self.counters, group=lambda d: d.key)

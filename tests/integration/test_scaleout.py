@@ -2,7 +2,10 @@
 
 Real processes (`semmap run analyzer`) and real Zenoh peers on 127.0.0.1. The test publishes each
 drone's frames with at most two unfinished at a time (as lossless replay does) and counts the
-analyzers' Progress records per frame.
+analyzers' Progress records per frame. It sends the first frame once every analyzer's stats say it
+sees all three: an instance that has not yet seen another's token takes that one's drones too, and
+a frame in that moment is processed twice (counted as ``duplicates``, as services/share.py says);
+this test is about a leave, which must lose and duplicate nothing.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import cv2
+import msgpack
 import numpy as np
 
 from common.bus import Bus, Intake, Overflow, Qos
@@ -35,6 +39,18 @@ def _jpeg(rng: np.random.Generator) -> bytes:
     ok, buf = cv2.imencode(".jpg", img)
     assert ok
     return buf.tobytes()
+
+
+async def _wait_views(bus: Bus, instances: list[str], timeout: float) -> None:
+    """Until each instance's ``@stats`` lists every one of ``instances`` as live."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    for inst in instances:
+        seen: list[str] = []
+        while sorted(seen) != sorted(instances):
+            assert loop.time() < deadline, f"{inst} sees {seen}, not {instances}"
+            replies = await bus.get(bus.keys.stats("analyzer", inst), timeout=5.0)
+            seen = next((msgpack.unpackb(p)["share"]["live_instances"] for _, p in replies), [])
 
 
 def test_three_analyzers_share_four_drones_and_a_stop_loses_no_frame(endpoint: str, tmp_path: Path) -> None:
@@ -57,6 +73,7 @@ def test_three_analyzers_share_four_drones_and_a_stop_loses_no_frame(endpoint: s
             bus.subscribe(bus.keys.progress_of_stage("analyzer"), progress)
             missing = await bus.wait_alive(["analyzer"], timeout=180.0, count=3)
             assert not missing, "the analyzers did not come up"
+            await _wait_views(bus, [f"an{i}" for i in range(3)], timeout=60.0)
             rng = np.random.default_rng(0)
             data = [_jpeg(rng) for _ in range(4)]
             done: dict[tuple[str, int], list[str]] = defaultdict(list)
