@@ -360,6 +360,26 @@ class Bus:
                 self._declared.remove(sub)
         return missing()
 
+    async def alive_now(self, key_expr: str, timeout: float = 5.0) -> list[str]:
+        """The keys of the liveliness tokens matching ``key_expr`` held now (a liveliness query:
+        complete when it returns, where a subscriber's history comes in its own time)."""
+        loop = self.loop
+        fut: asyncio.Future[None] = loop.create_future()
+        keys: list[str] = []
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                loop.call_soon_threadsafe(keys.append, str(reply.ok.key_expr))
+
+        def finish() -> None:
+            if not fut.done():
+                fut.set_result(None)
+
+        handler = zenoh.handlers.Callback(on_reply, drop=lambda: loop.call_soon_threadsafe(finish))
+        self.session.liveliness().get(key_expr, handler, timeout=timeout)
+        await fut
+        return sorted(set(keys))
+
     def declare_token(self, key: str) -> Any:
         token = self.session.liveliness().declare_token(key)
         self._declared.append(token)

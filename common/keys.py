@@ -12,6 +12,7 @@
 | ``<root>/@alive/<service>/<instance>`` | every service (liveliness token) | - |
 | ``<root>/@stats/<service>/<instance>`` | every service (queryable) | counters (msgpack map) |
 | ``<root>/<drone>/@progress/<stage>`` | analyzer, projector, mapper | Progress |
+| ``<root>/@share/<service>/<instance>`` | analyzer, projector (the last one kept for late joiners) | ShareView |
 
 ``<drone>``, ``<label>``, ``<service>`` and ``<instance>`` are ``[A-Za-z0-9_-]+``; a drone may not be
 called ``map`` (it would share keys with the map). The root is one or more such chunks joined by
@@ -77,6 +78,7 @@ class Stream(enum.Enum):
     PROGRESS = "progress"
     ALIVE = "alive"
     STATS = "stats"
+    SHARE = "share"
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,7 @@ class ParsedKey:
 
 
 _TELEMETRY = {"gps": Stream.GPS, "gimbal": Stream.GIMBAL, "camera": Stream.CAMERA}
+_BOOKKEEPING = {"@alive": Stream.ALIVE, "@stats": Stream.STATS, "@share": Stream.SHARE}
 
 
 @dataclass(frozen=True)
@@ -134,6 +137,9 @@ class Keys:
     def stats(self, service: str, instance: str) -> str:
         return f"{self.root}/@stats/{check_name('service', service)}/{check_name('instance', instance)}"
 
+    def share(self, service: str, instance: str) -> str:
+        return f"{self.root}/@share/{check_name('service', service)}/{check_name('instance', instance)}"
+
     def progress(self, drone: str, stage: str) -> str:
         return f"{self.root}/{check_name('drone', drone)}/@progress/{check_name('stage', stage)}"
 
@@ -166,6 +172,10 @@ class Keys:
         """Liveliness tokens of every instance of ``service``."""
         return f"{self.root}/@alive/{check_name('service', service)}/*"
 
+    def shares_of(self, service: str) -> str:
+        """The ShareView records of every instance of ``service``."""
+        return f"{self.root}/@share/{check_name('service', service)}/*"
+
     @property
     def all_alive(self) -> str:
         return f"{self.root}/@alive/**"
@@ -197,8 +207,8 @@ class Keys:
         n = len(p)
         if n == 2 and p[0] == "map":
             return ParsedKey(Stream.MAP, label=check_name("label", p[1]))
-        if n == 3 and p[0] in ("@alive", "@stats"):
-            stream = Stream.ALIVE if p[0] == "@alive" else Stream.STATS
+        if n == 3 and p[0] in _BOOKKEEPING:
+            stream = _BOOKKEEPING[p[0]]
             return ParsedKey(stream, service=check_name("service", p[1]), instance=check_name("instance", p[2]))
         if n == 3 and p[1] == "camera" and p[2] == "frame":
             return ParsedKey(Stream.FRAME, drone=check_name("drone", p[0]))

@@ -43,6 +43,7 @@ __all__ = [
     "MessageError",
     "Progress",
     "Regions",
+    "ShareView",
     "Source",
     "decode",
     "encode",
@@ -54,6 +55,7 @@ ALT_REFS = ("ellipsoid", "amsl", "takeoff")
 MAX_IMAGE_SIDE = 16384
 MAX_BYTES = 64 * 1024 * 1024  # one message's binary field (a 4K bgr8 frame is 25 MB)
 MAX_VERTICES = 200_000  # over all rings of one message
+MAX_STREAMS = 4096  # streams (drone, or drone/label) one ShareView lists
 F64 = NDArray[np.float64]
 
 # msgpack refuses larger declared sizes before allocating anything
@@ -179,6 +181,15 @@ def _names(kind: str) -> Checker:
             raise _fail(fname, v, f"must be a list of {kind} names", "type")
         n = _name(kind)
         return tuple(n(fname, x) for x in v)
+
+    return check
+
+
+def _list_of(inner: Checker, what: str, max_n: int) -> Checker:
+    def check(fname: str, v: Any) -> tuple[Any, ...]:
+        if not isinstance(v, list | tuple) or len(v) > max_n:
+            raise _fail(fname, v, f"must be a list of at most {max_n} {what}", "type")
+        return tuple(inner(f"{fname}[{i}]", x) for i, x in enumerate(v))
 
     return check
 
@@ -492,8 +503,34 @@ class Progress(Message):
         return self.status == "ok"
 
 
+@dataclass(frozen=True, kw_only=True)
+class ShareView(Message):
+    """What one instance of a service that shares the drones (analyzer, projector) sees: the live
+    instances (its own name among them), published whenever that changes. ``streams[i]``:
+    ``taken[i]`` is the newest input of that stream it took to process (it finishes those up to
+    it itself). An instance that wins a drone starts on it once every other live instance's view
+    names it, after the newest input they took."""
+
+    KIND: ClassVar[str] = "share"
+    SPEC: ClassVar[dict[str, Checker]] = {
+        "stamp_ns": _STAMP, "instance": _name("instance"), "live": _names("instance"),
+        "streams": _list_of(_text(200), "stream names", MAX_STREAMS),
+        "taken": _list_of(_SEQ, "input numbers", MAX_STREAMS),
+    }  # fmt: skip
+    instance: str
+    live: tuple[str, ...]
+    streams: tuple[str, ...] = ()
+    taken: tuple[int, ...] = ()
+
+    def validate(self) -> None:
+        if len(self.streams) != len(self.taken):
+            raise _fail("taken", len(self.taken), f"needs one number per stream ({len(self.streams)})", "size")
+        if self.instance not in self.live:
+            raise _fail("live", list(self.live), f"must name the instance itself ({self.instance!r})", "range")
+
+
 KINDS: dict[str, type[Message]] = {
-    c.KIND: c for c in (Frame, Gps, Gimbal, CameraInfo, Heatmap, Regions, MapState, Progress)
+    c.KIND: c for c in (Frame, Gps, Gimbal, CameraInfo, Heatmap, Regions, MapState, Progress, ShareView)
 }
 M = TypeVar("M", bound=Message)
 

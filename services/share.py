@@ -1,26 +1,37 @@
 """Sharing drones among the live instances of a service (analyzers, projectors), without
-duplicating work and without losing the frames of a drone that changes hands.
+duplicating work and without losing the inputs of a drone that changes hands.
 
 Every instance subscribes to every drone. Each takes the drones that rendezvous hashing over the
 live instances (their liveliness tokens) gives it (:mod:`services.analyzer.assign`); it parks the
 newest inputs of the other drones in a short buffer per stream. Every instance follows the
 stage's Progress records, so it knows the newest input of each stream some instance has finished.
-When a drone moves to this instance (another one left), the parked inputs newer than that are
-handed to the service, so none is lost while the buffer holds them. When an instance joins, the
-drones it wins move at once; inputs that both processed in the moment before the old owner saw the
-new token are counted as ``duplicates`` by whoever sees the other's record.
+
+- **Leave**: when an instance's token goes, the drones it held move; the new owner takes the parked
+  inputs newer than the newest one any instance finished, so none is lost while the buffer holds
+  them.
+- **Join**: an instance publishes what it sees (a :class:`~common.messages.ShareView`: the live
+  instances, and the newest input of each stream it took) whenever that changes. An instance
+  works only while every other live instance's latest view names it: until then another one may
+  not know it yet and still take its drones. Once they all do, none of them takes those drones
+  again (the winner outranks every instance it sees), and the winner starts after the newest input
+  any of them took. So a join moves the drones at the cost of one round trip, processing nothing
+  twice. (Instances that start within one round trip of each other, before either's liveliness
+  query sees the other, can still both take an input; whoever sees the other's record counts it
+  as ``duplicates``.)
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+import time
 from collections.abc import Callable
 from typing import Any
 
-from common.bus import Bus, Delivery
+from common.bus import Bus, Delivery, Qos
 from common.counters import Counters
 from common.keys import KeyExprError
+from common.messages import MessageError, ShareView, decode
 
 from .analyzer.assign import Assignment
 
@@ -48,23 +59,52 @@ class DroneShare:
         )
         self.handed: dict[str, set[int]] = collections.defaultdict(set)  # handed over, not yet accepted
         self.drone_of_stream: dict[str, str] = {}
+        self.taken: dict[str, int] = {}  # newest input of each stream this instance took
+        self.views: dict[str, ShareView] = {}  # the latest view of each other instance
         self._reinject: Callable[[Delivery], None] = lambda d: None
+        self._publish: Callable[[ShareView], None] = lambda v: None
 
     @property
     def me(self) -> str:
         return self.assignment.me
 
-    def attach(self, bus: Bus, reinject: Callable[[Delivery], None]) -> None:
-        """Follow the service's liveliness tokens; parked inputs taken over go to ``reinject``."""
+    async def attach(self, bus: Bus, reinject: Callable[[Delivery], None]) -> None:
+        """Learn the live instances (a liveliness query, so the first inputs already go to the
+        right one), follow their tokens and views, publish this one's; parked inputs taken over
+        go to ``reinject``. Call before the service declares itself ready."""
         self._reinject = reinject
-        if self.enabled:
-            bus.watch_alive(bus.keys.alive_of(self.service), lambda k, a: self._on_alive(bus, k, a))
+        if not self.enabled:
+            return
+        keys = bus.keys
+        key = keys.share(self.service, self.me)
+
+        def publish(view: ShareView) -> None:
+            bus.put(key, view, Qos.CONTROL, history=1)
+
+        self._publish = publish
+        bus.listen(keys.shares_of(self.service), self._on_view, history=1)
+        for k in await bus.alive_now(keys.alive_of(self.service)):
+            self._on_alive(bus, k, True)
+        bus.watch_alive(keys.alive_of(self.service), lambda k, a: self._on_alive(bus, k, a))
+        self._publish_view()  # also when alone: a later instance's query may have missed this one
 
     def others_live(self) -> bool:
         return self.enabled and len(self.assignment.live) > 1
 
+    def cleared(self) -> bool:
+        """Whether every other live instance's latest view names this one."""
+        return all(
+            (v := self.views.get(inst)) is not None and self.me in v.live
+            for inst in self.assignment.live
+            if inst != self.me
+        )
+
+    def _active(self, stream: str) -> bool:
+        return self.assignment.mine(self.drone_of_stream.get(stream, "")) and self.cleared()
+
     def accept(self, drone: str, stream: str, seq: int, item: Delivery) -> bool:
-        """Whether this instance processes ``item`` now; otherwise it is parked (not ours)."""
+        """Whether this instance processes ``item`` now; otherwise it is parked (not ours, or not
+        yet: another live instance may not know this one yet)."""
         self.drone_of_stream[stream] = drone
         if not self.enabled:
             return True
@@ -73,10 +113,12 @@ class DroneShare:
             if seq in self.recent[stream]:  # finished by its old owner while the handover was queued
                 self.counters.inc(f"{self.name}.done_elsewhere")
                 return False
-        if self.assignment.mine(drone):
+        if self._active(stream):
+            if seq > self.taken.get(stream, -1):
+                self.taken[stream] = seq
             return True
         self.parked[stream].append((seq, item))
-        self.counters.inc(f"{self.name}.not_mine")
+        self.counters.inc(f"{self.name}.not_mine" if not self.assignment.mine(drone) else f"{self.name}.held")
         return False
 
     def finished(self, stream: str, seq: int, instance: str) -> None:
@@ -89,18 +131,17 @@ class DroneShare:
             self.done[stream] = seq
         self.recent[stream].append(seq)
 
-    def _on_alive(self, bus: Bus, key: str, alive: bool) -> None:
-        try:
-            inst = bus.keys.parse(key).instance
-        except KeyExprError:
-            return
-        before = {s for s in self.parked if self.assignment.mine(self.drone_of_stream.get(s, ""))}
-        self.assignment.update(inst, alive)
+    def _changing(self, change: Callable[[], bool]) -> bool:
+        """Apply ``change`` (true if what this instance sees changed); hand the parked inputs of
+        the streams that became this instance's to the service. Whether it changed."""
+        before = {s for s in self.parked if self._active(s)}
+        if not change():
+            return False
         for stream, parked in self.parked.items():
-            drone = self.drone_of_stream.get(stream, "")
-            if stream in before or not parked or not self.assignment.mine(drone):
+            if stream in before or not parked or not self._active(stream):
                 continue
-            last = self.done.get(stream, -1)
+            # newer than what any instance finished, and than what any other live one took
+            last = max([self.done.get(stream, -1)] + [self._taken_by(v, stream) for v in self.views.values()])
             taken = [(seq, item) for seq, item in parked if seq > last]
             parked.clear()
             for seq, item in taken:
@@ -108,6 +149,53 @@ class DroneShare:
                 self._reinject(item)
             self.counters.inc(f"{self.name}.handed_over", len(taken))
             log.info("%s: took over %s after seq %d (%d buffered inputs)", self.me, stream, last, len(taken))
+        return True
+
+    @staticmethod
+    def _taken_by(view: ShareView, stream: str) -> int:
+        try:
+            return view.taken[view.streams.index(stream)]
+        except ValueError:
+            return -1
+
+    def _on_alive(self, bus: Bus, key: str, alive: bool) -> None:
+        try:
+            inst = bus.keys.parse(key).instance
+        except KeyExprError:
+            return
+
+        def change() -> bool:
+            generation = self.assignment.generation
+            self.assignment.update(inst, alive)
+            if not alive:
+                self.views.pop(inst, None)
+            return self.assignment.generation != generation
+
+        if self._changing(change):
+            self._publish_view()
+
+    def _on_view(self, item: Delivery) -> None:
+        try:
+            view = decode(item.payload, ShareView)
+        except MessageError as err:
+            self.counters.inc(f"{self.name}.views_dropped.{err.reason}")
+            log.warning("share view on %s dropped: %s", item.key, err)
+            return
+        if view.instance == self.me:
+            return
+
+        def change() -> bool:
+            # a view of an instance whose token is gone (or not yet seen) is kept: it counts once the
+            # token is seen, and is dropped when the token goes
+            self.views[view.instance] = view
+            return True
+
+        self._changing(change)
+
+    def _publish_view(self) -> None:
+        streams = sorted(self.taken)
+        self._publish(ShareView(stamp_ns=time.time_ns(), instance=self.me, live=tuple(sorted(self.assignment.live)),
+                                streams=tuple(streams), taken=tuple(self.taken[s] for s in streams)))  # fmt: skip
 
     def stats(self) -> dict[str, Any]:
-        return {"live_instances": sorted(self.assignment.live)}
+        return {"live_instances": sorted(self.assignment.live), "cleared": self.cleared() if self.enabled else True}

@@ -315,7 +315,7 @@ class Analyzer:
         bus.listen(keys.all_telemetry, lambda item: self._on_telemetry(ctx, item))
         # Progress applied on arrival, in order with the liveliness changes a handover reacts to
         bus.listen(keys.progress_of_stage("analyzer"), self._on_progress)
-        self.share.attach(bus, frames.put)
+        await self.share.attach(bus, frames.put)
         bus.subscribe(keys.all_frames, frames)
 
         stop_task = asyncio.create_task(ctx.stopping.wait())

@@ -252,7 +252,7 @@ class Projector:
         bus.subscribe(keys.all_telemetry, side)
         # Progress applied on arrival, in order with the liveliness changes a handover reacts to
         bus.listen(keys.progress_of_stage("projector"), self._on_progress)
-        self.share.attach(bus, heat.put)
+        await self.share.attach(bus, heat.put)
         bus.subscribe(keys.all_heatmaps, heat)
 
         async def side_loop() -> None:

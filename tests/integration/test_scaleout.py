@@ -1,11 +1,11 @@
-"""Three analyzers share four drones; one is stopped mid-stream; every frame is processed exactly once.
+"""Analyzers share four drones; one joins and one is stopped mid-stream; every frame is processed
+exactly once.
 
 Real processes (`semmap run analyzer`) and real Zenoh peers on 127.0.0.1. The test publishes each
 drone's frames with at most two unfinished at a time (as lossless replay does) and counts the
-analyzers' Progress records per frame. It sends the first frame once every analyzer's stats say it
-sees all three: an instance that has not yet seen another's token takes that one's drones too, and
-a frame in that moment is processed twice (counted as ``duplicates``, as services/share.py says);
-this test is about a leave, which must lose and duplicate nothing.
+analyzers' Progress records per frame. Each analyzer starts on a running system (the first alone):
+a frame goes out as soon as the test sees the newcomer's token, when the others may not have seen
+it yet, so a join that moved a drone at once would process that frame twice.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import cv2
-import msgpack
 import numpy as np
 
 from common.bus import Bus, Intake, Overflow, Qos
@@ -30,8 +29,10 @@ from services.analyzer.assign import owner
 from .conftest import peer_cfg
 
 DRONES = ["d1", "d2", "d3", "d4"]
+NAMES = ["an0", "an1", "an2"]
 FRAMES = 36
-STOP_AT = 12
+JOIN_AT = 8  # frames per drone sent before the third analyzer starts
+STOP_AT = 20  # ... before the owner of d1 is stopped
 
 
 def _jpeg(rng: np.random.Generator) -> bytes:
@@ -41,39 +42,40 @@ def _jpeg(rng: np.random.Generator) -> bytes:
     return buf.tobytes()
 
 
-async def _wait_views(bus: Bus, instances: list[str], timeout: float) -> None:
-    """Until each instance's ``@stats`` lists every one of ``instances`` as live."""
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    for inst in instances:
-        seen: list[str] = []
-        while sorted(seen) != sorted(instances):
-            assert loop.time() < deadline, f"{inst} sees {seen}, not {instances}"
-            replies = await bus.get(bus.keys.stats("analyzer", inst), timeout=5.0)
-            seen = next((msgpack.unpackb(p)["share"]["live_instances"] for _, p in replies), [])
+def _switches(by: list[str]) -> list[tuple[int, str]]:
+    """Where the instance serving a drone changes: [(first seq, instance)]."""
+    return [(s, inst) for s, inst in enumerate(by) if s == 0 or by[s - 1] != inst]
 
 
-def test_three_analyzers_share_four_drones_and_a_stop_loses_no_frame(endpoint: str, tmp_path: Path) -> None:
+def test_analyzers_share_four_drones_and_a_join_and_a_stop_lose_or_repeat_no_frame(
+    endpoint: str, tmp_path: Path
+) -> None:
+    # the drones move as the test expects with these names: the joiner wins d4 from an1, the owner
+    # of d1 among all three is an0, and its drones go to an1 when it stops
+    joiner, victim = NAMES[2], owner("d1", NAMES)
+    heir = owner("d1", [n for n in NAMES if n != victim])
+    assert owner("d4", NAMES[:2]) == "an1" and owner("d4", NAMES) == joiner and victim == "an0" and heir == "an1"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    procs = []
-    for i in range(3):
-        log = (tmp_path / f"a{i}.log").open("wb")
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(name: str) -> None:
+        log = (tmp_path / f"{name}.log").open("wb")
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "services.cli", "run", "analyzer", "--connect", endpoint, "--listen",
-             "tcp/127.0.0.1:0", "--instance", f"an{i}", "--lossless", "--scale", "default", "--threads", "1",
+             "tcp/127.0.0.1:0", "--instance", name, "--lossless", "--scale", "default", "--threads", "1",
              "--backend", "eager"],
             stdout=log, stderr=subprocess.STDOUT, env=env,
         ))  # fmt: skip
 
-    async def main() -> tuple[dict[tuple[str, int], list[str]], str]:
+    async def main() -> dict[tuple[str, int], list[str]]:
         bus = await Bus.open(peer_cfg(endpoint, first=True))
         try:
             counters = Counters()
             progress = Intake("progress", 10_000, Overflow.REJECT_NEW, counters)
             bus.subscribe(bus.keys.progress_of_stage("analyzer"), progress)
-            missing = await bus.wait_alive(["analyzer"], timeout=180.0, count=3)
-            assert not missing, "the analyzers did not come up"
-            await _wait_views(bus, [f"an{i}" for i in range(3)], timeout=60.0)
+            for n, name in enumerate(NAMES[:2], 1):
+                start(name)
+                assert not await bus.wait_alive(["analyzer"], timeout=180.0, count=n), f"{name} did not come up"
             rng = np.random.default_rng(0)
             data = [_jpeg(rng) for _ in range(4)]
             done: dict[tuple[str, int], list[str]] = defaultdict(list)
@@ -90,9 +92,7 @@ def test_three_analyzers_share_four_drones_and_a_stop_loses_no_frame(endpoint: s
                     changed.set()
 
             task = asyncio.create_task(follow())
-            victim = owner("d1", [f"an{i}" for i in range(3)])
-            assert victim is not None
-            stopped = False
+            joined = stopped = False
             while any(sent[d] < FRAMES for d in DRONES):
                 for d in DRONES:
                     if sent[d] < FRAMES and sent[d] - finished[d] < 2:
@@ -100,8 +100,12 @@ def test_three_analyzers_share_four_drones_and_a_stop_loses_no_frame(endpoint: s
                                   encoding="jpeg", data=data[sent[d] % 4])  # fmt: skip
                         bus.put(bus.keys.frame(d), f, Qos.DATA)
                         sent[d] += 1
+                if not joined and min(sent.values()) >= JOIN_AT:
+                    start(joiner)  # the frames sent go on being processed while it warms up
+                    assert not await bus.wait_alive(["analyzer"], timeout=180.0, count=3), "the joiner did not come up"
+                    joined = True
                 if not stopped and min(sent.values()) >= STOP_AT:
-                    procs[int(victim[-1])].send_signal(signal.SIGTERM)
+                    procs[NAMES.index(victim)].send_signal(signal.SIGTERM)
                     stopped = True
                 changed.clear()
                 if any(sent[d] < FRAMES and sent[d] - finished[d] >= 2 for d in DRONES):
@@ -111,12 +115,12 @@ def test_three_analyzers_share_four_drones_and_a_stop_loses_no_frame(endpoint: s
                 await asyncio.wait_for(changed.wait(), 60.0)
             progress.close()
             task.cancel()
-            return done, victim
+            return done
         finally:
             await bus.close()
 
     try:
-        done, victim = asyncio.run(main())
+        done = asyncio.run(main())
     finally:
         for p in procs:
             if p.poll() is None:
@@ -125,10 +129,16 @@ def test_three_analyzers_share_four_drones_and_a_stop_loses_no_frame(endpoint: s
             p.wait(timeout=60)
     counts = Counter(len(v) for v in done.values())
     assert len(done) == len(DRONES) * FRAMES and counts == {1: len(DRONES) * FRAMES}, counts
-    # every drone was served, the stopped instance served d1 before the stop and never after it
-    by_d1 = [done[("d1", s)][0] for s in range(FRAMES)]
-    assert by_d1[0] == victim and by_d1[-1] != victim
-    switch = next(s for s, inst in enumerate(by_d1) if inst != victim)
-    assert all(inst != victim for inst in by_d1[switch:]), by_d1
-    log = (tmp_path / f"a{victim[-1]}.log").read_text()
+    by = {d: [done[(d, s)][0] for s in range(FRAMES)] for d in DRONES}
+    # each drone went the way the hash sends it, never back: an instance serves a drone it does not
+    # win only until it sees the newcomer that does (an0 may serve d3, d4 at first)
+    paths = {"d1": [victim, heir], "d2": [victim, heir], "d3": ["an0", "an1"], "d4": ["an0", "an1", joiner]}
+    for d, path in paths.items():
+        runs = [inst for _, inst in _switches(by[d])]
+        assert runs[-1] == path[-1] and runs == [p for p in path if p in runs], (d, _switches(by[d]))
+    assert _switches(by["d1"])[0][1] == victim
+    assert min(s for s, inst in enumerate(by["d4"]) if inst == joiner) >= JOIN_AT  # not before it started
+    assert min(s for s, inst in enumerate(by["d1"]) if inst == heir) >= STOP_AT - 2  # not before the stop
+    log = (tmp_path / f"{victim}.log").read_text()
     assert "counters:" in log  # the stopped analyzer shut down cleanly and counted what it had
+    assert "frames.duplicates" not in "".join((tmp_path / f"{n}.log").read_text() for n in NAMES)

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.keys import KeyExprError, Keys, Stream
+from common.keys import KeyExprError, Keys, Stream, intersects
 
 NAME = st.from_regex(r"[A-Za-z0-9_-]{1,12}", fullmatch=True).filter(lambda s: s != "map")
 
@@ -27,6 +27,10 @@ def test_every_key_parses_back_to_its_stream_and_names(drone: str, label: str, r
     assert (al.stream, al.service, al.instance) == (Stream.ALIVE, "analyzer", drone)
     pr = k.parse(k.progress(drone, "mapper"))
     assert (pr.stream, pr.drone, pr.stage) == (Stream.PROGRESS, drone, "mapper")
+    sh = k.parse(k.share("projector", drone))
+    assert (sh.stream, sh.service, sh.instance) == (Stream.SHARE, "projector", drone)
+    assert intersects(k.shares_of("projector"), k.share("projector", drone))
+    assert not intersects(k.all_frames, k.share("projector", drone))
 
 
 def test_design_md_key_strings() -> None:

@@ -1,15 +1,19 @@
 """Handing a drone over between instances (services.share.DroneShare), the parts that need no network:
-which parked inputs the new owner takes, and that one its old owner finished meanwhile is not
-processed twice. The real handover across processes is tests/integration/test_scaleout.py."""
+which parked inputs the new owner takes, that one its old owner finished meanwhile is not
+processed twice, and that a newcomer waits until the others' views name it. The real handover
+across processes is tests/integration/test_scaleout.py."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 from typing import Any
 
+import pytest
+
 from common.bus import Delivery
 from common.counters import Counters
 from common.keys import Keys
+from common.messages import MessageError, ShareView, encode
 from services.analyzer.assign import owner
 from services.share import DroneShare
 
@@ -70,3 +74,58 @@ def test_a_replayed_flight_with_the_same_numbers_is_processed_again() -> None:
     share, _, _ = _share("b", [])
     share.finished("d0", 0, "b")
     assert share.accept("d0", "d0", 0, _item("d0", 0))
+
+
+def _view(instance: str, live: list[str], taken: dict[str, int] | None = None) -> Delivery:
+    taken = taken or {}
+    view = ShareView(stamp_ns=1, instance=instance, live=tuple(live), streams=tuple(taken),
+                     taken=tuple(taken.values()))  # fmt: skip
+    return Delivery(KEYS.share("analyzer", instance), encode(view), 0)
+
+
+def test_a_newcomer_holds_its_drones_until_the_old_owner_names_it_then_starts_after_what_that_took() -> None:
+    share, taken, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")  # b wins it; a held it before b came
+    assert owner(drone, ["a", "b"]) == "b"
+    for seq in range(4):
+        assert not share.accept(drone, drone, seq, _item(drone, seq))
+    assert share.counters.get("frames.held") == 4
+    share._on_view(_view("a", ["a"], {drone: 3}))  # a's view from before it saw b
+    assert taken == [] and not share.accept(drone, drone, 4, _item(drone, 4))
+    share._on_view(_view("a", ["a", "b"], {drone: 2}))  # a saw b; it took up to seq 2 and finishes those
+    assert [int.from_bytes(t.payload, "big") for t in taken] == [3, 4]
+    assert all(share.accept(drone, drone, s, _item(drone, s)) for s in (3, 4, 5))
+    assert share.counters.get("frames.handed_over") == 2
+
+
+def test_the_old_owner_stops_taking_a_drone_once_it_sees_the_winner_and_says_what_it_took() -> None:
+    share, _, bus = _share("a", [])
+    views: list[ShareView] = []
+    share._publish = views.append
+    drone = _drone_of("b", "a")
+    assert share.accept(drone, drone, 0, _item(drone, 0)) and share.accept(drone, drone, 1, _item(drone, 1))
+    share._on_alive(bus, KEYS.alive("analyzer", "b"), True)
+    assert not share.accept(drone, drone, 2, _item(drone, 2))
+    assert views[-1].live == ("a", "b") and dict(zip(views[-1].streams, views[-1].taken, strict=True)) == {drone: 1}
+    share._on_alive(bus, KEYS.alive("analyzer", "b"), True)  # the same token again: nothing new to say
+    assert len(views) == 1
+
+
+def test_a_newcomer_whose_old_owner_leaves_before_naming_it_takes_what_nobody_finished() -> None:
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    for seq in range(3):
+        share.accept(drone, drone, seq, _item(drone, seq))
+    share.finished(drone, 0, "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert [int.from_bytes(t.payload, "big") for t in taken] == [1, 2]
+
+
+def test_a_bad_view_is_counted_and_dropped_and_a_view_must_be_consistent() -> None:
+    share, _, _ = _share("b", ["a"])
+    share._on_view(Delivery(KEYS.share("analyzer", "a"), b"\xc1", 0))
+    assert share.counters.get("frames.views_dropped.not_msgpack") == 1 and not share.cleared()
+    with pytest.raises(MessageError, match="'taken'"):
+        encode(ShareView(stamp_ns=1, instance="a", live=("a", "b"), streams=("d1",), taken=()))
+    with pytest.raises(MessageError, match="'live'"):
+        encode(ShareView(stamp_ns=1, instance="a", live=("b",)))
