@@ -211,14 +211,17 @@ class GeoPolygon:
 
 
 def _ring(fname: str, v: Any) -> F64:
-    if not isinstance(v, list | tuple) or len(v) < 3:
+    if not isinstance(v, list | tuple | np.ndarray) or len(v) < 3:  # an array: a sender's own polygon
         raise _fail(fname, v, "a ring must be a list of at least 3 [lat, lon, h] vertices", "type")
-    if not all(isinstance(p, list | tuple) and len(p) == 3 for p in v):
-        raise _fail(fname, v, "every vertex must be [lat, lon, h]", "type")
+    # numpy checks the shape in C (a Python test per vertex was half the time of a Regions message)
     try:
         arr = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError):
-        raise _fail(fname, v, "vertices must be numbers", "type") from None
+        arr = None
+    if arr is None or arr.ndim != 2 or arr.shape[1] != 3:
+        if not all(isinstance(p, list | tuple) and len(p) == 3 for p in v):
+            raise _fail(fname, v, "every vertex must be [lat, lon, h]", "type")
+        raise _fail(fname, v, "vertices must be numbers", "type")
     if not np.all(np.isfinite(arr)):
         raise _fail(fname, v, "vertices must be finite", "range")
     if np.any(np.abs(arr[:, 0]) > 90.0):
@@ -535,13 +538,15 @@ KINDS: dict[str, type[Message]] = {
 M = TypeVar("M", bound=Message)
 
 
-def _wire(value: Any) -> Any:
+def _wire(value: Any, *, arrays: bool = False) -> Any:
+    """``value`` as msgpack packs it; with ``arrays``, polygons' rings stay arrays (for the checks
+    :func:`encode` runs on what it sends, without a second conversion of every vertex)."""
     if isinstance(value, GeoPolygon):
-        return value.to_wire()
+        return {"exterior": value.exterior, "holes": list(value.holes)} if arrays else value.to_wire()
     if isinstance(value, Source):
         return {"drone": value.drone, "frames": int(value.frames), "last_stamp_ns": int(value.last_stamp_ns)}
     if isinstance(value, tuple | list):
-        return [_wire(x) for x in value]
+        return [_wire(x, arrays=arrays) for x in value]
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, np.floating):
@@ -554,10 +559,13 @@ def _wire(value: Any) -> Any:
 def encode(msg: Message) -> bytes:
     """The msgpack bytes of ``msg`` (validated first, so nothing invalid leaves a service)."""
     wire: dict[str, Any] = {"v": msg.v, "kind": msg.KIND}
+    checked = dict(wire)
     for f in fields(msg):
         if f.name != "v":
-            wire[f.name] = _wire(getattr(msg, f.name))
-    _build(type(msg), wire)  # the same checks as the receiver's
+            value = getattr(msg, f.name)
+            wire[f.name] = _wire(value)
+            checked[f.name] = _wire(value, arrays=True)
+    _build(type(msg), checked)  # the same checks as the receiver's
     out: bytes = msgpack.packb(wire, use_bin_type=True)
     return out
 

@@ -119,6 +119,34 @@ def test_frame_bgr8_size_and_polygon_ranges_are_checked() -> None:
     assert err.value.field.startswith("polygons[0].exterior") or err.value.field.startswith("footprint")
 
 
+@pytest.mark.parametrize(
+    ("ring", "what"),
+    [
+        ([[40.0, 22.0], [40.0, 22.1], [40.1, 22.0]], "every vertex must be"),  # two numbers
+        ([[40.0, 22.0, 1.0], [40.0, 22.1], [40.1, 22.0, 1.0]], "every vertex must be"),  # ragged
+        ([40.0, 22.0, 1.0], "every vertex must be"),  # flat numbers
+        ([[40.0, 22.0, 1.0], [40.0, "x", 1.0], [40.1, 22.0, 1.0]], "vertices must be numbers"),
+        ([[40.0, 22.0, 1.0], [40.0, {}, 1.0], [40.1, 22.0, 1.0]], "vertices must be numbers"),
+        ([[40.0, 22.0, 1.0], [40.0, 22.1, 1.0]], "at least 3"),
+    ],
+)
+def test_a_bad_ring_on_the_wire_is_refused_naming_the_ring(ring: list[object], what: str) -> None:
+    wire = msgpack.unpackb(encode(_regions()))
+    wire["footprint"][0]["exterior"] = ring
+    with pytest.raises(MessageError, match=what) as err:
+        decode(msgpack.packb(wire), Regions)
+    assert err.value.field == "footprint[0].exterior" and err.value.reason == "type"
+
+
+def test_a_sender_cannot_encode_a_polygon_the_receiver_would_refuse() -> None:
+    r = _regions()
+    for bad, what in ((np.array([[40.0, 22.0, np.nan]] * 3), "finite"), (np.array([[40.0, 181.0, 0.0]] * 3), "lon"),
+                      (np.zeros((3, 2)), "every vertex"), (np.zeros((2, 3)), "at least 3")):  # fmt: skip
+        with pytest.raises(MessageError, match=what) as err:
+            encode(Regions(**{**r.__dict__, "polygons": (GeoPolygon(r.polygons[0].exterior, (bad,)),)}))
+        assert err.value.field == "polygons[0].holes[0]"
+
+
 def test_a_frame_of_a_memoryview_packs_the_pixels_without_a_copy_and_arrives_as_bytes() -> None:
     img = np.random.default_rng(4).integers(0, 255, (6, 8, 3), dtype=np.uint8)
     view = img.reshape(-1).data
