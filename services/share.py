@@ -31,7 +31,7 @@ from typing import Any
 from common.bus import Bus, Delivery, Qos
 from common.counters import Counters
 from common.keys import KeyExprError
-from common.messages import MessageError, ShareView, decode
+from common.messages import MAX_STREAMS, MessageError, ShareView, decode
 
 from .analyzer.assign import Assignment
 
@@ -63,6 +63,9 @@ class DroneShare:
         self.views: dict[str, ShareView] = {}  # the latest view of each other instance
         self._reinject: Callable[[Delivery], None] = lambda d: None
         self._publish: Callable[[ShareView], None] = lambda v: None
+        self._held_logged = -1
+        self._order: dict[str, int] = {}  # stream -> when it was last taken (a counter)
+        self._clock = 0
 
     @property
     def me(self) -> str:
@@ -116,10 +119,23 @@ class DroneShare:
         if self._active(stream):
             if seq > self.taken.get(stream, -1):
                 self.taken[stream] = seq
+            self._clock += 1
+            self._order[stream] = self._clock
             return True
         self.parked[stream].append((seq, item))
-        self.counters.inc(f"{self.name}.not_mine" if not self.assignment.mine(drone) else f"{self.name}.held")
+        if not self.assignment.mine(drone):
+            self.counters.inc(f"{self.name}.not_mine")
+            return False
+        self.counters.inc(f"{self.name}.held")
+        if self._held_logged != self.assignment.generation:  # once per change of the live set
+            self._held_logged = self.assignment.generation
+            waiting = sorted(i for i in self.assignment.live if i != self.me and self.me not in self._live_of(i))
+            log.info("%s: holding %s until the views of %s name this instance", self.me, stream, ", ".join(waiting))
         return False
+
+    def _live_of(self, instance: str) -> tuple[str, ...]:
+        view = self.views.get(instance)
+        return view.live if view is not None else ()
 
     def finished(self, stream: str, seq: int, instance: str) -> None:
         """A Progress record: ``instance`` finished input ``seq`` of ``stream``."""
@@ -193,9 +209,18 @@ class DroneShare:
         self._changing(change)
 
     def _publish_view(self) -> None:
-        streams = sorted(self.taken)
-        self._publish(ShareView(stamp_ns=time.time_ns(), instance=self.me, live=tuple(sorted(self.assignment.live)),
-                                streams=tuple(streams), taken=tuple(self.taken[s] for s in streams)))  # fmt: skip
+        # the streams taken most recently first, as many as a view holds
+        streams = sorted(self.taken, key=self._recency, reverse=True)[:MAX_STREAMS]
+        try:
+            view = ShareView(stamp_ns=time.time_ns(), instance=self.me, live=tuple(sorted(self.assignment.live)),
+                             streams=tuple(streams), taken=tuple(self.taken[s] for s in streams))  # fmt: skip
+            self._publish(view)
+        except (MessageError, ValueError) as err:  # not expected; a callback must not raise
+            self.counters.inc(f"{self.name}.views_unsent")
+            log.error("%s: share view not sent: %s", self.me, err)
+
+    def _recency(self, stream: str) -> int:
+        return self._order.get(stream, 0)
 
     def stats(self) -> dict[str, Any]:
         return {"live_instances": sorted(self.assignment.live), "cleared": self.cleared() if self.enabled else True}

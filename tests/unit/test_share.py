@@ -129,3 +129,16 @@ def test_a_bad_view_is_counted_and_dropped_and_a_view_must_be_consistent() -> No
         encode(ShareView(stamp_ns=1, instance="a", live=("a", "b"), streams=("d1",), taken=()))
     with pytest.raises(MessageError, match="'live'"):
         encode(ShareView(stamp_ns=1, instance="a", live=("b",)))
+
+
+def test_a_view_names_the_streams_taken_most_recently_when_there_are_more_than_it_holds(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr("services.share.MAX_STREAMS", 2)
+    share, _, bus = _share("a", [])
+    views: list[ShareView] = []
+    share._publish = views.append
+    for d in ("d1", "d2", "d3", "d1"):
+        assert share.accept(d, d, 7, _item(d, 7))
+    share._on_alive(bus, KEYS.alive("analyzer", "zz"), True)
+    assert views[-1].streams == ("d1", "d3")
