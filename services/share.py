@@ -41,8 +41,10 @@ log = logging.getLogger(__name__)
 
 
 class DroneShare:
-    def __init__(self, service: str, me: str, *, enabled: bool, buffer: int, counters: Counters, name: str) -> None:
+    def __init__(self, service: str, me: str, *, enabled: bool, buffer: int, counters: Counters, name: str,
+                 alive_delay_s: float = 0.0) -> None:  # fmt: skip
         self.service = service
+        self.alive_delay_s = alive_delay_s
         self.enabled = enabled
         self.counters = counters
         self.name = name
@@ -61,6 +63,10 @@ class DroneShare:
         self.drone_of_stream: dict[str, str] = {}
         self.taken: dict[str, int] = {}  # newest input of each stream this instance took
         self.views: dict[str, ShareView] = {}  # the latest view of each other instance
+        self.view_taken: dict[str, dict[str, int]] = {}  # ... its streams' newest inputs taken
+        # per stream that became this instance's: the newest input another one may have taken;
+        # an input up to it that reaches the service afterwards is not processed again
+        self.floor: dict[str, int] = {}
         self._reinject: Callable[[Delivery], None] = lambda d: None
         self._publish: Callable[[ShareView], None] = lambda v: None
         self._held_logged = -1
@@ -86,9 +92,25 @@ class DroneShare:
 
         self._publish = publish
         bus.listen(keys.shares_of(self.service), self._on_view, history=1)
+        # the subscriber first, so a token that goes while the query runs is still seen going; its
+        # changes are applied after the query's answer
+        early: list[tuple[str, bool]] | None = []
+        loop = bus.loop
+
+        def on_change(key: str, alive: bool) -> None:
+            if early is not None:
+                early.append((key, alive))
+            elif self.alive_delay_s > 0:  # rehearsing a slow network (tests)
+                loop.call_later(self.alive_delay_s, self._on_alive, bus, key, alive)
+            else:
+                self._on_alive(bus, key, alive)
+
+        bus.watch_alive(keys.alive_of(self.service), on_change)
         for k in await bus.alive_now(keys.alive_of(self.service)):
             self._on_alive(bus, k, True)
-        bus.watch_alive(keys.alive_of(self.service), lambda k, a: self._on_alive(bus, k, a))
+        changes, early = early or [], None
+        for k, alive in changes:
+            self._on_alive(bus, k, alive)
         self._publish_view()  # also when alone: a later instance's query may have missed this one
 
     def others_live(self) -> bool:
@@ -117,12 +139,21 @@ class DroneShare:
                 self.counters.inc(f"{self.name}.done_elsewhere")
                 return False
         if self._active(stream):
+            floor = self.floor.get(stream)
+            if floor is not None:
+                if seq <= floor or (seq in self.recent[stream] and seq not in self.mine_done[stream]):
+                    self.counters.inc(f"{self.name}.done_elsewhere")  # taken or finished by another
+                    return False
+                del self.floor[stream]  # inputs come in order: the handover is behind
             if seq > self.taken.get(stream, -1):
                 self.taken[stream] = seq
             self._clock += 1
             self._order[stream] = self._clock
             return True
-        self.parked[stream].append((seq, item))
+        parked = self.parked[stream]
+        if len(parked) == parked.maxlen:
+            self.counters.inc(f"{self.name}.parked_dropped")  # the oldest goes: a handover will miss it
+        parked.append((seq, item))
         if not self.assignment.mine(drone):
             self.counters.inc(f"{self.name}.not_mine")
             return False
@@ -150,14 +181,19 @@ class DroneShare:
     def _changing(self, change: Callable[[], bool]) -> bool:
         """Apply ``change`` (true if what this instance sees changed); hand the parked inputs of
         the streams that became this instance's to the service. Whether it changed."""
-        before = {s for s in self.parked if self._active(s)}
+        before = {s for s in self.drone_of_stream if self._active(s)}
         if not change():
             return False
-        for stream, parked in self.parked.items():
-            if stream in before or not parked or not self._active(stream):
+        for stream in self.drone_of_stream:
+            if stream in before or not self._active(stream):
                 continue
             # newer than what any instance finished, and than what any other live one took
-            last = max([self.done.get(stream, -1)] + [self._taken_by(v, stream) for v in self.views.values()])
+            others = [t.get(stream, -1) for i, t in self.view_taken.items() if i in self.assignment.live]
+            last = max([self.done.get(stream, -1), *others])
+            self.floor[stream] = last
+            parked = self.parked.get(stream)
+            if not parked:
+                continue
             taken = [(seq, item) for seq, item in parked if seq > last]
             parked.clear()
             for seq, item in taken:
@@ -166,13 +202,6 @@ class DroneShare:
             self.counters.inc(f"{self.name}.handed_over", len(taken))
             log.info("%s: took over %s after seq %d (%d buffered inputs)", self.me, stream, last, len(taken))
         return True
-
-    @staticmethod
-    def _taken_by(view: ShareView, stream: str) -> int:
-        try:
-            return view.taken[view.streams.index(stream)]
-        except ValueError:
-            return -1
 
     def _on_alive(self, bus: Bus, key: str, alive: bool) -> None:
         try:
@@ -185,6 +214,7 @@ class DroneShare:
             self.assignment.update(inst, alive)
             if not alive:
                 self.views.pop(inst, None)
+                self.view_taken.pop(inst, None)
             return self.assignment.generation != generation
 
         if self._changing(change):
@@ -204,6 +234,7 @@ class DroneShare:
             # a view of an instance whose token is gone (or not yet seen) is kept: it counts once the
             # token is seen, and is dropped when the token goes
             self.views[view.instance] = view
+            self.view_taken[view.instance] = dict(zip(view.streams, view.taken, strict=True))
             return True
 
         self._changing(change)
@@ -215,7 +246,7 @@ class DroneShare:
             view = ShareView(stamp_ns=time.time_ns(), instance=self.me, live=tuple(sorted(self.assignment.live)),
                              streams=tuple(streams), taken=tuple(self.taken[s] for s in streams))  # fmt: skip
             self._publish(view)
-        except (MessageError, ValueError) as err:  # not expected; a callback must not raise
+        except Exception as err:  # e.g. Zenoh's error at shutdown: a callback must not raise
             self.counters.inc(f"{self.name}.views_unsent")
             log.error("%s: share view not sent: %s", self.me, err)
 

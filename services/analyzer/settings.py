@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from common.config import ConfigError
@@ -34,6 +35,9 @@ class AnalyzerSettings:
     )
     share: bool = field(default=True, metadata={"help": "share drones with the other live analyzers (rendezvous hash)"})
     handover_buffer: int = field(default=16, metadata={"help": "frames kept per unassigned drone for a handover"})
+    alive_delay_s: float = field(
+        default=0.0, metadata={"help": "apply the others' liveliness changes this late (rehearses a slow network)"}
+    )
     overlay_port: int = field(default=0, metadata={"help": "serve the newest frame + heatmap as MJPEG on this port"})
     overlay_dir: str = field(default="", metadata={"help": "write the newest frame + heatmap as PNGs here"})
     heatmap_cache: str = field(
@@ -41,6 +45,8 @@ class AnalyzerSettings:
     )
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.alive_delay_s) and self.alive_delay_s >= 0):
+            raise ConfigError(f"analyzer.alive_delay_s must be a number >= 0, got {self.alive_delay_s!r}")
         for m in self.models:
             label, sep, _ = m.partition("=")
             if not sep:

@@ -242,7 +242,8 @@ class Projector:
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
-                                counters=self.counters, name="heatmaps")  # fmt: skip
+                                counters=self.counters, name="heatmaps",
+                                alive_delay_s=self.s.alive_delay_s)  # fmt: skip
         ctx.extra_stats["share"] = self.share.stats
         self.work: asyncio.Queue[tuple[_Pending, Pose]] = asyncio.Queue()
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST

@@ -40,8 +40,13 @@ class ProjectorSettings:
     queue: int = field(default=0, metadata={"help": "heatmaps queued per drone (0: 8 live, 64 lossless)"})
     share: bool = field(default=True, metadata={"help": "share drones with the other live projectors"})
     handover_buffer: int = field(default=32, metadata={"help": "heatmaps kept per unassigned stream for a handover"})
+    alive_delay_s: float = field(
+        default=0.0, metadata={"help": "apply the others' liveliness changes this late (rehearses a slow network)"}
+    )
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.alive_delay_s) and self.alive_delay_s >= 0):
+            raise ConfigError(f"projector.alive_delay_s must be a number >= 0, got {self.alive_delay_s!r}")
         if self.origin:
             self.origin_tuple()
         for name in ("wait_s", "max_gap_s", "keep_s", "max_range_m", "flat_extent_m", "flat_resolution_m"):

@@ -3,9 +3,11 @@ exactly once.
 
 Real processes (`semmap run analyzer`) and real Zenoh peers on 127.0.0.1. The test publishes each
 drone's frames with at most two unfinished at a time (as lossless replay does) and counts the
-analyzers' Progress records per frame. Each analyzer starts on a running system (the first alone):
-a frame goes out as soon as the test sees the newcomer's token, when the others may not have seen
-it yet, so a join that moved a drone at once would process that frame twice.
+analyzers' Progress records per frame. Each analyzer starts on a running system (the first alone),
+and frames go out as soon as the test sees the newcomer's token. ``an1``, which holds the drone the
+joiner wins, applies liveliness changes 1 s late (``--alive-delay-s``, a slow network): it goes on
+taking that drone's frames for a second after the joiner is up, so a join that moved the drone at
+once would process them twice (checked: with the views ignored, 10-13 frames came twice).
 """
 
 from __future__ import annotations
@@ -60,10 +62,11 @@ def test_analyzers_share_four_drones_and_a_join_and_a_stop_lose_or_repeat_no_fra
 
     def start(name: str) -> None:
         log = (tmp_path / f"{name}.log").open("wb")
+        slow = ["--alive-delay-s", "1.0"] if name == "an1" else []
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "services.cli", "run", "analyzer", "--connect", endpoint, "--listen",
              "tcp/127.0.0.1:0", "--instance", name, "--lossless", "--scale", "default", "--threads", "1",
-             "--backend", "eager"],
+             "--backend", "eager", *slow],
             stdout=log, stderr=subprocess.STDOUT, env=env,
         ))  # fmt: skip
 

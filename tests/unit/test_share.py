@@ -5,6 +5,7 @@ across processes is tests/integration/test_scaleout.py."""
 
 from __future__ import annotations
 
+import asyncio
 from types import SimpleNamespace
 from typing import Any
 
@@ -142,3 +143,68 @@ def test_a_view_names_the_streams_taken_most_recently_when_there_are_more_than_i
         assert share.accept(d, d, 7, _item(d, 7))
     share._on_alive(bus, KEYS.alive("analyzer", "zz"), True)
     assert views[-1].streams == ("d1", "d3")
+
+
+def test_every_other_live_instance_must_name_the_newcomer_not_just_one() -> None:
+    share, taken, _ = _share("b", ["a", "c"])
+    drone = next(f"d{i}" for i in range(1000) if owner(f"d{i}", ["a", "b", "c"]) == "b")
+    assert not share.accept(drone, drone, 0, _item(drone, 0))
+    share._on_view(_view("a", ["a", "b", "c"]))
+    assert not share.cleared() and taken == [] and not share.accept(drone, drone, 1, _item(drone, 1))
+    share._on_view(_view("c", ["a", "b", "c"]))
+    assert share.cleared() and [int.from_bytes(t.payload, "big") for t in taken] == [0, 1]
+
+
+def test_an_input_another_instance_took_is_not_processed_when_it_reaches_the_newcomer_late() -> None:
+    share, _, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    share.drone_of_stream[drone] = drone  # known, nothing parked yet
+    share._on_view(_view("a", ["a", "b"], {drone: 5}))
+    assert not share.accept(drone, drone, 4, _item(drone, 4))  # still queued when the view came
+    assert share.counters.get("frames.done_elsewhere") == 1
+    assert share.accept(drone, drone, 6, _item(drone, 6))
+
+
+def test_the_view_of_an_instance_that_is_not_live_does_not_move_the_handover() -> None:
+    share, taken, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    for seq in range(4):
+        share.accept(drone, drone, seq, _item(drone, seq))
+    share._on_view(_view("z", ["b", "z"], {drone: 100}))  # z's token is gone, or never came
+    share._on_view(_view("a", ["a", "b"], {drone: 1}))
+    assert [int.from_bytes(t.payload, "big") for t in taken] == [2, 3]
+
+
+def test_a_parked_input_pushed_out_of_the_buffer_is_counted() -> None:
+    share, _, _ = _share("b", ["a"])
+    drone = _drone_of("a", "b")
+    for seq in range(10):
+        share.accept(drone, drone, seq, _item(drone, seq))
+    assert share.counters.get("frames.parked_dropped") == 2  # a buffer of 8
+
+
+def test_a_token_that_goes_while_the_live_set_is_queried_is_not_kept_as_live() -> None:
+    share = DroneShare("analyzer", "b", enabled=True, buffer=8, counters=Counters(), name="frames")
+    put: list[Any] = []
+
+    class Bus:
+        keys = KEYS
+        loop: Any = None
+
+        def listen(self, key: str, cb: Any, history: int = 0) -> None:
+            pass
+
+        def watch_alive(self, key: str, cb: Any) -> None:
+            self.on_change = cb
+
+        async def alive_now(self, key: str) -> list[str]:
+            self.on_change(KEYS.alive("analyzer", "x"), True)  # the subscriber's history ...
+            self.on_change(KEYS.alive("analyzer", "x"), False)  # ... then x goes, before the answer
+            return [KEYS.alive("analyzer", "x")]  # the query saw it still there
+
+        def put(self, key: str, view: Any, qos: Any, history: int = 0) -> None:
+            put.append(view)
+
+    asyncio.run(share.attach(Bus(), lambda d: None))  # type: ignore[arg-type]
+    assert share.assignment.live == {"b"} and share.cleared()
+    assert put[-1].live == ("b",)
