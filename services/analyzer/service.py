@@ -315,8 +315,11 @@ class Analyzer:
         bus.listen(keys.all_telemetry, lambda item: self._on_telemetry(ctx, item))
         # Progress applied on arrival, in order with the liveliness changes a handover reacts to
         bus.listen(keys.progress_of_stage("analyzer"), self._on_progress)
-        await self.share.attach(bus, frames.put)
+        # subscribed before the live-set query, so its round trip carries the subscription to the
+        # publishers before the token tells the others to hand over (what is queued meanwhile is
+        # decided once the live set is known)
         bus.subscribe(keys.all_frames, frames)
+        await self.share.attach(bus, frames.put)
 
         stop_task = asyncio.create_task(ctx.stopping.wait())
         ctx.ready()

@@ -253,8 +253,11 @@ class Projector:
         bus.subscribe(keys.all_telemetry, side)
         # Progress applied on arrival, in order with the liveliness changes a handover reacts to
         bus.listen(keys.progress_of_stage("projector"), self._on_progress)
-        await self.share.attach(bus, heat.put)
+        # subscribed before the live-set query, so its round trip carries the subscription to the
+        # publishers before the token tells the others to hand over (what is queued meanwhile is
+        # decided once the live set is known)
         bus.subscribe(keys.all_heatmaps, heat)
+        await self.share.attach(bus, heat.put)
 
         async def side_loop() -> None:
             async for item in side:
