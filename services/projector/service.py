@@ -275,10 +275,15 @@ class Projector:
         heat.close()
         side.close()
         await asyncio.gather(tasks[0], tasks[1])
+        others = self.share.others_live()
         for drone in list(self.pending):
             self._kick(ctx, drone)
             while self.pending[drone]:
-                self._drop(ctx, self.pending[drone].popleft(), "stopping")
+                p = self.pending[drone].popleft()
+                if others:  # not reported: its record would tell the heir it is done
+                    self.counters.inc("heatmaps.dropped.stopping")  # the heir takes it from its buffer
+                else:
+                    self._drop(ctx, p, "stopping")
         for timer in self.timers.values():
             timer.cancel()
         await self.work.join()
