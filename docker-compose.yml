@@ -63,7 +63,7 @@ services:
   projector:
     <<: *semmap
     # terrain, map origin and the telemetry clock offset come from the bundle
-    command: ["run", "projector", "--instance", "projector", "--bundle", "/data/bundle"]
+    command: ["run", "projector", "--instance", "projector-{host}", "--bundle", "/data/bundle"]
     volumes:
       - data:/data:ro
     depends_on:
@@ -73,18 +73,20 @@ services:
         condition: service_completed_successfully
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "semmap", "health", "projector", "--instance", "projector", "--timeout", "10"]
+      test: ["CMD", "semmap", "health", "projector", "--instance", "projector-{host}", "--timeout", "10"]
 
   analyzer:
-    # live: frames that arrive while it is busy are dropped (oldest first) and counted
+    # live: frames that arrive while it is busy are dropped (oldest first) and counted;
+    # `docker compose up --scale analyzer=3` shares the drones: {host} (the container's hostname)
+    # gives each replica its own instance id, which its healthcheck names too
     <<: *semmap
-    command: ["run", "analyzer", "--instance", "analyzer"]
+    command: ["run", "analyzer", "--instance", "analyzer-{host}"]
     depends_on:
       router:
         condition: service_started
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "semmap", "health", "analyzer", "--instance", "analyzer", "--timeout", "10"]
+      test: ["CMD", "semmap", "health", "analyzer", "--instance", "analyzer-{host}", "--timeout", "10"]
 
   groundstation:
     <<: *semmap

@@ -24,10 +24,11 @@ from typing import Any, Protocol
 import msgpack
 
 from .bus import Bus
-from .config import BusConfig
+from .config import BusConfig, ConfigError
 from .counters import Counters, Latencies
+from .keys import KeyExprError, check_name
 
-__all__ = ["Context", "Service", "default_instance", "run_service", "serve"]
+__all__ = ["Context", "Service", "default_instance", "instance_name", "run_service", "serve"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,20 @@ def default_instance() -> str:
     """``<host>-<pid>``, reduced to the characters a key chunk may hold."""
     raw = f"{socket.gethostname()}-{os.getpid()}"
     return re.sub(r"[^A-Za-z0-9_-]", "-", raw)[:60]
+
+
+def instance_name(value: str) -> str:
+    """The instance id ``value`` asks for: ``{host}`` in it becomes this host's name (so replicas
+    of one container definition get distinct ids that their healthcheck can name too); empty
+    gives :func:`default_instance`. :class:`ConfigError` if the result is not a valid name."""
+    if not value:
+        return default_instance()
+    host = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname())
+    name = value.replace("{host}", host)
+    try:
+        return check_name("instance", name)
+    except KeyExprError as err:
+        raise ConfigError(f"bus.instance {value!r}: {err}") from None
 
 
 @dataclass
@@ -92,7 +107,7 @@ class Context:
 async def serve(service: Service, cfg: BusConfig) -> int:
     """Run ``service`` on a bus opened from ``cfg`` until it returns or a signal stops it."""
     loop = asyncio.get_running_loop()
-    instance = cfg.instance or default_instance()
+    instance = instance_name(cfg.instance)
     bus = await Bus.open(cfg)
     ctx = Context(bus=bus, service=service.name, instance=instance, counters=service.counters)
     signals = (signal.SIGINT, signal.SIGTERM)

@@ -99,8 +99,11 @@ def _cmd_health(args: argparse.Namespace) -> int:
 
     cfg = probe_settings(args)
     zenoh_config(cfg)  # a bad setting is a configuration error (status 2), not an unhealthy service
-    what = f"{args.service}/{args.instance}" if args.instance else args.service
-    why = asyncio.run(check(cfg, args.service, args.instance, args.timeout))
+    from common.runtime import instance_name
+
+    instance = instance_name(args.instance) if args.instance else ""  # {host} as the service reads it
+    what = f"{args.service}/{instance}" if instance else args.service
+    why = asyncio.run(check(cfg, args.service, instance, args.timeout))
     if why is None:
         print(f"{what}: alive", flush=True)
         return 0
@@ -118,7 +121,7 @@ def add_health_command(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         "1 if not; the bus settings layer like `semmap run`'s, in client mode.",
     )
     h.add_argument("service", choices=sorted(SERVICES), help="the service to look for")
-    h.add_argument("--instance", default="", help="this instance only (default: any instance)")
+    h.add_argument("--instance", default="", help="this instance only, {host} as in `semmap run` (default: any)")
     h.add_argument("--timeout", type=float, default=5.0, help="seconds to wait, connecting included (default 5)")
     h.add_argument("--config", default=None, help="TOML settings file holding a [bus] table only")
     h.add_argument("--connect", action="append", default=None, metavar="EP", help="Zenoh endpoint to connect to")

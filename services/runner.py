@@ -130,7 +130,7 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--root", default=None, help="key root (default semmap)")
     g.add_argument("--cfg", action="append", default=None, metavar="KEY:VALUE", help="a Zenoh setting (JSON5 value)")
     g.add_argument("--zenoh-config", dest="zenoh_config", default=None, help="a Zenoh JSON5 configuration file")
-    g.add_argument("--instance", default=None, help="instance id (default <host>-<pid>)")
+    g.add_argument("--instance", default=None, help="instance id, {host}: the host name (default <host>-<pid>)")
     g.add_argument("--multicast", action=argparse.BooleanOptionalAction, default=None, help="multicast scouting")
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -85,6 +86,14 @@ def test_the_command_exits_0_1_or_2(router: str, token: object, capsys: pytest.C
     assert main(["health", "mapper", "--connect", router, "--cfg", "transport/bogus:1"]) == 2
     with pytest.raises(ConfigError):
         probe_config(BusConfig(), 0.0)
+
+
+def test_host_in_the_instance_is_read_as_the_service_reads_it(
+    router: str, token: object, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(socket, "gethostname", lambda: "1")  # the service would be --instance m{host}
+    assert main(["health", "mapper", "--connect", router, "--instance", "m{host}"]) == 0
+    assert "mapper/m1: alive" in capsys.readouterr().out
 
 
 def test_against_a_real_semmap_router_process() -> None:
