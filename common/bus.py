@@ -363,22 +363,8 @@ class Bus:
     async def alive_now(self, key_expr: str, timeout: float = 5.0) -> list[str]:
         """The keys of the liveliness tokens matching ``key_expr`` held now (a liveliness query:
         complete when it returns, where a subscriber's history comes in its own time)."""
-        loop = self.loop
-        fut: asyncio.Future[None] = loop.create_future()
-        keys: list[str] = []
-
-        def on_reply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                loop.call_soon_threadsafe(keys.append, str(reply.ok.key_expr))
-
-        def finish() -> None:
-            if not fut.done():
-                fut.set_result(None)
-
-        handler = zenoh.handlers.Callback(on_reply, drop=lambda: loop.call_soon_threadsafe(finish))
-        self.session.liveliness().get(key_expr, handler, timeout=timeout)
-        await fut
-        return sorted(set(keys))
+        replies, _ = await self._replies(lambda h: self.session.liveliness().get(key_expr, h, timeout=timeout))
+        return sorted({key for key, _ in replies})
 
     def declare_token(self, key: str) -> Any:
         token = self.session.liveliness().declare_token(key)
@@ -418,6 +404,15 @@ class Bus:
     async def get(self, selector: str, timeout: float = 5.0) -> list[tuple[str, bytes]]:
         """Replies to a query on ``selector`` (``key?param=value``): ``[(key, payload)]``; error
         replies raise ``RuntimeError`` with their text."""
+        replies, errors = await self._replies(lambda h: self.session.get(selector, h, timeout=timeout))
+        if errors and not replies:
+            msg = f"query {selector}: {'; '.join(errors)}"
+            raise RuntimeError(msg)
+        return replies
+
+    async def _replies(self, start: Callable[[Any], Any]) -> tuple[list[tuple[str, bytes]], list[str]]:
+        """Every reply of the query ``start(handler)`` sends, once Zenoh says there are no more:
+        ``[(key, payload)]`` and the error replies' texts (gathered on the loop, in order)."""
         loop = self.loop
         fut: asyncio.Future[None] = loop.create_future()
         replies: list[tuple[str, bytes]] = []
@@ -437,12 +432,9 @@ class Bus:
         def on_done() -> None:
             loop.call_soon_threadsafe(finish)
 
-        self.session.get(selector, zenoh.handlers.Callback(on_reply, drop=on_done), timeout=timeout)
+        start(zenoh.handlers.Callback(on_reply, drop=on_done))
         await fut
-        if errors and not replies:
-            msg = f"query {selector}: {'; '.join(errors)}"
-            raise RuntimeError(msg)
-        return replies
+        return replies, errors
 
     # -- lifecycle -----------------------------------------------------------------------------
     async def close(self) -> None:
