@@ -44,10 +44,14 @@ class Service(Protocol):
     async def run(self, ctx: Context) -> None: ...
 
 
+def _chunk(text: str) -> str:
+    """``text`` with every character a key chunk may not hold made ``-``."""
+    return re.sub(r"[^A-Za-z0-9_-]", "-", text)
+
+
 def default_instance() -> str:
     """``<host>-<pid>``, reduced to the characters a key chunk may hold."""
-    raw = f"{socket.gethostname()}-{os.getpid()}"
-    return re.sub(r"[^A-Za-z0-9_-]", "-", raw)[:60]
+    return _chunk(f"{socket.gethostname()}-{os.getpid()}")[:60]
 
 
 def instance_name(value: str) -> str:
@@ -56,8 +60,7 @@ def instance_name(value: str) -> str:
     gives :func:`default_instance`. :class:`ConfigError` if the result is not a valid name."""
     if not value:
         return default_instance()
-    host = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname())
-    name = value.replace("{host}", host)
+    name = value.replace("{host}", _chunk(socket.gethostname()))
     try:
         return check_name("instance", name)
     except KeyExprError as err:
