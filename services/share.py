@@ -26,7 +26,7 @@ import collections
 import logging
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 from common.bus import Bus, Delivery, Qos
 from common.counters import Counters
@@ -38,6 +38,13 @@ from .analyzer.assign import Assignment
 __all__ = ["DroneShare"]
 
 log = logging.getLogger(__name__)
+
+
+class _View(NamedTuple):
+    """Another instance's latest ShareView: whom it sees, and the newest input it took per stream."""
+
+    live: frozenset[str]
+    taken: dict[str, int]
 
 
 class DroneShare:
@@ -61,17 +68,15 @@ class DroneShare:
         )
         self.handed: dict[str, set[int]] = collections.defaultdict(set)  # handed over, not yet accepted
         self.drone_of_stream: dict[str, str] = {}
-        self.taken: dict[str, int] = {}  # newest input of each stream this instance took
-        self.views: dict[str, ShareView] = {}  # the latest view of each other instance
-        self.view_taken: dict[str, dict[str, int]] = {}  # ... its streams' newest inputs taken
+        # newest input of each stream this instance took, the stream taken last at the end
+        self.taken: dict[str, int] = {}
+        self.views: dict[str, _View] = {}  # the latest view of each other instance
         # per stream that became this instance's: the newest input another one may have taken;
         # an input up to it that reaches the service afterwards is not processed again
         self.floor: dict[str, int] = {}
         self._reinject: Callable[[Delivery], None] = lambda d: None
         self._publish: Callable[[ShareView], None] = lambda v: None
         self._held_logged = -1
-        self._order: dict[str, int] = {}  # stream -> when it was last taken (a counter)
-        self._clock = 0
 
     @property
     def me(self) -> str:
@@ -118,11 +123,11 @@ class DroneShare:
 
     def cleared(self) -> bool:
         """Whether every other live instance's latest view names this one."""
-        return all(
-            (v := self.views.get(inst)) is not None and self.me in v.live
-            for inst in self.assignment.live
-            if inst != self.me
-        )
+        return all(self._names_me(inst) for inst in self.assignment.live if inst != self.me)
+
+    def _names_me(self, instance: str) -> bool:
+        view = self.views.get(instance)
+        return view is not None and self.me in view.live
 
     def _active(self, stream: str) -> bool:
         return self.assignment.mine(self.drone_of_stream.get(stream, "")) and self.cleared()
@@ -145,10 +150,7 @@ class DroneShare:
                     self.counters.inc(f"{self.name}.done_elsewhere")  # taken or finished by another
                     return False
                 del self.floor[stream]  # inputs come in order: the handover is behind
-            if seq > self.taken.get(stream, -1):
-                self.taken[stream] = seq
-            self._clock += 1
-            self._order[stream] = self._clock
+            self.taken[stream] = max(seq, self.taken.pop(stream, -1))  # (re)inserted last
             return True
         parked = self.parked[stream]
         if len(parked) == parked.maxlen:
@@ -160,13 +162,9 @@ class DroneShare:
         self.counters.inc(f"{self.name}.held")
         if self._held_logged != self.assignment.generation:  # once per change of the live set
             self._held_logged = self.assignment.generation
-            waiting = sorted(i for i in self.assignment.live if i != self.me and self.me not in self._live_of(i))
+            waiting = sorted(i for i in self.assignment.live if i != self.me and not self._names_me(i))
             log.info("%s: holding %s until the views of %s name this instance", self.me, stream, ", ".join(waiting))
         return False
-
-    def _live_of(self, instance: str) -> tuple[str, ...]:
-        view = self.views.get(instance)
-        return view.live if view is not None else ()
 
     def finished(self, stream: str, seq: int, instance: str) -> None:
         """A Progress record: ``instance`` finished input ``seq`` of ``stream``."""
@@ -188,7 +186,7 @@ class DroneShare:
             if stream in before or not self._active(stream):
                 continue
             # newer than what any instance finished, and than what any other live one took
-            others = [t.get(stream, -1) for i, t in self.view_taken.items() if i in self.assignment.live]
+            others = [v.taken.get(stream, -1) for i, v in self.views.items() if i in self.assignment.live]
             last = max([self.done.get(stream, -1), *others])
             self.floor[stream] = last
             parked = self.parked.get(stream)
@@ -214,7 +212,6 @@ class DroneShare:
             self.assignment.update(inst, alive)
             if not alive:
                 self.views.pop(inst, None)
-                self.view_taken.pop(inst, None)
             return self.assignment.generation != generation
 
         if self._changing(change):
@@ -233,15 +230,14 @@ class DroneShare:
         def change() -> bool:
             # a view of an instance whose token is gone (or not yet seen) is kept: it counts once the
             # token is seen, and is dropped when the token goes
-            self.views[view.instance] = view
-            self.view_taken[view.instance] = dict(zip(view.streams, view.taken, strict=True))
+            self.views[view.instance] = _View(frozenset(view.live), dict(zip(view.streams, view.taken, strict=True)))
             return True
 
         self._changing(change)
 
     def _publish_view(self) -> None:
         # the streams taken most recently first, as many as a view holds
-        streams = sorted(self.taken, key=self._recency, reverse=True)[:MAX_STREAMS]
+        streams = list(reversed(self.taken))[:MAX_STREAMS]
         try:
             view = ShareView(stamp_ns=time.time_ns(), instance=self.me, live=tuple(sorted(self.assignment.live)),
                              streams=tuple(streams), taken=tuple(self.taken[s] for s in streams))  # fmt: skip
@@ -249,9 +245,6 @@ class DroneShare:
         except Exception as err:  # e.g. Zenoh's error at shutdown: a callback must not raise
             self.counters.inc(f"{self.name}.views_unsent")
             log.error("%s: share view not sent: %s", self.me, err)
-
-    def _recency(self, stream: str) -> int:
-        return self._order.get(stream, 0)
 
     def stats(self) -> dict[str, Any]:
         return {"live_instances": sorted(self.assignment.live), "cleared": self.cleared() if self.enabled else True}
