@@ -9,7 +9,8 @@ probabilities (N, h, w) float32, and names itself (``name``) and its arithmetic 
   that oneDNN gets pre-packed weights and fused element-wise work) with dynamic height and width:
   one graph serves every frame size (InferenceNet has no branch on the size); kernels cached on
   disk under ``<cache>/inductor`` so a restart does not pay again (the first compile takes ~20 s on
-  2 cores, a cached one ~5 s). A batch of several frames would be a second graph (dynamo
+  2 cores, a cached one ~5 s); its C++ kernels release the GIL while they run
+  (:mod:`common.model.inductor`). A batch of several frames would be a second graph (dynamo
   specialises a batch of 1), so this backend takes frames one by one (``batching = False``).
 - ``onnx``: the exported fp32 graph (:mod:`common.model.export`) in ONNX Runtime; dynamic shapes.
 - ``int8``: the int8 graph of :mod:`common.model.quantize` in ONNX Runtime; dynamic shapes.
@@ -35,6 +36,7 @@ from .cache import cache_root, net_digest
 from .dronenet import DroneNet
 from .errors import ModelError
 from .fastnet import GRAPH_VERSION, InferenceNet
+from .inductor import release_gil_in_kernels
 from .layers import BACKENDS
 
 __all__ = [
@@ -133,6 +135,7 @@ def _compile_backend(net: DroneNet, mean: tuple[float, float, float], bf16: bool
 
     # Sizes are symbolic (one graph for all); the limit only matters for other input dtypes/batches.
     dynamo_config.recompile_limit = max(int(dynamo_config.recompile_limit), 16)
+    release_gil_in_kernels()  # other threads (Zenoh's callbacks, the event loop) run meanwhile
     model = InferenceNet(net, mean, torch.bfloat16 if bf16 else torch.float32)
     compiled = torch.compile(model, dynamic=True, options={"freezing": True})
 

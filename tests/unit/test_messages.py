@@ -169,6 +169,20 @@ def test_a_frame_of_a_memoryview_packs_the_pixels_without_a_copy_and_arrives_as_
     assert err.value.field == "data"
 
 
+@pytest.mark.parametrize(("width", "height"), [(1280, 720), (148, 148), (147, 148), (16, 9)])
+def test_a_large_frame_is_packed_as_msgpack_packs_it(width: int, height: int) -> None:
+    """Sizes around the 64 KiB bin 16 / bin 32 boundary (148 x 148 x 3 = 65,712 bytes, 147 x 148 x 3
+    = 65,268), a full raw frame and a small one: byte for byte what msgpack writes, views or bytes."""
+    img = np.random.default_rng(width).integers(0, 255, (height, width, 3), dtype=np.uint8)
+    meta = {"drone": "d7", "seq": 3, "stamp_ns": 11, "width": width, "height": height, "encoding": "bgr8"}
+    for data in (img.reshape(-1).data, img.tobytes()):
+        wire = encode(Frame(data=data, **meta))  # type: ignore[arg-type]
+        expected = {"v": SCHEMA_VERSION, "kind": "frame", **meta, "data": img.tobytes()}
+        assert msgpack.unpackb(wire) == expected
+        assert wire == msgpack.packb(msgpack.unpackb(wire), use_bin_type=True)  # its own order
+        assert decode(wire, Frame) == Frame(data=img.tobytes(), **meta)  # type: ignore[arg-type]
+
+
 def test_camera_info_needs_the_pinhole_together_and_a_valid_distortion() -> None:
     kw = dict(drone="d", stamp_ns=0, width=1280, height=720, focal_mm=6.7, sensor_w_mm=9.6, sensor_h_mm=5.4)
     assert decode(encode(CameraInfo(**kw)), CameraInfo).fx is None  # type: ignore[arg-type]
