@@ -360,6 +360,29 @@ class Bus:
                 self._declared.remove(sub)
         return missing()
 
+    async def wait_gone(self, key_expr: str, timeout: float | None = None) -> bool:
+        """Wait until no liveliness token matches ``key_expr``; False if one still does after
+        ``timeout`` seconds."""
+        held: set[str] = set()
+        ev = asyncio.Event()
+
+        def on_change(key: str, up: bool) -> None:
+            (held.add if up else held.discard)(key)
+            if not held:
+                ev.set()
+
+        sub = self.watch_alive(key_expr, on_change)  # the tokens held now come first, then changes
+        try:
+            held.update(await self.alive_now(key_expr))  # complete, where the watch's history may lag
+            if held:
+                await asyncio.wait_for(ev.wait(), timeout)
+            return True
+        except TimeoutError:
+            return False
+        finally:
+            sub.undeclare()
+            self._declared.remove(sub)
+
     async def alive_now(self, key_expr: str, timeout: float = 5.0) -> list[str]:
         """The keys of the liveliness tokens matching ``key_expr`` held now (a liveliness query:
         complete when it returns, where a subscriber's history comes in its own time)."""

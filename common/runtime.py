@@ -33,6 +33,7 @@ __all__ = ["Context", "Service", "default_instance", "instance_name", "run_servi
 log = logging.getLogger(__name__)
 
 DRAIN_TIMEOUT_S = 30.0
+NAMESAKE_WAIT_S = 12.0  # Zenoh's lease (10 s) and a margin: how long a predecessor's token may outlive it
 
 
 class Service(Protocol):
@@ -121,6 +122,7 @@ async def serve(service: Service, cfg: BusConfig) -> int:
         t0 = time.perf_counter()
         await service.warm_up()
         log.info("%s/%s warm in %.1f s", service.name, instance, time.perf_counter() - t0)
+        await _no_namesake(bus, service.name, instance)
 
         task = asyncio.create_task(service.run(ctx))
         stop_wait = asyncio.create_task(ctx.stopping.wait())
@@ -144,6 +146,22 @@ async def serve(service: Service, cfg: BusConfig) -> int:
         await bus.close()
         log.info("%s/%s counters: %s", service.name, instance, service.counters.summary())
     return code
+
+
+async def _no_namesake(bus: Bus, service: str, instance: str) -> None:
+    """:class:`ConfigError` if another ``service`` of this instance name is live: two would ignore
+    each other (sharing drones, each counts as the other) and both do every frame. A token of that
+    name may be a predecessor's whose end the network has not noticed yet (a process killed and
+    started again), so it is given Zenoh's lease to go."""
+    key = bus.keys.alive(service, instance)
+    if not await bus.alive_now(key):
+        return
+    log.warning("%s/%s: a live %s has this instance name; waiting up to %.0f s for it to go", service, instance,
+                service, NAMESAKE_WAIT_S)  # fmt: skip
+    if not await bus.wait_gone(key, NAMESAKE_WAIT_S):
+        msg = (f"bus.instance {instance!r}: another {service} of that name is live; give each instance its own "
+               f"(--instance NAME, or {{host}} in it for replicas)")  # fmt: skip
+        raise ConfigError(msg)
 
 
 def run_service(service: Service, cfg: BusConfig) -> int:
