@@ -2,8 +2,11 @@
 
 A 1280x720 `cover` flight over the `square` scene (simulated once into ``.cache/bench/``) goes
 through `semmap process` (every service a process over Zenoh on loopback, lossless replay). The
-same frames then go through ``Detector.infer`` alone, in this process, at the scale the analyzer
-chose from telemetry: that is ``detector_only_fps``, the ceiling of the pipeline's ``fps``.
+same frames go through ``Detector.infer`` alone, in this process, at the scale the analyzer
+chooses from telemetry, before the pipeline and again after it: ``detector_only_fps`` (from the
+mean time per frame of the two; both in ``detector_only_fps_before_after``) is the ceiling of the
+pipeline's ``fps``. Measuring on both sides keeps a shared machine's drift in speed (seen at 10-20 %
+within minutes) from biasing the ratio one way.
 
 - ``fps``: frames finished by the mapper per second of replay (sustained, lossless).
 - ``transport_fraction``: (encoding + Zenoh + decoding) per frame over the per-frame time: the
@@ -71,11 +74,13 @@ def run(frames: int = 150, window: int = 2, encoding: str = "bgr8") -> list[dict
     from services.process import ProcessOptions, process
 
     bundle = _bundle(frames)
+    before, scale = _detector_only(bundle, frames)
     with tempfile.TemporaryDirectory(prefix="semmap-bench-") as tmp:
         opts = ProcessOptions(groundstation=False, frame_encoding=encoding,
                               replay_args=(f"--window={window}",))  # fmt: skip
         rep = process([bundle], Path(tmp) / "out", opts)
-    det_fps, scale = _detector_only(bundle, frames)
+    after, _ = _detector_only(bundle, frames)
+    det_fps = 2.0 / (1.0 / before + 1.0 / after)  # the mean time per frame of the two
     lat = rep["latency"]
     per_frame_ms = 1000.0 / rep["fps"] if rep["fps"] > 0 else float("inf")
     transport_ms = sum(lat[k]["mean_ms"] for k in ("transport.frame", "transport.heatmap", "transport.regions")
@@ -87,6 +92,7 @@ def run(frames: int = 150, window: int = 2, encoding: str = "bgr8") -> list[dict
             "name": "pipeline",
             "fps": rep["fps"],
             "detector_only_fps": det_fps,
+            "detector_only_fps_before_after": [before, after],
             "fps_over_detector_only": rep["fps"] / det_fps if det_fps else 0.0,
             "transport_fraction": (transport_ms + codec_ms) / per_frame_ms,
             "transport_ms_per_frame": transport_ms,
