@@ -211,6 +211,15 @@ class Intake:
 QueryHandler = Callable[[str, dict[str, str]], Awaitable[list[tuple[str, bytes]]]]
 
 
+async def _set_within(ev: asyncio.Event, timeout: float | None) -> bool:
+    """Whether ``ev`` is set within ``timeout`` seconds (None: no bound)."""
+    try:
+        await asyncio.wait_for(ev.wait(), timeout)
+    except TimeoutError:
+        return False
+    return True
+
+
 class Bus:
     """A service's Zenoh session: publishers per key, subscribers into intakes, queryables,
     liveliness. Open with :meth:`open`, close with :meth:`close` (idempotent)."""
@@ -274,12 +283,7 @@ class Bus:
             lambda status: status.matching and self.loop.call_soon_threadsafe(ev.set)
         )
         try:
-            if pub.matching_status.matching:
-                return True
-            await asyncio.wait_for(ev.wait(), timeout)
-            return True
-        except TimeoutError:
-            return False
+            return bool(pub.matching_status.matching) or await _set_within(ev, timeout)
         finally:
             listener.undeclare()
 
@@ -351,9 +355,7 @@ class Bus:
         subs = [self.watch_alive(self.keys.alive_of(s), on_change) for s in services]
         try:
             if missing():
-                await asyncio.wait_for(ev.wait(), timeout)
-        except TimeoutError:
-            pass
+                await _set_within(ev, timeout)
         finally:
             for sub in subs:
                 sub.undeclare()
@@ -374,11 +376,7 @@ class Bus:
         sub = self.watch_alive(key_expr, on_change)  # the tokens held now come first, then changes
         try:
             held.update(await self.alive_now(key_expr))  # complete, where the watch's history may lag
-            if held:
-                await asyncio.wait_for(ev.wait(), timeout)
-            return True
-        except TimeoutError:
-            return False
+            return not held or await _set_within(ev, timeout)
         finally:
             sub.undeclare()
             self._declared.remove(sub)
