@@ -572,17 +572,21 @@ def encode(msg: Message) -> bytes:
 _BIG = 1 << 16  # msgpack writes a bin of this length or more as bin 32: a 5-byte header, then the bytes
 
 
+def _big(value: Any) -> bool:
+    return isinstance(value, bytes | memoryview) and len(value) >= _BIG
+
+
 def _pack(wire: dict[str, Any]) -> bytes:
     """``msgpack.packb(wire)``, byte for byte, with each large bytes value copied once (straight
     into the result) instead of three times (msgpack's growing buffer, then its ``bytes``)."""
-    if not any(isinstance(v, bytes | memoryview) and len(v) >= _BIG for v in wire.values()):
+    if not any(_big(v) for v in wire.values()):
         out: bytes = msgpack.packb(wire, use_bin_type=True)
         return out
     packer = msgpack.Packer(use_bin_type=True)
     parts: list[bytes | memoryview] = [packer.pack_map_header(len(wire))]
     for key, value in wire.items():
         parts.append(packer.pack(key))
-        if isinstance(value, bytes | memoryview) and len(value) >= _BIG:
+        if _big(value):
             parts += [b"\xc6" + len(value).to_bytes(4, "big"), value]
         else:
             parts.append(packer.pack(value))

@@ -5,9 +5,9 @@ the input's cast, the normalisation) through a small generated Python extension 
 runs the kernel while holding the GIL (torch 2.13's ``CppPythonBindingsCodeCache``: ``kernel(...);
 Py_RETURN_NONE;``). The convolutions (oneDNN through aten) release it; those kernels do not, and
 they are about a fifth of a frame: for up to tens of milliseconds at a time, no other thread of the
-analyzer (Zenoh's callbacks, the event loop) could run Python. Measured in `semmap bench pipeline`:
-a frame's arrival in the analyzer's callback waited 2.4-2.9 ms on average behind inference, 1.5-1.6
-ms with the kernels releasing it (docs/benchmarks.md).
+analyzer (Zenoh's callbacks, the event loop) could run Python. Measured in `semmap bench pipeline`
+(five alternating pairs): a frame's arrival in the analyzer's callback waited 1.7-2.4 ms on average
+behind inference, 1.1-1.7 ms with the kernels releasing it (docs/benchmarks.md).
 
 :func:`release_gil_in_kernels` makes the generated entry point parse its arguments with the GIL (they
 are Python objects), then release it for the kernel and take it back, also on an exception. The

@@ -22,7 +22,7 @@ from typing import Any
 
 from common.bus import Bus
 from common.config import BusConfig
-from services.bench.pipeline import _bundle, _detector_only
+from services.bench.pipeline import _bundle, _DetectorOnly
 from services.process import ProcessOptions, Topology, drop_counts, service_stats, watch
 
 __all__ = ["run"]
@@ -83,7 +83,7 @@ async def _run(bundle: Path, out: Path, rate: float, minutes: float, period_s: f
 
 def run(minutes: float = 3.0, factor: float = 2.0, frames: int = 150, period_s: float = 5.0) -> list[dict[str, Any]]:
     bundle = _bundle(frames)
-    det_fps, _ = _detector_only(bundle, min(frames, 40))
+    det_fps = _DetectorOnly(bundle, min(frames, 40)).fps()
     fps = json.loads((bundle / "bundle.json").read_text())["fps"]
     rate = factor * det_fps / fps
     with tempfile.TemporaryDirectory(prefix="semmap-overload-") as tmp:

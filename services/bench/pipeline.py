@@ -49,23 +49,28 @@ def _bundle(frames: int) -> Path:
     return out
 
 
-def _detector_only(bundle_dir: Path, n: int) -> tuple[float, float | None]:
-    """Frames per second of ``Detector.infer`` alone on the bundle's frames, at the analyzer's scale."""
-    from common.model import load_detector
+class _DetectorOnly:
+    """``Detector.infer`` alone on the bundle's frames, at the analyzer's scale: the detector and
+    the frames loaded once, timed as often as asked."""
 
-    b = load_bundle(bundle_dir)
-    track = read_track(b.telemetry)
-    det = load_detector()
-    cam = camera_for_frame(b.camera, b.camera.width, b.camera.height)
-    imgs = [img for (_, img), _k in zip(read_frames(b), range(n), strict=False)]
-    k = len(imgs) // 2
-    rel, pitch = float(np.nanmedian(track.rel_alt)), float(np.nanmedian(track.pitch))
-    scale = det.scale_from_gsd(det.frame_gsd(rel, pitch, cam.fx), 0.12)
-    det.infer(imgs[0], scale)
-    t0 = time.perf_counter()
-    for img in imgs[:k]:
-        det.infer(img, scale)
-    return k / (time.perf_counter() - t0), scale
+    def __init__(self, bundle_dir: Path, n: int) -> None:
+        from common.model import load_detector
+
+        b = load_bundle(bundle_dir)
+        track = read_track(b.telemetry)
+        self.det = load_detector()
+        cam = camera_for_frame(b.camera, b.camera.width, b.camera.height)
+        imgs = [img for (_, img), _k in zip(read_frames(b), range(n), strict=False)]
+        self.imgs = imgs[: len(imgs) // 2]
+        rel, pitch = float(np.nanmedian(track.rel_alt)), float(np.nanmedian(track.pitch))
+        self.scale = self.det.scale_from_gsd(self.det.frame_gsd(rel, pitch, cam.fx), 0.12)
+        self.det.infer(imgs[0], self.scale)  # warm
+
+    def fps(self) -> float:
+        t0 = time.perf_counter()
+        for img in self.imgs:
+            self.det.infer(img, self.scale)
+        return len(self.imgs) / (time.perf_counter() - t0)
 
 
 def run(frames: int = 150, window: int = 2, encoding: str = "bgr8") -> list[dict[str, Any]]:
@@ -74,12 +79,13 @@ def run(frames: int = 150, window: int = 2, encoding: str = "bgr8") -> list[dict
     from services.process import ProcessOptions, process
 
     bundle = _bundle(frames)
-    before, scale = _detector_only(bundle, frames)
+    alone = _DetectorOnly(bundle, frames)
+    before = alone.fps()
     with tempfile.TemporaryDirectory(prefix="semmap-bench-") as tmp:
         opts = ProcessOptions(groundstation=False, frame_encoding=encoding,
                               replay_args=(f"--window={window}",))  # fmt: skip
         rep = process([bundle], Path(tmp) / "out", opts)
-    after, _ = _detector_only(bundle, frames)
+    after = alone.fps()
     det_fps = 2.0 / (1.0 / before + 1.0 / after)  # the mean time per frame of the two
     lat = rep["latency"]
     per_frame_ms = 1000.0 / rep["fps"] if rep["fps"] > 0 else float("inf")
@@ -103,7 +109,7 @@ def run(frames: int = 150, window: int = 2, encoding: str = "bgr8") -> list[dict
             "window": window,
             "encoding": encoding,
             "resolution": "1280x720",
-            "inference_scale": scale,
+            "inference_scale": alone.scale,
             "drops": rep["drops"],
             "iou": rep.get("iou"),
             "machine": f"{platform.machine()} {os.cpu_count()} cpus",
