@@ -6,11 +6,15 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from common.model.layers import BACKENDS, CONV_LAYERS
+
+if TYPE_CHECKING:
+    from common.model.cutouts import Cutout
 
 __all__ = ["add_model_commands"]
 
@@ -23,7 +27,18 @@ def _data(args: argparse.Namespace) -> tuple[NDArray[np.uint8], NDArray[np.int64
     if not 0.0 <= args.car_parks <= 1.0:
         msg = f"--car-parks must be a share of the negatives in [0, 1], got {args.car_parks}"
         raise ValueError(msg)
-    return synthetic_training_set(args.synthetic, args.seed, args.car_parks)
+    if not 0.0 <= args.real_look <= 1.0:
+        msg = f"--real-look must be a share of the patches in [0, 1], got {args.real_look}"
+        raise ValueError(msg)
+    photos: tuple[NDArray[np.uint8], ...] = ()
+    people: tuple[Cutout, ...] = ()
+    if args.real_look and args.backgrounds:  # the second look's grounds and people come from these photos
+        from common.model.backgrounds import BackgroundLibrary
+        from common.model.cutouts import cutouts
+
+        library = BackgroundLibrary.from_folder(args.backgrounds)
+        photos, people = library.images, cutouts(library)
+    return synthetic_training_set(args.synthetic, args.seed, args.car_parks, args.real_look, photos, people)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -47,6 +62,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         edge_labels=args.edge_labels,
     )
     miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
+    if args.real_look:
+        meta = {**meta, "real_look": args.real_look}
     if args.backgrounds:
         from common.model.backgrounds import BackgroundLibrary
         from common.model.mining import NegativeMiner
@@ -135,6 +152,28 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sheet(args: argparse.Namespace) -> int:
+    import cv2
+
+    from common.model.backgrounds import BackgroundLibrary
+    from common.model.cutouts import cutouts
+    from common.model.sheet import contact_sheet
+
+    photos: tuple[NDArray[np.uint8], ...] = ()
+    people: tuple[Cutout, ...] = ()
+    if args.backgrounds:
+        library = BackgroundLibrary.from_folder(args.backgrounds)
+        photos, people = library.images, cutouts(library)
+    real = BackgroundLibrary.from_folder(args.real).images if args.real else ()
+    sheet = contact_sheet(args.seed, args.rows, args.cols, real_look=args.real_look, car_parks=args.car_parks,
+                          photos=photos, people=people, real=real)  # fmt: skip
+    if not cv2.imwrite(str(args.out), sheet):
+        msg = f"--out {args.out}: could not write the sheet there"
+        raise ValueError(msg)
+    print(f"wrote {args.out} ({sheet.shape[1]} x {sheet.shape[0]} px)", file=sys.stderr)
+    return 0
+
+
 def _cmd_import_caffe(args: argparse.Namespace) -> int:
     from common.model.caffe import import_caffe
     from common.model.train import save_weights
@@ -176,6 +215,11 @@ def _data_args(p: argparse.ArgumentParser, default_seed: int, real: bool = False
     p.add_argument(
         "--car-parks", type=float, default=0.0,
         help="with --synthetic: share of the negatives drawn as car parks (0: none, the issue-3 training's patches)",
+    )  # fmt: skip
+    p.add_argument(
+        "--real-look", type=float, default=0.0,
+        help="with --synthetic: share of the patches drawn with the second look (people under one sun, street "
+        "crowds, look-alikes, the camera; on crops of the --backgrounds photos where given); 0: none",
     )  # fmt: skip
 
 
@@ -226,6 +270,11 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     )
     e.add_argument("--weights", default=None, help="weights file (default: the shipped ones)")
     _data_args(e, 10_001, real=True)
+    e.add_argument(
+        "--backgrounds", default=None,
+        help="with --synthetic and --real-look: real photos for the second look's grounds (and the people cut "
+        "out of those named in common/model/cutouts.py)",
+    )  # fmt: skip
     e.add_argument("--threshold", type=float, default=0.5)
     e.add_argument("--pyramid", default=None, help="with --real: relative scales combined per cell, e.g. 1,0.5")
     e.add_argument("--threads", type=int, default=0)
@@ -234,6 +283,16 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     # the figures are the network's: the reference backend by default, not the one "auto" times fastest
     e.add_argument("--backend", choices=["auto", *BACKENDS], default="eager", help="inference backend")
     e.set_defaults(func=_cmd_eval)
+    sh = msub.add_parser("sheet", help="a contact sheet of generated patches beside windows of real photos")
+    sh.add_argument("--out", required=True, help="PNG to write")
+    sh.add_argument("--seed", type=int, default=0)
+    sh.add_argument("--rows", type=int, default=3, help="rows of each kind")
+    sh.add_argument("--cols", type=int, default=10)
+    sh.add_argument("--real-look", type=float, default=0.0, help="share of patches drawn with the second look")
+    sh.add_argument("--car-parks", type=float, default=0.0, help="share of the negatives drawn as car parks")
+    sh.add_argument("--backgrounds", default=None, help="photos for the second look's grounds and people")
+    sh.add_argument("--real", default=None, help="folder of real photos to show windows of, at three zooms")
+    sh.set_defaults(func=_cmd_sheet)
     c = msub.add_parser("import-caffe", help="import the authors' Caffe model")
     c.add_argument("--prototxt", required=True)
     c.add_argument("--caffemodel", required=True)

@@ -15,10 +15,14 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from .cutouts import Cutout
 
 __all__ = [
     "GSD_RANGE",
@@ -33,6 +37,7 @@ __all__ = [
     "ground_texture",
     "make_dataset",
     "make_patch",
+    "real_patch",
 ]
 
 U8 = NDArray[np.uint8]
@@ -61,6 +66,7 @@ class Ground(enum.Enum):
     GRAVEL = "gravel"
     WATER = "water"
     SOIL = "soil"
+    PHOTO = "photo"  # a crop of a real photograph (the second look's grounds)
 
 
 # -- textures --------------------------------------------------------------------------------------
@@ -316,6 +322,8 @@ class PatchSpec:
     people: int
     distractors: tuple[str, ...]
     oblique_horizon: bool
+    look: str = "classic"  # or "real": the second look (common.model.look)
+    layout: str = ""  # the second look's crowd layout (fill, street, groups, edge)
 
 
 def _sample_gsd(rng: np.random.Generator) -> float:
@@ -328,11 +336,23 @@ def _positions_in(rng: np.random.Generator, n: int, h: int, w: int, margin: floa
 
 
 def make_patch(
-    rng: np.random.Generator, crowd: bool, size: int = 128, *, car_parks: float = 0.0
+    rng: np.random.Generator,
+    crowd: bool,
+    size: int = 128,
+    *,
+    car_parks: float = 0.0,
+    real_look: float = 0.0,
+    photos: tuple[U8, ...] = (),
+    people: tuple[Cutout, ...] = (),
 ) -> tuple[U8, PatchSpec]:
     """One training patch (size, size, 3) BGR uint8: a crowd filling the view, or a hard negative;
     ``car_parks`` of the negatives are car parks (0, the default, draws the same patches as before
-    car parks existed: those of the issue-3 training; the shipped fine-tune used 0.1)."""
+    car parks existed: those of the issue-3 training; the shipped fine-tune used 0.1). ``real_look``
+    of the patches are drawn with the second look (:func:`real_patch`), on crops of ``photos`` (real
+    photographs without crowds) and with real ``people`` cut out for part of them; 0, the default,
+    draws the patches drawn before."""
+    if real_look > 0 and rng.random() < real_look:
+        return real_patch(rng, crowd, size, car_parks=car_parks, photos=photos, people=people)
     gsd = _sample_gsd(rng)
     pad = 16
     h = w = size + 2 * pad  # drawn larger and cropped, so objects can cross the border
@@ -407,10 +427,18 @@ def make_patch(
 
 
 def make_dataset(
-    n: int, seed: int, size: int = 128, crowd_fraction: float = 0.5, *, car_parks: float = 0.0
+    n: int,
+    seed: int,
+    size: int = 128,
+    crowd_fraction: float = 0.5,
+    *,
+    car_parks: float = 0.0,
+    real_look: float = 0.0,
+    photos: tuple[U8, ...] = (),
+    people: tuple[Cutout, ...] = (),
 ) -> tuple[U8, NDArray[np.int64]]:
-    """``n`` patches (n, size, size, 3) BGR uint8 and labels (n,) (1 = crowd), deterministic in ``seed``;
-    ``car_parks``: the share of the negatives that are car parks (see :func:`make_patch`)."""
+    """``n`` patches (n, size, size, 3) BGR uint8 and labels (n,) (1 = crowd), deterministic in ``seed``
+    (and ``photos``, ``people``); ``car_parks``, ``real_look``, ``photos``, ``people``: see :func:`make_patch`."""
     root = np.random.SeedSequence(seed)
     children = root.spawn(n)
     images = np.zeros((n, size, size, 3), np.uint8)
@@ -418,6 +446,92 @@ def make_dataset(
     for i, ss in enumerate(children):
         rng = np.random.default_rng(ss)
         crowd = bool(rng.random() < crowd_fraction)
-        images[i], _ = make_patch(rng, crowd, size, car_parks=car_parks)
+        images[i], _ = make_patch(rng, crowd, size, car_parks=car_parks, real_look=real_look, photos=photos,
+                                  people=people)  # fmt: skip
         labels[i] = int(crowd)
     return images, labels
+
+
+def real_patch(
+    rng: np.random.Generator,
+    crowd: bool,
+    size: int = 128,
+    *,
+    car_parks: float = 0.0,
+    photos: tuple[U8, ...] = (),
+    people: tuple[Cutout, ...] = (),
+) -> tuple[U8, PatchSpec]:
+    """A patch of the second look (:mod:`common.model.look`): people under one sun, foreshortened by
+    a tilted view, in crowd layouts (filling, lining a street, groups, an edge); on a crop of one of
+    ``photos`` (40 % of the patches, where given) or a procedural ground; a third of the crowds and
+    of the walkers made of real ``people`` cut out (where given), the rest drawn; negatives with
+    look-alikes (walkers, birds, flowers, stalls) and ``car_parks`` car parks; through the camera."""
+    from .cutouts import paste_people
+    from .look import camera, crowd_layout, draw_look_alike, draw_people_real, real_ground
+
+    gsd = _sample_gsd(rng)
+    pad = 16
+    big = size + 2 * pad
+    car_park = not crowd and car_parks > 0 and rng.random() < car_parks
+    if car_park:
+        gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(GSD_RANGE[1]))))
+    sun_az = rng.uniform(0, 2 * math.pi)
+    sun_el = math.radians(rng.uniform(15, 75))
+    tilt = math.radians(rng.uniform(10, 55)) if rng.random() < 0.4 else math.radians(rng.uniform(0, 8))
+    img = None
+    if photos and not car_park and rng.random() < 0.4:
+        for _ in range(3):
+            img = real_ground(photos, big, rng)
+            if img is not None:
+                break
+    grounds = [Ground.GRASS, Ground.ASPHALT, Ground.PAVING, Ground.SAND, Ground.SOIL]
+    if not crowd:
+        grounds += [Ground.ROOF, Ground.GRAVEL, Ground.WATER, Ground.GRASS, Ground.GRAVEL]
+    if car_park:
+        grounds = [Ground.ASPHALT, Ground.PAVING]
+    ground = Ground.PHOTO if img is not None else grounds[int(rng.integers(0, len(grounds)))]
+    if img is None:
+        img = ground_texture(ground, big, big, rng, gsd)
+    distractors: list[str] = []
+    n_people = 0
+    if car_park:
+        draw_car_park(img, gsd, rng)
+        distractors.append("car_park")
+    for _ in range(int(rng.integers(0, 3))):
+        kind = str(rng.choice(["car", "tree", "bush", "marking"]))
+        if kind == "car":
+            x, y = rng.uniform(0, big, 2)
+            draw_car(img, float(x), float(y), rng.uniform(0, 180), gsd, rng)
+        elif kind == "tree":
+            x, y = rng.uniform(0, big, 2)
+            draw_tree(img, float(x), float(y), rng.uniform(1.5, 5.0), gsd, rng)
+        elif kind == "bush":
+            for _ in range(int(rng.integers(1, 6))):
+                x, y = rng.uniform(0, big, 2)
+                draw_tree(img, float(x), float(y), rng.uniform(0.4, 1.2), gsd, rng)
+        else:
+            draw_road_marking(img, gsd, rng)
+        distractors.append(kind)
+    layout = ""
+    if crowd:
+        pts, layout = crowd_layout(rng, big, gsd)
+        if people and rng.random() < 1 / 3:
+            paste_people(img, pts, gsd, people, rng)
+            layout += "/cut"
+        else:
+            draw_people_real(img, pts, gsd, rng, sun_azimuth=sun_az, sun_elevation=sun_el, tilt=tilt,
+                             muted=rng.uniform(0.5, 0.95))  # fmt: skip
+        n_people += len(pts)
+    elif not car_park and rng.random() < 0.45:
+        kind = str(rng.choice(["walkers", "birds", "flowers", "stalls"], p=[0.4, 0.2, 0.2, 0.2]))
+        if kind == "walkers" and people and rng.random() < 1 / 3:
+            k = int(rng.integers(1, int(min(12, max(1, math.floor(0.04 * big * big * gsd * gsd)))) + 1))
+            paste_people(img, rng.uniform(0, big, (k, 2)), gsd, people, rng)
+            n_people += k
+            kind = "walkers/cut"
+        else:
+            n_people += draw_look_alike(img, gsd, rng, kind, sun_az, sun_el)
+        distractors.append(kind)
+    out = camera(img, rng, tilt=tilt / (math.pi / 2))[pad : pad + size, pad : pad + size]
+    spec = PatchSpec(crowd, gsd, ground, n_people, tuple(distractors), False, "real", layout)
+    return np.ascontiguousarray(out), spec

@@ -31,6 +31,7 @@ from .errors import ModelError
 from .metrics import classification_metrics
 
 if TYPE_CHECKING:
+    from .cutouts import Cutout
     from .mining import NegativeMiner
 
 log = logging.getLogger(__name__)
@@ -422,13 +423,22 @@ def save_weights(
     )
 
 
-def synthetic_training_set(n: int, seed: int, car_parks: float = 0.0) -> tuple[U8, NDArray[np.int64]]:
+def synthetic_training_set(
+    n: int,
+    seed: int,
+    car_parks: float = 0.0,
+    real_look: float = 0.0,
+    photos: tuple[U8, ...] = (),
+    people: tuple[Cutout, ...] = (),
+) -> tuple[U8, NDArray[np.int64]]:
     """``n`` generated patches with a progress bar (the `--synthetic N` of `semmap train`; ``car_parks``
-    its `--car-parks`)."""
+    its `--car-parks`, ``real_look`` its `--real-look`, ``photos`` the `--backgrounds` photos and
+    ``people`` the people cut out of them)."""
     chunk = 500
     xs, ys = [], []
     for i in tqdm(range(0, n, chunk), desc="patches", unit="x500"):
-        x, y = make_dataset(min(chunk, n - i), seed * 1_000_003 + i, car_parks=car_parks)
+        x, y = make_dataset(min(chunk, n - i), seed * 1_000_003 + i, car_parks=car_parks, real_look=real_look,
+                            photos=photos, people=people)  # fmt: skip
         xs.append(x)
         ys.append(y)
     return np.concatenate(xs), np.concatenate(ys)

@@ -181,10 +181,11 @@ def test_scale_from_telemetry_brings_people_to_the_training_size() -> None:
         Detector.frame_gsd(100.0, 0.0, 1000.0)
 
 
-def test_train_names_a_bad_car_park_share(tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "services.cli", "train", "--synthetic", "8", "--car-parks", "1.5",
+@pytest.mark.parametrize("flag", ["--car-parks", "--real-look"])
+def test_train_names_a_bad_share(tmp_path: Path, flag: str) -> None:
+    out = subprocess.run([sys.executable, "-m", "services.cli", "train", "--synthetic", "8", flag, "1.5",
                           "--out", str(tmp_path / "w.pt")], capture_output=True, text=True)  # fmt: skip
-    assert out.returncode != 0 and "--car-parks" in out.stderr and "1.5" in out.stderr, out.stderr
+    assert out.returncode != 0 and flag in out.stderr and "1.5" in out.stderr, out.stderr
     assert not (tmp_path / "w.pt").exists()
 
 

@@ -1,0 +1,317 @@
+"""The generator's second look: people, crowds, look-alikes and a camera closer to real drone photos.
+
+Issue 9 found the issue-3 patches (saturated clothes, an ellipse per person, crowds filling the
+view) too unlike the world: the shipped weights missed a real nadir street lined with a dense crowd
+in muted clothes with long shadows. :func:`common.model.data.make_patch` draws the share
+``real_look`` of its patches (``semmap train --real-look``) the other way, with these routines:
+
+- people (:func:`draw_people_real`): muted clothing (black, grey, navy, denim, beige, white) as well as
+  bright, hair of several tones, a cap or bare skin now and then, arms' skin at the shoulders;
+  standing figures foreshortened by the view's tilt (legs, torso, head along the image's up); one sun
+  per patch, each person's shadow as long as the sun's elevation makes it, the sun-side of the body
+  lit; near figures drawn over far ones, so dense crowds overlap;
+- crowd layouts (:func:`crowd_layout`): a crowd filling the view, bands lining a street (one side or
+  both), clustered groups, the edge of a crowd that holds the patch's centre; densities 0.3-4 per m2;
+- grounds: a crop of a real photo (``backgrounds``, the ``train/`` photos: scale, turn and colour
+  randomised) or the procedural materials;
+- look-alikes among the negatives: sparse walkers (up to a dozen, at most 0.04 per m2), bird
+  colonies (many small bright blobs with shadows), flower beds, market stalls and umbrellas;
+- the camera (:func:`camera`): white balance, saturation, haze, vignetting, motion blur and defocus,
+  sensor noise, JPEG, and now and then a random 3x3 convolution (a domain randomisation, so the
+  network cannot lean on the renderer's look).
+
+Every routine draws with the generator it is given and nothing else, so a seed gives one patch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "camera",
+    "crowd_layout",
+    "draw_look_alike",
+    "draw_people_real",
+    "real_ground",
+]
+
+U8 = NDArray[np.uint8]
+F32 = NDArray[np.float32]
+_SHIFT = 4
+_SCALE = 1 << _SHIFT
+
+# BGR; muted clothes first (most people wear them), then bright ones
+_MUTED = np.array(
+    [
+        (25, 25, 28), (45, 45, 50), (70, 70, 72), (115, 115, 118), (160, 160, 160), (225, 225, 228),
+        (70, 40, 30), (120, 85, 55), (150, 110, 80), (60, 85, 75), (45, 65, 95), (150, 180, 200),
+        (110, 150, 165), (85, 105, 120),
+    ],
+    dtype=np.float32,
+)  # fmt: skip
+_BRIGHT = np.array(
+    [
+        (40, 40, 200), (200, 60, 30), (30, 160, 230), (60, 140, 60), (150, 60, 150), (0, 200, 255),
+        (200, 200, 80), (90, 40, 160), (80, 80, 230), (180, 130, 240),
+    ],
+    dtype=np.float32,
+)  # fmt: skip
+_HAIR = np.array([(20, 22, 25), (25, 35, 50), (40, 60, 90), (70, 110, 150), (120, 120, 125), (15, 15, 15)],
+                 dtype=np.float32)  # fmt: skip
+_HAIR_P = np.array([0.35, 0.25, 0.15, 0.08, 0.07, 0.10])
+_SKIN = np.array([(150, 180, 230), (120, 155, 210), (90, 120, 170), (60, 85, 125), (45, 60, 90)], dtype=np.float32)
+
+
+def _pt(x: float, y: float) -> tuple[int, int]:
+    return round(x * _SCALE), round(y * _SCALE)
+
+
+def _ellipse(img: F32, c: tuple[float, float], ax: float, ay: float, angle: float, colour: F32) -> None:
+    axes = (max(round(ax * _SCALE), 1), max(round(ay * _SCALE), 1))
+    cv2.ellipse(img, _pt(*c), axes, angle, 0, 360, colour.tolist(), -1, cv2.LINE_AA, _SHIFT)
+
+
+def _colours(rng: np.random.Generator, n: int, muted: float) -> F32:
+    pick_muted = rng.random(n) < muted
+    out = np.where(
+        pick_muted[:, None],
+        _MUTED[rng.integers(0, len(_MUTED), n)],
+        _BRIGHT[rng.integers(0, len(_BRIGHT), n)],
+    )
+    return np.asarray(out * rng.uniform(0.8, 1.1, (n, 1)), np.float32)
+
+
+def draw_people_real(
+    img: F32,
+    xy_px: NDArray[np.float64],
+    gsd: float,
+    rng: np.random.Generator,
+    *,
+    sun_azimuth: float,
+    sun_elevation: float,
+    tilt: float = 0.0,
+    muted: float = 0.7,
+) -> None:
+    """Paint standing people whose feet are at pixel positions ``xy_px`` (N, 2) of ``img`` (float32
+    BGR, in place), at ``gsd`` metres per pixel.
+
+    ``sun_azimuth`` (radians, in the image: 0 = the sun towards +x) and ``sun_elevation`` (radians
+    above the horizon) set every shadow's direction (away from the sun) and length (1.7 m /
+    tan(elevation)); ``tilt`` (radians from nadir) foreshortens the figures along the image's up
+    (-y); ``muted``: the share of people in muted clothes.
+    """
+    n = len(xy_px)
+    if n == 0:
+        return
+    tall = 1.7 * math.sin(tilt) / gsd  # a standing person's projected height, px
+    sh = 0.46 / gsd
+    size = rng.uniform(0.85, 1.15, n)
+    top = _colours(rng, n, muted)
+    legs = _colours(rng, n, 0.9)
+    hair = _HAIR[rng.choice(len(_HAIR), n, p=_HAIR_P)]
+    skin = _SKIN[rng.integers(0, len(_SKIN), n)]
+    head_kind = rng.random(n)  # < 0.08: a cap in a clothing colour, < 0.16: bare skin (bald, or a face)
+    facing = rng.uniform(0, 180, n)
+    sx, sy = -math.cos(sun_azimuth), -math.sin(sun_azimuth)  # shadows fall away from the sun
+    shadow_len = 1.7 / max(math.tan(sun_elevation), 0.2) / gsd
+    shadow = np.zeros(img.shape[:2], np.float32)
+    for (x, y), s in zip(xy_px, size, strict=True):
+        length = shadow_len * s
+        _ellipse(shadow, (x + sx * length * 0.5, y + sy * length * 0.5), max(length * 0.5, 0.6),
+                 max(sh * 0.33 * s, 0.5), math.degrees(math.atan2(sy, sx)), np.array([1.0], np.float32))  # fmt: skip
+    dark = rng.uniform(0.35, 0.6)
+    img *= (1.0 - dark * np.clip(shadow, 0, 1))[..., None]
+    lit = np.array([math.cos(sun_azimuth), math.sin(sun_azimuth)]) * sh * 0.12
+    for i in np.argsort(xy_px[:, 1], kind="stable"):  # far (top) first: near figures cover them
+        x, y = float(xy_px[i, 0]), float(xy_px[i, 1])
+        s = float(size[i])
+        if sh * s < 1.3:  # a person of a pixel or two: a soft blob and its shadow only
+            cv2.circle(img, _pt(x, y - tall * 0.5 * s), max(round(0.5 * sh * s * _SCALE), 6), top[i].tolist(), -1,
+                       cv2.LINE_AA, _SHIFT)  # fmt: skip
+            continue
+        if tall * s > 1.5:  # legs, visible only when the view is tilted
+            _ellipse(img, (x, y - tall * 0.25 * s), sh * 0.3 * s, tall * 0.25 * s, 0.0, legs[i])
+        body_y = y - tall * 0.62 * s
+        angle = float(facing[i]) * (1.0 - min(tilt / 0.8, 1.0))
+        _ellipse(img, (x, body_y), sh * 0.5 * s, max(sh * 0.28 * s, tall * 0.2 * s), angle, top[i])
+        _ellipse(img, (x + lit[0], body_y + lit[1]), sh * 0.3 * s, max(sh * 0.16 * s, tall * 0.12 * s), angle,
+                 np.minimum(top[i] * 1.18 + 8, 255))  # fmt: skip
+        if head_kind[i] > 0.8:  # bare arms at the shoulders
+            for side in (-1.0, 1.0):
+                a = math.radians(angle)
+                _ellipse(img, (x + side * sh * 0.48 * s * math.cos(a), body_y + side * sh * 0.48 * s * math.sin(a)),
+                         sh * 0.09 * s, sh * 0.09 * s, 0.0, skin[i])  # fmt: skip
+        head_col = top[i] if head_kind[i] < 0.08 else skin[i] if head_kind[i] < 0.16 else hair[i]
+        hr = 0.1 / gsd * s
+        _ellipse(img, (x, y - tall * 0.94 * s), hr, hr * (1.0 + 0.2 * math.sin(tilt)), 0.0, head_col)
+
+
+def crowd_layout(rng: np.random.Generator, size: int, gsd: float) -> tuple[NDArray[np.float64], str]:
+    """Where the people of a crowd patch of ``size`` px stand (pixel positions (N, 2)), and which
+    layout: ``fill``, ``street`` (bands along one or both sides of a street), ``groups`` or ``edge``
+    (a crowd whose boundary passes near the centre, the centre inside). The centre of the patch is
+    always crowd, so the patch's label (its central cell) is."""
+    area = (size * gsd) ** 2
+    density = float(math.exp(rng.uniform(math.log(0.3), math.log(4.0))))
+    kind = str(rng.choice(["fill", "street", "groups", "edge"], p=[0.35, 0.3, 0.15, 0.2]))
+    c = size / 2
+
+    def uniform(k: int) -> NDArray[np.float64]:
+        return rng.uniform(-4, size + 4, (k, 2))
+
+    if kind == "fill":
+        pts = uniform(max(int(rng.poisson(density * area)), 12))
+    elif kind == "street":
+        theta = rng.uniform(0, math.pi)
+        u, v = np.array([math.cos(theta), math.sin(theta)]), np.array([-math.sin(theta), math.cos(theta)])
+        width = rng.uniform(2.5, 8.0) / gsd
+        bands = [rng.uniform(-0.2, 0.2) * width]
+        if rng.random() < 0.5:  # the other side of the street
+            bands.append(bands[0] + rng.choice([-1.0, 1.0]) * (width + rng.uniform(6.0, 14.0) / gsd))
+        pts_l = []
+        for off in bands:
+            k = max(int(rng.poisson(density * width * gsd * size * 1.5 * gsd)), 8)
+            along = rng.uniform(-0.75, 0.75, k) * size
+            across = off + rng.uniform(-0.5, 0.5, k) * width
+            pts_l.append(c + along[:, None] * u + across[:, None] * v)
+        pts = np.concatenate(pts_l)
+    elif kind == "groups":
+        n_groups = max(int(area * density / 12), 3)
+        centres = np.concatenate([[[c, c]], uniform(n_groups - 1)])
+        per = rng.integers(5, 20, n_groups)
+        spread = rng.uniform(0.8, 2.0) / gsd
+        pts = np.concatenate([g + rng.normal(0, spread, (k, 2)) for g, k in zip(centres, per, strict=True)])
+    else:  # edge: the crowd on one side of a wavy line that passes 2-20 % of the patch beyond the centre
+        pts = uniform(max(int(rng.poisson(density * area)), 24))
+        theta = rng.uniform(0, 2 * math.pi)
+        normal = np.array([math.cos(theta), math.sin(theta)])
+        d = (pts - c) @ normal
+        along = (pts - c) @ np.array([-normal[1], normal[0]])
+        wave = rng.uniform(0.02, 0.08) * size * np.sin(along / size * rng.uniform(3, 9) + rng.uniform(0, 6))
+        pts = pts[d < rng.uniform(0.05, 0.2) * size + wave]
+    return np.asarray(pts, np.float64), kind
+
+
+def real_ground(photos: tuple[U8, ...], size: int, rng: np.random.Generator) -> F32 | None:
+    """A (size, size, 3) float32 crop of one of ``photos`` at a random zoom, turn and colour, or None
+    where the crop would hold the photo's no-data border (white or black)."""
+    img = photos[int(rng.integers(0, len(photos)))]
+    h, w = img.shape[:2]
+    zoom = float(math.exp(rng.uniform(math.log(0.2), math.log(1.2))))
+    side = min(round(size / zoom), h, w)
+    y0, x0 = int(rng.integers(0, h - side + 1)), int(rng.integers(0, w - side + 1))
+    crop = img[y0 : y0 + side, x0 : x0 + side]
+    nodata = (crop.min(axis=2) >= 250) | (crop.max(axis=2) <= 4)
+    if float(nodata.mean()) > 0.01:
+        return None
+    crop = np.rot90(cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA if side > size else cv2.INTER_LINEAR),
+                    int(rng.integers(0, 4)))  # fmt: skip
+    if rng.random() < 0.5:
+        crop = crop[:, ::-1]
+    return np.ascontiguousarray(crop, np.float32) * rng.uniform(0.9, 1.1, 3).astype(np.float32)
+
+
+def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, sun_azimuth: float,
+                    sun_elevation: float) -> int:  # fmt: skip
+    """A negative's look-alike of a crowd over ``img`` (in place): ``walkers`` (up to a dozen people,
+    at most 0.04 per m2), ``birds`` (a colony of small bright blobs), ``flowers`` (a bed of small
+    coloured dots) or ``stalls`` (market stalls and umbrellas). Returns the people drawn (walkers)."""
+    h, w = img.shape[:2]
+    if kind == "walkers":
+        k = int(min(12, max(1, math.floor(0.04 * h * w * gsd * gsd))))
+        k = int(rng.integers(1, k + 1))
+        draw_people_real(img, rng.uniform(0, [w, h], (k, 2)), gsd, rng, sun_azimuth=sun_azimuth,
+                         sun_elevation=sun_elevation)  # fmt: skip
+        return k
+    if kind == "birds":
+        k = int(rng.integers(15, 80))
+        body = rng.uniform(0.4, 0.8) / gsd
+        shade = np.zeros(img.shape[:2], np.float32)
+        pts = rng.uniform(0, [w, h], (k, 2))
+        off = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * body * 0.6
+        for x, y in pts:
+            _ellipse(shade, (x + off[0], y + off[1]), body * 0.5, body * 0.25, 0.0, np.array([1.0], np.float32))
+        img *= (1.0 - 0.4 * np.clip(shade, 0, 1))[..., None]
+        for x, y in pts:
+            col = np.array([235, 235, 235], np.float32) * rng.uniform(0.8, 1.05)
+            _ellipse(img, (x, y), body * 0.5, body * 0.28, float(rng.uniform(0, 180)), col)
+        return 0
+    if kind == "flowers":  # a bed: green foliage, blossoms of one or two colours, no shadows
+        foliage = np.array([40, 90, 45], np.float32) * rng.uniform(0.7, 1.2)
+        x0, y0 = rng.uniform(-0.3, 0.5, 2) * [w, h]
+        x1, y1 = x0 + rng.uniform(0.5, 1.3) * w, y0 + rng.uniform(0.5, 1.3) * h
+        bed = (round(x0), round(y0)), (round(x1), round(y1))
+        cv2.rectangle(img, bed[0], bed[1], foliage.tolist(), -1)
+        cols = _BRIGHT[rng.integers(0, len(_BRIGHT), 2)]
+        area = max(x1 - x0, 1) * max(y1 - y0, 1)
+        k = int(min(area * 0.05, rng.uniform(5, 30) * area * gsd * gsd))
+        r = max(0.05 / gsd, 0.5)
+        for x, y in rng.uniform([x0, y0], [x1, y1], (k, 2)):
+            col = cols[int(rng.integers(0, 2))] * rng.uniform(0.85, 1.1)
+            cv2.circle(img, _pt(x, y), max(round(r * rng.uniform(0.6, 1.4) * _SCALE), 6), col.tolist(), -1,
+                       cv2.LINE_AA, _SHIFT)  # fmt: skip
+        return 0
+    # stalls: a grid of awnings (2-3 m) and round umbrellas, bright and striped
+    step = rng.uniform(2.5, 4.0) / gsd
+    theta = rng.uniform(0, 180)
+    c, s = math.cos(math.radians(theta)), math.sin(math.radians(theta))
+    for i in range(-int(w / step) - 2, int(w / step) + 3):
+        for j in range(-int(h / step) - 2, int(h / step) + 3):
+            if rng.random() < 0.3:
+                continue
+            x = w / 2 + (i * c - j * s) * step
+            y = h / 2 + (i * s + j * c) * step
+            col = _BRIGHT[int(rng.integers(0, len(_BRIGHT)))] if rng.random() < 0.7 else _MUTED[5]
+            if rng.random() < 0.4:
+                cv2.circle(img, _pt(x, y), round(step * 0.4 * _SCALE), col.tolist(), -1, cv2.LINE_AA, _SHIFT)
+            else:
+                box = cv2.boxPoints(((x, y), (step * 0.85, step * 0.85), theta))
+                cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+    return 0
+
+
+def camera(img: F32, rng: np.random.Generator, *, tilt: float) -> U8:
+    """What a drone's camera does to the scene ``img`` (float32 BGR): white balance, saturation,
+    haze (more in tilted views), vignetting, motion blur, defocus, exposure, sensor noise, a random
+    3x3 convolution now and then, and JPEG. Returns uint8 BGR."""
+    h, w = img.shape[:2]
+    img = img * rng.normal(1.0, 0.06, 3).clip(0.8, 1.2).astype(np.float32)  # white balance
+    grey = img.mean(axis=2, keepdims=True)
+    img = grey + (img - grey) * rng.uniform(0.55, 1.1)  # real photos are less saturated than renders
+    if rng.random() < 0.2 + 0.5 * min(tilt, 1.0):
+        haze = np.array([205, 200, 195], np.float32) * rng.uniform(0.85, 1.05)
+        a = rng.uniform(0.05, 0.35)
+        img = img * (1 - a) + haze * a
+    if rng.random() < 0.4:  # the patch is somewhere in a vignetted frame
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        cx, cy = rng.uniform(-1.5, 2.5) * w, rng.uniform(-1.5, 2.5) * h
+        r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (4 * w * w)
+        img = img * (1 - rng.uniform(0.05, 0.3) * np.clip(r2, 0, 1))[..., None]
+    if rng.random() < 0.2:  # motion blur along a random direction
+        n = int(rng.integers(2, 6))
+        k = np.zeros((n, n), np.float32)
+        k[n // 2, :] = 1.0 / n
+        rot = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), rng.uniform(0, 180), 1.0)
+        kr = np.asarray(cv2.warpAffine(k, rot, (n, n)), np.float32)
+        img = np.asarray(cv2.filter2D(img, -1, kr / max(float(kr.sum()), 1e-6)), np.float32)
+    if rng.random() < 0.35:
+        img = np.asarray(cv2.GaussianBlur(img, (0, 0), rng.uniform(0.3, 1.2)), np.float32)
+    if rng.random() < 0.15:  # a random convolution, half mixed in
+        k = np.zeros((3, 3), np.float32)
+        k[1, 1] = 1.0
+        k = k + rng.normal(0, 0.15, (3, 3)).astype(np.float32)
+        k /= float(k.sum()) if abs(float(k.sum())) > 0.3 else 1.0
+        img = 0.5 * img + 0.5 * np.asarray(cv2.filter2D(img, -1, k), np.float32)
+    img = img * rng.uniform(0.75, 1.25) + rng.uniform(-20, 20)
+    img = img + rng.standard_normal(img.shape).astype(np.float32) * rng.uniform(1, 5)
+    out = np.clip(img, 0, 255).astype(np.uint8)
+    if rng.random() < 0.7:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(35, 92))])
+        dec = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
+        if dec is not None:
+            out = np.asarray(dec, np.uint8)
+    return out
