@@ -14,12 +14,34 @@ from numpy.typing import NDArray
 from common.model.layers import BACKENDS, CONV_LAYERS
 
 if TYPE_CHECKING:
+    from common.model.backgrounds import BackgroundLibrary
     from common.model.cutouts import Cutout
 
 __all__ = ["add_model_commands"]
 
 
-def _data(args: argparse.Namespace) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+def _second_look_parts(library: BackgroundLibrary | None) -> tuple[tuple[NDArray[np.uint8], ...], tuple[Cutout, ...]]:
+    """The second look's real grounds and people: ``library``'s photos and the people cut out of them."""
+    if library is None:
+        return (), ()
+    from common.model.cutouts import cutouts
+
+    return library.images, cutouts(library)
+
+
+def _library(args: argparse.Namespace) -> BackgroundLibrary | None:
+    if not getattr(args, "backgrounds", None):
+        return None
+    from common.model.backgrounds import BackgroundLibrary
+
+    return BackgroundLibrary.from_folder(args.backgrounds)
+
+
+def _data(
+    args: argparse.Namespace, library: BackgroundLibrary | None = None
+) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    """The patches of --data or --synthetic (the second look on ``library``'s photos, or those of
+    --backgrounds, where given)."""
     from common.model.train import load_image_folder, synthetic_training_set
 
     if args.data:
@@ -30,14 +52,7 @@ def _data(args: argparse.Namespace) -> tuple[NDArray[np.uint8], NDArray[np.int64
     if not 0.0 <= args.real_look <= 1.0:
         msg = f"--real-look must be a share of the patches in [0, 1], got {args.real_look}"
         raise ValueError(msg)
-    photos: tuple[NDArray[np.uint8], ...] = ()
-    people: tuple[Cutout, ...] = ()
-    if args.real_look and args.backgrounds:  # the second look's grounds and people come from these photos
-        from common.model.backgrounds import BackgroundLibrary
-        from common.model.cutouts import cutouts
-
-        library = BackgroundLibrary.from_folder(args.backgrounds)
-        photos, people = library.images, cutouts(library)
+    photos, people = _second_look_parts((library or _library(args)) if args.real_look else None)
     return synthetic_training_set(args.synthetic, args.seed, args.car_parks, args.real_look, photos, people)
 
 
@@ -64,11 +79,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
     if args.real_look:
         meta = {**meta, "real_look": args.real_look}
-    if args.backgrounds:
-        from common.model.backgrounds import BackgroundLibrary
+    library = _library(args)
+    if library is not None:
         from common.model.mining import NegativeMiner
 
-        library = BackgroundLibrary.from_folder(args.backgrounds)
         miner = NegativeMiner(library, min_p=args.mine_min_p)
         meta = {**meta, "backgrounds": library.manifest(), "mine_min_p": args.mine_min_p}
     edges = None
@@ -88,7 +102,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         edges, truth = edge_windows(args.edge_windows, seed=args.seed)
         meta = {**meta, "edge_windows": args.edge_windows, "edge_crowd_share": round(float(truth.mean()), 3)}
-    images, labels = _data(args)
+    images, labels = _data(args, library)
     _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta, edges=edges,
                       edge_truth=truth if args.edge_labels else None)  # fmt: skip
     line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,
@@ -156,14 +170,9 @@ def _cmd_sheet(args: argparse.Namespace) -> int:
     import cv2
 
     from common.model.backgrounds import BackgroundLibrary
-    from common.model.cutouts import cutouts
     from common.model.sheet import contact_sheet
 
-    photos: tuple[NDArray[np.uint8], ...] = ()
-    people: tuple[Cutout, ...] = ()
-    if args.backgrounds:
-        library = BackgroundLibrary.from_folder(args.backgrounds)
-        photos, people = library.images, cutouts(library)
+    photos, people = _second_look_parts(_library(args))
     real = BackgroundLibrary.from_folder(args.real).images if args.real else ()
     sheet = contact_sheet(args.seed, args.rows, args.cols, real_look=args.real_look, car_parks=args.car_parks,
                           photos=photos, people=people, real=real)  # fmt: skip
