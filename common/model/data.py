@@ -452,6 +452,11 @@ def make_dataset(
     return images, labels
 
 
+# the second look's look-alikes among its negatives, and how often each is drawn
+_LOOK_ALIKES = ("walkers", "birds", "flowers", "stalls", "branches", "clutter")
+_LOOK_ALIKE_P = (0.25, 0.15, 0.1, 0.1, 0.2, 0.2)
+
+
 def real_patch(
     rng: np.random.Generator,
     crowd: bool,
@@ -465,7 +470,8 @@ def real_patch(
     a tilted view, in crowd layouts (filling, lining a street, groups, an edge); on a crop of one of
     ``photos`` (40 % of the patches, where given) or a procedural ground; a third of the crowds and
     of the walkers made of real ``people`` cut out (where given), the rest drawn; negatives with
-    look-alikes (walkers, birds, flowers, stalls) and ``car_parks`` car parks; through the camera."""
+    look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter) and ``car_parks`` car parks;
+    through the camera."""
     from .cutouts import paste_people
     from .look import camera, crowd_layout, draw_look_alike, draw_people_real, real_ground
 
@@ -522,8 +528,8 @@ def real_patch(
             draw_people_real(img, pts, gsd, rng, sun_azimuth=sun_az, sun_elevation=sun_el, tilt=tilt,
                              muted=rng.uniform(0.5, 0.95))  # fmt: skip
         n_people += len(pts)
-    elif not car_park and rng.random() < 0.45:
-        kind = str(rng.choice(["walkers", "birds", "flowers", "stalls"], p=[0.4, 0.2, 0.2, 0.2]))
+    elif not car_park and rng.random() < 0.6:
+        kind = str(rng.choice(_LOOK_ALIKES, p=_LOOK_ALIKE_P))
         if kind == "walkers" and people and rng.random() < 1 / 3:
             k = int(rng.integers(1, int(min(12, max(1, math.floor(0.04 * big * big * gsd * gsd)))) + 1))
             paste_people(img, rng.uniform(0, big, (k, 2)), gsd, people, rng)

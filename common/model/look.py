@@ -219,8 +219,41 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                     sun_elevation: float) -> int:  # fmt: skip
     """A negative's look-alike of a crowd over ``img`` (in place): ``walkers`` (up to a dozen people,
     at most 0.04 per m2), ``birds`` (a colony of small bright blobs), ``flowers`` (a bed of small
-    coloured dots) or ``stalls`` (market stalls and umbrellas). Returns the people drawn (walkers)."""
+    coloured dots), ``stalls`` (market stalls and umbrellas), ``branches`` (dead wood and driftwood:
+    a tangle of pale and dark sticks with their shadows) or ``clutter`` (a roof's or a yard's boxes,
+    vents and pipes). Returns the people drawn (walkers)."""
     h, w = img.shape[:2]
+    if kind == "branches":
+        shade = np.zeros(img.shape[:2], np.float32)
+        sticks = []
+        for _ in range(int(rng.integers(1, 4))):  # a few heaps, each of many sticks
+            cx, cy = rng.uniform(0, [w, h])
+            for _ in range(int(rng.integers(10, 60))):
+                length = rng.uniform(0.5, 4.0) / gsd
+                ang = rng.uniform(0, math.pi)
+                x0, y0 = cx + rng.normal(0, 0.25 * w), cy + rng.normal(0, 0.25 * h)
+                x1, y1 = x0 + length * math.cos(ang), y0 + length * math.sin(ang)
+                sticks.append((x0, y0, x1, y1, max(round(rng.uniform(0.03, 0.15) / gsd), 1)))
+        off = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * max(0.15 / gsd, 1.0)
+        for x0, y0, x1, y1, t in sticks:
+            cv2.line(shade, _pt(x0 + off[0], y0 + off[1]), _pt(x1 + off[0], y1 + off[1]), 1.0, t, cv2.LINE_AA, _SHIFT)
+        img *= (1.0 - 0.45 * np.clip(shade, 0, 1))[..., None]
+        for x0, y0, x1, y1, t in sticks:
+            col = np.array([200, 205, 210], np.float32) * rng.uniform(0.5, 1.1) if rng.random() < 0.6 else (
+                np.array([50, 70, 90], np.float32) * rng.uniform(0.6, 1.3))  # fmt: skip
+            cv2.line(img, _pt(x0, y0), _pt(x1, y1), col.tolist(), t, cv2.LINE_AA, _SHIFT)
+        return 0
+    if kind == "clutter":
+        for _ in range(int(rng.integers(10, 60))):
+            x, y = rng.uniform(0, [w, h])
+            bw, bh = rng.uniform(0.3, 2.0, 2) / gsd
+            col = _MUTED[int(rng.integers(0, len(_MUTED)))] * rng.uniform(0.8, 1.15)
+            box = cv2.boxPoints(((x, y), (bw, bh), rng.uniform(0, 90)))
+            sh = box + np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * max(0.3 / gsd, 1.0)
+            cv2.fillPoly(img, [np.round(sh * _SCALE).astype(np.int32)], (img[int(y) % h, int(x) % w] * 0.6).tolist(),
+                         cv2.LINE_AA, _SHIFT)  # fmt: skip
+            cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+        return 0
     if kind == "walkers":
         k = int(min(12, max(1, math.floor(0.04 * h * w * gsd * gsd))))
         k = int(rng.integers(1, k + 1))
@@ -229,7 +262,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
         return k
     if kind == "birds":
         k = int(rng.integers(15, 80))
-        body = rng.uniform(0.4, 0.8) / gsd
+        body = rng.uniform(0.4, 1.6) / gsd  # gulls to pelicans
         shade = np.zeros(img.shape[:2], np.float32)
         pts = rng.uniform(0, [w, h], (k, 2))
         off = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * body * 0.6
