@@ -20,13 +20,16 @@ if TYPE_CHECKING:
 __all__ = ["add_model_commands"]
 
 
-def _second_look_parts(library: BackgroundLibrary | None) -> tuple[tuple[NDArray[np.uint8], ...], tuple[Cutout, ...]]:
-    """The second look's real grounds and people: ``library``'s photos and the people cut out of them."""
+def _second_look_parts(
+    library: BackgroundLibrary | None, with_people: bool
+) -> tuple[tuple[NDArray[np.uint8], ...], tuple[Cutout, ...]]:
+    """The second look's real grounds and people: ``library``'s photos and (``with_people``, the
+    --cutouts flag) the people cut out of them."""
     if library is None:
         return (), ()
     from common.model.cutouts import cutouts
 
-    return library.images, cutouts(library)
+    return library.images, cutouts(library) if with_people else ()
 
 
 def _library(args: argparse.Namespace) -> BackgroundLibrary | None:
@@ -52,7 +55,7 @@ def _data(
     if not 0.0 <= args.real_look <= 1.0:
         msg = f"--real-look must be a share of the patches in [0, 1], got {args.real_look}"
         raise ValueError(msg)
-    photos, people = _second_look_parts((library or _library(args)) if args.real_look else None)
+    photos, people = _second_look_parts((library or _library(args)) if args.real_look else None, args.cutouts)
     return synthetic_training_set(args.synthetic, args.seed, args.car_parks, args.real_look, photos, people)
 
 
@@ -172,7 +175,7 @@ def _cmd_sheet(args: argparse.Namespace) -> int:
     from common.model.backgrounds import BackgroundLibrary
     from common.model.sheet import contact_sheet
 
-    photos, people = _second_look_parts(_library(args))
+    photos, people = _second_look_parts(_library(args), args.cutouts)
     real = BackgroundLibrary.from_folder(args.real).images if args.real else ()
     sheet = contact_sheet(args.seed, args.rows, args.cols, real_look=args.real_look, car_parks=args.car_parks,
                           photos=photos, people=people, real=real)  # fmt: skip
@@ -229,6 +232,11 @@ def _data_args(p: argparse.ArgumentParser, default_seed: int, real: bool = False
         "--real-look", type=float, default=0.0,
         help="with --synthetic: share of the patches drawn with the second look (people under one sun, street "
         "crowds, look-alikes, the camera; on crops of the --backgrounds photos where given); 0: none",
+    )  # fmt: skip
+    p.add_argument(
+        "--cutouts", action="store_true",
+        help="with --real-look and --backgrounds: a third of its crowds and walkers are real people cut out of the "
+        "photos named in common/model/cutouts.py (off: measured worse on the real photos, docs/benchmarks.md)",
     )  # fmt: skip
 
 
@@ -299,7 +307,8 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     sh.add_argument("--cols", type=int, default=10)
     sh.add_argument("--real-look", type=float, default=0.0, help="share of patches drawn with the second look")
     sh.add_argument("--car-parks", type=float, default=0.0, help="share of the negatives drawn as car parks")
-    sh.add_argument("--backgrounds", default=None, help="photos for the second look's grounds and people")
+    sh.add_argument("--backgrounds", default=None, help="photos for the second look's grounds (and people)")
+    sh.add_argument("--cutouts", action="store_true", help="with --backgrounds: real people cut out of them too")
     sh.add_argument("--real", default=None, help="folder of real photos to show windows of, at three zooms")
     sh.set_defaults(func=_cmd_sheet)
     c = msub.add_parser("import-caffe", help="import the authors' Caffe model")

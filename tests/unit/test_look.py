@@ -155,7 +155,7 @@ def test_the_contact_sheet_shows_both_classes_beside_real_windows(tmp_path: Path
 
     out = tmp_path / "sheet.png"
     args = ["model", "sheet", "--out", str(out), "--rows", "1", "--cols", "4", "--real-look", "1",
-            "--backgrounds", str(TRAIN_PHOTOS), "--real", str(TRAIN_PHOTOS)]  # fmt: skip
+            "--backgrounds", str(TRAIN_PHOTOS), "--cutouts", "--real", str(TRAIN_PHOTOS)]  # fmt: skip
     run = subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     sheet = cv2.imread(str(out))
