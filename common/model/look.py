@@ -220,8 +220,9 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
     """A negative's look-alike of a crowd over ``img`` (in place): ``walkers`` (up to a dozen people,
     at most 0.04 per m2), ``birds`` (a colony of small bright blobs), ``flowers`` (a bed of small
     coloured dots), ``stalls`` (market stalls and umbrellas), ``branches`` (dead wood and driftwood:
-    a tangle of pale and dark sticks with their shadows) or ``clutter`` (a roof's or a yard's boxes,
-    vents and pipes). Returns the people drawn (walkers)."""
+    a tangle of pale and dark sticks with their shadows), ``clutter`` (a roof's or a yard's boxes,
+    vents and pipes) or ``city`` (blocks of roofs with clutter, cars in the streets between; for
+    10-50 cm/px). Returns the people drawn (walkers)."""
     h, w = img.shape[:2]
     if kind == "branches":
         shade = np.zeros(img.shape[:2], np.float32)
@@ -242,6 +243,27 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             col = np.array([200, 205, 210], np.float32) * rng.uniform(0.5, 1.1) if rng.random() < 0.6 else (
                 np.array([50, 70, 90], np.float32) * rng.uniform(0.6, 1.3))  # fmt: skip
             cv2.line(img, _pt(x0, y0), _pt(x1, y1), col.tolist(), t, cv2.LINE_AA, _SHIFT)
+        return 0
+    if kind == "city":  # blocks of roofs with their clutter, streets between them with cars
+        from .data import Ground, draw_car, ground_texture
+
+        street = rng.uniform(8, 16) / gsd
+        x = -rng.uniform(0, 30) / gsd
+        while x < w:
+            bw = rng.uniform(8, 35) / gsd
+            y = -rng.uniform(0, 30) / gsd
+            while y < h:
+                bh = rng.uniform(8, 35) / gsd
+                x0, y0, x1, y1 = (int(max(v, 0)) for v in (x, y, min(x + bw, w), min(y + bh, h)))
+                if x1 > x0 and y1 > y0:
+                    roof = ground_texture(Ground.ROOF, y1 - y0, x1 - x0, rng, gsd)
+                    img[y0:y1, x0:x1] = roof
+                    draw_look_alike(img[y0:y1, x0:x1], gsd, rng, "clutter", sun_azimuth, sun_elevation)
+                for _ in range(int(rng.integers(0, 6))):  # cars along the street below the block
+                    cx, cy = rng.uniform(x, x + bw), y + bh + rng.uniform(0.2, 0.8) * street
+                    draw_car(img, float(cx), float(cy), rng.normal(0, 3), gsd, rng)
+                y += bh + street
+            x += bw + street
         return 0
     if kind == "clutter":
         for _ in range(int(rng.integers(10, 60))):
