@@ -453,8 +453,8 @@ def make_dataset(
 
 
 # the second look's look-alikes among its negatives, and how often each is drawn
-_LOOK_ALIKES = ("walkers", "birds", "flowers", "stalls", "branches", "clutter", "city")
-_LOOK_ALIKE_P = (0.2, 0.15, 0.1, 0.1, 0.15, 0.15, 0.15)
+_LOOK_ALIKES = ("walkers", "birds", "flowers", "stalls", "branches", "clutter", "city", "roofs")
+_LOOK_ALIKE_P = (0.2, 0.1, 0.1, 0.1, 0.1, 0.1, 0.15, 0.15)
 
 
 def real_patch(
@@ -470,7 +470,7 @@ def real_patch(
     a tilted view, in crowd layouts (filling, lining a street, groups, an edge); on a crop of one of
     ``photos`` (40 % of the patches, where given) or a procedural ground; a third of the crowds and
     of the walkers made of real ``people`` cut out (where given), the rest drawn; negatives with
-    look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks) and
+    look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks, packed roofs) and
     ``car_parks`` car parks (seen from 6-50 cm/px); through the camera."""
     from .cutouts import paste_people
     from .look import camera, crowd_layout, draw_look_alike, draw_people_real, real_ground
@@ -532,6 +532,8 @@ def real_patch(
         kind = str(rng.choice(_LOOK_ALIKES, p=_LOOK_ALIKE_P))
         if kind == "city":  # seen from higher up: blocks are tens of metres
             gsd = float(math.exp(rng.uniform(math.log(0.12), math.log(0.5))))
+        elif kind == "roofs":
+            gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(0.4))))
         if kind == "walkers" and people and rng.random() < 1 / 3:
             k = int(rng.integers(1, int(min(12, max(1, math.floor(0.04 * big * big * gsd * gsd)))) + 1))
             paste_people(img, rng.uniform(0, big, (k, 2)), gsd, people, rng)

@@ -63,6 +63,12 @@ _BRIGHT = np.array(
 _HAIR = np.array([(20, 22, 25), (25, 35, 50), (40, 60, 90), (70, 110, 150), (120, 120, 125), (15, 15, 15)],
                  dtype=np.float32)  # fmt: skip
 _HAIR_P = np.array([0.35, 0.25, 0.15, 0.08, 0.07, 0.10])
+# corrugated tin, rust, tarpaulin blue, painted green and red, white, concrete (BGR)
+_ROOF_PAINT = np.array(
+    [(150, 150, 150), (185, 185, 180), (40, 70, 140), (60, 90, 150), (160, 90, 30), (70, 120, 60), (50, 50, 170),
+     (220, 220, 220), (120, 130, 135), (90, 95, 100)],
+    dtype=np.float32,
+)  # fmt: skip
 _SKIN = np.array([(150, 180, 230), (120, 155, 210), (90, 120, 170), (60, 85, 125), (45, 60, 90)], dtype=np.float32)
 
 
@@ -221,8 +227,9 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
     at most 0.04 per m2), ``birds`` (a colony of small bright blobs), ``flowers`` (a bed of small
     coloured dots), ``stalls`` (market stalls and umbrellas), ``branches`` (dead wood and driftwood:
     a tangle of pale and dark sticks with their shadows), ``clutter`` (a roof's or a yard's boxes,
-    vents and pipes) or ``city`` (blocks of roofs with clutter, cars in the streets between; for
-    10-50 cm/px). Returns the people drawn (walkers)."""
+    vents and pipes), ``city`` (blocks of roofs with clutter, cars in the streets between; for
+    10-50 cm/px) or ``roofs`` (a packed quarter of small corrugated roofs of many colours). Returns
+    the people drawn (walkers)."""
     h, w = img.shape[:2]
     if kind == "branches":
         shade = np.zeros(img.shape[:2], np.float32)
@@ -264,6 +271,27 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                     draw_car(img, float(cx), float(cy), rng.normal(0, 3), gsd, rng)
                 y += bh + street
             x += bw + street
+        return 0
+    if kind == "roofs":  # a packed informal quarter: small corrugated roofs of many colours, dark gaps
+        theta = rng.uniform(0, 180)
+        cell = rng.uniform(2.5, 7.0) / gsd
+        c, s_ = math.cos(math.radians(theta)), math.sin(math.radians(theta))
+        img *= rng.uniform(0.3, 0.6)  # the alleys between the roofs are in shade
+        reach = int(math.hypot(w, h) / cell) + 2
+        for i in range(-reach, reach + 1):
+            for j in range(-reach, reach + 1):
+                x = w / 2 + (i * c - j * s_) * cell + rng.normal(0, 0.15) * cell
+                y = h / 2 + (i * s_ + j * c) * cell + rng.normal(0, 0.15) * cell
+                if not (-cell < x < w + cell and -cell < y < h + cell):
+                    continue
+                col = _ROOF_PAINT[int(rng.integers(0, len(_ROOF_PAINT)))] * rng.uniform(0.7, 1.15)
+                size = (cell * rng.uniform(0.6, 1.0), cell * rng.uniform(0.6, 1.0))
+                box = cv2.boxPoints(((x, y), size, theta + rng.normal(0, 6)))
+                cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+                if cell > 8:  # corrugation
+                    for k in range(1, 5):
+                        a, b = box[0] + (box[1] - box[0]) * k / 5, box[3] + (box[2] - box[3]) * k / 5
+                        cv2.line(img, _pt(*a), _pt(*b), (col * 0.8).tolist(), 1, cv2.LINE_AA, _SHIFT)
         return 0
     if kind == "clutter":
         for _ in range(int(rng.integers(10, 60))):

@@ -86,7 +86,7 @@ def test_second_look_patches_are_labelled_crowds_and_look_alikes_that_are_not() 
     grounds = Counter(s.ground for s in pos + neg)
     assert 0.2 < grounds[Ground.PHOTO] / len(pos + neg) < 0.55  # 40 % on the photos (none under car parks)
     looks = Counter(d for s in neg for d in s.distractors)
-    assert {"walkers", "birds", "flowers", "stalls", "branches", "clutter", "car_park"} <= set(looks)
+    assert {"walkers", "birds", "flowers", "stalls", "branches", "clutter", "city", "roofs", "car_park"} <= set(looks)
     for s in neg:  # sparse walkers only: at most a dozen, at most 0.04 per m2 of the drawn area
         assert s.people <= min(12, max(1, math.floor(0.04 * (160 * s.gsd) ** 2)))
     no_photos = [make_patch(rng, False, real_look=1.0)[1] for _ in range(30)]
