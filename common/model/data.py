@@ -326,6 +326,23 @@ class PatchSpec:
     layout: str = ""  # the second look's crowd layout (fill, street, groups, edge)
 
 
+def _draw_scenery(img: F32, kind: str, extent: int, gsd: float, rng: np.random.Generator) -> None:
+    """A distractor of either class at a random place within ``extent`` px: a ``car``, a ``tree``,
+    one to five bushes (``bush``) or a road ``marking``."""
+    if kind == "car":
+        x, y = rng.uniform(0, extent, 2)
+        draw_car(img, float(x), float(y), rng.uniform(0, 180), gsd, rng)
+    elif kind == "tree":
+        x, y = rng.uniform(0, extent, 2)
+        draw_tree(img, float(x), float(y), rng.uniform(1.5, 5.0), gsd, rng)
+    elif kind == "bush":
+        for _ in range(int(rng.integers(1, 6))):
+            x, y = rng.uniform(0, extent, 2)
+            draw_tree(img, float(x), float(y), rng.uniform(0.4, 1.2), gsd, rng)
+    else:
+        draw_road_marking(img, gsd, rng)
+
+
 def _sample_gsd(rng: np.random.Generator) -> float:
     lo, hi = GSD_RANGE
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
@@ -377,22 +394,12 @@ def make_patch(
     n_distract = int(rng.integers(0, 3 if crowd else 5))
     for _ in range(n_distract):
         kind = rng.choice(["car", "tree", "bush", "marking", "people"] if not crowd else ["car", "tree", "marking"])
-        if kind == "car":
-            x, y = rng.uniform(0, w, 2)
-            draw_car(img, float(x), float(y), rng.uniform(0, 180), gsd, rng)
-        elif kind == "tree":
-            x, y = rng.uniform(0, w, 2)
-            draw_tree(img, float(x), float(y), rng.uniform(1.5, 5.0), gsd, rng)
-        elif kind == "bush":
-            for _ in range(int(rng.integers(1, 6))):
-                x, y = rng.uniform(0, w, 2)
-                draw_tree(img, float(x), float(y), rng.uniform(0.4, 1.2), gsd, rng)
-        elif kind == "marking":
-            draw_road_marking(img, gsd, rng)
-        else:  # a handful of isolated people: not a crowd
+        if kind == "people":  # a handful of isolated people: not a crowd
             k = int(rng.integers(1, 4))
             draw_people(img, _positions_in(rng, k, h, w), gsd, rng, shadow_dir=shadow_dir)
             n_people += k
+        else:
+            _draw_scenery(img, str(kind), w, gsd, rng)
         distractors.append(str(kind))
     if crowd:
         area = (w * gsd) * (h * gsd)
@@ -505,18 +512,7 @@ def real_patch(
         distractors.append("car_park")
     for _ in range(int(rng.integers(0, 3))):
         kind = str(rng.choice(["car", "tree", "bush", "marking"]))
-        if kind == "car":
-            x, y = rng.uniform(0, big, 2)
-            draw_car(img, float(x), float(y), rng.uniform(0, 180), gsd, rng)
-        elif kind == "tree":
-            x, y = rng.uniform(0, big, 2)
-            draw_tree(img, float(x), float(y), rng.uniform(1.5, 5.0), gsd, rng)
-        elif kind == "bush":
-            for _ in range(int(rng.integers(1, 6))):
-                x, y = rng.uniform(0, big, 2)
-                draw_tree(img, float(x), float(y), rng.uniform(0.4, 1.2), gsd, rng)
-        else:
-            draw_road_marking(img, gsd, rng)
+        _draw_scenery(img, kind, big, gsd, rng)
         distractors.append(kind)
     layout = ""
     if crowd:
