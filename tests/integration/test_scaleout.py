@@ -7,7 +7,10 @@ analyzers' Progress records per frame. Each analyzer starts on a running system 
 and frames go out as soon as the test sees the newcomer's token. ``an1``, which holds the drone the
 joiner wins, applies liveliness changes 1 s late (``--alive-delay-s``, a slow network): it goes on
 taking that drone's frames for a second after the joiner is up, so a join that moved the drone at
-once would process them twice (checked: with the views ignored, 10-13 frames came twice).
+once would process them twice (checked: with the views ignored, 10-13 frames came twice). The last
+``AFTER_VIEW`` frames of that drone go out only once ``an1``'s view names the joiner, so the joiner
+has frames to take over however fast the others finish the rest (CI saw an1 finish all of them
+within its second of delay).
 """
 
 from __future__ import annotations
@@ -23,9 +26,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from common.bus import Bus, Intake, Overflow, Qos
+from common.bus import Bus, Delivery, Intake, Overflow, Qos
 from common.counters import Counters
-from common.messages import Frame, Progress, decode
+from common.messages import Frame, Progress, ShareView, decode
 from services.analyzer.assign import owner
 
 from .conftest import peer_cfg
@@ -35,6 +38,7 @@ NAMES = ["an0", "an1", "an2"]
 FRAMES = 36
 JOIN_AT = 8  # frames per drone sent before the third analyzer starts
 STOP_AT = 20  # ... before the owner of d1 is stopped
+AFTER_VIEW = 6  # the joiner's drone's last frames, sent once the view of its owner so far names the joiner
 
 
 def _jpeg(rng: np.random.Generator) -> bytes:
@@ -95,10 +99,23 @@ def test_analyzers_share_four_drones_and_a_join_and_a_stop_lose_or_repeat_no_fra
                     changed.set()
 
             task = asyncio.create_task(follow())
+            named = asyncio.Event()  # the view of d4's owner before the join names the joiner
+
+            def on_view(item: Delivery) -> None:
+                view = decode(item.payload, ShareView)
+                if view.instance == owner("d4", NAMES[:2]) and joiner in view.live:
+                    named.set()
+                    changed.set()
+
+            bus.listen(bus.keys.shares_of("analyzer"), on_view, history=1)
             joined = stopped = False
+
+            def held(d: str) -> bool:
+                return d == "d4" and not named.is_set() and sent[d] >= FRAMES - AFTER_VIEW
+
             while any(sent[d] < FRAMES for d in DRONES):
                 for d in DRONES:
-                    if sent[d] < FRAMES and sent[d] - finished[d] < 2:
+                    if sent[d] < FRAMES and sent[d] - finished[d] < 2 and not held(d):
                         f = Frame(drone=d, seq=sent[d], stamp_ns=1_000 + sent[d], width=256, height=192,
                                   encoding="jpeg", data=data[sent[d] % 4])  # fmt: skip
                         bus.put(bus.keys.frame(d), f, Qos.DATA)
@@ -111,7 +128,7 @@ def test_analyzers_share_four_drones_and_a_join_and_a_stop_lose_or_repeat_no_fra
                     procs[NAMES.index(victim)].send_signal(signal.SIGTERM)
                     stopped = True
                 changed.clear()
-                if any(sent[d] < FRAMES and sent[d] - finished[d] >= 2 for d in DRONES):
+                if any(sent[d] < FRAMES and (sent[d] - finished[d] >= 2 or held(d)) for d in DRONES):
                     await asyncio.wait_for(changed.wait(), 60.0)
             while sum(finished.values()) < len(DRONES) * FRAMES:
                 changed.clear()
