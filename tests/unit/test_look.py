@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import Counter
 from pathlib import Path
@@ -21,8 +22,14 @@ def _flat(h: int = 240, w: int = 240) -> np.ndarray:
     return np.full((h, w, 3), 150.0, np.float32)
 
 
+# sha256 of make_dataset(12, seed=7, car_parks=0.1) (patches, then labels) as drawn at 6f8e2ea, before
+# the second look existed: the patches the shipped weights' fine-tunes were trained on
+BEFORE_THE_SECOND_LOOK = "7d0081d50da8d36f844393170084dda0a0dba7858a585fa6cb8aa49a07ff346f"
+
+
 def test_without_the_second_look_the_generator_draws_the_patches_it_drew_before() -> None:
     a, ya = make_dataset(12, seed=7, car_parks=0.1)
+    assert hashlib.sha256(a.tobytes() + ya.tobytes()).hexdigest() == BEFORE_THE_SECOND_LOOK
     b, yb = make_dataset(12, seed=7, car_parks=0.1, real_look=0.0, photos=(np.zeros((300, 300, 3), np.uint8),))
     c, _ = make_dataset(12, seed=7, car_parks=0.1, real_look=0.5)
     np.testing.assert_array_equal(a, b)
