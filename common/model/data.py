@@ -480,7 +480,7 @@ def real_patch(
     look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks, packed roofs) and
     ``car_parks`` car parks (seen from 6-50 cm/px); through the camera."""
     from .cutouts import paste_people
-    from .look import camera, crowd_layout, draw_look_alike, draw_people_real, real_ground
+    from .look import camera, crowd_layout, draw_look_alike, draw_people_real, real_ground, walker_count
 
     gsd = _sample_gsd(rng)
     pad = 16
@@ -531,7 +531,7 @@ def real_patch(
         elif kind == "roofs":
             gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(0.4))))
         if kind == "walkers" and people and rng.random() < 1 / 3:
-            k = int(rng.integers(1, int(min(12, max(1, math.floor(0.04 * big * big * gsd * gsd)))) + 1))
+            k = walker_count(rng, big, big, gsd)
             paste_people(img, rng.uniform(0, big, (k, 2)), gsd, people, rng)
             n_people += k
             kind = "walkers/cut"

@@ -37,6 +37,7 @@ __all__ = [
     "draw_look_alike",
     "draw_people_real",
     "real_ground",
+    "walker_count",
 ]
 
 U8 = NDArray[np.uint8]
@@ -221,6 +222,12 @@ def real_ground(photos: tuple[U8, ...], size: int, rng: np.random.Generator) -> 
     return np.ascontiguousarray(crop, np.float32) * rng.uniform(0.9, 1.1, 3).astype(np.float32)
 
 
+def walker_count(rng: np.random.Generator, h: int, w: int, gsd: float) -> int:
+    """How many sparse walkers an (h, w) px negative at ``gsd`` holds: 1 up to a dozen, at most 0.04
+    per m2 (more would be a crowd)."""
+    return int(rng.integers(1, int(min(12, max(1, math.floor(0.04 * h * w * gsd * gsd)))) + 1))
+
+
 def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, sun_azimuth: float,
                     sun_elevation: float) -> int:  # fmt: skip
     """A negative's look-alike of a crowd over ``img`` (in place): ``walkers`` (up to a dozen people,
@@ -305,8 +312,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
         return 0
     if kind == "walkers":
-        k = int(min(12, max(1, math.floor(0.04 * h * w * gsd * gsd))))
-        k = int(rng.integers(1, k + 1))
+        k = walker_count(rng, h, w, gsd)
         draw_people_real(img, rng.uniform(0, [w, h], (k, 2)), gsd, rng, sun_azimuth=sun_azimuth,
                          sun_elevation=sun_elevation)  # fmt: skip
         return k
