@@ -31,6 +31,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .data import _SCALE, _SHIFT, _ellipse, _pt
+
 __all__ = [
     "camera",
     "crowd_layout",
@@ -42,8 +44,6 @@ __all__ = [
 
 U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
-_SHIFT = 4
-_SCALE = 1 << _SHIFT
 
 # BGR; muted clothes first (most people wear them), then bright ones
 _MUTED = np.array(
@@ -71,15 +71,6 @@ _ROOF_PAINT = np.array(
     dtype=np.float32,
 )  # fmt: skip
 _SKIN = np.array([(150, 180, 230), (120, 155, 210), (90, 120, 170), (60, 85, 125), (45, 60, 90)], dtype=np.float32)
-
-
-def _pt(x: float, y: float) -> tuple[int, int]:
-    return round(x * _SCALE), round(y * _SCALE)
-
-
-def _ellipse(img: F32, c: tuple[float, float], ax: float, ay: float, angle: float, colour: F32) -> None:
-    axes = (max(round(ax * _SCALE), 1), max(round(ay * _SCALE), 1))
-    cv2.ellipse(img, _pt(*c), axes, angle, 0, 360, colour.tolist(), -1, cv2.LINE_AA, _SHIFT)
 
 
 def _colours(rng: np.random.Generator, n: int, muted: float) -> F32:
@@ -128,7 +119,7 @@ def draw_people_real(
     shadow = np.zeros(img.shape[:2], np.float32)
     for (x, y), s in zip(xy_px, size, strict=True):
         length = shadow_len * s
-        _ellipse(shadow, (x + sx * length * 0.5, y + sy * length * 0.5), max(length * 0.5, 0.6),
+        _ellipse(shadow, x + sx * length * 0.5, y + sy * length * 0.5, max(length * 0.5, 0.6),
                  max(sh * 0.33 * s, 0.5), math.degrees(math.atan2(sy, sx)), np.array([1.0], np.float32))  # fmt: skip
     dark = rng.uniform(0.35, 0.6)
     img *= (1.0 - dark * np.clip(shadow, 0, 1))[..., None]
@@ -141,20 +132,20 @@ def draw_people_real(
                        cv2.LINE_AA, _SHIFT)  # fmt: skip
             continue
         if tall * s > 1.5:  # legs, visible only when the view is tilted
-            _ellipse(img, (x, y - tall * 0.25 * s), sh * 0.3 * s, tall * 0.25 * s, 0.0, legs[i])
+            _ellipse(img, x, y - tall * 0.25 * s, sh * 0.3 * s, tall * 0.25 * s, 0.0, legs[i])
         body_y = y - tall * 0.62 * s
         angle = float(facing[i]) * (1.0 - min(tilt / 0.8, 1.0))
-        _ellipse(img, (x, body_y), sh * 0.5 * s, max(sh * 0.28 * s, tall * 0.2 * s), angle, top[i])
-        _ellipse(img, (x + lit[0], body_y + lit[1]), sh * 0.3 * s, max(sh * 0.16 * s, tall * 0.12 * s), angle,
+        _ellipse(img, x, body_y, sh * 0.5 * s, max(sh * 0.28 * s, tall * 0.2 * s), angle, top[i])
+        _ellipse(img, x + lit[0], body_y + lit[1], sh * 0.3 * s, max(sh * 0.16 * s, tall * 0.12 * s), angle,
                  np.minimum(top[i] * 1.18 + 8, 255))  # fmt: skip
         if head_kind[i] > 0.8:  # bare arms at the shoulders
             for side in (-1.0, 1.0):
                 a = math.radians(angle)
-                _ellipse(img, (x + side * sh * 0.48 * s * math.cos(a), body_y + side * sh * 0.48 * s * math.sin(a)),
+                _ellipse(img, x + side * sh * 0.48 * s * math.cos(a), body_y + side * sh * 0.48 * s * math.sin(a),
                          sh * 0.09 * s, sh * 0.09 * s, 0.0, skin[i])  # fmt: skip
         head_col = top[i] if head_kind[i] < 0.08 else skin[i] if head_kind[i] < 0.16 else hair[i]
         hr = 0.1 / gsd * s
-        _ellipse(img, (x, y - tall * 0.94 * s), hr, hr * (1.0 + 0.2 * math.sin(tilt)), 0.0, head_col)
+        _ellipse(img, x, y - tall * 0.94 * s, hr, hr * (1.0 + 0.2 * math.sin(tilt)), 0.0, head_col)
 
 
 def crowd_layout(rng: np.random.Generator, size: int, gsd: float) -> tuple[NDArray[np.float64], str]:
@@ -323,11 +314,11 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
         pts = rng.uniform(0, [w, h], (k, 2))
         off = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * body * 0.6
         for x, y in pts:
-            _ellipse(shade, (x + off[0], y + off[1]), body * 0.5, body * 0.25, 0.0, np.array([1.0], np.float32))
+            _ellipse(shade, x + off[0], y + off[1], body * 0.5, body * 0.25, 0.0, np.array([1.0], np.float32))
         img *= (1.0 - 0.4 * np.clip(shade, 0, 1))[..., None]
         for x, y in pts:
             col = np.array([235, 235, 235], np.float32) * rng.uniform(0.8, 1.05)
-            _ellipse(img, (x, y), body * 0.5, body * 0.28, float(rng.uniform(0, 180)), col)
+            _ellipse(img, x, y, body * 0.5, body * 0.28, float(rng.uniform(0, 180)), col)
         return 0
     if kind == "flowers":  # a bed: green foliage, blossoms of one or two colours, no shadows
         foliage = np.array([40, 90, 45], np.float32) * rng.uniform(0.7, 1.2)
