@@ -344,7 +344,10 @@ def _draw_scenery(img: F32, kind: str, extent: int, gsd: float, rng: np.random.G
 
 
 def _sample_gsd(rng: np.random.Generator) -> float:
-    lo, hi = GSD_RANGE
+    return _log_uniform(rng, *GSD_RANGE)
+
+
+def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
 
@@ -462,6 +465,13 @@ def make_dataset(
 # the second look's look-alikes among its negatives, and how often each is drawn
 _LOOK_ALIKES = ("walkers", "birds", "flowers", "stalls", "branches", "clutter", "city", "roofs")
 _LOOK_ALIKE_P = (0.2, 0.1, 0.1, 0.1, 0.1, 0.1, 0.15, 0.15)
+# the second look's crowds are drawn at 2-12 cm/px (people 14 px long and more): finer detail than the
+# first look's, whose crowds span the whole GSD_RANGE; tiny realistic people on real grounds taught
+# the network that any busy texture is crowd (docs/benchmarks.md, a1 against rl4)
+_REAL_CROWD_GSD = (GSD_RANGE[0], 0.12)
+# the coarsest view of the second look's negatives (car parks, city blocks, packed roofs): a frame
+# brought to the working scale without telemetry can be at 50-80 cm/px, where nothing is a crowd
+_REAL_COARSEST = 0.8
 
 
 def real_patch(
@@ -487,7 +497,9 @@ def real_patch(
     big = size + 2 * pad
     car_park = not crowd and car_parks > 0 and rng.random() < car_parks
     if car_park:  # also from higher than people are drawn: a car park seen from afar is crowd-like
-        gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(0.5))))
+        gsd = _log_uniform(rng, 0.06, _REAL_COARSEST)
+    elif crowd and gsd > _REAL_CROWD_GSD[1]:
+        gsd = _log_uniform(rng, *_REAL_CROWD_GSD)
     sun_az = rng.uniform(0, 2 * math.pi)
     sun_el = math.radians(rng.uniform(15, 75))
     tilt = math.radians(rng.uniform(10, 55)) if rng.random() < 0.4 else math.radians(rng.uniform(0, 8))
@@ -527,9 +539,9 @@ def real_patch(
     elif not car_park and rng.random() < 0.6:
         kind = str(rng.choice(_LOOK_ALIKES, p=_LOOK_ALIKE_P))
         if kind == "city":  # seen from higher up: blocks are tens of metres
-            gsd = float(math.exp(rng.uniform(math.log(0.12), math.log(0.5))))
+            gsd = _log_uniform(rng, 0.12, _REAL_COARSEST)
         elif kind == "roofs":
-            gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(0.4))))
+            gsd = _log_uniform(rng, 0.06, _REAL_COARSEST)
         if kind == "walkers" and people and rng.random() < 1 / 3:
             k = walker_count(rng, big, big, gsd)
             paste_people(img, rng.uniform(0, big, (k, 2)), gsd, people, rng)

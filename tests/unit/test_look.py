@@ -100,6 +100,17 @@ def test_second_look_patches_are_labelled_crowds_and_look_alikes_that_are_not() 
     assert Ground.PHOTO not in {s.ground for s in no_photos}
 
 
+def test_second_look_crowds_are_drawn_fine_and_its_look_alikes_also_from_afar() -> None:
+    rng = np.random.default_rng(8)
+    pos = [make_patch(rng, True, real_look=1.0)[1].gsd for _ in range(60)]
+    assert max(pos) <= 0.12 and min(pos) < 0.04 and max(pos) > 0.09  # people 14 px long and more
+    neg = [make_patch(rng, False, real_look=1.0, car_parks=0.3)[1] for _ in range(200)]
+    scenery = {"car", "tree", "bush", "marking"}  # drawn into any patch at its scale
+    far = {d for s in neg if s.gsd > 0.5 for d in s.distractors} - scenery
+    assert far == {"car_park", "city", "roofs"}  # only these are drawn beyond the people's range
+    assert max(s.gsd for s in neg) <= 0.8
+
+
 def test_walkers_are_few_and_spread() -> None:
     img = _flat(160, 160)
     rng = np.random.default_rng(7)
