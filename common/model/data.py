@@ -381,7 +381,7 @@ def make_patch(
         grounds += [Ground.ROOF, Ground.GRAVEL, Ground.WATER, Ground.GRASS, Ground.GRAVEL]
     car_park = not crowd and car_parks > 0 and rng.random() < car_parks
     if car_park:  # from far enough that whole cars are in view
-        gsd = float(math.exp(rng.uniform(math.log(0.06), math.log(GSD_RANGE[1]))))
+        gsd = _log_uniform(rng, 0.06, GSD_RANGE[1])
         grounds = [Ground.ASPHALT, Ground.PAVING]
     ground = grounds[rng.integers(0, len(grounds))]
     img = ground_texture(ground, h, w, rng, gsd)
@@ -406,7 +406,7 @@ def make_patch(
         distractors.append(str(kind))
     if crowd:
         area = (w * gsd) * (h * gsd)
-        density = float(math.exp(rng.uniform(math.log(0.3), math.log(3.0))))
+        density = _log_uniform(rng, 0.3, 3.0)
         n = max(crowd_positions(area, density, rng), int(rng.integers(12, 25)))
         oblique = float(rng.uniform(0, 0.6)) if rng.random() < 0.3 else 0.0
         if rng.random() < 0.3:  # a crowd with a ragged edge or a gap: still a crowd patch

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .data import _SCALE, _SHIFT, _ellipse, _pt
+from .data import _SCALE, _SHIFT, _ellipse, _log_uniform, _pt
 
 __all__ = [
     "camera",
@@ -154,7 +154,7 @@ def crowd_layout(rng: np.random.Generator, size: int, gsd: float) -> tuple[NDArr
     (a crowd whose boundary passes near the centre, the centre inside). The centre of the patch is
     always crowd, so the patch's label (its central cell) is."""
     area = (size * gsd) ** 2
-    density = float(math.exp(rng.uniform(math.log(0.3), math.log(4.0))))
+    density = _log_uniform(rng, 0.3, 4.0)
     kind = str(rng.choice(["fill", "street", "groups", "edge"], p=[0.35, 0.3, 0.15, 0.2]))
     c = size / 2
 
@@ -199,7 +199,7 @@ def real_ground(photos: tuple[U8, ...], size: int, rng: np.random.Generator) -> 
     where the crop would hold the photo's no-data border (white or black)."""
     img = photos[int(rng.integers(0, len(photos)))]
     h, w = img.shape[:2]
-    zoom = float(math.exp(rng.uniform(math.log(0.2), math.log(1.2))))
+    zoom = _log_uniform(rng, 0.2, 1.2)
     side = min(round(size / zoom), h, w)
     y0, x0 = int(rng.integers(0, h - side + 1)), int(rng.integers(0, w - side + 1))
     crop = img[y0 : y0 + side, x0 : x0 + side]
