@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -42,6 +43,8 @@ __all__ = [
 
 U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
+# draws one car: (img, x, y, angle_deg, gsd, rng, colour) as draw_car does
+CarPainter = Callable[[F32, float, float, float, float, np.random.Generator, NDArray[np.float32]], None]
 
 GSD_RANGE = (0.02, 0.30)  # metres per pixel
 _SHIFT = 4  # cv2 sub-pixel bits
@@ -224,11 +227,17 @@ _CAR_PAINT = np.array(
 _CAR_PAINT_P = np.array([0.2, 0.1, 0.14, 0.1, 0.1, 0.12, 0.06, 0.06, 0.04, 0.03, 0.03, 0.02])
 
 
-def draw_car_park(img: F32, gsd: float, rng: np.random.Generator) -> int:
+def draw_car_park(
+    img: F32, gsd: float, rng: np.random.Generator, *, car: CarPainter | None = None, lines: bool = True,
+    skew_deg: float = 2.0,
+) -> int:  # fmt: skip
     """Rows of parked cars over the whole of ``img`` (float32 BGR, modified in place): stalls 2.4-2.8 m
-    wide with painted lines, rows back to back across aisles of 6-7 m, most stalls taken, the cars'
-    paint mostly white, grey and black. A look-alike of a dense crowd at a coarse scale (many
-    similar blobs packed in a grid) that is not one. Returns the number of cars drawn."""
+    wide with painted lines (unless not ``lines``), rows back to back across aisles of 6-7 m, most
+    stalls taken, each car turned ``skew_deg`` (sd) off its stall, the cars' paint mostly white, grey
+    and black, each drawn by ``car`` (:func:`draw_car` by default). A look-alike of a dense crowd at a
+    coarse scale (many similar blobs packed in a grid) that is not one. Returns the number of cars
+    drawn."""
+    car = car or draw_car
     h, w = img.shape[:2]
     theta = rng.uniform(0, math.pi)
     u = np.array([math.cos(theta), math.sin(theta)])  # along a row
@@ -248,13 +257,14 @@ def draw_car_park(img: F32, gsd: float, rng: np.random.Generator) -> int:
                 a = row + u * (i * stall)
                 end = a + u * (stall / 2)
                 p0, p1 = end - v * depth / 2, end + v * depth / 2
-                cv2.line(img, _pt(*p0), _pt(*p1), line.tolist(), max(round(0.12 / gsd), 1), cv2.LINE_AA, _SHIFT)
+                if lines:
+                    cv2.line(img, _pt(*p0), _pt(*p1), line.tolist(), max(round(0.12 / gsd), 1), cv2.LINE_AA, _SHIFT)
                 if not (-depth < a[0] < w + depth and -depth < a[1] < h + depth) or rng.random() > taken:
                     continue
                 paint = _CAR_PAINT[rng.choice(len(_CAR_PAINT), p=_CAR_PAINT_P)] * rng.uniform(0.85, 1.05)
                 jitter = rng.normal(0, 0.1 / gsd, 2)
-                angle = math.degrees(theta) + 90.0 + rng.normal(0, 2.0)
-                draw_car(img, float(a[0] + jitter[0]), float(a[1] + jitter[1]), angle, gsd, rng, paint)
+                angle = math.degrees(theta) + 90.0 + rng.normal(0, skew_deg)
+                car(img, float(a[0] + jitter[0]), float(a[1] + jitter[1]), angle, gsd, rng, paint)
                 cars += 1
     return cars
 
@@ -488,9 +498,19 @@ def real_patch(
     ``photos`` (40 % of the patches, where given) or a procedural ground; a third of the crowds and
     of the walkers made of real ``people`` cut out (where given), the rest drawn; negatives with
     look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks, packed roofs) and
-    ``car_parks`` car parks (seen from 6-50 cm/px); through the camera."""
+    ``car_parks`` car parks (seen from 6-80 cm/px, cars from above, :func:`look.top_view_cars`); through
+    the camera."""
     from .cutouts import paste_people
-    from .look import camera, crowd_layout, draw_look_alike, draw_people_real, real_ground, walker_count
+    from .look import (
+        camera,
+        canopy_shadows,
+        crowd_layout,
+        draw_look_alike,
+        draw_people_real,
+        real_ground,
+        top_view_cars,
+        walker_count,
+    )
 
     gsd = _sample_gsd(rng)
     pad = 16
@@ -519,8 +539,11 @@ def real_patch(
         img = ground_texture(ground, big, big, rng, gsd)
     distractors: list[str] = []
     n_people = 0
-    if car_park:
-        draw_car_park(img, gsd, rng)
+    if car_park:  # cars seen from above in their paint, in rows with or without lines, under trees' shadows
+        draw_car_park(img, gsd, rng, car=top_view_cars(sun_az), lines=bool(rng.random() < 0.5),
+                      skew_deg=rng.uniform(2.0, 10.0))  # fmt: skip
+        if rng.random() < 0.5:
+            canopy_shadows(img, gsd, rng, sun_az)
         distractors.append("car_park")
     for _ in range(int(rng.integers(0, 3))):
         kind = str(rng.choice(["car", "tree", "bush", "marking"]))

@@ -15,7 +15,9 @@ in muted clothes with long shadows. :func:`common.model.data.make_patch` draws t
 - grounds: a crop of a real photo (``backgrounds``, the ``train/`` photos: scale, turn and colour
   randomised) or the procedural materials;
 - look-alikes among the negatives: sparse walkers (up to a dozen, at most 0.04 per m2), bird
-  colonies (many small bright blobs with shadows), flower beds, market stalls and umbrellas;
+  colonies (many small bright blobs with shadows), flower beds, market stalls and umbrellas, dead
+  wood, roof clutter, city blocks, packed roofs; car parks' cars seen from above
+  (:func:`top_view_cars`) under trees' shadows (:func:`canopy_shadows`);
 - the camera (:func:`camera`): white balance, saturation, haze, vignetting, motion blur and defocus,
   sensor noise, JPEG, and now and then a random 3x3 convolution (a domain randomisation, so the
   network cannot lean on the renderer's look).
@@ -31,14 +33,16 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .data import _SCALE, _SHIFT, _ellipse, _log_uniform, _pt
+from .data import _SCALE, _SHIFT, CarPainter, _ellipse, _log_uniform, _pt
 
 __all__ = [
     "camera",
+    "canopy_shadows",
     "crowd_layout",
     "draw_look_alike",
     "draw_people_real",
     "real_ground",
+    "top_view_cars",
     "walker_count",
 ]
 
@@ -250,7 +254,9 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             cv2.line(img, _pt(x0, y0), _pt(x1, y1), col.tolist(), t, cv2.LINE_AA, _SHIFT)
         return 0
     if kind == "city":  # blocks of roofs with their clutter, streets between them with cars
-        from .data import Ground, draw_car, ground_texture
+        from .data import _CAR_PAINT, _CAR_PAINT_P, Ground, ground_texture
+
+        car = top_view_cars(sun_azimuth)
 
         street = rng.uniform(8, 16) / gsd
         x = -rng.uniform(0, 30) / gsd
@@ -266,7 +272,8 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                     draw_look_alike(img[y0:y1, x0:x1], gsd, rng, "clutter", sun_azimuth, sun_elevation)
                 for _ in range(int(rng.integers(0, 6))):  # cars along the street below the block
                     cx, cy = rng.uniform(x, x + bw), y + bh + rng.uniform(0.2, 0.8) * street
-                    draw_car(img, float(cx), float(cy), rng.normal(0, 3), gsd, rng)
+                    paint = _CAR_PAINT[rng.choice(len(_CAR_PAINT), p=_CAR_PAINT_P)] * rng.uniform(0.85, 1.05)
+                    car(img, float(cx), float(cy), rng.normal(0, 3), gsd, rng, paint)
                 y += bh + street
             x += bw + street
         return 0
@@ -352,6 +359,64 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                 box = cv2.boxPoints(((x, y), (step * 0.85, step * 0.85), theta))
                 cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
     return 0
+
+
+def top_view_cars(sun_azimuth: float) -> CarPainter:
+    """A car painter for :func:`common.model.data.draw_car_park` as a car is seen from above: its roof,
+    bonnet and boot in the body's paint, the windscreen and the rear window as dark bands across it,
+    a van now and then (a longer roof, a short bonnet), its shadow falling away from the sun at
+    ``sun_azimuth`` (radians, as for :func:`draw_people_real`). The first look's
+    :func:`common.model.data.draw_car` paints one dark window over the middle of the roof instead,
+    which at 30-80 cm/px makes every car a dark blob in a pale rim: the real car park of the
+    validation set (docs/benchmarks.md) is rows of roofs in their paint."""
+    away = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)])
+
+    def paint(img: F32, x: float, y: float, angle_deg: float, gsd: float, rng: np.random.Generator,
+              colour: NDArray[np.float32]) -> None:  # fmt: skip
+        van = rng.random() < 0.15
+        length = (rng.uniform(4.8, 5.5) if van else rng.uniform(3.8, 5.0)) / gsd
+        width = (rng.uniform(1.85, 2.0) if van else rng.uniform(1.6, 1.9)) / gsd
+        a = math.radians(angle_deg)
+        u = np.array([math.cos(a), math.sin(a)])  # towards the front
+
+        def band(t0: float, t1: float, across: float, col: NDArray[np.float32], at: NDArray[np.float64]) -> None:
+            c = at + u * length * (t0 + t1) / 2
+            box = cv2.boxPoints(((float(c[0]), float(c[1])), ((t1 - t0) * length, across * width), angle_deg))
+            cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+
+        centre = np.array([x, y])
+        shade = np.zeros(img.shape[:2], np.float32)
+        sc = centre + away * width * rng.uniform(0.3, 0.8)
+        box = cv2.boxPoints(((float(sc[0]), float(sc[1])), (length, width), angle_deg))
+        cv2.fillPoly(shade, [np.round(box * _SCALE).astype(np.int32)], 1.0, cv2.LINE_AA, _SHIFT)
+        img *= (1.0 - 0.45 * shade)[..., None]
+        band(-0.5, 0.5, 1.0, colour * 0.9, centre)  # the body's sides, a little in shade
+        glass = np.array([45, 40, 38], np.float32) * rng.uniform(0.7, 1.4)
+        front, roof_end = (0.38, 0.28) if van else (0.25, 0.1)
+        band(front, 0.5, 0.9, colour, centre)  # bonnet
+        band(roof_end, front, 0.85, glass, centre)  # windscreen
+        band(-0.3, roof_end, 0.85, np.minimum(colour * 1.06 + 6, 255), centre)  # roof, catching the sky
+        band(-0.4, -0.3, 0.8, glass, centre)  # rear window
+        band(-0.5, -0.4, 0.9, colour, centre)  # boot
+
+    return paint
+
+
+def canopy_shadows(img: F32, gsd: float, rng: np.random.Generator, sun_azimuth: float) -> None:
+    """The shadows of one to four trees standing beside ``img`` (in place): soft dark crowns 3-8 m
+    across, cast away from the sun at ``sun_azimuth`` over whatever lies there (a car park's rows)."""
+    h, w = img.shape[:2]
+    shade = np.zeros((h, w), np.float32)
+    away = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)])
+    for _ in range(int(rng.integers(1, 5))):
+        r = rng.uniform(1.5, 4.0) / gsd
+        c = rng.uniform(0, [w, h]) + away * r
+        for _ in range(int(rng.integers(3, 7))):  # a crown is a few overlapping clumps
+            cx, cy = c + rng.normal(0, 0.35 * r, 2)
+            _ellipse(shade, float(cx), float(cy), r * rng.uniform(0.4, 0.7), r * rng.uniform(0.4, 0.7),
+                     float(rng.uniform(0, 180)), np.array([1.0], np.float32))  # fmt: skip
+    soft = cv2.GaussianBlur(shade, (0, 0), max(0.3 / gsd, 0.6))
+    img *= (1.0 - rng.uniform(0.35, 0.6) * np.clip(soft, 0, 1))[..., None]
 
 
 def camera(img: F32, rng: np.random.Generator, *, tilt: float) -> U8:

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.model.data import Ground, ground_texture, make_dataset, make_patch
-from common.model.look import camera, crowd_layout, draw_look_alike, draw_people_real
+from common.model.data import Ground, draw_car_park, ground_texture, make_dataset, make_patch
+from common.model.look import camera, canopy_shadows, crowd_layout, draw_look_alike, draw_people_real, top_view_cars
 from tests.conftest import SHARED
 
 TRAIN_PHOTOS = SHARED / "realdata" / "images" / "train"
@@ -109,6 +109,50 @@ def test_second_look_crowds_are_drawn_fine_and_its_look_alikes_also_from_afar() 
     far = {d for s in neg if s.gsd > 0.5 for d in s.distractors} - scenery
     assert far == {"car_park", "city", "roofs"}  # only these are drawn beyond the people's range
     assert max(s.gsd for s in neg) <= 0.8
+
+
+def test_a_car_seen_from_above_shows_its_roof_in_its_paint_between_dark_windows() -> None:
+    paint = np.array([40.0, 40.0, 170.0], np.float32)  # red
+    car = top_view_cars(0.0)  # the sun towards +x: shadows fall towards -x
+    for seed in range(20):  # cars and vans
+        img = _flat()
+        car(img, 120.0, 120.0, 90.0, 0.05, np.random.default_rng(seed), paint)  # its front towards +y
+        axis = img[:, 120]
+        body = np.flatnonzero(np.abs(axis - 150.0).max(axis=1) > 1)
+        length = body[-1] - body[0] + 1
+        assert 3.8 / 0.05 - 2 <= length <= 5.5 / 0.05 + 2
+        t = (np.arange(240) - 120.0) / length  # along the car, -0.5 (rear) to 0.5 (front)
+        roof = axis[int(round(120 - 0.15 * length))]
+        np.testing.assert_allclose(roof, np.minimum(paint * 1.06 + 6, 255), atol=1.0)  # the roof in its paint
+        glass = (axis.max(axis=1) < 80) & (np.abs(t) < 0.5)
+        assert glass[(t > 0.0) & (t < 0.4)].any() and glass[(t > -0.45) & (t < -0.25)].any()  # both windows
+        red = (axis[:, 2] > 120) & (axis[:, 0] < 80)
+        assert red.sum() > 2 * glass.sum()  # mostly paint, not a dark blob
+        left, right = img[120, : 120 - 25], img[120, 120 + 25 :]
+        assert left.min() < 0.7 * 150 and right.min() == 150.0  # its shadow on the side away from the sun
+
+
+def test_a_car_park_draws_its_lines_only_when_asked_and_each_car_with_the_painter_given() -> None:
+    calls: list[float] = []
+
+    def note(img: np.ndarray, x: float, y: float, angle: float, gsd: float, rng: object, colour: object) -> None:
+        calls.append(angle)
+
+    bare = _flat()
+    assert draw_car_park(bare, 0.1, np.random.default_rng(3), car=note, lines=False, skew_deg=10.0) == len(calls)
+    np.testing.assert_array_equal(bare, _flat())  # no lines, and the painter drew nothing
+    assert len(calls) > 20 and 5.0 < np.std(calls) < 20.0  # every car through it, turned off its stall
+    lined = _flat()
+    draw_car_park(lined, 0.1, np.random.default_rng(3), car=note, lines=True)
+    assert (lined.min(axis=2) > 180).mean() > 0.005  # the stall lines
+
+
+def test_canopy_shadows_only_darken_part_of_the_ground() -> None:
+    img = _flat()
+    canopy_shadows(img, 0.1, np.random.default_rng(4), 1.0)
+    assert img.max() <= 150.0
+    shaded = (img[..., 0] < 140).mean()
+    assert 0.02 < shaded < 0.8
 
 
 def test_walkers_are_few_and_spread() -> None:
