@@ -129,10 +129,11 @@ def _cmd_eval_real(args: argparse.Namespace) -> int:
     from common.model.realeval import evaluate_real, summarise
 
     det = load_detector(args.weights, backend=args.backend, bf16=None if not args.no_bf16 else False,
-                        threads=args.threads)  # fmt: skip
+                        threads=args.threads, views=args.views)  # fmt: skip
     results = evaluate_real(det, Path(args.real), args.threshold, _scales(args.pyramid))
     summary = summarise(results, args.threshold)
     summary["weights"] = str(args.weights or "default")
+    summary["views"] = args.views
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -153,7 +154,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.real:
         return _cmd_eval_real(args)
     det = load_detector(args.weights, backend=args.backend, bf16=None if not args.no_bf16 else False,
-                        threads=args.threads)  # fmt: skip
+                        threads=args.threads, views=args.views)  # fmt: skip
     images, labels = _data(args)
     probs: list[float] = []
     for i in range(0, len(images), 128):
@@ -161,6 +162,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         probs.extend(float(h.prob.max()) for h in hms)
     m = classification_metrics(labels, np.asarray(probs), threshold=args.threshold)
     m["threshold"] = args.threshold
+    m["views"] = args.views
     if args.json:
         print(json.dumps(m))
     else:
@@ -294,6 +296,10 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     )  # fmt: skip
     e.add_argument("--threshold", type=float, default=0.5)
     e.add_argument("--pyramid", default=None, help="with --real: relative scales combined per cell, e.g. 1,0.5")
+    e.add_argument(
+        "--views", type=int, choices=[1, 2, 4, 8], default=1,
+        help="turns and mirrorings of each frame or patch averaged per cell (1: as it is; that many passes)",
+    )  # fmt: skip
     e.add_argument("--threads", type=int, default=0)
     e.add_argument("--json", action="store_true")
     e.add_argument("--no-bf16", action="store_true")

@@ -14,7 +14,7 @@ import logging
 import math
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ from .errors import ModelError
 from .memo import HeatmapMemo
 from .selection import Bounds, select_backend
 from .train import bf16_supported
+from .views import combine_views, views_of
 
 __all__ = ["DEFAULT_WEIGHTS", "Detector", "Heatmap", "load_detector", "load_weights"]
 
@@ -103,6 +104,8 @@ class Detector:
     ``candidates``: the backends auto-selection may choose from. ``memo_dir``: keep every heatmap
     there by its network input (:mod:`common.model.memo`) and reuse it when the same input comes
     again on the same backend (a recorded flight mapped again); None (default): always compute.
+    ``views`` (1, 2, 4 or 8; default 1): every heatmap the mean of the frame's heatmaps in that many
+    turns and mirrorings (:mod:`common.model.views`), at that many network passes a frame.
     """
 
     def __init__(
@@ -120,7 +123,9 @@ class Detector:
         max_batch: int = 8,
         candidates: Sequence[str] = BACKENDS,
         memo_dir: str | Path | None = None,
+        views: int = 1,
     ) -> None:
+        self.views = views_of(views)
         if isinstance(backend, str) and backend != "auto" and backend not in BACKENDS:
             msg = f"backend must be one of auto, {', '.join(BACKENDS)}; got {backend!r}"
             raise ModelError(msg)
@@ -232,7 +237,17 @@ class Detector:
     def infer_batch(self, frames: list[U8], scale: float | None = None) -> list[Heatmap]:
         """Heatmaps of several frames (e.g. one per drone, as queued). Frames of the same size go
         through the network together, up to ``max_batch`` a pass, where the backend batches without
-        recompiling; ``compile`` runs them one by one (a batch would be a second graph to compile)."""
+        recompiling; ``compile`` runs them one by one (a batch would be a second graph to compile).
+        With ``views`` > 1, each frame's views go through together and their heatmaps are averaged."""
+        if len(self.views) == 1:
+            return self._infer_plain(frames, scale)
+        out = []
+        for f in frames:
+            ref, prob = combine_views(f, self.views, lambda fs: self._infer_plain(fs, scale))
+            out.append(replace(ref, prob=prob))
+        return out
+
+    def _infer_plain(self, frames: list[U8], scale: float | None) -> list[Heatmap]:
         out: list[Heatmap | None] = [None] * len(frames)
         groups: dict[tuple[int, int], list[int]] = {}
         for i, f in enumerate(frames):
@@ -324,6 +339,6 @@ def load_detector(
     or ``"eager"``, ``"compile"``, ``"onnx"``, ``"int8"``; ``bf16``: None = where native, False = fp32
     only (what a board without bf16 runs); ``threads``: 0 = torch's default (the physical cores).
     Other keyword arguments go to :class:`Detector` (``max_side``, ``max_batch``, ``bounds``,
-    ``check_dir``, ``cache_dir``, ``candidates``, ``memo_dir``)."""
+    ``check_dir``, ``cache_dir``, ``candidates``, ``memo_dir``, ``views``)."""
     net, mean, _meta = load_weights(weights or DEFAULT_WEIGHTS)
     return Detector(net, mean, backend=backend, bf16=bf16, threads=threads, **kwargs)

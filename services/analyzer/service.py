@@ -121,7 +121,8 @@ class Analyzer:
             models = []
             for label, weights in self.s.model_list():
                 det = load_detector(weights or None, backend=self.s.backend, max_side=self.s.max_side, bf16=bf16,
-                                    threads=self.s.threads, memo_dir=self.s.heatmap_cache or None)  # fmt: skip
+                                    threads=self.s.threads, memo_dir=self.s.heatmap_cache or None,
+                                    views=self.s.views)  # fmt: skip
                 # the backend chosen (measured correct here) and its first frame paid before going live
                 log.info("%s: %s backend, %s", label, det.warm_up(1280, 720), det.dtype)
                 models.append((label, det))

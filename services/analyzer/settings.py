@@ -40,6 +40,9 @@ class AnalyzerSettings:
     )
     overlay_port: int = field(default=0, metadata={"help": "serve the newest frame + heatmap as MJPEG on this port"})
     overlay_dir: str = field(default="", metadata={"help": "write the newest frame + heatmap as PNGs here"})
+    views: int = field(
+        default=1, metadata={"help": "turns and mirrorings of each frame averaged: 1, 2, 4 or 8 (that many passes)"}
+    )
     heatmap_cache: str = field(
         default="", metadata={"help": "keep heatmaps here by network input and reuse them (a flight mapped again)"}
     )
@@ -74,6 +77,8 @@ class AnalyzerSettings:
             raise ConfigError(
                 f"analyzer.queue/batch/handover_buffer out of range: {self.queue}, {self.batch}, {self.handover_buffer}"
             )
+        if self.views not in (1, 2, 4, 8):
+            raise ConfigError(f"analyzer.views must be 1, 2, 4 or 8, got {self.views!r}")
         if not 0 <= self.overlay_port <= 65535:
             raise ConfigError(f"analyzer.overlay_port must be a TCP port, got {self.overlay_port}")
 

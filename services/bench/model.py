@@ -172,8 +172,9 @@ def run(reps: int = 40, paper_reps: int = 3) -> list[dict[str, Any]]:
     results: list[dict[str, Any]] = []
 
     def add(name: str, sec: float, width: int, height: int, dtype: str, frames_per_call: int = 1,
-            det: Detector | None = None, extra: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
-        gflop = dronenet_gflop(height, width) * frames_per_call
+            det: Detector | None = None, extra: dict[str, Any] | None = None,
+            passes: int = 1) -> dict[str, Any]:  # fmt: skip
+        gflop = dronenet_gflop(height, width) * frames_per_call * passes  # passes: network passes a frame (views)
         r: dict[str, Any] = {"name": name, "fps": frames_per_call / sec, "ms_per_frame": 1000 * sec / frames_per_call,
                              "width": width, "height": height, "dtype": dtype,
                              "gflop_per_frame": gflop / frames_per_call, "gflops_achieved": gflop / sec,
@@ -220,6 +221,9 @@ def run(reps: int = 40, paper_reps: int = 3) -> list[dict[str, Any]]:
         runs.append((name, auto, 1, extra))
         if name == "default":
             runs.append(("default_batch3", auto, 3, {}))
+            for n in (2, 8):  # the frame's turns and mirrorings averaged: n passes a frame, on the same backend
+                views = Detector(net, mean, backend=auto.backend, bf16=auto.bf16, views=n)
+                runs.append((f"default_views{n}", views, 1, {"views": n}))
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     for det in {id(r[1]): r[1] for r in runs}.values():
         det.infer_batch(frames[:3])  # warm-up: first calls, and compile's batch shapes
@@ -238,8 +242,9 @@ def run(reps: int = 40, paper_reps: int = 3) -> list[dict[str, Any]]:
         if name.startswith("default"):
             base = sec.get("baseline_default", sec["baseline_fp32"]) if name != "default_fp32" else sec["baseline_fp32"]
             extra = {**extra, "speedup_vs_baseline": base / sec[name], "speedup_vs_paper": t_paper / sec[name]}
-        add(name, sec[name] * per_call, sw, sh, det.dtype, per_call, det=det if per_call == 1 else None,
-            extra={"backend": det.backend, **extra})  # fmt: skip
+        passes = len(det.views)  # network passes a frame
+        add(name, sec[name] * per_call, sw, sh, det.dtype, per_call, det=det if per_call == 1 and passes == 1 else None,
+            extra={"backend": det.backend, **extra}, passes=passes)  # fmt: skip
     for r in results:
         r["matmul_peak_gflops"] = peaks[r["dtype"]]
         r["fraction_of_peak"] = r["gflops_achieved"] / r["matmul_peak_gflops"]
