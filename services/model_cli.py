@@ -105,9 +105,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         edges, truth = edge_windows(args.edge_windows, seed=args.seed)
         meta = {**meta, "edge_windows": args.edge_windows, "edge_crowd_share": round(float(truth.mean()), 3)}
+    real = None
+    if args.real_windows < 0:
+        msg = f"--real-windows must be >= 0, got {args.real_windows}"
+        raise ValueError(msg)
+    if args.real_windows:
+        if library is None or args.equivariance <= 0:
+            msg = (f"--real-windows {args.real_windows} needs --backgrounds DIR (their photos) and --equivariance > 0 "
+                   f"(their use), got {args.backgrounds!r} and {args.equivariance}")  # fmt: skip
+            raise ValueError(msg)
+        real = library.windows(args.real_windows, np.random.default_rng(args.seed + 7919))
+        meta = {**meta, "real_windows": args.real_windows}
     images, labels = _data(args, library)
     _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta, edges=edges,
-                      edge_truth=truth if args.edge_labels else None)  # fmt: skip
+                      edge_truth=truth if args.edge_labels else None, real_windows=real)  # fmt: skip
     line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,
             **result.metrics}  # fmt: skip
     print(json.dumps(line), flush=True)
@@ -269,6 +280,11 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     t.add_argument(
         "--equivariance", type=float, default=0.0,
         help="weight of the turn-consistency loss: a patch and its turned copy get the same verdict (0: off)",
+    )  # fmt: skip
+    t.add_argument(
+        "--real-windows", type=int, default=0,
+        help="with --backgrounds and --equivariance: N unlabelled windows of the photos (zoom 0.2-1, turned) "
+             "whose turn-consistency loss is added on a quarter batch every step (default 0: none)",
     )  # fmt: skip
     t.add_argument(
         "--edge-windows", type=int, default=0,

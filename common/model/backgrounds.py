@@ -46,6 +46,37 @@ class BackgroundLibrary:
             hashes.append(hashlib.sha256(data).hexdigest())
         return cls(tuple(images), tuple(p.name for p in files), tuple(hashes))
 
+    def windows(self, n: int, rng: np.random.Generator, zooms: tuple[float, float] = (0.2, 1.0)) -> U8:
+        """``n`` random 128-px windows (n, 128, 128, 3) BGR uint8 of the photos: a photo at random, a
+        zoom log-uniform in ``zooms``, a quarter turn, a place; windows with more than 1 % no-data
+        (pure white or black) are drawn again. Deterministic in ``rng``."""
+        size = 128
+        if n < 1 or not self.images:
+            msg = f"windows need n >= 1 and photos, got n={n} and {len(self.images)} photos"
+            raise ModelError(msg)
+        out = np.zeros((n, size, size, 3), np.uint8)
+        k = 0
+        for _ in range(50 * n):
+            if k == n:
+                break
+            img = self.images[int(rng.integers(0, len(self.images)))]
+            zoom = float(np.exp(rng.uniform(np.log(zooms[0]), np.log(zooms[1]))))
+            h, w = img.shape[:2]
+            if min(h, w) * zoom < size:
+                continue
+            cw = int(size / zoom)  # the window's side in the photo's pixels
+            y0, x0 = int(rng.integers(0, h - cw + 1)), int(rng.integers(0, w - cw + 1))
+            crop = cv2.resize(img[y0 : y0 + cw, x0 : x0 + cw], (size, size), interpolation=cv2.INTER_AREA)
+            win = np.rot90(crop, int(rng.integers(0, 4)))
+            nodata = (win.min(axis=2) >= 250) | (win.max(axis=2) <= 4)
+            if float(nodata.mean()) <= 0.01:
+                out[k] = win
+                k += 1
+        if k < n:
+            msg = f"only {k} of {n} windows without no-data found in {list(self.names)}"
+            raise ModelError(msg)
+        return out
+
     def manifest(self) -> list[dict[str, str]]:
         """Names and SHA-256 of the photos (for the weights' metadata)."""
         return [{"file": n, "sha256": h} for n, h in zip(self.names, self.sha256, strict=True)]

@@ -221,6 +221,7 @@ def train(
     data_meta: dict[str, Any] | None = None,
     edges: U8 | None = None,
     edge_truth: NDArray[np.bool_] | None = None,
+    real_windows: U8 | None = None,
 ) -> tuple[DroneNet, TrainResult]:
     """Train on patches (N, 128, 128, 3) BGR uint8 with labels (N,); hold out ``val_fraction``.
 
@@ -235,6 +236,9 @@ def train(
     adds their turn-consistency loss with the same weight. With ``edge_truth`` (their masks (M, 128,
     128): which pixels show crowd) and ``cfg.edge_labels``, the same windows also add that weight x
     the cross-entropy against the share of crowd in their central 8 x 8 pixels (``edge_targets``).
+    With ``real_windows`` (unlabelled windows of real photos, (R, 128, 128, 3)) and
+    ``cfg.equivariance``, every step also adds their turn-consistency loss on a quarter batch of
+    them: the network's verdict on real textures should not change with a turn of the image.
     """
     if images.ndim != 4 or images.shape[1:] != (128, 128, 3):
         msg = f"training images must have shape (N, 128, 128, 3), got {images.shape}"
@@ -244,6 +248,11 @@ def train(
         raise ModelError(msg)
     if edges is not None and (edges.ndim != 4 or edges.shape[1:] != (128, 128, 3) or len(edges) == 0):
         msg = f"edge windows must have shape (M > 0, 128, 128, 3), got {edges.shape}"
+        raise ModelError(msg)
+    if real_windows is not None and (real_windows.ndim != 4 or real_windows.shape[1:] != (128, 128, 3)
+                                     or len(real_windows) == 0 or cfg.equivariance <= 0):  # fmt: skip
+        msg = (f"real windows must have shape (R > 0, 128, 128, 3) and need equivariance > 0, got "
+               f"{real_windows.shape} and {cfg.equivariance}")  # fmt: skip
         raise ModelError(msg)
     if cfg.edge_labels > 0 and (edges is None or edge_truth is None):
         msg = "the labelled edge term (edge_labels > 0) needs edge windows and their truth"
@@ -312,6 +321,8 @@ def train(
                     loss = loss + cfg.equivariance * _turn_consistency(model, x, logits, int(rng.integers(1, 4)))
                 if edges is not None and (cfg.equivariance > 0 or cfg.edge_labels > 0):
                     loss = loss + _edge_terms(model, edges, targets, len(idx) // 2, rng, cfg)
+                if real_windows is not None:
+                    loss = loss + _edge_terms(model, real_windows, None, len(idx) // 4, rng, cfg)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.clip_norm > 0:

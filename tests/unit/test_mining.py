@@ -113,3 +113,51 @@ def test_mined_negatives_go_into_the_batches_and_the_metadata(tmp_path: Path, li
 def test_a_bad_mine_share_is_named() -> None:
     with pytest.raises(ModelError, match="mine share"):
         TrainConfig(mine_share=1.5)
+
+
+def test_real_windows_are_crops_of_the_photos_at_random_zooms_without_no_data(library: BackgroundLibrary) -> None:
+    wins = library.windows(40, np.random.default_rng(5))
+    assert wins.shape == (40, RECEPTIVE_FIELD, RECEPTIVE_FIELD, 3) and wins.dtype == np.uint8
+    np.testing.assert_array_equal(wins, library.windows(40, np.random.default_rng(5)))  # deterministic
+    nodata = (wins.min(axis=3) >= 250) | (wins.max(axis=3) <= 4)
+    assert float(nodata.reshape(40, -1).mean(axis=1).max()) <= 0.01
+    assert len({w.tobytes() for w in wins}) == 40 and float(wins.reshape(40, -1).std(axis=1).min()) > 2.0
+    # every window is a photo's crop: its mean colour is one the photos have (within a zoom's blur)
+    means = np.array([img.reshape(-1, 3).mean(axis=0) for img in library.images])
+    gap = np.abs(wins.reshape(40, -1, 3).mean(axis=1)[:, None] - means[None]).max(axis=2).min(axis=1)
+    assert float(gap.max()) < 120
+    with pytest.raises(ModelError, match="windows need n >= 1 and photos, got n=0"):
+        library.windows(0, np.random.default_rng(0))
+
+
+def test_train_holds_real_windows_to_the_consistency_loss_and_refuses_them_without_it(
+    library: BackgroundLibrary,
+) -> None:
+    from common.model.detector import DEFAULT_WEIGHTS
+    from common.sim.crops import edge_windows
+
+    x, y = make_dataset(32, seed=21)
+    cfg = TrainConfig(epochs=1, batch_size=16, max_steps=1, threads=1, seed=3, bf16=False,
+                      init=str(DEFAULT_WEIGHTS), equivariance=5.0)  # fmt: skip
+    plain = train(x, y, cfg, None, progress=False)[0].conv6.weight.detach().clone()
+    # windows whose verdict changes with a turn (crowd edges): a term too small to change the sign of any
+    # parameter's gradient would leave Adam's first step as it was
+    inconsistent = edge_windows(8, seed=4, seeds=(1,), names=("square",), progress=False)[0]
+    held = train(x, y, cfg, None, progress=False, real_windows=inconsistent)[0].conv6.weight.detach().clone()
+    assert not torch.equal(plain, held)
+    real = library.windows(16, np.random.default_rng(1))
+    off = TrainConfig(epochs=1, batch_size=16, max_steps=1, threads=1, seed=3, bf16=False)
+    with pytest.raises(ModelError, match="real windows .* need equivariance > 0, got .* and 0.0"):
+        train(x, y, off, None, progress=False, real_windows=real)
+
+
+def test_the_command_line_refuses_real_windows_without_photos_or_the_consistency_loss(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    for extra, said in (([], "--real-windows 5 needs --backgrounds DIR"),
+                        (["--backgrounds", str(TRAIN_PHOTOS)], "and --equivariance > 0")):  # fmt: skip
+        cmd = [sys.executable, "-m", "services.cli", "train", "--synthetic", "8", "--real-windows", "5", *extra]
+        out = subprocess.run([*cmd, "--out", str(tmp_path / "w.pt")], capture_output=True, text=True, check=False)
+        assert out.returncode != 0 and said in out.stderr, out.stderr
+        assert not (tmp_path / "w.pt").exists()
