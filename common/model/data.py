@@ -473,14 +473,14 @@ def make_dataset(
 
 
 # the second look's look-alikes among its negatives, and how often each is drawn
-_LOOK_ALIKES = ("walkers", "birds", "flowers", "stalls", "branches", "clutter", "city", "roofs")
-_LOOK_ALIKE_P = (0.2, 0.1, 0.1, 0.1, 0.1, 0.1, 0.15, 0.15)
+_LOOK_ALIKES = ("walkers", "birds", "flowers", "stalls", "branches", "clutter", "city", "roofs", "market")
+_LOOK_ALIKE_P = (0.18, 0.09, 0.09, 0.09, 0.09, 0.09, 0.13, 0.13, 0.11)
 # the second look's crowds are drawn at 2-12 cm/px (people 14 px long and more): finer detail than the
 # first look's, whose crowds span the whole GSD_RANGE; tiny realistic people on real grounds taught
 # the network that any busy texture is crowd (docs/benchmarks.md, a1 against rl4)
 _REAL_CROWD_GSD = (GSD_RANGE[0], 0.12)
-# the coarsest view of the second look's negatives (car parks, city blocks, packed roofs): a frame
-# brought to the working scale without telemetry can be at 50-80 cm/px, where nothing is a crowd
+# the coarsest view of the second look's negatives (car parks, city blocks, packed roofs, street markets):
+# a frame brought to the working scale without telemetry can be at 50-80 cm/px, where nothing is a crowd
 _REAL_COARSEST = 0.8
 
 
@@ -497,7 +497,8 @@ def real_patch(
     a tilted view, in crowd layouts (filling, lining a street, groups, an edge); on a crop of one of
     ``photos`` (40 % of the patches, where given) or a procedural ground; a third of the crowds and
     of the walkers made of real ``people`` cut out (where given), the rest drawn; negatives with
-    look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks, packed roofs) and
+    look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks, packed roofs, street
+    markets) and
     ``car_parks`` car parks (seen from 6-80 cm/px, cars from above, :func:`look.top_view_cars`); through
     the camera."""
     from .cutouts import paste_people
@@ -520,6 +521,13 @@ def real_patch(
         gsd = _log_uniform(rng, 0.06, _REAL_COARSEST)
     elif crowd and gsd > _REAL_CROWD_GSD[1]:
         gsd = _log_uniform(rng, *_REAL_CROWD_GSD)
+    look_alike = ""  # chosen before the ground, so that the ground is drawn at the look-alike's scale
+    if not crowd and not car_park and rng.random() < 0.6:
+        look_alike = str(rng.choice(_LOOK_ALIKES, p=_LOOK_ALIKE_P))
+        if look_alike == "city":  # seen from higher up: blocks are tens of metres
+            gsd = _log_uniform(rng, 0.12, _REAL_COARSEST)
+        elif look_alike in ("roofs", "market"):
+            gsd = _log_uniform(rng, 0.06, _REAL_COARSEST)
     sun_az = rng.uniform(0, 2 * math.pi)
     sun_el = math.radians(rng.uniform(15, 75))
     tilt = math.radians(rng.uniform(10, 55)) if rng.random() < 0.4 else math.radians(rng.uniform(0, 8))
@@ -559,12 +567,8 @@ def real_patch(
             draw_people_real(img, pts, gsd, rng, sun_azimuth=sun_az, sun_elevation=sun_el, tilt=tilt,
                              muted=rng.uniform(0.5, 0.95))  # fmt: skip
         n_people += len(pts)
-    elif not car_park and rng.random() < 0.6:
-        kind = str(rng.choice(_LOOK_ALIKES, p=_LOOK_ALIKE_P))
-        if kind == "city":  # seen from higher up: blocks are tens of metres
-            gsd = _log_uniform(rng, 0.12, _REAL_COARSEST)
-        elif kind == "roofs":
-            gsd = _log_uniform(rng, 0.06, _REAL_COARSEST)
+    elif look_alike:
+        kind = look_alike
         if kind == "walkers" and people and rng.random() < 1 / 3:
             k = walker_count(rng, big, big, gsd)
             paste_people(img, rng.uniform(0, big, (k, 2)), gsd, people, rng)

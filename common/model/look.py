@@ -230,8 +230,9 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
     coloured dots), ``stalls`` (market stalls and umbrellas), ``branches`` (dead wood and driftwood:
     a tangle of pale and dark sticks with their shadows), ``clutter`` (a roof's or a yard's boxes,
     vents and pipes), ``city`` (blocks of roofs with clutter, cars in the streets between; for
-    10-50 cm/px) or ``roofs`` (a packed quarter of small corrugated roofs of many colours). Returns
-    the people drawn (walkers)."""
+    10-50 cm/px), ``roofs`` (a packed quarter of small corrugated roofs of many colours) or
+    ``market`` (a street market: umbrellas and tarpaulins in a row along one or both sides of a
+    shaded street, a wall behind them). Returns the people drawn (walkers)."""
     h, w = img.shape[:2]
     if kind == "branches":
         shade = np.zeros(img.shape[:2], np.float32)
@@ -341,6 +342,35 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             col = cols[int(rng.integers(0, 2))] * rng.uniform(0.85, 1.1)
             cv2.circle(img, _pt(x, y), max(round(r * rng.uniform(0.6, 1.4) * _SCALE), 6), col.tolist(), -1,
                        cv2.LINE_AA, _SHIFT)  # fmt: skip
+        return 0
+    if kind == "market":  # a street market: umbrellas and tarpaulins in a row along a street, a wall behind
+        from .data import Ground, ground_texture
+
+        theta = rng.uniform(0, math.pi)
+        u, v = np.array([math.cos(theta), math.sin(theta)]), np.array([-math.sin(theta), math.cos(theta)])
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        across = (xx - w / 2) * v[0] + (yy - h / 2) * v[1] + rng.uniform(-0.25, 0.25) * min(w, h)
+        street = rng.uniform(4.0, 9.0) / gsd
+        img[np.abs(across) < street / 2] *= rng.uniform(0.4, 0.75)  # the street, in the buildings' shade
+        wall = (across > street / 2) & (across < street / 2 + rng.uniform(1.0, 4.0) / gsd)
+        img[wall] = ground_texture(Ground.ROOF, h, w, rng, gsd)[wall] * rng.uniform(1.0, 1.4)
+        sides = (1.0,) if rng.random() < 0.6 else (1.0, -1.0)
+        row_reach = math.hypot(w, h)
+        for side in sides:
+            along = -row_reach / 2
+            while along < row_reach / 2:
+                span = rng.uniform(1.5, 3.0) / gsd
+                along += span * rng.uniform(0.8, 1.6)
+                if rng.random() < 0.2:
+                    continue  # a gap in the row
+                c0 = np.array([w / 2, h / 2]) + u * along + v * side * (street / 2 - span * rng.uniform(0.3, 0.7))
+                col = (_BRIGHT if rng.random() < 0.6 else _MUTED)[int(rng.integers(0, 6))] * rng.uniform(0.7, 1.1)
+                if rng.random() < 0.5:  # an umbrella
+                    cv2.circle(img, _pt(*c0), round(span * 0.5 * _SCALE), col.tolist(), -1, cv2.LINE_AA, _SHIFT)
+                else:  # a tarpaulin or an awning
+                    box = cv2.boxPoints(((float(c0[0]), float(c0[1])), (span, span * rng.uniform(0.6, 1.0)),
+                                         math.degrees(theta) + rng.normal(0, 8)))  # fmt: skip
+                    cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
         return 0
     # stalls: a grid of awnings (2-3 m) and round umbrellas, bright and striped
     step = rng.uniform(2.5, 4.0) / gsd

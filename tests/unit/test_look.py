@@ -93,7 +93,8 @@ def test_second_look_patches_are_labelled_crowds_and_look_alikes_that_are_not() 
     grounds = Counter(s.ground for s in pos + neg)
     assert 0.2 < grounds[Ground.PHOTO] / len(pos + neg) < 0.55  # 40 % on the photos (none under car parks)
     looks = Counter(d for s in neg for d in s.distractors)
-    assert {"walkers", "birds", "flowers", "stalls", "branches", "clutter", "city", "roofs", "car_park"} <= set(looks)
+    kinds = {"walkers", "birds", "flowers", "stalls", "branches", "clutter", "city", "roofs", "market", "car_park"}
+    assert kinds <= set(looks)
     for s in neg:  # sparse walkers only: at most a dozen, at most 0.04 per m2 of the drawn area
         assert s.people <= min(12, max(1, math.floor(0.04 * (160 * s.gsd) ** 2)))
     no_photos = [make_patch(rng, False, real_look=1.0)[1] for _ in range(30)]
@@ -104,10 +105,10 @@ def test_second_look_crowds_are_drawn_fine_and_its_look_alikes_also_from_afar() 
     rng = np.random.default_rng(8)
     pos = [make_patch(rng, True, real_look=1.0)[1].gsd for _ in range(60)]
     assert max(pos) <= 0.12 and min(pos) < 0.04 and max(pos) > 0.09  # people 14 px long and more
-    neg = [make_patch(rng, False, real_look=1.0, car_parks=0.3)[1] for _ in range(200)]
+    neg = [make_patch(rng, False, real_look=1.0, car_parks=0.3)[1] for _ in range(400)]
     scenery = {"car", "tree", "bush", "marking"}  # drawn into any patch at its scale
     far = {d for s in neg if s.gsd > 0.5 for d in s.distractors} - scenery
-    assert far == {"car_park", "city", "roofs"}  # only these are drawn beyond the people's range
+    assert far == {"car_park", "city", "roofs", "market"}  # only these are drawn beyond the people's range
     assert max(s.gsd for s in neg) <= 0.8
 
 
