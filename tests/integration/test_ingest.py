@@ -24,7 +24,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.quaternion import QuaternionBase
 
-from common.bus import Bus, Intake, Overflow
+from common.bus import Bus, Intake, Overflow, Qos
 from common.counters import Counters
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Message, decode
 from common.runtime import serve
@@ -76,6 +76,11 @@ async def running(endpoint: str, **settings: Any) -> AsyncIterator[Harness]:
         bus.subscribe(bus.keys.all_telemetry, intake)
         bus.subscribe(bus.keys.all_frames, intake)
         assert not await bus.wait_alive(["ingest"], timeout=30.0), "ingest never became ready"
+        # the token says the service is up, not that our subscription has reached its peer: a put before
+        # that is dropped (seen once in a loaded CI run), so wait for its telemetry publisher to match
+        assert ingest.ctx is not None
+        own = ingest.ctx.bus
+        assert await own.wait_matching(own.keys.gps("d1"), Qos.DATA, timeout=30.0), "nobody subscribes to gps"
         yield Harness(bus, intake, ingest)
     finally:
         if ingest.ctx is not None:
