@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.model.layers import BACKENDS, CONV_LAYERS
+from common.model.views import VIEWS
 
 if TYPE_CHECKING:
     from common.model.backgrounds import BackgroundLibrary
@@ -313,7 +314,7 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     e.add_argument("--threshold", type=float, default=0.5)
     e.add_argument("--pyramid", default=None, help="with --real: relative scales combined per cell, e.g. 1,0.5")
     e.add_argument(
-        "--views", type=int, choices=[1, 2, 4, 8], default=1,
+        "--views", type=int, choices=sorted(VIEWS), default=1,
         help="turns and mirrorings of each frame or patch averaged per cell (1: as it is; that many passes)",
     )  # fmt: skip
     e.add_argument("--threads", type=int, default=0)

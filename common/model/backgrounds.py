@@ -10,16 +10,23 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .data import _log_uniform
 from .errors import ModelError
 
-__all__ = ["BackgroundLibrary"]
+__all__ = ["BackgroundLibrary", "nodata_share"]
 
 U8 = NDArray[np.uint8]
+
+
+def nodata_share(img: NDArray[Any]) -> float:
+    """The share of ``img``'s pixels that are a photo's no-data fill: pure white or pure black."""
+    return float(((img.min(axis=2) >= 250) | (img.max(axis=2) <= 4)).mean())
 
 
 @dataclass(frozen=True)
@@ -60,7 +67,7 @@ class BackgroundLibrary:
             if k == n:
                 break
             img = self.images[int(rng.integers(0, len(self.images)))]
-            zoom = float(np.exp(rng.uniform(np.log(zooms[0]), np.log(zooms[1]))))
+            zoom = _log_uniform(rng, *zooms)
             h, w = img.shape[:2]
             if min(h, w) * zoom < size:
                 continue
@@ -68,8 +75,7 @@ class BackgroundLibrary:
             y0, x0 = int(rng.integers(0, h - cw + 1)), int(rng.integers(0, w - cw + 1))
             crop = cv2.resize(img[y0 : y0 + cw, x0 : x0 + cw], (size, size), interpolation=cv2.INTER_AREA)
             win = np.rot90(crop, int(rng.integers(0, 4)))
-            nodata = (win.min(axis=2) >= 250) | (win.max(axis=2) <= 4)
-            if float(nodata.mean()) <= 0.01:
+            if nodata_share(win) <= 0.01:
                 out[k] = win
                 k += 1
         if k < n:

@@ -227,6 +227,11 @@ _CAR_PAINT = np.array(
 _CAR_PAINT_P = np.array([0.2, 0.1, 0.14, 0.1, 0.1, 0.12, 0.06, 0.06, 0.04, 0.03, 0.03, 0.02])
 
 
+def car_paint(rng: np.random.Generator) -> NDArray[np.float32]:
+    """A parked car's body colour (BGR): one of ``_CAR_PAINT`` by its share, a little lighter or darker."""
+    return np.asarray(_CAR_PAINT[rng.choice(len(_CAR_PAINT), p=_CAR_PAINT_P)] * rng.uniform(0.85, 1.05), np.float32)
+
+
 def draw_car_park(
     img: F32, gsd: float, rng: np.random.Generator, *, car: CarPainter | None = None, lines: bool = True,
     skew_deg: float = 2.0,
@@ -261,7 +266,7 @@ def draw_car_park(
                     cv2.line(img, _pt(*p0), _pt(*p1), line.tolist(), max(round(0.12 / gsd), 1), cv2.LINE_AA, _SHIFT)
                 if not (-depth < a[0] < w + depth and -depth < a[1] < h + depth) or rng.random() > taken:
                     continue
-                paint = _CAR_PAINT[rng.choice(len(_CAR_PAINT), p=_CAR_PAINT_P)] * rng.uniform(0.85, 1.05)
+                paint = car_paint(rng)
                 jitter = rng.normal(0, 0.1 / gsd, 2)
                 angle = math.degrees(theta) + 90.0 + rng.normal(0, skew_deg)
                 car(img, float(a[0] + jitter[0]), float(a[1] + jitter[1]), angle, gsd, rng, paint)
@@ -497,10 +502,9 @@ def real_patch(
     a tilted view, in crowd layouts (filling, lining a street, groups, an edge); on a crop of one of
     ``photos`` (40 % of the patches, where given) or a procedural ground; a third of the crowds and
     of the walkers made of real ``people`` cut out (where given), the rest drawn; negatives with
-    look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks, packed roofs, street
-    markets) and
-    ``car_parks`` car parks (seen from 6-80 cm/px, cars from above, :func:`look.top_view_cars`); through
-    the camera."""
+    look-alikes (60 %: walkers, birds, flowers, stalls, branches, clutter, city blocks, packed roofs,
+    street markets) and ``car_parks`` car parks (seen from 6-80 cm/px, cars from above,
+    :func:`look.top_view_cars`); through the camera."""
     from .cutouts import paste_people
     from .look import (
         camera,

@@ -30,7 +30,7 @@ from .errors import ModelError
 from .memo import HeatmapMemo
 from .selection import Bounds, select_backend
 from .train import bf16_supported
-from .views import combine_views, views_of
+from .views import cell_centres, combine_views, sample_at, views_of
 
 __all__ = ["DEFAULT_WEIGHTS", "Detector", "Heatmap", "load_detector", "load_weights"]
 
@@ -304,16 +304,8 @@ class Detector:
         usable = [s for s in scales if min(round(w * base * s), round(h * base * s)) >= RECEPTIVE_FIELD]
         maps = [self.infer_batch([frame_bgr], base * s)[0] for s in (usable or [scales[0]])]
         ref = maps[0]
-        rows, cols = ref.prob.shape
-        ii, jj = np.mgrid[0:rows, 0:cols]
-        uv = ref.cell_to_pixel(np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64))
-        layers = [ref.prob]
-        for hm in maps[1:]:
-            mx = ((uv[:, 0] - hm.offset[0]) / hm.stride[0]).reshape(rows, cols).astype(np.float32)
-            my = ((uv[:, 1] - hm.offset[1]) / hm.stride[1]).reshape(rows, cols).astype(np.float32)
-            sampled = cv2.remap(hm.prob, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            layers.append(np.asarray(sampled, dtype=np.float32))
-        stack = np.stack(layers)
+        uv = cell_centres(ref)
+        stack = np.stack([ref.prob] + [sample_at(hm, uv, ref.prob.shape) for hm in maps[1:]])
         prob = stack.mean(axis=0) if combine == "mean" else stack.max(axis=0)
         return Heatmap(
             prob=np.asarray(prob, dtype=np.float32),

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .backgrounds import nodata_share
 from .data import _SCALE, _SHIFT, CarPainter, _ellipse, _log_uniform, _pt
 
 __all__ = [
@@ -207,8 +208,7 @@ def real_ground(photos: tuple[U8, ...], size: int, rng: np.random.Generator) -> 
     side = min(round(size / zoom), h, w)
     y0, x0 = int(rng.integers(0, h - side + 1)), int(rng.integers(0, w - side + 1))
     crop = img[y0 : y0 + side, x0 : x0 + side]
-    nodata = (crop.min(axis=2) >= 250) | (crop.max(axis=2) <= 4)
-    if float(nodata.mean()) > 0.01:
+    if nodata_share(crop) > 0.01:
         return None
     crop = np.rot90(cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA if side > size else cv2.INTER_LINEAR),
                     int(rng.integers(0, 4)))  # fmt: skip
@@ -255,7 +255,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             cv2.line(img, _pt(x0, y0), _pt(x1, y1), col.tolist(), t, cv2.LINE_AA, _SHIFT)
         return 0
     if kind == "city":  # blocks of roofs with their clutter, streets between them with cars
-        from .data import _CAR_PAINT, _CAR_PAINT_P, Ground, ground_texture
+        from .data import Ground, car_paint, ground_texture
 
         car = top_view_cars(sun_azimuth)
 
@@ -273,7 +273,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                     draw_look_alike(img[y0:y1, x0:x1], gsd, rng, "clutter", sun_azimuth, sun_elevation)
                 for _ in range(int(rng.integers(0, 6))):  # cars along the street below the block
                     cx, cy = rng.uniform(x, x + bw), y + bh + rng.uniform(0.2, 0.8) * street
-                    paint = _CAR_PAINT[rng.choice(len(_CAR_PAINT), p=_CAR_PAINT_P)] * rng.uniform(0.85, 1.05)
+                    paint = car_paint(rng)
                     car(img, float(cx), float(cy), rng.normal(0, 3), gsd, rng, paint)
                 y += bh + street
             x += bw + street

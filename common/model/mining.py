@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from .backgrounds import BackgroundLibrary
+from .backgrounds import BackgroundLibrary, nodata_share
 from .dronenet import RECEPTIVE_FIELD, STRIDE, DroneNet
 from .train import preprocess_batch
 
@@ -59,10 +59,8 @@ class NegativeMiner:
                     for k in order:
                         y0, x0 = STRIDE * int(ii[k]), STRIDE * int(jj[k])
                         win = small[y0 : y0 + RECEPTIVE_FIELD, x0 : x0 + RECEPTIVE_FIELD]
-                        if win.shape[:2] == (RECEPTIVE_FIELD, RECEPTIVE_FIELD):
-                            nodata = (win.min(axis=2) >= 250) | (win.max(axis=2) <= 4)
-                            if float(nodata.mean()) <= 0.01:
-                                found.append((float(prob[ii[k], jj[k]]), np.ascontiguousarray(win)))
+                        if win.shape[:2] == (RECEPTIVE_FIELD, RECEPTIVE_FIELD) and nodata_share(win) <= 0.01:
+                            found.append((float(prob[ii[k], jj[k]]), np.ascontiguousarray(win)))
         model.train(was_training)
         found.sort(key=lambda t: -t[0])
         wins = [w for _, w in found[: self.per_round]]

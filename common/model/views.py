@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from .errors import ModelError
 
-__all__ = ["VIEWS", "apply_view", "combine_views", "view_points", "views_of"]
+__all__ = ["VIEWS", "apply_view", "cell_centres", "combine_views", "sample_at", "view_points", "views_of"]
 
 U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
@@ -81,6 +81,21 @@ class _Grid(Protocol):  # what combine_views needs of a Heatmap (the detector im
 G = TypeVar("G", bound=_Grid)
 
 
+def cell_centres(ref: _Grid) -> NDArray[np.float64]:
+    """The frame pixels (rows x cols, 2) as (u, v) at the centres of ``ref``'s cells, row by row."""
+    rows, cols = ref.prob.shape
+    ii, jj = np.mgrid[0:rows, 0:cols]
+    return ref.cell_to_pixel(np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64))
+
+
+def sample_at(hm: _Grid, uv: NDArray[np.float64], shape: tuple[int, int]) -> F32:
+    """``hm``'s probabilities sampled (bilinear, edges held) at its frame's pixels ``uv`` (N, 2),
+    as an array of ``shape`` (N cells)."""
+    mx = ((uv[:, 0] - hm.offset[0]) / hm.stride[0]).reshape(shape).astype(np.float32)
+    my = ((uv[:, 1] - hm.offset[1]) / hm.stride[1]).reshape(shape).astype(np.float32)
+    return np.asarray(cv2.remap(hm.prob, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), np.float32)
+
+
 def combine_views(frame: U8, views: tuple[View, ...], infer: Callable[[list[U8]], Sequence[G]]) -> tuple[G, F32]:
     """The identity view's heatmap (``views[0]`` must be the identity) and the mean, on its grid, of
     the crowd probabilities of ``frame`` seen in every one of ``views``: ``infer`` takes the views'
@@ -92,13 +107,8 @@ def combine_views(frame: U8, views: tuple[View, ...], infer: Callable[[list[U8]]
     h, w = frame.shape[:2]
     maps = infer([apply_view(frame, v) for v in views])
     ref = maps[0]
-    rows, cols = ref.prob.shape
-    ii, jj = np.mgrid[0:rows, 0:cols]
-    uv = ref.cell_to_pixel(np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64))
+    uv = cell_centres(ref)
     total = ref.prob.astype(np.float32).copy()
     for view, hm in zip(views[1:], maps[1:], strict=True):
-        p = view_points(uv, w, h, view)
-        mx = ((p[:, 0] - hm.offset[0]) / hm.stride[0]).reshape(rows, cols).astype(np.float32)
-        my = ((p[:, 1] - hm.offset[1]) / hm.stride[1]).reshape(rows, cols).astype(np.float32)
-        total += cv2.remap(hm.prob, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        total += sample_at(hm, view_points(uv, w, h, view), ref.prob.shape)
     return ref, np.asarray(total / len(views), dtype=np.float32)

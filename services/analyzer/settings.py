@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from common.config import ConfigError
 from common.keys import check_name
 from common.model.layers import BACKENDS
+from common.model.views import VIEWS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,7 +78,7 @@ class AnalyzerSettings:
             raise ConfigError(
                 f"analyzer.queue/batch/handover_buffer out of range: {self.queue}, {self.batch}, {self.handover_buffer}"
             )
-        if self.views not in (1, 2, 4, 8):
+        if self.views not in VIEWS:
             raise ConfigError(f"analyzer.views must be 1, 2, 4 or 8, got {self.views!r}")
         if not 0 <= self.overlay_port <= 65535:
             raise ConfigError(f"analyzer.overlay_port must be a TCP port, got {self.overlay_port}")
