@@ -1,4 +1,4 @@
-"""`semmap train` and `semmap model {eval,import-caffe,export,average}`: the detector's commands."""
+"""`semmap train` and `semmap model {eval,import-caffe,export,average,calibrate}`: the detector's commands."""
 
 from __future__ import annotations
 
@@ -231,6 +231,32 @@ def _cmd_average(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from common.model.calibrate import calibrate_weights
+    from common.model.data import make_dataset
+    from common.model.train import save_weights
+
+    if args.negatives < 100:
+        msg = f"--negatives must be at least 100 (a false alarm rate needs them), got {args.negatives}"
+        raise ValueError(msg)
+    for name, share in (("--car-parks", args.car_parks), ("--real-look", args.real_look)):
+        if not 0.0 <= share <= 1.0:
+            msg = f"{name} must be a share in [0, 1], got {share}"
+            raise ValueError(msg)
+    photos, _ = _second_look_parts(_library(args) if args.real_look else None, False)
+    negatives, _ = make_dataset(args.negatives, args.seed * 1_000_003, crowd_fraction=0.0, car_parks=args.car_parks,
+                                real_look=args.real_look, photos=photos)  # fmt: skip
+    net, mean, meta = calibrate_weights(args.weights, negatives, fpr=args.fpr, match=args.match)
+    meta["calibration"] |= {"seed": args.seed, "car_parks": args.car_parks, "real_look": args.real_look,
+                            "backgrounds": args.backgrounds}  # fmt: skip
+    save_weights(net, Path(args.out), meta, mean)
+    c = meta["calibration"]
+    print(f"wrote {args.out}: crowd logit shifted by {c['logit_shift']:+.3f}; false alarms on {c['negatives']} "
+          f"negatives {c['fpr_before']:.4f} -> {c['fpr_after']:.4f} (target {c['target_fpr']:.4f})",
+          file=sys.stderr)  # fmt: skip
+    return 0
+
+
 def _data_args(p: argparse.ArgumentParser, default_seed: int, real: bool = False) -> None:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--data", help="folder with crowd/ and non_crowd/ images")
@@ -350,3 +376,17 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     a.add_argument("--share", type=float, default=0.5, help="share of the second file, in [0, 1]")
     a.add_argument("--out", required=True, help="weights file to write")
     a.set_defaults(func=_cmd_average)
+    k = msub.add_parser(
+        "calibrate", help="shift the crowd logit so that generated negatives raise a given share of false alarms"
+    )
+    k.add_argument("weights", help="weights file to calibrate")
+    kt = k.add_mutually_exclusive_group(required=True)
+    kt.add_argument("--fpr", type=float, help="share of the negatives to leave above 0.5, in (0, 1)")
+    kt.add_argument("--match", help="another weights file (e.g. the shipped one): raise as many false alarms as it")
+    k.add_argument("--negatives", type=int, default=3000, help="generated patches without crowd to calibrate on")
+    k.add_argument("--seed", type=int, default=20_001, help="their seed (the evaluations use 10001 and 10002)")
+    k.add_argument("--car-parks", type=float, default=0.1, help="share of them drawn as car parks")
+    k.add_argument("--real-look", type=float, default=1 / 3, help="share of them drawn with the second look")
+    k.add_argument("--backgrounds", default=None, help="photos for the second look's grounds (never the val set)")
+    k.add_argument("--out", required=True, help="weights file to write")
+    k.set_defaults(func=_cmd_calibrate)
