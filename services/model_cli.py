@@ -41,6 +41,16 @@ def _library(args: argparse.Namespace) -> BackgroundLibrary | None:
     return BackgroundLibrary.from_folder(args.backgrounds)
 
 
+def _check_shares(args: argparse.Namespace) -> None:
+    """--car-parks and --real-look, the generator's shares, each within [0, 1]."""
+    if not 0.0 <= args.car_parks <= 1.0:
+        msg = f"--car-parks must be a share of the negatives in [0, 1], got {args.car_parks}"
+        raise ValueError(msg)
+    if not 0.0 <= args.real_look <= 1.0:
+        msg = f"--real-look must be a share of the patches in [0, 1], got {args.real_look}"
+        raise ValueError(msg)
+
+
 def _data(
     args: argparse.Namespace, library: BackgroundLibrary | None = None
 ) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
@@ -50,12 +60,7 @@ def _data(
 
     if args.data:
         return load_image_folder(Path(args.data), seed=args.seed)
-    if not 0.0 <= args.car_parks <= 1.0:
-        msg = f"--car-parks must be a share of the negatives in [0, 1], got {args.car_parks}"
-        raise ValueError(msg)
-    if not 0.0 <= args.real_look <= 1.0:
-        msg = f"--real-look must be a share of the patches in [0, 1], got {args.real_look}"
-        raise ValueError(msg)
+    _check_shares(args)
     photos, people = _second_look_parts((library or _library(args)) if args.real_look else None, args.cutouts)
     return synthetic_training_set(args.synthetic, args.seed, args.car_parks, args.real_look, photos, people)
 
@@ -239,10 +244,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if args.negatives < 100:
         msg = f"--negatives must be at least 100 (a false alarm rate needs them), got {args.negatives}"
         raise ValueError(msg)
-    for name, share in (("--car-parks", args.car_parks), ("--real-look", args.real_look)):
-        if not 0.0 <= share <= 1.0:
-            msg = f"{name} must be a share in [0, 1], got {share}"
-            raise ValueError(msg)
+    _check_shares(args)
     photos, _ = _second_look_parts(_library(args) if args.real_look else None, False)
     negatives, _ = make_dataset(args.negatives, args.seed * 1_000_003, crowd_fraction=0.0, car_parks=args.car_parks,
                                 real_look=args.real_look, photos=photos)  # fmt: skip

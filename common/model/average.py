@@ -16,7 +16,16 @@ from .detector import load_weights
 from .dronenet import DroneNet
 from .errors import ModelError
 
-__all__ = ["average_weights"]
+__all__ = ["average_weights", "require_same_mean"]
+
+
+def require_same_mean(
+    a: str | Path, mean_a: tuple[float, float, float], b: str | Path, mean_b: tuple[float, float, float], why: str
+) -> None:
+    """Refuses (naming both files, both means and ``why`` it matters) weights files whose input means differ."""
+    if any(abs(x - y) > 1e-6 for x, y in zip(mean_a, mean_b, strict=True)):
+        msg = f"{a} and {b} expect different input means ({mean_a} and {mean_b}): {why}"
+        raise ModelError(msg)
 
 
 def average_weights(
@@ -29,9 +38,7 @@ def average_weights(
         raise ModelError(msg)
     net_a, mean_a, meta_a = load_weights(a)
     net_b, mean_b, meta_b = load_weights(b)
-    if any(abs(x - y) > 1e-6 for x, y in zip(mean_a, mean_b, strict=True)):
-        msg = f"{a} and {b} expect different input means ({mean_a} and {mean_b}): they are not one network's fine-tunes"
-        raise ModelError(msg)
+    require_same_mean(a, mean_a, b, mean_b, "they are not one network's fine-tunes")
     sa, sb = net_a.state_dict(), net_b.state_dict()
     out = DroneNet()
     out.load_state_dict({k: (1.0 - share_b) * sa[k].float() + share_b * sb[k].float() for k in sa})

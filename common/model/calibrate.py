@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from .average import require_same_mean
 from .detector import load_weights
 from .dronenet import DroneNet
 from .errors import ModelError
@@ -49,11 +50,9 @@ def bias_for_fpr(p_negatives: NDArray[np.float64], fpr: float) -> float:
         msg = "no negatives to calibrate on"
         raise ModelError(msg)
     z = np.log(p / (1.0 - p))
-    k = int(math.floor(fpr * p.size))
+    k = int(math.floor(fpr * p.size))  # < n, since fpr < 1
     if k == 0:
         return float(z[0] + 1e-3)
-    if k >= p.size:
-        return float(z[-1] - 1e-3)
     return float((z[k - 1] + z[k]) / 2.0)
 
 
@@ -92,9 +91,7 @@ def calibrate_weights(
     net, mean, meta = load_weights(weights)
     if match is not None:
         ref, ref_mean, _ = load_weights(match)
-        if any(abs(x - y) > 1e-6 for x, y in zip(mean, ref_mean, strict=True)):
-            msg = f"{weights} and {match} expect different input means ({mean} and {ref_mean})"
-            raise ModelError(msg)
+        require_same_mean(weights, mean, match, ref_mean, "their false alarms are not comparable")
         fpr = false_alarm_rate(predict_patches(ref, negatives, 256, bf16=False))
         if fpr <= 0.0:
             msg = f"{match} raises no false alarm on these {len(negatives)} negatives: nothing to match, draw more"
