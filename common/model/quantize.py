@@ -55,9 +55,19 @@ class _Frames:
         return None if f is None else {INPUT_NAME: f.transpose(2, 0, 1)[None].astype(np.float32)}
 
 
-def quantize_onnx(fp32_path: str | Path, out_path: str | Path, frames: list[NDArray[np.uint8]] | None = None) -> Path:
+def quantize_onnx(
+    fp32_path: str | Path,
+    out_path: str | Path,
+    frames: list[NDArray[np.uint8]] | None = None,
+    *,
+    percentile: float = CALIBRATION_PERCENTILE,
+) -> Path:
     """The int8 model of the fp32 ONNX file ``fp32_path`` at ``out_path``, calibrated on ``frames``
-    (default: :func:`calibration_frames`)."""
+    (default: :func:`calibration_frames`); each activation's range the ``percentile``-th of its
+    values there (100: the whole range they take there)."""
+    if not 50.0 < percentile <= 100.0:
+        msg = f"percentile must be in (50, 100]; got {percentile!r}"
+        raise ModelError(msg)
     try:
         import onnx
         from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
@@ -74,7 +84,7 @@ def quantize_onnx(fp32_path: str | Path, out_path: str | Path, frames: list[NDAr
         raise ModelError(msg)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     opts: dict[str, Any] = {"ActivationSymmetric": False, "WeightSymmetric": True,
-                            "CalibPercentile": CALIBRATION_PERCENTILE}  # fmt: skip
+                            "CalibPercentile": percentile}  # fmt: skip
     quantize_static(
         str(src),
         str(tmp),

@@ -11,7 +11,7 @@ import pytest
 import torch
 from numpy.typing import NDArray
 
-from common.model.backends import BACKENDS, build_backend, reference_backend
+from common.model.backends import BACKENDS, Backend, OrtBackend, build_backend, reference_backend
 from common.model.detector import DEFAULT_WEIGHTS, Detector, load_detector, load_weights
 from common.model.dronenet import DroneNet, output_size
 from common.model.errors import ModelError
@@ -95,15 +95,35 @@ def test_backend_heatmap_matches_fp32(
     assert check.flipped_fraction <= 0.005
 
 
-def test_int8_heatmap_near_fp32(weights: Weights, frames: list[U8], expected: list[NDArray[np.float32]]) -> None:
+def _logit_error(backend: Backend, frames: list[U8], expected: list[NDArray[np.float32]]) -> float:
+    """Mean |logit(p) - logit(p_fp32)| over every cell: int8's error in the network's own units,
+    which does not depend on where on the sigmoid the weights put these frames."""
+
+    def logit(p: NDArray[np.float32]) -> NDArray[np.float64]:
+        q = np.clip(p.astype(np.float64), 1e-7, 1 - 1e-7)
+        return np.log(q / (1 - q))
+
+    return float(np.mean(np.concatenate([np.abs(logit(backend(f[None])) - logit(r)).ravel()
+                                         for f, r in zip(frames, expected, strict=True)])))  # fmt: skip
+
+
+def test_int8_heatmap_near_fp32(
+    weights: Weights, frames: list[U8], expected: list[NDArray[np.float32]], tmp_path: Path
+) -> None:
+    from common.model.export import export_onnx
+    from common.model.quantize import quantize_onnx
+
     backend = build_backend("int8", weights[0], weights[1], bf16=False)
     check = check_backend(backend, frames, expected)
     assert backend.dtype == "int8"
     assert check.flipped_fraction <= 0.005
-    # On these two frames: 0.007 with the percentile ranges, 0.014 with the min-max ranges used
-    # before (a broken quantisation is off by > 0.3); on the 700 px real frames 0.013-0.019, under
-    # the issue's 0.02 (docs/benchmarks.md).
-    assert check.max_abs_dp <= 0.01
+    assert check.max_abs_dp <= 0.02  # the issue's bound, which `auto` applies on the real frames
+    # The percentile ranges must beat the whole-range (min-max) calibration used before, in logits:
+    # on these frames 0.061 against 0.106 with the weights before the issue-9 candidate, 0.033 against
+    # 0.051 with it (docs/benchmarks.md); a broken quantisation is off by > 0.3 in p.
+    src = export_onnx(weights[0], weights[1], tmp_path / "m.onnx")
+    whole = OrtBackend("int8", quantize_onnx(src, tmp_path / "minmax.onnx", percentile=100.0), "int8", 2)
+    assert _logit_error(backend, frames, expected) < 0.8 * _logit_error(whole, frames, expected)
 
 
 def test_int8_calibration_is_reproducible(weights: Weights, tmp_path: Path) -> None:
