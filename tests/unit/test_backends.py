@@ -119,8 +119,8 @@ def test_int8_heatmap_near_fp32(
     assert check.flipped_fraction <= 0.005
     assert check.max_abs_dp <= 0.02  # the issue's bound, which `auto` applies on the real frames
     # The percentile ranges must beat the whole-range (min-max) calibration used before, in logits:
-    # on these frames 0.061 against 0.106 with the weights before the issue-9 candidate, 0.033 against
-    # 0.051 with it (docs/benchmarks.md); a broken quantisation is off by > 0.3 in p.
+    # on these frames 0.033 against 0.051 with the shipped `s5e2c`, 0.061 against 0.106 with `so5`
+    # before it (docs/benchmarks.md); a broken quantisation is off by > 0.3 in p.
     src = export_onnx(weights[0], weights[1], tmp_path / "m.onnx")
     whole = OrtBackend("int8", quantize_onnx(src, tmp_path / "minmax.onnx", percentile=100.0), "int8", 2)
     assert _logit_error(backend, frames, expected) < 0.8 * _logit_error(whole, frames, expected)
