@@ -25,6 +25,7 @@ from .average import require_same_mean
 from .detector import load_weights
 from .dronenet import DroneNet
 from .errors import ModelError
+from .metrics import logit
 from .train import predict_patches
 
 __all__ = ["bias_for_fpr", "calibrate_weights", "false_alarm_rate", "shift_crowd_logit"]
@@ -45,12 +46,11 @@ def bias_for_fpr(p_negatives: NDArray[np.float64], fpr: float) -> float:
     if not (math.isfinite(fpr) and 0.0 < fpr < 1.0):
         msg = f"the false alarm rate to calibrate to must be within (0, 1), got {fpr!r}"
         raise ModelError(msg)
-    p = np.clip(np.sort(np.asarray(p_negatives, dtype=np.float64))[::-1], 1e-9, 1.0 - 1e-9)
-    if p.size == 0:
+    z = logit(np.sort(np.asarray(p_negatives, dtype=np.float64))[::-1], 1e-9)
+    if z.size == 0:
         msg = "no negatives to calibrate on"
         raise ModelError(msg)
-    z = np.log(p / (1.0 - p))
-    k = int(math.floor(fpr * p.size))  # < n, since fpr < 1
+    k = int(math.floor(fpr * z.size))  # < n, since fpr < 1
     if k == 0:
         return float(z[0] + 1e-3)
     return float((z[k - 1] + z[k]) / 2.0)

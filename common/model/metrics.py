@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["classification_metrics", "roc_auc"]
+__all__ = ["classification_metrics", "logit", "roc_auc"]
+
+
+def logit(probs: ArrayLike, eps: float = 1e-7) -> NDArray[np.float64]:
+    """log(p / (1 - p)) in float64, p first clipped to [eps, 1 - eps] so that 0 and 1 stay finite."""
+    p = np.clip(np.asarray(probs, dtype=np.float64), eps, 1.0 - eps)
+    return np.log(p / (1.0 - p))
 
 
 def roc_auc(labels: ArrayLike, scores: ArrayLike) -> float:

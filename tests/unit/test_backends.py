@@ -16,6 +16,7 @@ from common.model.detector import DEFAULT_WEIGHTS, Detector, load_detector, load
 from common.model.dronenet import DroneNet, output_size
 from common.model.errors import ModelError
 from common.model.fastnet import InferenceNet
+from common.model.metrics import logit
 from common.model.selection import Bounds, Check, check_backend, load_check_frames, reference_probs, select_backend
 from common.model.train import bf16_supported
 from tests.conftest import SHARED
@@ -98,11 +99,6 @@ def test_backend_heatmap_matches_fp32(
 def _logit_error(backend: Backend, frames: list[U8], expected: list[NDArray[np.float32]]) -> float:
     """Mean |logit(p) - logit(p_fp32)| over every cell: int8's error in the network's own units,
     which does not depend on where on the sigmoid the weights put these frames."""
-
-    def logit(p: NDArray[np.float32]) -> NDArray[np.float64]:
-        q = np.clip(p.astype(np.float64), 1e-7, 1 - 1e-7)
-        return np.log(q / (1 - q))
-
     return float(np.mean(np.concatenate([np.abs(logit(backend(f[None])) - logit(r)).ravel()
                                          for f, r in zip(frames, expected, strict=True)])))  # fmt: skip
 

@@ -16,6 +16,7 @@ from common.model.calibrate import bias_for_fpr, calibrate_weights, false_alarm_
 from common.model.data import make_dataset
 from common.model.detector import DEFAULT_WEIGHTS, load_weights
 from common.model.errors import ModelError
+from common.model.metrics import logit
 from common.model.train import predict_patches, save_weights
 
 
@@ -39,11 +40,6 @@ def biased(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def _logit(p: np.ndarray) -> np.ndarray:
-    p = np.clip(p, 1e-7, 1 - 1e-7)
-    return np.log(p / (1 - p))
-
-
 def test_the_shift_moves_every_crowd_logit_by_the_same_amount(negatives: np.ndarray) -> None:
     net = load_weights(DEFAULT_WEIGHTS)[0]
     p = predict_patches(net, negatives, 64, bf16=False)
@@ -51,7 +47,7 @@ def test_the_shift_moves_every_crowd_logit_by_the_same_amount(negatives: np.ndar
         q = predict_patches(shift_crowd_logit(net, b), negatives, 64, bf16=False)
         keep = (p > 1e-4) & (p < 1 - 1e-4)  # where the logit is not clipped
         assert keep.sum() > 50
-        np.testing.assert_allclose(_logit(q[keep]), _logit(p[keep]) - b, atol=2e-3)
+        np.testing.assert_allclose(logit(q[keep]), logit(p[keep]) - b, atol=2e-3)
     before = net.conv6.bias.detach().clone()
     shifted = shift_crowd_logit(net, 0.5)
     assert torch.equal(net.conv6.bias, before)  # a copy: the source is untouched
@@ -63,9 +59,9 @@ def test_the_bias_leaves_floor_fpr_n_negatives_above_one_half() -> None:
     p = rng.beta(0.5, 3.0, 1000)
     for fpr in (0.001, 0.04, 0.25, 0.9):
         b = bias_for_fpr(p, fpr)
-        after = 1 / (1 + np.exp(-(_logit(p) - b)))
+        after = 1 / (1 + np.exp(-(logit(p) - b)))
         assert int(np.sum(after > 0.5)) == math.floor(fpr * 1000), fpr
-    assert int(np.sum(1 / (1 + np.exp(-(_logit(p) - bias_for_fpr(p, 0.0005)))) > 0.5)) == 0
+    assert int(np.sum(1 / (1 + np.exp(-(logit(p) - bias_for_fpr(p, 0.0005)))) > 0.5)) == 0
     for bad in (0.0, 1.0, -0.1, float("nan")):
         with pytest.raises(ModelError, match="false alarm rate to calibrate to must be within"):
             bias_for_fpr(p, bad)
@@ -86,7 +82,7 @@ def test_matching_the_shipped_weights_undoes_a_bias_and_leaves_as_many_false_ala
     assert c["fpr_after"] == pytest.approx(want) and c["fpr_before"] == pytest.approx(false_alarm_rate(raw))
     # the shift found lies where the shipped weights' own boundary is: between the logits of the
     # negatives just above and just below 0.5, raised by the bias
-    z = np.sort(_logit(ref))
+    z = np.sort(logit(ref))
     below, above = z[z <= 0].max(), z[z > 0].min()
     assert below + 1.0 - 1e-3 <= c["logit_shift"] <= above + 1.0 + 1e-3
     assert mean == load_weights(DEFAULT_WEIGHTS)[1] and meta["source_meta"] == {"what": "biased"}
@@ -124,7 +120,7 @@ def test_the_command_writes_calibrated_weights_the_detector_runs(biased: Path, t
     frame = np.random.default_rng(0).integers(0, 255, (200, 300, 3), dtype=np.uint8)
     hm = load_detector(out, backend="eager", bf16=False).infer(frame)
     base = load_detector(biased, backend="eager", bf16=False).infer(frame)
-    np.testing.assert_allclose(_logit(hm.prob), _logit(base.prob) - meta["logit_shift"], atol=5e-3)
+    np.testing.assert_allclose(logit(hm.prob), logit(base.prob) - meta["logit_shift"], atol=5e-3)
     bad = subprocess.run([*cmd, "--fpr", "0.05", "--negatives", "50", "--out", str(tmp_path / "x.pt")],
                          capture_output=True, text=True, check=False)  # fmt: skip
     assert bad.returncode != 0 and "--negatives must be at least 100" in bad.stderr and "got 50" in bad.stderr
