@@ -2,10 +2,10 @@
 
 The check runs the backend and the fp32 reference (:func:`~common.model.backends.reference_backend`)
 on real aerial frames (``../shared/realdata/images`` beside the project, or ``$SEMMAP_CHECK_FRAMES``,
-or a folder given), cut to the working size, and measures the largest ``|p - p_fp32|`` over all cells
-and the fraction of cells on the other side of 0.5. A backend passes within :class:`Bounds` (by
-default the issue's int8 bounds: 0.02 and 0.5 %). Where no real frames are found, procedural frames
-stand in, with a warning.
+or a folder given; up to :data:`CHECK_FRAMES` of them), cut to the working size, and measures the
+largest ``|p - p_fp32|`` over all cells and the fraction of cells on the other side of 0.5. A
+backend passes within :class:`Bounds` (by default the issue's int8 bounds: 0.02 and 0.5 %). Where
+no real frames are found, procedural frames stand in, with a warning.
 
 :func:`select_backend` builds each candidate, checks it, times a few frames at the working size and
 keeps the fastest that passes; the choice is cached on disk per machine, weights, size and dtype
@@ -34,6 +34,7 @@ from .dronenet import DroneNet
 from .errors import ModelError
 
 __all__ = [
+    "CHECK_FRAMES",
     "Bounds",
     "Check",
     "check_backend",
@@ -48,6 +49,10 @@ log = logging.getLogger(__name__)
 U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
 CHOICE_VERSION = 2
+# Every frame of the folder up to this many (the 12 of ../shared/realdata/images, what `semmap bench
+# model` checks): with four of them the gate passed an int8 model at 0.0197 that was 0.028 from fp32
+# on the twelve (docs/benchmarks.md), so `auto` would have run it outside the bound it enforces.
+CHECK_FRAMES = 12
 
 
 @dataclass(frozen=True)
@@ -90,8 +95,8 @@ def _cover_crop(img: U8, width: int, height: int) -> U8:
     return np.ascontiguousarray(r[y0 : y0 + height, x0 : x0 + width], dtype=np.uint8)
 
 
-def load_check_frames(width: int, height: int, folder: str | Path | None = None, limit: int = 4) -> list[U8]:
-    """Up to ``limit`` real frames (sorted by path, spread over the folder), each cut to width x height.
+def load_check_frames(width: int, height: int, folder: str | Path | None = None, limit: int = CHECK_FRAMES) -> list[U8]:
+    """Up to ``limit`` real frames (0: all; sorted by path, spread over the folder), each cut to width x height.
     Procedural frames stand in, with a warning, where there is no folder with images."""
     root = Path(folder) if folder is not None else default_check_dir()
     paths = sorted(p for p in root.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png")) if root else []
