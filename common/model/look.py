@@ -78,6 +78,15 @@ _ROOF_PAINT = np.array(
 _SKIN = np.array([(150, 180, 230), (120, 155, 210), (90, 120, 170), (60, 85, 125), (45, 60, 90)], dtype=np.float32)
 
 
+def _fill_box(img: F32, centre: tuple[float, float], size: tuple[float, float], angle_deg: float,
+              colour: float | list[float]) -> NDArray[np.float32]:  # fmt: skip
+    """Fill the rectangle ``size`` turned by ``angle_deg`` about ``centre`` (``cv2.boxPoints``), anti-aliased
+    at the generator's sub-pixel precision; its four corners."""
+    box = cv2.boxPoints((centre, size, angle_deg))
+    cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], colour, cv2.LINE_AA, _SHIFT)
+    return np.asarray(box, np.float32)
+
+
 def _colours(rng: np.random.Generator, n: int, muted: float) -> F32:
     pick_muted = rng.random(n) < muted
     out = np.where(
@@ -292,8 +301,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                     continue
                 col = _ROOF_PAINT[int(rng.integers(0, len(_ROOF_PAINT)))] * rng.uniform(0.7, 1.15)
                 size = (cell * rng.uniform(0.6, 1.0), cell * rng.uniform(0.6, 1.0))
-                box = cv2.boxPoints(((x, y), size, theta + rng.normal(0, 6)))
-                cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+                box = _fill_box(img, (x, y), size, theta + rng.normal(0, 6), col.tolist())
                 if cell > 8:  # corrugation
                     for k in range(1, 5):
                         a, b = box[0] + (box[1] - box[0]) * k / 5, box[3] + (box[2] - box[3]) * k / 5
@@ -304,11 +312,11 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             x, y = rng.uniform(0, [w, h])
             bw, bh = rng.uniform(0.3, 2.0, 2) / gsd
             col = _MUTED[int(rng.integers(0, len(_MUTED)))] * rng.uniform(0.8, 1.15)
-            box = cv2.boxPoints(((x, y), (bw, bh), rng.uniform(0, 90)))
-            sh = box + np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * max(0.3 / gsd, 1.0)
+            corners = cv2.boxPoints(((x, y), (bw, bh), rng.uniform(0, 90)))
+            sh = corners + np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * max(0.3 / gsd, 1.0)
             cv2.fillPoly(img, [np.round(sh * _SCALE).astype(np.int32)], (img[int(y) % h, int(x) % w] * 0.6).tolist(),
                          cv2.LINE_AA, _SHIFT)  # fmt: skip
-            cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+            cv2.fillPoly(img, [np.round(corners * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
         return 0
     if kind == "walkers":
         k = walker_count(rng, h, w, gsd)
@@ -368,9 +376,8 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                 if rng.random() < 0.5:  # an umbrella
                     cv2.circle(img, _pt(*c0), round(span * 0.5 * _SCALE), col.tolist(), -1, cv2.LINE_AA, _SHIFT)
                 else:  # a tarpaulin or an awning
-                    box = cv2.boxPoints(((float(c0[0]), float(c0[1])), (span, span * rng.uniform(0.6, 1.0)),
-                                         math.degrees(theta) + rng.normal(0, 8)))  # fmt: skip
-                    cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+                    _fill_box(img, (float(c0[0]), float(c0[1])), (span, span * rng.uniform(0.6, 1.0)),
+                              math.degrees(theta) + rng.normal(0, 8), col.tolist())  # fmt: skip
         return 0
     # stalls: a grid of awnings (2-3 m) and round umbrellas, bright and striped
     step = rng.uniform(2.5, 4.0) / gsd
@@ -386,8 +393,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             if rng.random() < 0.4:
                 cv2.circle(img, _pt(x, y), round(step * 0.4 * _SCALE), col.tolist(), -1, cv2.LINE_AA, _SHIFT)
             else:
-                box = cv2.boxPoints(((x, y), (step * 0.85, step * 0.85), theta))
-                cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+                _fill_box(img, (x, y), (step * 0.85, step * 0.85), theta, col.tolist())
     return 0
 
 
@@ -411,14 +417,12 @@ def top_view_cars(sun_azimuth: float) -> CarPainter:
 
         def band(t0: float, t1: float, across: float, col: NDArray[np.float32], at: NDArray[np.float64]) -> None:
             c = at + u * length * (t0 + t1) / 2
-            box = cv2.boxPoints(((float(c[0]), float(c[1])), ((t1 - t0) * length, across * width), angle_deg))
-            cv2.fillPoly(img, [np.round(box * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
+            _fill_box(img, (float(c[0]), float(c[1])), ((t1 - t0) * length, across * width), angle_deg, col.tolist())
 
         centre = np.array([x, y])
         shade = np.zeros(img.shape[:2], np.float32)
         sc = centre + away * width * rng.uniform(0.3, 0.8)
-        box = cv2.boxPoints(((float(sc[0]), float(sc[1])), (length, width), angle_deg))
-        cv2.fillPoly(shade, [np.round(box * _SCALE).astype(np.int32)], 1.0, cv2.LINE_AA, _SHIFT)
+        _fill_box(shade, (float(sc[0]), float(sc[1])), (length, width), angle_deg, 1.0)
         img *= (1.0 - 0.45 * shade)[..., None]
         band(-0.5, 0.5, 1.0, colour * 0.9, centre)  # the body's sides, a little in shade
         glass = np.array([45, 40, 38], np.float32) * rng.uniform(0.7, 1.4)
