@@ -167,15 +167,18 @@ class _Zeros:
 
 
 class _Perturbed:
-    """A backend off by 0.03 in p: beyond the bounds on max |dp| but flipping few cells."""
+    """A backend off by 0.03 in p, beyond the bounds on max |dp| but flipping few cells: on every
+    frame, or ``only`` on the one frame given and right on the others."""
 
     name, dtype, batching = "perturbed", "fp32", True
 
-    def __init__(self, inner: object) -> None:
-        self.inner = inner
+    def __init__(self, inner: object, only: U8 | None = None) -> None:
+        self.inner, self.only = inner, only
 
     def __call__(self, frames: U8) -> NDArray[np.float32]:
-        return np.clip(self.inner(frames) + 0.03, 0, 1).astype(np.float32)  # type: ignore[operator]
+        p = self.inner(frames)  # type: ignore[operator]
+        off = [self.only is None or np.array_equal(f, self.only) for f in frames]
+        return np.where(np.array(off)[:, None, None], np.clip(p + 0.03, 0, 1), p).astype(np.float32)
 
 
 def test_auto_selection_refuses_wrong_backends(weights: Weights, tmp_path: Path) -> None:
@@ -212,31 +215,19 @@ def test_auto_selection_refuses_wrong_backends(weights: Weights, tmp_path: Path)
         )
 
 
-class _OffOnOneFrame:
-    """A backend that is right on every frame but one, where it is 0.05 off (int8 was 0.028 from fp32
-    on one of the 12 real frames while the four the gate used to check passed it)."""
-
-    name, dtype, batching = "off-on-one", "fp32", False
-
-    def __init__(self, inner: Backend, frame: U8) -> None:
-        self.inner, self.frame = inner, frame
-
-    def __call__(self, frames: U8) -> NDArray[np.float32]:
-        p = self.inner(frames)
-        return np.clip(p + 0.05, 0, 1).astype(np.float32) if np.array_equal(frames[0], self.frame) else p  # type: ignore[operator]
-
-
 def test_the_gate_checks_every_real_frame_in_the_folder(weights: Weights, tmp_path: Path) -> None:
     net, mean = weights
     every = load_check_frames(W, H, REAL_TRAIN, limit=0)
     assert 4 < len(every) <= 12, len(every)  # more frames than the four the gate used to spread over
     eager = build_backend("eager", net, mean, bf16=False)
-    off = _OffOnOneFrame(eager, every[1])  # one that a spread of four over the folder skips
+    # off on one frame only (int8 was 0.028 from fp32 on one of the 12 real frames while the four the
+    # gate used to check passed it): one that a spread of four over the folder skips
+    off = _Perturbed(eager, only=every[1])
     chosen, records = select_backend(net, mean, W, H, bf16=False, candidates=[off, "eager"], check_dir=REAL_TRAIN,
                                      cache_dir=tmp_path, use_cache=False)  # fmt: skip
     by_name = {r["backend"]: r for r in records}
     assert chosen.name == "eager"
-    assert "refused" in by_name["off-on-one"] and by_name["off-on-one"]["max_abs_dp"] > 0.02
+    assert "refused" in by_name["perturbed"] and by_name["perturbed"]["max_abs_dp"] > 0.02
     assert by_name["eager"]["frames"] == len(every)
 
 
