@@ -55,6 +55,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         _print_results(model.run(), args.json)
         return 0
+    if args.what == "train":
+        from services.bench import train
+
+        _print_results(train.run(patches=args.patches, steps=args.steps), args.json)
+        return 0
     if args.what == "telemetry":
         from services.bench import telemetry
 
@@ -147,7 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_health_command(sub)
 
     b = sub.add_parser("bench", help="benchmarks (one JSON object per result line with --json)")
-    b.add_argument("what", choices=["raycast", "model", "ablation", "pipeline", "mapping", "telemetry", "overload"])
+    b.add_argument(
+        "what", choices=["raycast", "model", "ablation", "pipeline", "mapping", "telemetry", "overload", "train"]
+    )
     b.add_argument("--json", action="store_true")
     b.add_argument("--rays", type=int, default=200_000, help="rays cast by our raycaster")
     b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")
@@ -161,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--scenes", default="square,hills,festival", help="mapping: the scenes")
     b.add_argument("--minutes", type=float, default=3.0, help="overload: how long")
     b.add_argument("--factor", type=float, default=2.0, help="overload: input rate over what the analyzer sustains")
+    b.add_argument("--patches", type=int, default=640, help="train: patches (and windows, at most) made per command")
+    b.add_argument("--steps", type=int, default=8, help="train: steps timed per command (after one untimed)")
     b.set_defaults(func=_cmd_bench)
     return p
 

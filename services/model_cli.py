@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,8 +19,10 @@ from common.model.views import VIEWS
 if TYPE_CHECKING:
     from common.model.backgrounds import BackgroundLibrary
     from common.model.cutouts import Cutout
+    from common.model.mining import NegativeMiner
+    from common.model.train import TrainConfig, TrainResult
 
-__all__ = ["add_model_commands"]
+__all__ = ["TrainingJob", "add_model_commands", "prepare_training", "run_training"]
 
 
 def _second_look_parts(
@@ -65,8 +69,25 @@ def _data(
     return synthetic_training_set(args.synthetic, args.seed, args.car_parks, args.real_look, photos, people)
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    from common.model.train import TrainConfig, train
+@dataclass
+class TrainingJob:
+    """What ``semmap train`` hands to ``train``: its settings and data, and the seconds each part of
+    the data took to make (``semmap bench train`` extrapolates a command from them)."""
+
+    cfg: TrainConfig
+    images: NDArray[np.uint8]
+    labels: NDArray[np.int64]
+    miner: NegativeMiner | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+    edges: NDArray[np.uint8] | None = None
+    edge_truth: NDArray[np.bool_] | None = None
+    real_windows: NDArray[np.uint8] | None = None
+    seconds: dict[str, float] = field(default_factory=dict)  # library, edge_windows, real_windows, patches
+
+
+def prepare_training(args: argparse.Namespace) -> TrainingJob:
+    """The settings and data of a ``semmap train`` command line (parsed), each flag checked."""
+    from common.model.train import TrainConfig
 
     cfg = TrainConfig(
         epochs=args.epochs,
@@ -85,15 +106,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
         equivariance=args.equivariance,
         edge_labels=args.edge_labels,
     )
+    seconds: dict[str, float] = {}
     miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
     if args.real_look:
         meta = {**meta, "real_look": args.real_look}
+    t0 = time.perf_counter()
     library = _library(args)
     if library is not None:
         from common.model.mining import NegativeMiner
 
         miner = NegativeMiner(library, min_p=args.mine_min_p)
         meta = {**meta, "backgrounds": library.manifest(), "mine_min_p": args.mine_min_p}
+        seconds["library"] = time.perf_counter() - t0
     edges = None
     if args.edge_windows < 0:
         msg = f"--edge-windows must be >= 0, got {args.edge_windows}"
@@ -109,7 +133,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
             raise ValueError(msg)
         from common.sim.crops import edge_windows
 
+        t0 = time.perf_counter()
         edges, truth = edge_windows(args.edge_windows, seed=args.seed)
+        seconds["edge_windows"] = time.perf_counter() - t0
         meta = {**meta, "edge_windows": args.edge_windows, "edge_crowd_share": round(float(truth.mean()), 3)}
     real = None
     if args.real_windows < 0:
@@ -120,11 +146,27 @@ def _cmd_train(args: argparse.Namespace) -> int:
             msg = (f"--real-windows {args.real_windows} needs --backgrounds DIR (their photos) and --equivariance > 0 "
                    f"(their use), got {args.backgrounds!r} and {args.equivariance}")  # fmt: skip
             raise ValueError(msg)
+        t0 = time.perf_counter()
         real = library.windows(args.real_windows, np.random.default_rng(args.seed + 7919))
+        seconds["real_windows"] = time.perf_counter() - t0
         meta = {**meta, "real_windows": args.real_windows}
+    t0 = time.perf_counter()
     images, labels = _data(args, library)
-    _, result = train(images, labels, cfg, Path(args.out), miner=miner, data_meta=meta, edges=edges,
-                      edge_truth=truth if args.edge_labels else None, real_windows=real)  # fmt: skip
+    seconds["patches"] = time.perf_counter() - t0
+    return TrainingJob(cfg, images, labels, miner, meta, edges, truth if args.edge_labels else None, real, seconds)
+
+
+def run_training(job: TrainingJob, out: Path) -> TrainResult:
+    """``train`` on a prepared job, the weights written to ``out``."""
+    from common.model.train import train
+
+    _, result = train(job.images, job.labels, job.cfg, out, miner=job.miner, data_meta=job.meta, edges=job.edges,
+                      edge_truth=job.edge_truth, real_windows=job.real_windows)  # fmt: skip
+    return result
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    result = run_training(prepare_training(args), Path(args.out))
     line = {"weights": args.out, "steps": result.steps, "seconds": round(result.seconds, 1), "mined": result.mined,
             **result.metrics}  # fmt: skip
     print(json.dumps(line), flush=True)

@@ -105,6 +105,12 @@ class TrainResult:
     steps: int = 0
     seconds: float = 0.0
     mined: int = 0  # hard negatives mined over the run
+    # where the time went (``semmap bench train`` extrapolates a command from these): each step's
+    # seconds, the mining at the epochs' starts, the held-out evaluations and the patches they scored
+    step_seconds: list[float] = field(default_factory=list)
+    mine_seconds: float = 0.0
+    eval_seconds: float = 0.0
+    eval_patches: int = 0
 
 
 def bf16_supported() -> bool:
@@ -210,6 +216,15 @@ def predict_patches(model: DroneNet, images: U8, batch: int, bf16: bool) -> NDAr
     return np.concatenate(probs).astype(np.float64)
 
 
+def _held_out(model: DroneNet, images: U8, bf16: bool, result: TrainResult) -> NDArray[np.float64]:
+    """The crowd probabilities of the held-out patches, their time counted in ``result``."""
+    t0 = time.perf_counter()
+    p = predict_patches(model, images, 256, bf16)
+    result.eval_seconds += time.perf_counter() - t0
+    result.eval_patches += len(images)
+    return p
+
+
 def train(
     images: U8,
     labels: NDArray[np.int64],
@@ -293,7 +308,9 @@ def train(
     pool = np.zeros((0, 128, 128, 3), np.uint8)
     for epoch in range(cfg.epochs):
         if miner is not None and epoch >= cfg.mine_from_epoch and cfg.mine_share > 0:
+            t_mine = time.perf_counter()
             fresh = miner.mine(model, rng, bf16)
+            result.mine_seconds += time.perf_counter() - t_mine
             result.mined += len(fresh)
             pool = np.concatenate([fresh, pool])[: cfg.mine_pool]
             log.info("epoch %d: mined %d hard negatives (pool %d)", epoch, len(fresh), len(pool))
@@ -303,6 +320,7 @@ def train(
         for b in range(steps_per_epoch):
             if step >= total_steps:
                 break
+            t_step = time.perf_counter()
             idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
             raw, lab = images[idx], labels[idx]
             k = min(int(round(cfg.mine_share * len(idx))), len(pool))
@@ -332,9 +350,10 @@ def train(
             step += 1
             run_loss += float(loss.detach())
             run_ce += float(loss_ce.detach())
+            result.step_seconds.append(time.perf_counter() - t_step)
             bar.update(1)
             bar.set_postfix(epoch=epoch, loss=f"{run_loss / (b + 1):.3f}")
-        p_val = predict_patches(model, images[val_idx], 256, bf16)
+        p_val = _held_out(model, images[val_idx], bf16, result)
         m = classification_metrics(labels[val_idx], p_val)
         val_loss = float(-np.mean(np.log(np.where(labels[val_idx] == 1, p_val, 1 - p_val).clip(1e-7))))
         entry = {"epoch": float(epoch), "train_loss": run_loss / max(steps_per_epoch, 1), "val_loss": val_loss, **m}
@@ -358,7 +377,7 @@ def train(
     bar.close()
     if best_state is not None:
         model.load_state_dict(best_state)
-    p_val = predict_patches(model, images[val_idx], 256, bf16)
+    p_val = _held_out(model, images[val_idx], bf16, result)
     result.metrics = classification_metrics(labels[val_idx], p_val)
     result.steps = step
     result.seconds = time.perf_counter() - t0
