@@ -87,6 +87,12 @@ def _fill_box(img: F32, centre: tuple[float, float], size: tuple[float, float], 
     return np.asarray(box, np.float32)
 
 
+def _away_from_sun(sun_azimuth: float) -> NDArray[np.float64]:
+    """The unit vector in the image along which shadows fall: away from the sun at ``sun_azimuth``
+    (radians, 0 = the sun towards +x)."""
+    return np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)])
+
+
 def _colours(rng: np.random.Generator, n: int, muted: float) -> F32:
     pick_muted = rng.random(n) < muted
     out = np.where(
@@ -128,7 +134,7 @@ def draw_people_real(
     skin = _SKIN[rng.integers(0, len(_SKIN), n)]
     head_kind = rng.random(n)  # < 0.08: a cap in a clothing colour, < 0.16: bare skin (bald, or a face)
     facing = rng.uniform(0, 180, n)
-    sx, sy = -math.cos(sun_azimuth), -math.sin(sun_azimuth)  # shadows fall away from the sun
+    sx, sy = (float(v) for v in _away_from_sun(sun_azimuth))
     shadow_len = 1.7 / max(math.tan(sun_elevation), 0.2) / gsd
     shadow = np.zeros(img.shape[:2], np.float32)
     for (x, y), s in zip(xy_px, size, strict=True):
@@ -137,7 +143,7 @@ def draw_people_real(
                  max(sh * 0.33 * s, 0.5), math.degrees(math.atan2(sy, sx)), np.array([1.0], np.float32))  # fmt: skip
     dark = rng.uniform(0.35, 0.6)
     img *= (1.0 - dark * np.clip(shadow, 0, 1))[..., None]
-    lit = np.array([math.cos(sun_azimuth), math.sin(sun_azimuth)]) * sh * 0.12
+    lit = -_away_from_sun(sun_azimuth) * sh * 0.12  # the sun-side of each body
     for i in np.argsort(xy_px[:, 1], kind="stable"):  # far (top) first: near figures cover them
         x, y = float(xy_px[i, 0]), float(xy_px[i, 1])
         s = float(size[i])
@@ -254,7 +260,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
                 x0, y0 = cx + rng.normal(0, 0.25 * w), cy + rng.normal(0, 0.25 * h)
                 x1, y1 = x0 + length * math.cos(ang), y0 + length * math.sin(ang)
                 sticks.append((x0, y0, x1, y1, max(round(rng.uniform(0.03, 0.15) / gsd), 1)))
-        off = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * max(0.15 / gsd, 1.0)
+        off = _away_from_sun(sun_azimuth) * max(0.15 / gsd, 1.0)
         for x0, y0, x1, y1, t in sticks:
             cv2.line(shade, _pt(x0 + off[0], y0 + off[1]), _pt(x1 + off[0], y1 + off[1]), 1.0, t, cv2.LINE_AA, _SHIFT)
         img *= (1.0 - 0.45 * np.clip(shade, 0, 1))[..., None]
@@ -313,7 +319,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
             bw, bh = rng.uniform(0.3, 2.0, 2) / gsd
             col = _MUTED[int(rng.integers(0, len(_MUTED)))] * rng.uniform(0.8, 1.15)
             corners = cv2.boxPoints(((x, y), (bw, bh), rng.uniform(0, 90)))
-            sh = corners + np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * max(0.3 / gsd, 1.0)
+            sh = corners + _away_from_sun(sun_azimuth) * max(0.3 / gsd, 1.0)
             cv2.fillPoly(img, [np.round(sh * _SCALE).astype(np.int32)], (img[int(y) % h, int(x) % w] * 0.6).tolist(),
                          cv2.LINE_AA, _SHIFT)  # fmt: skip
             cv2.fillPoly(img, [np.round(corners * _SCALE).astype(np.int32)], col.tolist(), cv2.LINE_AA, _SHIFT)
@@ -328,7 +334,7 @@ def draw_look_alike(img: F32, gsd: float, rng: np.random.Generator, kind: str, s
         body = rng.uniform(0.4, 1.6) / gsd  # gulls to pelicans
         shade = np.zeros(img.shape[:2], np.float32)
         pts = rng.uniform(0, [w, h], (k, 2))
-        off = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)]) * body * 0.6
+        off = _away_from_sun(sun_azimuth) * body * 0.6
         for x, y in pts:
             _ellipse(shade, x + off[0], y + off[1], body * 0.5, body * 0.25, 0.0, np.array([1.0], np.float32))
         img *= (1.0 - 0.4 * np.clip(shade, 0, 1))[..., None]
@@ -405,7 +411,7 @@ def top_view_cars(sun_azimuth: float) -> CarPainter:
     :func:`common.model.data.draw_car` paints one dark window over the middle of the roof instead,
     which at 30-80 cm/px makes every car a dark blob in a pale rim: the real car park of the
     validation set (docs/benchmarks.md) is rows of roofs in their paint."""
-    away = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)])
+    away = _away_from_sun(sun_azimuth)
 
     def paint(img: F32, x: float, y: float, angle_deg: float, gsd: float, rng: np.random.Generator,
               colour: NDArray[np.float32]) -> None:  # fmt: skip
@@ -441,7 +447,7 @@ def canopy_shadows(img: F32, gsd: float, rng: np.random.Generator, sun_azimuth: 
     across, cast away from the sun at ``sun_azimuth`` over whatever lies there (a car park's rows)."""
     h, w = img.shape[:2]
     shade = np.zeros((h, w), np.float32)
-    away = np.array([-math.cos(sun_azimuth), -math.sin(sun_azimuth)])
+    away = _away_from_sun(sun_azimuth)
     for _ in range(int(rng.integers(1, 5))):
         r = rng.uniform(1.5, 4.0) / gsd
         c = rng.uniform(0, [w, h]) + away * r
