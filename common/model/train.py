@@ -36,7 +36,16 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TrainConfig", "TrainResult", "load_image_folder", "predict_patches", "preprocess_batch", "train"]
+__all__ = [
+    "StepPlan",
+    "TrainConfig",
+    "TrainResult",
+    "load_image_folder",
+    "plan_steps",
+    "predict_patches",
+    "preprocess_batch",
+    "train",
+]
 
 U8 = NDArray[np.uint8]
 PATCH_CENTRE = 64  # a 128-px window's centre: its verdict is the heatmap cell of pixels 60..67
@@ -216,6 +225,23 @@ def predict_patches(model: DroneNet, images: U8, batch: int, bf16: bool) -> NDAr
     return np.concatenate(probs).astype(np.float64)
 
 
+@dataclass(frozen=True)
+class StepPlan:
+    """How ``train`` splits ``n`` patches and how many steps it runs on them when no epoch stops early."""
+
+    held_out: int
+    steps_per_epoch: int
+    total_steps: int
+
+
+def plan_steps(n: int, cfg: TrainConfig) -> StepPlan:
+    """The held-out patches, steps per epoch and steps in all that ``train`` runs on ``n`` patches."""
+    held_out = max(1, int(round(cfg.val_fraction * n)))
+    per_epoch = max(1, (n - held_out) // cfg.batch_size)
+    total = per_epoch * cfg.epochs
+    return StepPlan(held_out, per_epoch, min(total, cfg.max_steps) if cfg.max_steps else total)
+
+
 def _held_out(model: DroneNet, images: U8, bf16: bool, result: TrainResult) -> NDArray[np.float64]:
     """The crowd probabilities of the held-out patches, their time counted in ``result``."""
     t0 = time.perf_counter()
@@ -283,8 +309,8 @@ def train(
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     order = rng.permutation(len(images))
-    n_val = max(1, int(round(cfg.val_fraction * len(images))))
-    val_idx, tr_idx = order[:n_val], order[n_val:]
+    plan = plan_steps(len(images), cfg)
+    val_idx, tr_idx = order[: plan.held_out], order[plan.held_out :]
     bf16 = cfg.bf16 and bf16_supported()
     model = DroneNet()
     if cfg.init:
@@ -294,10 +320,7 @@ def train(
         model.load_state_dict(start.state_dict())
     model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps_per_epoch = max(1, len(tr_idx) // cfg.batch_size)
-    total_steps = steps_per_epoch * cfg.epochs
-    if cfg.max_steps:
-        total_steps = min(total_steps, cfg.max_steps)
+    steps_per_epoch, total_steps = plan.steps_per_epoch, plan.total_steps
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=max(total_steps, 1), pct_start=0.15)
     ce = nn.CrossEntropyLoss()
     centers = _Centers(cfg.centers)

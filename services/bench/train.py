@@ -34,6 +34,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from common.model.train import StepPlan, TrainConfig, bf16_supported, plan_steps
+
 __all__ = ["COMMANDS", "Parts", "extrapolate", "run", "window_macs"]
 
 # The commands priced (`semmap train` flags; --out is the benchmark's). The issue-3 training, the
@@ -86,31 +88,23 @@ class Parts:
     eval_patch_s: float  # one held-out patch scored
 
 
-def _held_out(n: int) -> int:
-    """How many of ``n`` patches ``train`` holds out (its own arithmetic)."""
-    from common.model.train import TrainConfig
-
-    return max(1, int(round(TrainConfig().val_fraction * n)))
-
-
-def _steps(args: argparse.Namespace) -> int:
-    """The steps the command runs when it runs every epoch (train's own arithmetic)."""
-    n_val = _held_out(int(args.synthetic))
-    total = max(1, (int(args.synthetic) - n_val) // int(args.batch_size)) * int(args.epochs)
-    return min(total, int(args.max_steps)) if args.max_steps else total
+def _plan(args: argparse.Namespace) -> StepPlan:
+    """How ``train`` splits the command's patches and the steps it runs when it runs every epoch."""
+    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, max_steps=args.max_steps)
+    return plan_steps(int(args.synthetic), cfg)
 
 
 def extrapolate(args: argparse.Namespace, parts: Parts) -> dict[str, float]:
     """Seconds of each part of the whole command ``args`` at the rates ``parts``, and their sum."""
-    n_val = _held_out(int(args.synthetic))
+    plan = _plan(args)
     est = {
         "patches_s": args.synthetic * parts.patch_s,
         "edge_windows_s": parts.edge_windows_s,
         "real_windows_s": args.real_windows * parts.real_window_s,
         "library_s": parts.library_s,
-        "steps_s": _steps(args) * parts.step_s,
+        "steps_s": plan.total_steps * parts.step_s,
         "mining_s": args.epochs * parts.mine_s,
-        "held_out_s": (args.epochs + 1) * n_val * parts.eval_patch_s,
+        "held_out_s": (args.epochs + 1) * plan.held_out * parts.eval_patch_s,
     }
     est["total_s"] = sum(est.values())
     return est
@@ -131,8 +125,7 @@ def _measure(full: argparse.Namespace, patches: int, steps: int, tmp: Path) -> t
 
     small = argparse.Namespace(**vars(full))
     small.synthetic = patches
-    one_epoch = argparse.Namespace(batch_size=full.batch_size, epochs=1, max_steps=0)
-    while _steps(argparse.Namespace(**vars(one_epoch), synthetic=small.synthetic)) <= steps:
+    while _plan(small).steps_per_epoch <= steps:
         small.synthetic += full.batch_size  # every step timed inside the first epoch (one mining pass)
     small.real_windows = min(full.real_windows, patches)
     small.max_steps = steps + 1
@@ -157,8 +150,6 @@ def _measure(full: argparse.Namespace, patches: int, steps: int, tmp: Path) -> t
 def run(commands: dict[str, str] | None = None, patches: int = 640, steps: int = 8) -> list[dict[str, Any]]:
     """One line per command (its parts' rates and the whole command's minutes), then their sum
     against the budget."""
-    from common.model.train import bf16_supported
-
     chosen = COMMANDS if commands is None else commands
     macs = window_macs()
     rows: list[dict[str, Any]] = []
@@ -169,7 +160,7 @@ def run(commands: dict[str, str] | None = None, patches: int = 640, steps: int =
             est = extrapolate(full, parts)
             row: dict[str, Any] = {"name": f"train.{label}", "command": f"semmap train {flags}", **info,
                                    **{k: round(v, 5) for k, v in vars(parts).items()},
-                                   "steps": _steps(full), **{k: round(v, 1) for k, v in est.items()},
+                                   "steps": _plan(full).total_steps, **{k: round(v, 1) for k, v in est.items()},
                                    "predicted_min": round(est["total_s"] / 60.0, 1)}  # fmt: skip
             if not (full.equivariance or full.edge_windows or full.real_windows):  # a plain step: the batch once
                 row["step_gflop"] = round(3 * 2 * macs * full.batch_size / 1e9, 1)

@@ -41,9 +41,10 @@ def test_the_steps_and_evaluations_priced_are_those_train_runs(tmp_path: Path) -
     args = _args("--synthetic 30 --seed 3 --epochs 2 --batch-size 4 --threads 2", tmp_path / "w.pt")
     job = prepare_training(args)
     result = run_training(job, tmp_path / "w.pt")
-    n_val = bench._held_out(30)
+    plan = bench._plan(args)
+    n_val = plan.held_out
     assert n_val == 3
-    assert result.steps == len(result.step_seconds) == bench._steps(args) == (30 - 3) // 4 * 2
+    assert result.steps == len(result.step_seconds) == plan.total_steps == (30 - 3) // 4 * 2
     assert all(s > 0 for s in result.step_seconds)
     # every epoch's held-out evaluation and the final one: what extrapolate prices
     assert result.eval_patches == (args.epochs + 1) * n_val
@@ -56,7 +57,7 @@ def test_the_steps_and_evaluations_priced_are_those_train_runs(tmp_path: Path) -
     assert est["patches_s"] == pytest.approx(30 * 0.01)
     assert est["total_s"] == pytest.approx(sum(v for k, v in est.items() if k != "total_s"))
     capped = _args("--synthetic 60 --epochs 2 --batch-size 8 --max-steps 5", tmp_path / "w.pt")
-    assert bench._steps(capped) == 5
+    assert bench._plan(capped).total_steps == 5
 
 
 def test_a_fine_tune_prices_its_photos_windows_and_mining(tmp_path: Path) -> None:
@@ -75,7 +76,7 @@ def test_a_fine_tune_prices_its_photos_windows_and_mining(tmp_path: Path) -> Non
     assert job.real_windows is not None and len(job.real_windows) == 5
     result = run_training(job, tmp_path / "w.pt")
     assert result.mine_seconds > 0  # the epoch's mining pass over the photos, timed apart from the steps
-    assert len(result.step_seconds) == result.steps == bench._steps(args)
+    assert len(result.step_seconds) == result.steps == bench._plan(args).total_steps
 
 
 def test_bench_train_prints_a_line_per_command_and_their_sum() -> None:
