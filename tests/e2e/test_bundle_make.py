@@ -38,7 +38,9 @@ def _round_positions(path: Path, decimals: int) -> None:
                     for r in rows)  # fmt: skip
 
 
-def test_the_map_made_through_the_srt_bundle_equals_the_one_made_through_the_csv(tmp_path: Path) -> None:
+def test_the_map_made_through_the_srt_bundle_equals_the_one_made_through_the_csv(
+    tmp_path: Path, heatmap_memo: str
+) -> None:
     # semmap simulate --pattern cover --speed 10 --fps 1 --frames 20 --gps-noise 0 --angle-noise 0: the
     # first 20 frames of the cover flight already see the crowds (the comparison needs a map, not all of it)
     plan = FlightPlan(pattern="cover", speed=10.0, fps=1.0, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
@@ -61,11 +63,11 @@ def test_the_map_made_through_the_srt_bundle_equals_the_one_made_through_the_csv
     _round_positions(sim / "telemetry.csv", 6)
     fx = Camera.from_sensor(6.72, 9.6, 5.4, 1280, 720).fx
     # one backend for both runs ("auto" picks by timing, and bf16 and fp32 heatmaps differ a little);
-    # the heatmap cache is keyed by the network's input, so the second run reuses a heatmap only
-    # where its frame's pixels are the first's
+    # the heatmap cache (the session's, tests/e2e/conftest.py) is keyed by the network's input, so the
+    # second run reuses a heatmap only where its frame's pixels are the first's
     scale = f"{Detector.scale_from_gsd(Detector.frame_gsd(100.0, -75.0, fx))}"
     opts = ProcessOptions(analyzer_args=("--scale", scale, "--backend=eager"), groundstation=False,
-                          heatmap_cache=str(tmp_path / "heatmaps"))  # fmt: skip
+                          heatmap_cache=heatmap_memo)  # fmt: skip
     csv_report = process([sim], tmp_path / "csv_map", opts)
     srt_report = process([tmp_path / "srt"], tmp_path / "srt_map", opts)
     assert srt_report["frames_done"] == csv_report["frames_done"] == meta["frames"]

@@ -7,10 +7,14 @@ telemetry clock and the video clock (recorded in the bundle, so the projector ap
 
 The check (:func:`map_problems`), per true crowd: the IoU with the map within 10 m of the truth
 (so that a far false positive does not decide it) and the distance between the map's and the truth's
-centroids there. Measured with the shipped weights on the 2-core VM (deterministic: lossless
-replay, same frames, same model): the right geometry gives IoU 0.754 near the truth and centroid
-offsets of 0.48 and 0.38 m; 5 degrees of yaw: 0.730 / 1.3 m; 1.5 degrees of pitch: 0.706 / 2.9 m;
-a 0.3 s clock error: 0.692 / 3.1 m. The bounds sit between.
+centroids there. Measured with the shipped weights (`s5e2c`) on the 2-core VM (deterministic:
+lossless replay, same frames, same model), IoU near the truth and the two crowds' centroid offsets:
+the right geometry 0.863, 0.31 and 0.77 m; 5 degrees of yaw 0.790, 1.46 and 1.00 m; 1.5 degrees of
+pitch (analysed at the true telemetry's scale) 0.755, 1.99 and 2.61 m; a 0.3 s clock error 0.736,
+2.28 and 2.96 m. The bounds sit between, so each error fails both.
+
+The runs after the first take its heatmaps from a cache (the same frames at the same scale), so
+they cost a mapping, not an analysis: about 8 s each where the analysis takes a minute.
 """
 
 from __future__ import annotations
@@ -29,15 +33,21 @@ import pytest
 import shapely
 from shapely.geometry import Polygon, shape
 
+from common.camera import Camera
 from common.geodesy import GeoOrigin
 from common.geopolygons import lonlat_to_enu
+from common.model.detector import Detector
 from common.sim.score import read_regions
 from services.process import ProcessOptions, process
 
-IOU_NEAR_MIN = 0.74
+IOU_NEAR_MIN = 0.82
 CENTROID_MAX_M = 0.8
 OFFSET_S = 0.5
+CUT_AFTER = 8  # the radio link is cut once the mapper has fused this many frames
 EAGER = "--backend=eager"  # see the `run` fixture
+# the inference scale that the flight's true telemetry gives every frame (100 m up, gimbal -75, the
+# simulator's camera at 1280 x 720)
+TRUE_SCALE = Detector.scale_from_gsd(Detector.frame_gsd(100.0, -75.0, Camera.from_sensor(6.72, 9.6, 5.4, 1280, 720).fx))
 
 
 def map_problems(truth_file: Path, map_file: Path) -> list[str]:
@@ -78,11 +88,11 @@ def bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def memo(tmp_path_factory: pytest.TempPathFactory) -> str:
-    """The heatmap cache of this module's runs: the flight's frames are analysed once (by `run`), and
-    the runs that map them again with other telemetry take the heatmaps from it (the analyzer counts
-    ``heatmaps.reused``); the link-cut test does not use it (its cut must fall mid-flight)."""
-    return str(tmp_path_factory.mktemp("heatmaps"))
+def memo(heatmap_memo: str) -> str:
+    """The heatmap cache of this module's runs (the session's, tests/e2e/conftest.py): the flight's
+    frames are analysed once (by `run`), and the runs that map them again with other telemetry take
+    the heatmaps from it (the analyzer counts ``heatmaps.reused``)."""
+    return heatmap_memo
 
 
 @pytest.fixture(scope="module")
@@ -154,20 +164,24 @@ def test_the_check_fails_when_the_geometry_is_wrong(
     bundle: Path, memo: str, run: tuple[Path, dict[str, Any]], tmp_path: Path, error: str
 ) -> None:
     offset = None
+    analyzer: tuple[str, ...] = (EAGER,)
     if error.startswith("yaw"):
         flight = _perturb(bundle, tmp_path / "b", "gimbal_yaw", 5.0)
     elif error.startswith("pitch"):
         flight = _perturb(bundle, tmp_path / "b", "gimbal_pitch", 1.5)
+        # the scale that the true telemetry gives (`run`'s), so that the wrong pitch moves only the
+        # projection: the frames are mapped again, not analysed again at a scale 1 % off
+        analyzer = (EAGER, f"--scale={TRUE_SCALE}")
     else:
         flight = bundle
         offset = OFFSET_S + 0.3 if "0.3" in error else 0.0
-    opts = ProcessOptions(clock_offset_s=offset, groundstation=False, analyzer_args=(EAGER,), heatmap_cache=memo)
+    opts = ProcessOptions(clock_offset_s=offset, groundstation=False, analyzer_args=analyzer, heatmap_cache=memo)
     out = tmp_path / "out"
     report = process([flight], out, opts)
     problems = map_problems(out / "truth.geojson", out / "crowd.geojson")
     assert problems, f"{error}: the end-to-end check did not notice"
-    if not error.startswith("pitch"):  # the same frames at the same scale: mapped again, not analysed again
-        assert report["services"]["analyzer/analyzer1"].get("heatmaps.reused") == report["frames"], report["services"]
+    # the same frames at the same scale: mapped again, not analysed again
+    assert report["services"]["analyzer/analyzer1"].get("heatmaps.reused") == report["frames"], report["services"]
 
 
 async def _run_with_a_crash(bundle: Path, out: Path, victim: str, memo: str) -> dict[str, Any]:
@@ -273,13 +287,15 @@ def two_hosts() -> Any:
 
 
 def test_a_radio_link_cut_for_30_s_loses_nothing_and_the_map_catches_up(
-    bundle: Path, run: tuple[Path, dict[str, Any]], tmp_path: Path, two_hosts: tuple[str, str, str]
+    bundle: Path, memo: str, run: tuple[Path, dict[str, Any]], tmp_path: Path, two_hosts: tuple[str, str, str]
 ) -> None:
     """Drone side (replay, analyzer, projector) and ground side (router, mapper) on two hosts; the
-    flight is replayed losslessly; 8 s in, the link goes down for 30 s. Regions made meanwhile wait
-    in the projector's cache, the replay waits for the mapper's word; after the link is back the
-    mapper fetches what it missed, the replay sends the unfinished frames again, and the map is the
-    uninterrupted run's."""
+    flight is replayed losslessly; once the mapper has fused CUT_AFTER frames, the link goes down for
+    30 s. Regions made meanwhile wait in the projector's cache, the replay waits for the mapper's word;
+    after the link is back the mapper fetches what it missed, the replay sends the unfinished frames
+    again, and the map is the uninterrupted run's. The analyzer takes `run`'s heatmaps from the cache
+    (the same frames at the same scale): the cut waits for the mapper's progress, not for time, so it
+    falls mid-flight however fast the frames go (at most the replay's window of 6 more are in flight)."""
     import signal
     import sys as _sys
     import time
@@ -303,18 +319,19 @@ def test_a_radio_link_cut_for_30_s_loses_nothing_and_the_map_catches_up(
 
     try:
         start(ground, "router", "run", "router", "--listen", ep)
+        probe = subprocess.Popen(["ip", "netns", "exec", ground, _sys.executable, "-m", "tests.e2e.progress_probe", ep,
+                                  "mapper", str(CUT_AFTER), "240"], stdout=subprocess.PIPE)  # fmt: skip
+        procs.append(probe)
+        assert probe.stdout is not None and probe.stdout.readline() == b"subscribed\n"
         start(ground, "mapper", "run", "mapper", "--connect", ep, "--out", str(out), "--instance", "m1")
         peer = ("--connect", ep, "--listen", "tcp/10.77.0.2:0")
         start(drone, "projector", "run", "projector", *peer, "--bundle", str(bundle), "--lossless")
-        start(drone, "analyzer", "run", "analyzer", *peer, "--lossless", EAGER)
+        start(drone, "analyzer", "run", "analyzer", *peer, "--lossless", EAGER, f"--heatmap-cache={memo}")
         replay = start(drone, "replay", "run", "replay", *peer, "--bundle", str(bundle), "--lossless",
                        "--idle-timeout-s", "180", "--report", str(tmp_path / "replay.json"),
                        f"--encoding={ProcessOptions().frame_encoding}")  # fmt: skip
-        # the replay waits for every service's token itself; the test waits for the replay's
-        health = subprocess.run(["ip", "netns", "exec", ground, *py, "health", "replay", "--connect", ep,
-                                 "--timeout", "240"], capture_output=True, check=False)  # fmt: skip
-        assert health.returncode == 0, health
-        time.sleep(8.0)  # the scenario: 8 s of flight before the cut (nothing waits on it)
+        # the replay waits for every service's token itself; the test waits for the mapper's progress
+        assert probe.wait(timeout=300) == 0, "the mapper fused no frames: " + (logs / "mapper.log").read_text()[-2000:]
         _ip("-n", drone, "link", "set", dev, "down")
         time.sleep(30.0)  # the scenario: the link is down for 30 s
         _ip("-n", drone, "link", "set", dev, "up")
@@ -330,6 +347,7 @@ def test_a_radio_link_cut_for_30_s_loses_nothing_and_the_map_catches_up(
                 p.kill()
     rep = json.loads((tmp_path / "replay.json").read_text())
     assert rep["frames_done"] == rep["frames_published"] == frames, rep
+    assert rep["counters"].get("frames.resent", 0) > 0, rep["counters"]  # the cut fell mid-flight
     mapper_log = (logs / "mapper.log").read_text()
     assert f"regions.accepted={frames}" in mapper_log, mapper_log[-2000:]
     same = score_files(run[0] / "crowd.geojson", out / "crowd.geojson")
