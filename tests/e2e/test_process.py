@@ -44,7 +44,9 @@ IOU_NEAR_MIN = 0.82
 CENTROID_MAX_M = 0.8
 OFFSET_S = 0.5
 CUT_AFTER = 8  # the radio link is cut once the mapper has fused this many frames
-EAGER = "--backend=eager"  # see the `run` fixture
+# one backend and one arithmetic for every run of this module, on any machine (see the `run` fixture):
+# the bounds above were measured with fp32 heatmaps, and a CPU with bf16 would otherwise use it
+FP32 = ("--backend=eager", "--bf16=off")
 # the inference scale that the flight's true telemetry gives every frame (100 m up, gimbal -75, the
 # simulator's camera at 1280 x 720)
 TRUE_SCALE = Detector.scale_from_gsd(Detector.frame_gsd(100.0, -75.0, Camera.from_sensor(6.72, 9.6, 5.4, 1280, 720).fx))
@@ -102,7 +104,7 @@ def run(bundle: Path, memo: str, tmp_path_factory: pytest.TempPathFactory) -> tu
     # runs may pick different ones (bf16 and fp32 heatmaps differ a little) and their maps differ by
     # a few cells; the crash and link-cut tests compare their maps with this one (the automatic choice
     # is tested in tests/unit/test_backends.py and by the demo)
-    return out, process([bundle], out, ProcessOptions(analyzer_args=(EAGER,), heatmap_cache=memo))
+    return out, process([bundle], out, ProcessOptions(analyzer_args=FP32, heatmap_cache=memo))
 
 
 def test_the_map_matches_the_truth_and_the_report_says_so(bundle: Path, run: tuple[Path, dict[str, Any]]) -> None:
@@ -164,14 +166,14 @@ def test_the_check_fails_when_the_geometry_is_wrong(
     bundle: Path, memo: str, run: tuple[Path, dict[str, Any]], tmp_path: Path, error: str
 ) -> None:
     offset = None
-    analyzer: tuple[str, ...] = (EAGER,)
+    analyzer: tuple[str, ...] = FP32
     if error.startswith("yaw"):
         flight = _perturb(bundle, tmp_path / "b", "gimbal_yaw", 5.0)
     elif error.startswith("pitch"):
         flight = _perturb(bundle, tmp_path / "b", "gimbal_pitch", 1.5)
         # the scale that the true telemetry gives (`run`'s), so that the wrong pitch moves only the
         # projection: the frames are mapped again, not analysed again at a scale 1 % off
-        analyzer = (EAGER, f"--scale={TRUE_SCALE}")
+        analyzer = (*FP32, f"--scale={TRUE_SCALE}")
     else:
         flight = bundle
         offset = OFFSET_S + 0.3 if "0.3" in error else 0.0
@@ -200,7 +202,7 @@ async def _run_with_a_crash(bundle: Path, out: Path, victim: str, memo: str) -> 
     args = {
         "mapper": ("mapper", "--out", str(out)),
         "projector": ("projector", "--bundle", str(bundle), "--lossless"),
-        "analyzer": ("analyzer", "--lossless", EAGER, f"--heatmap-cache={memo}"),
+        "analyzer": ("analyzer", "--lossless", *FP32, f"--heatmap-cache={memo}"),
     }
     try:
         await top.start("router", "router")
@@ -326,7 +328,7 @@ def test_a_radio_link_cut_for_30_s_loses_nothing_and_the_map_catches_up(
         start(ground, "mapper", "run", "mapper", "--connect", ep, "--out", str(out), "--instance", "m1")
         peer = ("--connect", ep, "--listen", "tcp/10.77.0.2:0")
         start(drone, "projector", "run", "projector", *peer, "--bundle", str(bundle), "--lossless")
-        start(drone, "analyzer", "run", "analyzer", *peer, "--lossless", EAGER, f"--heatmap-cache={memo}")
+        start(drone, "analyzer", "run", "analyzer", *peer, "--lossless", *FP32, f"--heatmap-cache={memo}")
         replay = start(drone, "replay", "run", "replay", *peer, "--bundle", str(bundle), "--lossless",
                        "--idle-timeout-s", "180", "--report", str(tmp_path / "replay.json"),
                        f"--encoding={ProcessOptions().frame_encoding}")  # fmt: skip
