@@ -207,9 +207,18 @@ def draw_car(
     if colour is None:
         colour = _CLOTHES[rng.integers(0, len(_CLOTHES))] * rng.uniform(0.6, 1.0)
     rect = ((x + 0.3 * width, y + 0.2 * width), (length, width), angle_deg)
-    shade = np.zeros(img.shape[:2], np.float32)
-    cv2.fillPoly(shade, [np.round(cv2.boxPoints(rect) * _SCALE).astype(np.int32)], 1.0, cv2.LINE_AA, _SHIFT)
-    img *= (1.0 - 0.4 * shade)[..., None]
+    # the shadow darkens only its bounding box (elsewhere the factor is exactly 1): on a scene's
+    # 3000 x 3000 ortho image a car no longer costs a pass over the whole image
+    corners = cv2.boxPoints(rect)
+    h, w = img.shape[:2]
+    c0, r0 = (max(0, int(math.floor(v)) - 2) for v in corners.min(axis=0))
+    c1, r1 = (int(math.ceil(v)) + 3 for v in corners.max(axis=0))
+    c1, r1 = min(c1, w), min(r1, h)
+    if c0 < c1 and r0 < r1:
+        shade = np.zeros((r1 - r0, c1 - c0), np.float32)
+        pts = np.round((corners - (c0, r0)) * _SCALE).astype(np.int32)
+        cv2.fillPoly(shade, [pts], 1.0, cv2.LINE_AA, _SHIFT)
+        img[r0:r1, c0:c1] *= (1.0 - 0.4 * shade)[..., None]
     body = cv2.boxPoints(((x, y), (length, width), angle_deg))
     cv2.fillPoly(img, [np.round(body * _SCALE).astype(np.int32)], colour.tolist(), cv2.LINE_AA, _SHIFT)
     wind = cv2.boxPoints(((x, y), (length * 0.45, width * 0.8), angle_deg))

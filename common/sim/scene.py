@@ -204,7 +204,9 @@ def build_scene(name: str, seed: int = 0, *, gsd: float = 0.08, half: float = 12
     for _ in range(3):
         strip = np.zeros_like(img)
         draw_road_marking(strip, gsd, rng)
-        m = (strip.max(axis=2) > 0) & (road_px > 128)
+        # painted in any channel; a maximum over the three planes, not numpy's slow reduction over the
+        # last (size 3) axis of a 3000 x 3000 image
+        m = (np.maximum(np.maximum(strip[..., 0], strip[..., 1]), strip[..., 2]) > 0) & (road_px > 128)
         img[m] = strip[m]
     trees = 0
     for _ in range(400):
