@@ -107,9 +107,11 @@ def ground_texture(kind: Ground, h: int, w: int, rng: np.random.Generator, gsd: 
         img = base + (n * 8 + rng.standard_normal((h, w)).astype(np.float32) * 4)[..., None]
         tile = rng.uniform(0.3, 0.8) / gsd
         if tile >= 3:
-            yy, xx = np.mgrid[0:h, 0:w]
             off = rng.uniform(0, tile, 2)
-            lines = ((np.mod(xx + off[0], tile) < 1.0) | (np.mod(yy + off[1], tile) < 1.0)).astype(np.float32)
+            # the joints: a column or a row within a pixel of a tile's edge (per column and per row,
+            # then broadcast: the same values as over a full grid of coordinates, without one)
+            cols, rows = np.mod(np.arange(w) + off[0], tile) < 1.0, np.mod(np.arange(h) + off[1], tile) < 1.0
+            lines = (cols[None, :] | rows[:, None]).astype(np.float32)
             img = img - lines[..., None] * 25
     elif kind is Ground.SAND:
         base = np.array([150, 190, 210]) * jitter

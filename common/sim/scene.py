@@ -107,9 +107,15 @@ def _mask(scene: Scene, geom: BaseGeometry) -> NDArray[np.uint8]:
 
 
 def _paint(img: NDArray[np.float32], mask: NDArray[np.uint8], tex: NDArray[np.float32]) -> None:
-    a = (mask.astype(np.float32) / 255.0)[..., None]
-    img *= 1 - a
-    img += tex * a
+    """``tex`` blended into ``img`` by ``mask`` (0..255), over the mask's bounding box only: where the
+    mask is 0 the blend leaves a pixel as it is."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return
+    box = np.s_[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+    a = (mask[box].astype(np.float32) / 255.0)[..., None]
+    img[box] *= 1 - a
+    img[box] += tex[box] * a
 
 
 def _people_in(poly: BaseGeometry, density: float, rng: np.random.Generator, spacing: float = 0.5) -> F64:
