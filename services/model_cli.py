@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from common.model.mining import NegativeMiner
     from common.model.train import TrainConfig, TrainResult
 
-__all__ = ["TrainingJob", "add_model_commands", "prepare_training", "run_training"]
+__all__ = ["TrainingJob", "add_model_commands", "prepare_training", "run_training", "train_config"]
 
 
 def _second_look_parts(
@@ -85,11 +85,11 @@ class TrainingJob:
     seconds: dict[str, float] = field(default_factory=dict)  # library, edge_windows, real_windows, patches
 
 
-def prepare_training(args: argparse.Namespace) -> TrainingJob:
-    """The settings and data of a ``semmap train`` command line (parsed), each flag checked."""
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The training settings of a ``semmap train`` command line (parsed)."""
     from common.model.train import TrainConfig
 
-    cfg = TrainConfig(
+    return TrainConfig(
         epochs=args.epochs,
         batch_size=args.batch_size,
         lr=args.lr,
@@ -106,6 +106,11 @@ def prepare_training(args: argparse.Namespace) -> TrainingJob:
         equivariance=args.equivariance,
         edge_labels=args.edge_labels,
     )
+
+
+def prepare_training(args: argparse.Namespace) -> TrainingJob:
+    """The settings and data of a ``semmap train`` command line (parsed), each flag checked."""
+    cfg = train_config(args)
     seconds: dict[str, float] = {}
     miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
     if args.real_look:

@@ -34,7 +34,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from common.model.train import StepPlan, TrainConfig, bf16_supported, plan_steps
+from common.model.train import StepPlan, bf16_supported, plan_steps
 
 __all__ = ["COMMANDS", "Parts", "extrapolate", "run", "window_macs"]
 
@@ -90,8 +90,9 @@ class Parts:
 
 def _plan(args: argparse.Namespace) -> StepPlan:
     """How ``train`` splits the command's patches and the steps it runs when it runs every epoch."""
-    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, max_steps=args.max_steps)
-    return plan_steps(int(args.synthetic), cfg)
+    from services.model_cli import train_config
+
+    return plan_steps(int(args.synthetic), train_config(args))
 
 
 def extrapolate(args: argparse.Namespace, parts: Parts) -> dict[str, float]:
