@@ -21,12 +21,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from common.camera import Camera
-from common.model.detector import Detector
 from common.sim.bundle import simulate
 from common.sim.flight import FlightPlan
 from common.sim.score import score_files
 from services.process import ProcessOptions, process
+from tests.e2e.cover import FP32, TRUE_SCALE
 
 
 def _round_positions(path: Path, decimals: int) -> None:
@@ -61,13 +60,10 @@ def test_the_map_made_through_the_srt_bundle_equals_the_one_made_through_the_csv
     assert check.returncode == 0, check.stdout
     assert json.loads(check.stdout)["timing"]["frames_placed"] == meta["frames"]
     _round_positions(sim / "telemetry.csv", 6)
-    fx = Camera.from_sensor(6.72, 9.6, 5.4, 1280, 720).fx
-    # one backend and arithmetic for both runs ("auto" picks by timing, and bf16 and fp32 heatmaps differ
-    # a little), the same as test_process's; the heatmap cache (the session's, tests/e2e/conftest.py)
-    # is keyed by the network's input, so a run reuses a heatmap only where its frame's pixels are one
-    # analysed before (here: the SRT run's, and test_process's first 20 frames)
-    scale = f"{Detector.scale_from_gsd(Detector.frame_gsd(100.0, -75.0, fx))}"
-    opts = ProcessOptions(analyzer_args=("--scale", scale, "--backend=eager", "--bf16=off"), groundstation=False,
+    # one backend and arithmetic for both runs, test_process's; the heatmap cache (the session's,
+    # tests/e2e/conftest.py) is keyed by the network's input, so a run reuses a heatmap only where its
+    # frame's pixels are one analysed before (here: the SRT run's, and test_process's first 20 frames)
+    opts = ProcessOptions(analyzer_args=("--scale", f"{TRUE_SCALE}", *FP32), groundstation=False,
                           heatmap_cache=heatmap_memo)  # fmt: skip
     csv_report = process([sim], tmp_path / "csv_map", opts)
     srt_report = process([tmp_path / "srt"], tmp_path / "srt_map", opts)

@@ -33,23 +33,16 @@ import pytest
 import shapely
 from shapely.geometry import Polygon, shape
 
-from common.camera import Camera
 from common.geodesy import GeoOrigin
 from common.geopolygons import lonlat_to_enu
-from common.model.detector import Detector
 from common.sim.score import read_regions
 from services.process import ProcessOptions, process
+from tests.e2e.cover import FP32, TRUE_SCALE
 
 IOU_NEAR_MIN = 0.82
 CENTROID_MAX_M = 0.8
 OFFSET_S = 0.5
 CUT_AFTER = 8  # the radio link is cut once the mapper has fused this many frames
-# one backend and one arithmetic for every run of this module, on any machine (see the `run` fixture):
-# the bounds above were measured with fp32 heatmaps, and a CPU with bf16 would otherwise use it
-FP32 = ("--backend=eager", "--bf16=off")
-# the inference scale that the flight's true telemetry gives every frame (100 m up, gimbal -75, the
-# simulator's camera at 1280 x 720)
-TRUE_SCALE = Detector.scale_from_gsd(Detector.frame_gsd(100.0, -75.0, Camera.from_sensor(6.72, 9.6, 5.4, 1280, 720).fx))
 
 
 def map_problems(truth_file: Path, map_file: Path) -> list[str]:
