@@ -89,6 +89,20 @@ def _fbm(h: int, w: int, rng: np.random.Generator, gsd: float, scales_m: tuple[f
     return out
 
 
+def _over(
+    base: NDArray[np.float64], value: F32, gain: tuple[float, float, float] = (1.0, 1.0, 1.0), less: F32 | None = None
+) -> F32:
+    """``base + value[..., None] * gain - less[..., None]`` in float64, rounded to float32: the numbers of
+    that broadcast, worked one channel at a time so that no (h, w, 3) float64 image is made (a scene's
+    3000 x 3000 grass spent 0.7 s of its 1 s on it)."""
+    v = value.astype(np.float64)
+    out = np.empty((*value.shape, 3), np.float32)
+    for c in range(3):
+        plane = base[c] + (v * gain[c] if gain[c] != 1.0 else v)
+        out[..., c] = plane if less is None else plane - less
+    return out
+
+
 def ground_texture(kind: Ground, h: int, w: int, rng: np.random.Generator, gsd: float) -> F32:
     """A ground material (h, w, 3) float32 BGR in 0-255, at ``gsd`` metres per pixel."""
     jitter = rng.uniform(0.85, 1.15, 3).astype(np.float32)
@@ -96,27 +110,28 @@ def ground_texture(kind: Ground, h: int, w: int, rng: np.random.Generator, gsd: 
         base = np.array([50, 125, 80]) * jitter
         n = _fbm(h, w, rng, gsd, (8.0, 2.0, 0.5))
         fine = rng.standard_normal((h, w)).astype(np.float32) * (6 if gsd > 0.08 else 12)
-        img = base + (n * 12 + fine)[..., None] * np.array([0.6, 1.0, 0.7])
+        img = _over(base, n * 12 + fine, (0.6, 1.0, 0.7))
     elif kind is Ground.ASPHALT:
         base = np.array([92, 92, 95]) * jitter.mean()
         n = _fbm(h, w, rng, gsd, (6.0, 1.0))
-        img = base + (n * 6 + rng.standard_normal((h, w)).astype(np.float32) * 5)[..., None]
+        img = _over(base, n * 6 + rng.standard_normal((h, w)).astype(np.float32) * 5)
     elif kind is Ground.PAVING:
         base = np.array([150, 160, 170]) * jitter
         n = _fbm(h, w, rng, gsd, (5.0, 1.0))
-        img = base + (n * 8 + rng.standard_normal((h, w)).astype(np.float32) * 4)[..., None]
+        v = n * 8 + rng.standard_normal((h, w)).astype(np.float32) * 4
         tile = rng.uniform(0.3, 0.8) / gsd
+        joints = None
         if tile >= 3:
             off = rng.uniform(0, tile, 2)
             # the joints: a column or a row within a pixel of a tile's edge (per column and per row,
             # then broadcast: the same values as over a full grid of coordinates, without one)
             cols, rows = np.mod(np.arange(w) + off[0], tile) < 1.0, np.mod(np.arange(h) + off[1], tile) < 1.0
-            lines = (cols[None, :] | rows[:, None]).astype(np.float32)
-            img = img - lines[..., None] * 25
+            joints = (cols[None, :] | rows[:, None]).astype(np.float32) * 25
+        img = _over(base, v, less=joints)
     elif kind is Ground.SAND:
         base = np.array([150, 190, 210]) * jitter
         n = _fbm(h, w, rng, gsd, (10.0, 2.0))
-        img = base + (n * 8 + rng.standard_normal((h, w)).astype(np.float32) * 3)[..., None]
+        img = _over(base, n * 8 + rng.standard_normal((h, w)).astype(np.float32) * 3)
     elif kind is Ground.ROOF:
         red = rng.random() < 0.5
         base = (np.array([50, 70, 170]) if red else np.array([120, 120, 125])) * jitter
@@ -124,23 +139,23 @@ def ground_texture(kind: Ground, h: int, w: int, rng: np.random.Generator, gsd: 
         ang = rng.uniform(0, math.pi)
         period = max(rng.uniform(0.2, 0.5) / gsd, 2.0)
         ridge = np.sin((xx * math.cos(ang) + yy * math.sin(ang)) * 2 * math.pi / period)
-        img = base + (ridge * 12 + rng.standard_normal((h, w)).astype(np.float32) * 4)[..., None]
+        img = _over(base, ridge * 12 + rng.standard_normal((h, w)).astype(np.float32) * 4)
     elif kind is Ground.GRAVEL:
         base = np.array([130, 135, 140]) * jitter
         stones = rng.standard_normal((h, w)).astype(np.float32)
         stones = np.asarray(cv2.GaussianBlur(stones, (0, 0), max(0.03 / gsd, 0.5)), np.float32)
         stones /= float(stones.std()) or 1.0
-        img = base + (stones * 30)[..., None]
+        img = _over(base, stones * 30)
     elif kind is Ground.WATER:
         base = np.array([110, 85, 40]) * jitter
         n = _fbm(h, w, rng, gsd, (15.0, 3.0))
-        img = base + (n * 8)[..., None]
+        img = _over(base, n * 8)
         glints = rng.random((h, w)) < rng.uniform(0.001, 0.02)
         img[glints] = rng.uniform(200, 255)
     else:  # SOIL
         base = np.array([60, 90, 120]) * jitter
         n = _fbm(h, w, rng, gsd, (4.0, 1.0))
-        img = base + (n * 10 + rng.standard_normal((h, w)).astype(np.float32) * 6)[..., None]
+        img = _over(base, n * 10 + rng.standard_normal((h, w)).astype(np.float32) * 6)
     return np.asarray(img, dtype=np.float32)
 
 
