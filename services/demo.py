@@ -17,8 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from common.sim.flight import FlightPlan, cover_frames
-from common.sim.scene import build_scene
+from common.sim.flight import FlightPlan
 
 from .process import ProcessOptions, process
 
@@ -48,8 +47,7 @@ def _bundle(root: Path, scene: str, seed: int, i: int) -> Path:
                 return out
         except (OSError, json.JSONDecodeError):
             pass
-    frames = cover_frames(build_scene(scene, seed), plan)
-    simulate(out, scene_name=scene, seed=seed, frames=frames, plan=plan, drone=drone)
+    simulate(out, scene_name=scene, seed=seed, frames=0, plan=plan, drone=drone)  # the whole cover flight
     meta = json.loads(meta_path.read_text())
     meta["demo_key"] = key
     meta_path.write_text(json.dumps(meta, indent=1))

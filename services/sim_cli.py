@@ -30,20 +30,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         angle_sigma=args.angle_noise,
         clock_offset_s=args.clock_offset,
     )
-    frames = args.frames
-    if frames == 0:
-        if plan.pattern != "cover":
-            print("semmap simulate: --frames 0 (as many as the flight takes) needs --pattern cover", file=sys.stderr)
-            return 2
-        from common.sim.flight import cover_frames
-        from common.sim.scene import build_scene
-
-        frames = cover_frames(build_scene(args.scene, args.seed), plan)
+    if args.frames == 0 and plan.pattern != "cover":
+        print("semmap simulate: --frames 0 (as many as the flight takes) needs --pattern cover", file=sys.stderr)
+        return 2
     res = simulate(
         Path(args.out),
         scene_name=args.scene,
         seed=args.seed,
-        frames=frames,
+        frames=args.frames,
         width=args.width,
         height=args.height,
         plan=plan,

@@ -26,7 +26,7 @@ from common.camera import Camera, gimbal_to_cam2world
 from common.geopolygons import enu_to_lonlat
 from common.voxels import heightmap_ground, save_npz, write_bt
 
-from .flight import FlightPlan, Telemetry, fly, frame_times, sample_telemetry
+from .flight import FlightPlan, Telemetry, cover_frames, fly, frame_times, sample_telemetry
 from .overview import camera_footprint, draw_overview
 from .render import Renderer
 from .scene import Scene, build_scene
@@ -158,13 +158,18 @@ def simulate(
     drone: str = "sim1",
     progress: bool = True,
 ) -> SimResult:
-    """Render ``frames`` frames of a flight over a preset scene and write the bundle into ``out``."""
+    """Render ``frames`` frames of a flight over a preset scene and write the bundle into ``out``;
+    ``frames=0``: as many as a ``cover`` flight takes over the scene (:func:`cover_frames`)."""
     import time
 
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
     plan = plan or FlightPlan(pattern="orbit" if scene_name == "festival" else "lawnmower")
+    if frames == 0 and plan.pattern != "cover":
+        msg = f"frames=0 (as many as the flight takes) needs the cover pattern, got pattern={plan.pattern!r}"
+        raise ValueError(msg)
+    out.mkdir(parents=True, exist_ok=True)
     scene = build_scene(scene_name, seed)
+    frames = frames or cover_frames(scene, plan)
     cam, spec = default_camera(width, height)
     traj = fly(scene, plan, frames)
     duration = frames / plan.fps

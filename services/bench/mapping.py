@@ -27,16 +27,13 @@ NOISE = {"exact": (0.0, 0.0, 0.0), "noisy": (2.0, 1.2, 1.0)}
 
 def _bundle(scene: str, noise: str) -> Path:
     from common.sim.bundle import simulate
-    from common.sim.flight import cover_frames
-    from common.sim.scene import build_scene
     from services.demo import demo_plan
 
     h, v, a = NOISE[noise]
     plan = replace(demo_plan(0), gps_sigma_h=h, gps_sigma_v=v, angle_sigma=a)
     out = CACHE / f"mapping_{scene}_{noise}"
     if not (out / "bundle.json").exists():
-        simulate(out, scene_name=scene, seed=0, frames=cover_frames(build_scene(scene, 0), plan), plan=plan,
-                 progress=False)  # fmt: skip
+        simulate(out, scene_name=scene, seed=0, frames=0, plan=plan, progress=False)  # the whole cover flight
     return out
 
 

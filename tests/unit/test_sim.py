@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import cv2
 import numpy as np
 import pytest
 
 from common.camera import gimbal_to_cam2world
-from common.sim.bundle import default_camera
-from common.sim.flight import FlightPlan, fly, sample_telemetry
+from common.sim.bundle import default_camera, simulate
+from common.sim.flight import FlightPlan, cover_frames, fly, sample_telemetry
 from common.sim.render import Renderer, ground_points
 from common.sim.scene import build_scene
 from common.voxels import cast_rays, heightmap_ground
@@ -107,3 +111,23 @@ def test_flight_and_noisy_telemetry(square) -> None:  # type: ignore[no-untyped-
     assert np.std(tel.pitch - true.pitch) == pytest.approx(0.5, rel=0.35)
     with pytest.raises(ValueError, match="pitch must be within"):
         FlightPlan(pitch=-10.0)
+
+
+def test_frames_0_is_the_whole_cover_flight_and_needs_the_cover_pattern(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from services.cli import main
+
+    plan = FlightPlan(pattern="cover", speed=40.0, fps=0.5)  # a few frames, small ones: the count is the test
+    res = simulate(tmp_path / "b", frames=0, width=96, height=54, plan=plan, progress=False)
+    whole = cover_frames(res.scene, plan)
+    assert whole > 1 and res.frames == whole
+    assert json.loads((tmp_path / "b" / "bundle.json").read_text())["frames"] == whole
+    video = cv2.VideoCapture(str(tmp_path / "b" / "video.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == whole
+    with pytest.raises(ValueError, match="frames=0 .* needs the cover pattern, got pattern='lawnmower'"):
+        simulate(tmp_path / "l", frames=0, plan=FlightPlan(pattern="lawnmower"), progress=False)
+    assert not (tmp_path / "l").exists()  # refused before anything was written
+    cli = ["simulate", "--out", str(tmp_path / "c"), "--frames", "0", "--pattern", "lawnmower"]
+    assert main(cli) == 2
+    assert "--frames 0 (as many as the flight takes) needs --pattern cover" in capsys.readouterr().err
