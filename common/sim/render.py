@@ -26,16 +26,19 @@ FAR_GROUND_BGR = (70, 110, 85)
 def ground_points(scene: Scene, origin: F64, dirs: F64, step: float = 2.0) -> tuple[F64, NDArray[np.bool_]]:
     """Where rays from ``origin`` (3,) along ``dirs`` (N, 3) meet the terrain: (xyz (N, 3), hit (N,))."""
     dirs = np.ascontiguousarray(dirs, dtype=np.float64)
-    xyz = np.full((len(dirs), 3), np.nan)
-    hit = np.zeros(len(dirs), dtype=np.bool_)
     h = scene.heights
     if float(h.max() - h.min()) == 0.0:
         z = float(h.flat[0])
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t = (z - origin[2]) / dirs[:, 2]
-        hit = (dirs[:, 2] < 0) & (t > 0)
-        xyz[hit] = origin + t[hit, None] * dirs[hit]
+            hit = (dirs[:, 2] < 0) & (t > 0)
+            # every ray, then the misses blanked: the hits' numbers as from the hits alone, without
+            # gathering them (a frame's 921,600 rays)
+            xyz = origin + t[:, None] * dirs
+        xyz[~hit] = np.nan
         return xyz, hit
+    xyz = np.full((len(dirs), 3), np.nan)
+    hit = np.zeros(len(dirs), dtype=np.bool_)
     K.march_heightfield(
         np.asarray(origin, dtype=np.float64), dirs, h, scene.hx0, scene.hy0, scene.cell,
         float(h.min()) - 0.01, float(h.max()) + 0.01, step, xyz, hit,
@@ -69,8 +72,8 @@ class Renderer:
         dirs = self._rays_cam @ np.asarray(cam2world).T
         xyz, hit = ground_points(self.scene, np.asarray(cam_in_world, dtype=np.float64), dirs)
         # choose a mip level from the ground distance per pixel (footprint of a pixel in ortho pixels)
-        dist = np.linalg.norm(xyz - cam_in_world, axis=1)
-        footprint = np.nanmedian(dist[hit]) / cam.fx if np.any(hit) else self.scene.gsd
+        dist = np.linalg.norm(xyz[hit] - cam_in_world, axis=1)  # the hits' distances only
+        footprint = np.nanmedian(dist) / cam.fx if len(dist) else self.scene.gsd
         level = int(np.clip(np.floor(np.log2(max(footprint / self.scene.gsd, 1.0))), 0, len(self._mips) - 1))
         src = self._mips[level]
         g = self.scene.gsd * (2**level)
