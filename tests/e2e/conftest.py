@@ -9,7 +9,7 @@ import pytest
 def heatmap_memo(tmp_path_factory: pytest.TempPathFactory) -> str:
     """A heatmap cache (``--heatmap-cache``) for every flight mapped in this session. A record is keyed
     by the weights, the backend, the machine and the network's exact input (common/model/memo.py),
-    so a flight of the same frames at the same scale is analysed once: the cover flight's first 20
-    frames, which test_bundle_make's and test_process's flights share, and each of test_process's
+    so a flight of the same frames at the same scale is analysed once: the cover flight's first 10
+    frames (one every 2 s), which test_bundle_make's and test_process's flights share, and each of test_process's
     runs after its first."""
     return str(tmp_path_factory.mktemp("heatmaps"))

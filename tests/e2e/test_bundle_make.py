@@ -40,11 +40,12 @@ def _round_positions(path: Path, decimals: int) -> None:
 def test_the_map_made_through_the_srt_bundle_equals_the_one_made_through_the_csv(
     tmp_path: Path, heatmap_memo: str
 ) -> None:
-    # semmap simulate --pattern cover --speed 10 --fps 1 --frames 20 --gps-noise 0 --angle-noise 0: the
-    # first 20 frames of the cover flight already see the crowds (the comparison needs a map, not all of it)
-    plan = FlightPlan(pattern="cover", speed=10.0, fps=1.0, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
+    # semmap simulate --pattern cover --speed 10 --fps 0.5 --frames 10 --gps-noise 0 --angle-noise 0: the
+    # first 10 frames of test_process's cover flight already see the crowds (the comparison needs a map,
+    # not all of it: about 1,100 m2 of it)
+    plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
     sim = tmp_path / "sim"
-    simulate(sim, plan=plan, frames=20, progress=False)
+    simulate(sim, plan=plan, frames=10, progress=False)
     meta = json.loads((sim / "bundle.json").read_text())
     o = meta["origin"]
     # the simulator's terrain is in ENU about its origin; its SRT's abs_alt is the ellipsoidal height - N,
@@ -62,7 +63,7 @@ def test_the_map_made_through_the_srt_bundle_equals_the_one_made_through_the_csv
     _round_positions(sim / "telemetry.csv", 6)
     # one backend and arithmetic for both runs, test_process's; the heatmap cache (the session's,
     # tests/e2e/conftest.py) is keyed by the network's input, so a run reuses a heatmap only where its
-    # frame's pixels are one analysed before (here: the SRT run's, and test_process's first 20 frames)
+    # frame's pixels are one analysed before (here: the SRT run's, and test_process's first 10 frames)
     opts = ProcessOptions(analyzer_args=("--scale", f"{TRUE_SCALE}", *FP32), groundstation=False,
                           heatmap_cache=heatmap_memo)  # fmt: skip
     csv_report = process([sim], tmp_path / "csv_map", opts)

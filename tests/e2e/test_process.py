@@ -2,19 +2,22 @@
 on loopback), checked against the truth; and the same check failing when the geometry is broken.
 
 The flight: the `square` scene, a `cover` flight (two passes over both crowds, 100 m up, gimbal -75,
-10 m/s), one frame a second (58 frames), exact telemetry, and a clock offset of 0.5 s between the
-telemetry clock and the video clock (recorded in the bundle, so the projector applies it).
+10 m/s), one frame every 2 s (29 frames, 20 m apart under a footprint over 100 m long), exact
+telemetry, and a clock offset of 0.5 s between the telemetry clock and the video clock (recorded in
+the bundle, so the projector applies it).
 
 The check (:func:`map_problems`), per true crowd: the IoU with the map within 10 m of the truth
 (so that a far false positive does not decide it) and the distance between the map's and the truth's
 centroids there. Measured with the shipped weights (`s5e2c`) on the 2-core VM (deterministic:
 lossless replay, same frames, same model), IoU near the truth and the two crowds' centroid offsets:
-the right geometry 0.863, 0.31 and 0.77 m; 5 degrees of yaw 0.790, 1.46 and 1.00 m; 1.5 degrees of
-pitch (analysed at the true telemetry's scale) 0.755, 1.99 and 2.61 m; a 0.3 s clock error 0.736,
-2.28 and 2.96 m. The bounds sit between, so each error fails both.
+the right geometry 0.864, 0.44 and 0.62 m; 5 degrees of yaw 0.793, 1.34 and 0.85 m; 1.5 degrees of
+pitch (analysed at the true telemetry's scale) 0.739, 1.19 and 2.77 m; a 0.3 s clock error 0.721,
+0.67 and 3.04 m. The bounds sit between, so each error fails both. (One frame a second, 58 frames,
+gave 0.863 / 0.31 / 0.77, 0.790 / 1.46 / 1.00, 0.755 / 1.99 / 2.61, 0.736 / 2.28 / 2.96: the same
+separation at twice the analysis.)
 
 The runs after the first take its heatmaps from a cache (the same frames at the same scale), so
-they cost a mapping, not an analysis: about 8 s each where the analysis takes a minute.
+they cost a mapping, not an analysis: about 5 s each where the analysis takes half a minute.
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ def map_problems(truth_file: Path, map_file: Path) -> list[str]:
 
 def _sim(out: Path, *extra: str) -> Path:
     subprocess.run([sys.executable, "-m", "services.cli", "simulate", "--out", str(out), "--scene", "square",
-                    "--pattern", "cover", "--speed", "10", "--fps", "1", "--frames", "0", "--gps-noise", "0",
+                    "--pattern", "cover", "--speed", "10", "--fps", "0.5", "--frames", "0", "--gps-noise", "0",
                     "--angle-noise", "0", "--clock-offset", str(OFFSET_S), *extra],
                    check=True, capture_output=True)  # fmt: skip
     return out
