@@ -297,10 +297,12 @@ class Replay:
             bus = ctx.bus
             bus.put(bus.keys.camera_info(self.drone), camera_message(self.bundle, self.drone, frames[0].stamp_ns),
                     Qos.DATA)  # fmt: skip
+            # all the telemetry published since 2 s before the first of them: the main loop publishes
+            # the next frame's telemetry before it waits for room, so a service that died meanwhile
+            # missed some ahead of the last frame sent, and the next frame would fall in the hole
             lo = min(f.stamp_ns for f in frames) - round(2e9)
-            hi = max(f.stamp_ns for f in frames) + round(self.s.lookahead_s * 1e9)
             for stamp, stream, msg in self._tel[: self._tel_i]:
-                if lo <= stamp <= hi:
+                if lo <= stamp:
                     bus.put(bus.keys.gps(self.drone) if stream == "gps" else bus.keys.gimbal(self.drone), msg, Qos.DATA)
             for f in frames:
                 bus.put(bus.keys.frame(self.drone), f, Qos.DATA)
