@@ -3,7 +3,9 @@
 Publishes the bundle's CameraInfo (at the start and every 100 frames, for late joiners), its
 telemetry as Gps and Gimbal with the recorded ``stamp_ns`` (the telemetry's own clock), and its
 frames (JPEG by default) with ``stamp_ns = video_start_ns + i / fps`` (the video's clock) and
-``seq = i``.
+``seq = i``. A telemetry sample is due when the frame captured at the same moment is: at its
+``stamp_ns`` minus the bundle's ``clock.offset_s`` (telemetry clock minus video clock) on the
+video's clock, which is the clock both modes pace and look ahead by.
 
 - Real time (default): every message at its recorded time, scaled by ``--rate``. Frames are
   published with drop-on-congestion (a live link).
@@ -98,7 +100,7 @@ class Replay:
         self.tracker = FrameTracker(settings.complete_at)
         self._next_index = 0.0
         self._tel_i = 0
-        self._tel: list[tuple[int, str, Message]] = []
+        self._tel: list[tuple[int, str, Message]] = []  # (due on the video clock, stream, message)
         self._shift_ns = 0
         self._seq0 = 0
         self._unfinished: dict[int, Frame] = {}  # lossless: published and not finished, by seq
@@ -117,7 +119,11 @@ class Replay:
         b, self.track = await asyncio.to_thread(load)
         self.bundle = b
         self.drone = check_name("drone", self.s.drone or b.drone)
-        self.telemetry = telemetry_messages(self.track, self.drone, b.video_start_ns)
+        # each message keyed by when it is due on the video clock (its stamp minus the bundle's clock
+        # offset): a sample goes out with the frame captured at the same moment, whatever the clocks say
+        off = round(b.clock_offset_s * 1e9)
+        msgs = telemetry_messages(self.track, self.drone, b.video_start_ns)
+        self.telemetry = [(s - off, kind, m) for s, kind, m in msgs]
         for w in self.track.warnings:
             log.warning("%s: %s", b.telemetry.name, w)
         log.info("bundle %s: %d frames at %.1f fps, %d telemetry messages", b.path, b.frames, b.fps,
@@ -301,8 +307,8 @@ class Replay:
             # the next frame's telemetry before it waits for room, so a service that died meanwhile
             # missed some ahead of the last frame sent, and the next frame would fall in the hole
             lo = min(f.stamp_ns for f in frames) - round(2e9)
-            for stamp, stream, msg in self._tel[: self._tel_i]:
-                if lo <= stamp:
+            for due, stream, msg in self._tel[: self._tel_i]:
+                if lo <= due:
                     bus.put(bus.keys.gps(self.drone) if stream == "gps" else bus.keys.gimbal(self.drone), msg, Qos.DATA)
             for f in frames:
                 bus.put(bus.keys.frame(self.drone), f, Qos.DATA)

@@ -36,9 +36,11 @@ async def running(service: Service, cfg: BusConfig) -> AsyncIterator[Context]:
         yield ctx
     finally:
         ctx.stopping.set()
-        if task is not None:
-            await asyncio.wait_for(task, TIMEOUT_S)
-        await bus.close()
+        try:
+            if task is not None:
+                await asyncio.wait_for(task, TIMEOUT_S)
+        finally:
+            await bus.close()  # also when the service did not stop: an open session keeps the test process alive
 
 
 class Collector(Generic[M]):

@@ -6,12 +6,16 @@ The replay publishes each frame's telemetry (up to the frame's time plus ``looka
 waits for room in its window; a service that dies while the replay waits has missed telemetry
 ahead of the last frame published. Here a stand-in projector (a Zenoh peer with the projector's
 liveliness token, its telemetry buffer the projector's own ``TelemetryBuffer``) lets the window
-fill, dies, comes back with an empty buffer and then finishes every frame it is sent.
+fill, dies, comes back with an empty buffer and then finishes every frame it is sent. Each frame
+must find its telemetry already there when it arrives (the projector waits only ``wait_s`` for it),
+whatever the bundle's clock offset: the replay sends a sample with the frame of the same moment.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -32,7 +36,7 @@ FRAMES = 8
 
 
 @pytest.fixture(scope="module")
-def bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A cover flight at one frame every 2 s (the e2e flight's rate), exact telemetry at 10 Hz,
     the telemetry clock 0.5 s ahead of the video's, small frames."""
     plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0,
@@ -42,19 +46,39 @@ def bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.fixture(params=[0.5, 3.0, -3.0], ids=lambda s: f"clock offset {s:+} s")
+def bundle(flight: Path, tmp_path: Path, request: pytest.FixtureRequest) -> Path:
+    """The flight with its clock offset as given (0.5 s is the true one; a wrong one is still what
+    the replay and the projector both go by)."""
+    out = tmp_path / "bundle"
+    shutil.copytree(flight, out)
+    meta = json.loads((out / "bundle.json").read_text())
+    meta["clock"]["offset_s"] = request.param
+    (out / "bundle.json").write_text(json.dumps(meta))
+    return out
+
+
 class _StandIn:
     """One life of a projector: its token, the telemetry it received and the frames it was sent."""
 
-    def __init__(self, bus: Bus) -> None:
+    def __init__(self, bus: Bus, offset_ns: int) -> None:
         self.bus = bus
+        self.offset_ns = offset_ns
         self.telemetry = TelemetryBuffer()
         self.frames: dict[int, Frame] = {}
+        self.on_arrival: dict[int, object] = {}  # each frame's placement when it arrived (last copy)
         self.got_frame = asyncio.Event()
         self.got_telemetry = asyncio.Event()
-        bus.listen(bus.keys.all_telemetry, self._on_telemetry)
-        bus.listen(bus.keys.all_frames, self._on_frame)
+        # one subscriber for frames and telemetry, so that they are seen in the order they were sent
+        bus.listen(f"{bus.keys.root}/**", self._on_sample)
         self.token = bus.declare_token(bus.keys.alive("projector", "projector"))
         self.finishing = False
+
+    def _on_sample(self, item: Delivery) -> None:
+        if item.key.endswith("/camera/frame"):
+            self._on_frame(item)
+        elif item.key.endswith(("/telemetry/gps", "/telemetry/gimbal")):
+            self._on_telemetry(item)
 
     def _on_telemetry(self, item: Delivery) -> None:
         if item.key.endswith("/gps"):
@@ -66,6 +90,7 @@ class _StandIn:
     def _on_frame(self, item: Delivery) -> None:
         f = decode(item.payload, Frame)
         self.frames[f.seq] = f
+        self.on_arrival[f.seq] = self.telemetry.pose_at(f.stamp_ns + self.offset_ns)
         self.got_frame.set()
         if self.finishing:
             self.finish(f)
@@ -80,7 +105,12 @@ class _StandIn:
     async def until_telemetry(self, t_ns: int) -> None:
         while self.telemetry.newest_ns < t_ns:
             self.got_telemetry.clear()
-            await asyncio.wait_for(self.got_telemetry.wait(), TIMEOUT_S)
+            try:
+                await asyncio.wait_for(self.got_telemetry.wait(), TIMEOUT_S)
+            except TimeoutError:
+                short_s = (t_ns - self.telemetry.newest_ns) / 1e9
+                msg = f"the replay waits with its telemetry sent up to {short_s:.1f} s before the next frame's time"
+                raise AssertionError(msg) from None
 
     async def until_frames(self, n: int) -> None:
         while len(self.frames) < n:
@@ -92,10 +122,10 @@ def test_a_restarted_service_gets_every_frame_again_with_telemetry_to_place_each
     b = load_bundle(bundle)
     offset_ns = round(b.clock_offset_s * 1e9)
 
-    async def scenario() -> tuple[_StandIn, dict[str, int]]:
+    async def scenario() -> tuple[_StandIn, _StandIn, dict[str, int]]:
         first = await Bus.open(peer_cfg(endpoint, first=True))
         try:
-            life1 = _StandIn(first)
+            life1 = _StandIn(first, offset_ns)
             replay = Replay(ReplaySettings(bundle=str(bundle), lossless=True, encoding="bgr8", window=WINDOW,
                                            wait_for=("projector",), complete_at="projector"))  # fmt: skip
             async with running(replay, peer_cfg(endpoint, first=False, instance="replay")) as ctx:
@@ -106,7 +136,7 @@ def test_a_restarted_service_gets_every_frame_again_with_telemetry_to_place_each
                 life1.token.undeclare()
                 second = await Bus.open(peer_cfg(endpoint, first=False, instance="projector2"))
                 try:
-                    life2 = _StandIn(second)
+                    life2 = _StandIn(second, offset_ns)
                     life2.finishing = True
                     await life2.until_frames(WINDOW)  # the unfinished frames, sent again
                     for f in list(life2.frames.values()):
@@ -119,11 +149,20 @@ def test_a_restarted_service_gets_every_frame_again_with_telemetry_to_place_each
                     await second.close()
         finally:
             await first.close()
-        return life2, counters
+        return life1, life2, counters
 
-    life2, counters = asyncio.run(scenario())
+    life1, life2, counters = asyncio.run(scenario())
     assert counters["frames.resent"] >= WINDOW, counters
     assert sorted(life2.frames) == list(range(FRAMES))
     # every frame the restarted service was sent can be placed in time, as the projector places it
+    # (but for the frames taken before the first sample: with the telemetry clock 3 s behind the video's,
+    # the first two; life1 has every sample, subscribed before the replay began)
+    first = life1.telemetry.newest_ns if not life1.telemetry.gps.t else life1.telemetry.gps.t[0]
+    before = {seq for seq, f in life2.frames.items() if f.stamp_ns + offset_ns < first}
+    assert len(before) == (2 if offset_ns < 0 else 0), before
     placed = {seq: life2.telemetry.pose_at(f.stamp_ns + offset_ns) for seq, f in sorted(life2.frames.items())}
-    assert not [(seq, p) for seq, p in placed.items() if isinstance(p, str)], placed
+    assert {seq for seq, p in placed.items() if isinstance(p, str)} == before, placed
+    # and each could be placed the moment it arrived, in both lives (WAIT: not yet)
+    for life in (life1, life2):
+        late = {seq: p for seq, p in sorted(life.on_arrival.items()) if isinstance(p, str) and seq not in before}
+        assert not late, late
