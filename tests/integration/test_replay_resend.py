@@ -77,14 +77,13 @@ class _StandIn:
     def _on_sample(self, item: Delivery) -> None:
         if item.key.endswith("/camera/frame"):
             self._on_frame(item)
-        elif item.key.endswith(("/telemetry/gps", "/telemetry/gimbal")):
-            self._on_telemetry(item)
-
-    def _on_telemetry(self, item: Delivery) -> None:
-        if item.key.endswith("/gps"):
+            return
+        if item.key.endswith("/telemetry/gps"):
             self.telemetry.add(decode(item.payload, Gps))
-        elif item.key.endswith("/gimbal"):
+        elif item.key.endswith("/telemetry/gimbal"):
             self.telemetry.add(decode(item.payload, Gimbal))
+        else:
+            return
         self.got_telemetry.set()
 
     def _on_frame(self, item: Delivery) -> None:
@@ -157,7 +156,7 @@ def test_a_restarted_service_gets_every_frame_again_with_telemetry_to_place_each
     # every frame the restarted service was sent can be placed in time, as the projector places it
     # (but for the frames taken before the first sample: with the telemetry clock 3 s behind the video's,
     # the first two; life1 has every sample, subscribed before the replay began)
-    first = life1.telemetry.newest_ns if not life1.telemetry.gps.t else life1.telemetry.gps.t[0]
+    first = life1.telemetry.gps.t[0]
     before = {seq for seq, f in life2.frames.items() if f.stamp_ns + offset_ns < first}
     assert len(before) == (2 if offset_ns < 0 else 0), before
     placed = {seq: life2.telemetry.pose_at(f.stamp_ns + offset_ns) for seq, f in sorted(life2.frames.items())}
