@@ -79,11 +79,16 @@ services:
     # live: frames that arrive while it is busy are dropped (oldest first) and counted;
     # `docker compose up --scale analyzer=3` shares the drones: {host} (the container's hostname)
     # gives each replica its own instance id, which its healthcheck names too
+    # (the bundle gives the telemetry clock offset, for the frames' working scale)
     <<: *semmap
-    command: ["run", "analyzer", "--instance", "analyzer-{host}"]
+    command: ["run", "analyzer", "--instance", "analyzer-{host}", "--bundle", "/data/bundle"]
+    volumes:
+      - data:/data:ro
     depends_on:
       router:
         condition: service_started
+      simulate:
+        condition: service_completed_successfully
     healthcheck:
       <<: *healthcheck
       test: ["CMD", "semmap", "health", "analyzer", "--instance", "analyzer-{host}", "--timeout", "10"]

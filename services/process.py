@@ -241,8 +241,8 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
             projector = await top.start("projector", "projector", "--bundle", str(first.path), "--lossless", *offsets,
                                         *opts.projector_args)  # fmt: skip
             memo = (f"--heatmap-cache={opts.heatmap_cache}",) if opts.heatmap_cache else ()
-            analyzers = [await top.start(f"analyzer{i + 1}", "analyzer", "--lossless", *memo, *opts.analyzer_args)
-                         for i in range(opts.analyzers)]  # fmt: skip
+            analyzers = [await top.start(f"analyzer{i + 1}", "analyzer", "--lossless", *offsets, *memo,
+                                         *opts.analyzer_args) for i in range(opts.analyzers)]  # fmt: skip
             gs = []
             if opts.groundstation:
                 gs = [await top.start("groundstation", "groundstation", "--out", str(out / "groundstation"),

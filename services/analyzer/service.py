@@ -35,6 +35,7 @@ from common.counters import Counters
 from common.keys import KeyExprError, Stream
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, MessageError, Progress, decode
 from common.runtime import Context
+from services.clock import ClockOffsets
 from services.share import DroneShare
 
 from .settings import AnalyzerSettings
@@ -107,6 +108,8 @@ class Analyzer:
         self.models: list[tuple[str, Any]] = []
         self.views: dict[str, DroneView] = collections.defaultdict(DroneView)
         self.overlay: Any = None
+        self.clock = ClockOffsets.resolve("analyzer", bundle=settings.bundle, clock_offset_s=settings.clock_offset_s,
+                                          drone_clock_offsets=settings.drone_clock_offsets)  # fmt: skip
         self.share = DroneShare(self.name, "", enabled=False, buffer=1, counters=self.counters, name="frames")
         # the detector's own thread, niced: inference takes the cores that transport, decoding and
         # the other stages leave, instead of making them wait (2 cores: every stage's time doubled)
@@ -162,9 +165,10 @@ class Analyzer:
         self.share.finished(p.drone, p.seq, p.instance)
 
     def scale_for(self, drone: str, width: int, height: int, stamp_ns: int) -> float | None:
-        """The inference scale of a ``drone``'s frame captured at ``stamp_ns``: from telemetry when its
-        camera, height above the take-off point and gimbal pitch are known (and ``scale =
-        telemetry``), else the default. The samples are those at or before the frame's stamp."""
+        """The inference scale of a ``drone``'s frame stamped ``stamp_ns`` (video clock): from telemetry
+        when its camera, height above the take-off point and gimbal pitch are known (and ``scale =
+        telemetry``), else the default. The samples are those at or before the frame's time on the
+        telemetry clock (its stamp plus the drone's clock offset, as the projector places it)."""
         if self.s.scale == "default":
             return None
         if self.s.scale != "telemetry":
@@ -172,7 +176,8 @@ class Analyzer:
         v = self.views.get(drone)
         if v is None or v.camera is None:
             return None
-        rel_alt, pitch = v.at(v.heights, stamp_ns), v.at(v.pitches, stamp_ns)
+        t = self.clock.telemetry_ns(drone, stamp_ns)
+        rel_alt, pitch = v.at(v.heights, t), v.at(v.pitches, t)
         if rel_alt is None or pitch is None:
             return None
         det = self.models[0][1]

@@ -9,6 +9,7 @@ from common.config import ConfigError
 from common.keys import check_name
 from common.model.layers import BACKENDS
 from common.model.views import VIEWS
+from services.clock import parse_drone_offsets
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -19,6 +20,13 @@ class AnalyzerSettings:
     lossless: bool = field(default=False, metadata={"help": "refuse (and count) rather than drop frames when full"})
     queue: int = field(default=0, metadata={"help": "frames queued per drone (0: 2 live, 32 lossless)"})
     batch: int = field(default=1, metadata={"help": "frames of different drones run in one pass, at most"})
+    bundle: str = field(default="", metadata={"help": "take the telemetry clock offset from this bundle"})
+    clock_offset_s: float | None = field(
+        default=None, metadata={"help": "telemetry clock minus video clock, s (default: the bundle's, else 0)"}
+    )
+    drone_clock_offsets: tuple[str, ...] = field(
+        default=(), metadata={"help": "DRONE=SECONDS: a clock offset for one drone (overrides clock_offset_s)"}
+    )
     scale: str = field(default="telemetry", metadata={"help": "inference scale: telemetry, default or a number"})
     target_gsd: float = field(default=0.12, metadata={"help": "ground sampling distance (m/px) the scale aims at"})
     max_side: int = field(default=700, metadata={"help": "longest side of the working image without telemetry"})
@@ -59,6 +67,9 @@ class AnalyzerSettings:
                 check_name("label", label)
             except ValueError as err:
                 raise ConfigError(f"analyzer.models: {err}") from None
+        parse_drone_offsets("analyzer", self.drone_clock_offsets)
+        if self.clock_offset_s is not None and not math.isfinite(self.clock_offset_s):
+            raise ConfigError(f"analyzer.clock_offset_s must be a number, got {self.clock_offset_s!r}")
         if self.scale not in ("telemetry", "default"):
             try:
                 s = float(self.scale)

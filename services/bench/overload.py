@@ -46,7 +46,7 @@ async def _run(bundle: Path, out: Path, rate: float, minutes: float, period_s: f
         try:
             services = [await top.start("mapper", "mapper", "--out", str(out), "--no-journal"),
                         await top.start("projector", "projector", "--bundle", str(bundle)),
-                        await top.start("analyzer", "analyzer")]  # fmt: skip
+                        await top.start("analyzer", "analyzer", "--bundle", str(bundle))]  # fmt: skip
             for name in ("mapper", "projector", "analyzer"):
                 missing = await watch(top, asyncio.ensure_future(bus.wait_alive([name], 300.0)), f"starting {name}")
                 assert not missing, f"{name} did not come up"

@@ -26,6 +26,7 @@ from common.keys import KeyExprError, Stream
 from common.messages import CameraInfo, GeoPolygon, Gimbal, Gps, Heatmap, MessageError, Progress, Regions, decode
 from common.runtime import Context
 from common.voxels import VoxelGrid
+from services.clock import ClockOffsets
 from services.share import DroneShare
 
 from .geometry import GroundPolygon, Projection, project_heatmap
@@ -59,27 +60,21 @@ class Projector:
         self.pending: dict[str, collections.deque[_Pending]] = collections.defaultdict(collections.deque)
         self.timers: dict[str, asyncio.TimerHandle] = {}
         self.share = DroneShare(self.name, "", enabled=False, buffer=1, counters=self.counters, name="heatmaps")
-        self.offset_ns = 0
-        self.drone_offsets_ns: dict[str, int] = {}
+        self.clock = ClockOffsets()
 
     async def warm_up(self) -> None:
         self.world = await asyncio.to_thread(load_world, self.s)
         if self.world is None:  # seconds of work on a large extent: before the service is alive
             self._flat = await asyncio.to_thread(flat_grid, self.s)
-        offset = self.s.clock_offset_s
-        if offset is None and self.s.bundle:
-            from common.bundle import load_bundle
-
-            offset = load_bundle(self.s.bundle).clock_offset_s
-        self.offset_ns = round((offset or 0.0) * 1e9)
-        self.drone_offsets_ns = {d: round(v * 1e9) for d, v in self.s.offsets().items()}
+        self.clock = ClockOffsets.resolve("projector", bundle=self.s.bundle, clock_offset_s=self.s.clock_offset_s,
+                                          drone_clock_offsets=self.s.drone_clock_offsets)  # fmt: skip
         grid = self.world.grid if self.world is not None else self._flat
         if grid is not None:  # the first raycast compiles / loads the numba kernels
             from common.voxels import raycast
 
             raycast(grid, np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]]), 10.0)
         log.info("projector: %s, clock offset %.3f s", "terrain" if self.world else "flat ground at first fix",
-                 self.offset_ns / 1e9)  # fmt: skip
+                 self.clock.default_ns / 1e9)  # fmt: skip
 
     # -- inputs --------------------------------------------------------------------------------
     def _on_telemetry(self, ctx: Context, item: Delivery) -> None:
@@ -151,8 +146,7 @@ class Projector:
         loop = asyncio.get_running_loop()
         while q:
             head = q[0]
-            offset = self.drone_offsets_ns.get(drone, self.offset_ns)
-            pose = self.buffers[drone].pose_at(head.heatmap.stamp_ns + offset, self.s.max_gap_s)
+            pose = self.buffers[drone].pose_at(self.clock.telemetry_ns(drone, head.heatmap.stamp_ns), self.s.max_gap_s)
             if drone not in self.cameras and not isinstance(pose, str):
                 pose = WAIT  # the camera's description may still be on its way
             if pose == WAIT:

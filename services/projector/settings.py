@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from common.config import ConfigError
+from services.clock import parse_drone_offsets
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,6 +55,8 @@ class ProjectorSettings:
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"projector.{name} must be a positive number, got {v!r}")
         self.offsets()
+        if self.clock_offset_s is not None and not math.isfinite(self.clock_offset_s):
+            raise ConfigError(f"projector.clock_offset_s must be a number, got {self.clock_offset_s!r}")
         if not 0.0 < self.threshold < 1.0:
             raise ConfigError(f"projector.threshold must be within (0, 1), got {self.threshold!r}")
 
@@ -67,16 +70,7 @@ class ProjectorSettings:
         return parts[0], parts[1], parts[2], parts[3] if len(parts) == 4 else self.geoid_undulation
 
     def offsets(self) -> dict[str, float]:
-        out = {}
-        for item in self.drone_clock_offsets:
-            drone, sep, value = item.partition("=")
-            try:
-                out[drone] = float(value)
-            except ValueError:
-                sep = ""
-            if not sep or not drone or not math.isfinite(out.get(drone, math.nan)):
-                raise ConfigError(f"projector.drone_clock_offsets entries must be DRONE=SECONDS, got {item!r}")
-        return out
+        return parse_drone_offsets("projector", self.drone_clock_offsets)
 
     @property
     def queue_size(self) -> int:

@@ -324,7 +324,8 @@ def test_a_radio_link_cut_for_30_s_loses_nothing_and_the_map_catches_up(
         start(ground, "mapper", "run", "mapper", "--connect", ep, "--out", str(out), "--instance", "m1")
         peer = ("--connect", ep, "--listen", "tcp/10.77.0.2:0")
         start(drone, "projector", "run", "projector", *peer, "--bundle", str(bundle), "--lossless")
-        start(drone, "analyzer", "run", "analyzer", *peer, "--lossless", *FP32, f"--heatmap-cache={memo}")
+        start(drone, "analyzer", "run", "analyzer", *peer, "--bundle", str(bundle), "--lossless", *FP32,
+              f"--heatmap-cache={memo}")  # fmt: skip
         replay = start(drone, "replay", "run", "replay", *peer, "--bundle", str(bundle), "--lossless",
                        "--idle-timeout-s", "180", "--report", str(tmp_path / "replay.json"),
                        f"--encoding={ProcessOptions().frame_encoding}")  # fmt: skip

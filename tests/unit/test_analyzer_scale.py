@@ -5,9 +5,13 @@ of `semmap bench mapping` analysed a third of their frames at another working si
 
 from __future__ import annotations
 
+import math
+import re
+
 import pytest
 
 from common.camera import camera_for_frame
+from common.config import ConfigError
 from common.messages import CameraInfo
 from common.model import load_detector
 from common.model.detector import Detector
@@ -64,3 +68,36 @@ def test_the_series_keep_a_bounded_window() -> None:
     for i in range(VIEW_SAMPLES + 10):
         view.add(view.heights, i * S, float(i))
     assert len(view.heights) == VIEW_SAMPLES and view.heights[0] == (10 * S, 10.0)
+
+
+def test_the_frame_takes_the_telemetry_of_its_time_on_the_telemetry_clock() -> None:
+    """The clock offset the projector places a frame with (telemetry clock = video clock + offset)
+    picks the analyzer's samples too: a frame stamped 1.5 s on the video clock with telemetry 1 s
+    ahead was taken at telemetry 2.5 s, after the descent."""
+    settings = AnalyzerSettings(backend="eager", share=False, clock_offset_s=1.0, drone_clock_offsets=("d-own=-1.0",))
+    an = Analyzer(settings)
+    an.models = [("crowd", load_detector(backend="eager"))]
+    for drone in ("d-any", "d-own"):
+        view = an.views[drone]
+        view.camera = CameraInfo(drone=drone, stamp_ns=0, width=1280, height=720, focal_mm=6.72, sensor_w_mm=9.6,
+                                 sensor_h_mm=5.4)  # fmt: skip
+        for t, h, p in ((0, 100.0, -75.0), (1 * S, 100.0, -75.0), (2 * S, 50.0, -60.0), (3 * S, 50.0, -60.0)):
+            view.add(view.heights, t, h)
+            view.add(view.pitches, t, p)
+    assert an.scale_for("d-any", 1280, 720, int(1.5 * S)) == pytest.approx(_expected(50.0, -60.0))
+    # a drone's own offset overrides the default: 2.5 s on its video clock is 1.5 s of telemetry
+    assert an.scale_for("d-own", 1280, 720, int(2.5 * S)) == pytest.approx(_expected(100.0, -75.0))
+    # without an offset the same frame takes the samples of its stamp
+    assert Analyzer(AnalyzerSettings(backend="eager", share=False)).clock.telemetry_ns("d-any", 7) == 7
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "named"),
+    [("drone_clock_offsets", ("d1",), "analyzer.drone_clock_offsets"),
+     ("drone_clock_offsets", ("d1=soon",), "'d1=soon'"),
+     ("drone_clock_offsets", ("=0.5",), "analyzer.drone_clock_offsets"),
+     ("clock_offset_s", math.nan, "analyzer.clock_offset_s")],
+)  # fmt: skip
+def test_a_bad_clock_offset_is_refused_by_name(field: str, value: object, named: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(named)):
+        AnalyzerSettings(**{field: value})  # type: ignore[arg-type]

@@ -210,3 +210,17 @@ def test_command_line_time_formats() -> None:
     assert parse_time_ns("2026-06-09T10:13:20.120Z") == 1_781_000_000_120_000_000
     with pytest.raises(ValueError, match="no zone"):
         parse_time_ns("2026-06-09T10:13:20")
+
+
+def test_the_services_take_the_clock_offset_from_the_bundle_unless_told(tmp_path: Path) -> None:
+    """The projector and the analyzer read one rule: a drone's own offset, else ``clock_offset_s``,
+    else the bundle's ``clock.offset_s``."""
+    from services.clock import ClockOffsets
+
+    video, srt = _flight(tmp_path, frames=4)
+    make_bundle(_opts(tmp_path, video, srt, clock_offset_s=0.7))
+    bundle = str(tmp_path / "bundle")
+    assert ClockOffsets.resolve("analyzer", bundle=bundle).of("drone1") == 700_000_000
+    told = ClockOffsets.resolve("projector", bundle=bundle, clock_offset_s=-0.2, drone_clock_offsets=["d2=1.5"])
+    assert (told.of("drone1"), told.of("d2")) == (-200_000_000, 1_500_000_000)
+    assert ClockOffsets.resolve("analyzer").of("drone1") == 0

@@ -187,10 +187,12 @@ def test_the_stack_is_wired_as_the_issue_asks() -> None:
                 assert services[dep].get("restart") == "no", (name, dep)
     assert services["replay"]["depends_on"]["simulate"]["condition"] == "service_completed_successfully"
 
-    # the bundle that simulate writes is the one the replay, the projector and the ground station read
+    # the bundle that simulate writes is the one the replay, the projector, the analyzer (its clock
+    # offset) and the ground station read
     bundle = _flag(services["simulate"]["command"], "--out")
-    for name in ("replay", "projector", "groundstation"):
+    for name in ("replay", "projector", "analyzer", "groundstation"):
         assert _flag(ours[name]["command"], "--bundle") == bundle, name
+        assert "data:/data:ro" in ours[name]["volumes"], name
 
     # outputs in the shared named volume
     declared = set(doc["volumes"])
