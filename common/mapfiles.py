@@ -1,7 +1,11 @@
 """The map as files: GeoJSON (RFC 7946) and KML 2.2 (simplekml), written atomically.
 
-Polygons come as WGS84 (lon, lat) shapely polygons with the exterior counter-clockwise and holes
-clockwise (``common.geopolygons``). KML: one styled Placemark per region, ``clampToGround`` with
+Polygons come as WGS84 (lon, lat) shapely polygons. Each region is written with its exterior
+counter-clockwise and holes clockwise, whatever the winding it came with (a MapState's rings have
+none in the contract), and a region across the antimeridian is cut in two there (RFC 7946 3.1.9:
+as it comes, lon jumping from +180 to -180, a reader sees a band around the globe, clockwise):
+GeoJSON one Feature per region (a MultiPolygon when cut), KML one styled Placemark per region (a
+MultiGeometry when cut), ``clampToGround`` with
 ``tessellate`` so it drapes over the terrain, a description with its area and the contributing
 drones. A file is written to a temporary name beside it, fsynced and renamed, so readers (Google
 Earth's NetworkLink, a GIS) never see half a file and a failed write leaves the last good file.
@@ -16,14 +20,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import simplekml
-from shapely.geometry import Polygon, mapping
+from numpy.typing import NDArray
+from shapely.geometry import MultiPolygon, Polygon, box, mapping
+from shapely.geometry.base import BaseGeometry
+from shapely.geometry.polygon import orient
 
 from .geodesy import GeoOrigin
 from .geopolygons import lonlat_to_enu
 from .messages import GeoPolygon, Source
 
-__all__ = ["areas_m2", "geo_to_lonlat", "geojson_text", "kml_text", "write_atomic"]
+__all__ = ["areas_m2", "file_parts", "geo_to_lonlat", "geojson_text", "kml_text", "write_atomic"]
 
 STYLE = {"crowd": ("7f0000ff", "ff0000ff")}  # aabbggrr: fill, line
 DEFAULT_STYLE = ("7f00a5ff", "ff00a5ff")
@@ -33,15 +41,58 @@ def _sources_text(sources: Sequence[Source]) -> str:
     return ", ".join(f"{s.drone} ({s.frames} frames)" for s in sources) or "none"
 
 
+def _unwrapped(coords: object, near: float) -> NDArray[np.float64]:
+    """A ring's vertices with longitudes made continuous (no step over 180 degrees), the first
+    within 180 degrees of ``near``."""
+    a = np.array(coords, dtype=np.float64)
+    a[:, 0] = np.unwrap(a[:, 0], period=360.0)
+    a[:, 0] -= 360.0 * np.round((a[0, 0] - near) / 360.0)
+    return a
+
+
+def _shifted(coords: object, dlon: float) -> NDArray[np.float64]:
+    a = np.array(coords, dtype=np.float64)
+    a[:, 0] += dlon
+    return a
+
+
+def _polygon_parts(geom: BaseGeometry) -> list[Polygon]:
+    return [g for g in getattr(geom, "geoms", [geom]) if isinstance(g, Polygon) and not g.is_empty]
+
+
+def file_parts(p: Polygon) -> list[Polygon]:
+    """``p`` as the files hold it: exterior counter-clockwise, holes clockwise, longitudes within
+    [-180, 180]; two parts (or more) where it crosses the antimeridian, cut there (none when such
+    a region has no area)."""
+    lon0 = float(p.exterior.coords[0][0])
+    u = Polygon(_unwrapped(p.exterior.coords, lon0), [_unwrapped(h.coords, lon0) for h in p.interiors])
+    minx, _, maxx, _ = u.bounds
+    if minx >= -180.0 and maxx <= 180.0:
+        return [orient(u, sign=1.0)]
+    parts = []
+    for shift in (-360.0, 0.0, 360.0):  # the world east of +180, the world, the world west of -180
+        cut = u.intersection(box(-180.0 - shift, -90.0, 180.0 - shift, 90.0))
+        for q in _polygon_parts(cut):
+            q = Polygon(_shifted(q.exterior.coords, shift), [_shifted(h.coords, shift) for h in q.interiors])
+            parts.append(orient(q, sign=1.0))
+    return parts
+
+
+def _geometry(parts: list[Polygon]) -> dict[str, Any]:
+    return dict(mapping(parts[0] if len(parts) == 1 else MultiPolygon(parts)))
+
+
 def geojson_text(label: str, polys: Sequence[Polygon], areas: Sequence[float], sources: Sequence[Source],
                  version: int, fusion: str) -> str:  # fmt: skip
+    regions = [(i + 1, file_parts(p), a) for i, (p, a) in enumerate(zip(polys, areas, strict=True))]
     features: list[dict[str, Any]] = [
         {
             "type": "Feature",
-            "properties": {"label": label, "region": i + 1, "area_m2": round(a, 2)},
-            "geometry": mapping(p),
+            "properties": {"label": label, "region": n, "area_m2": round(a, 2)},
+            "geometry": _geometry(parts),
         }
-        for i, (p, a) in enumerate(zip(polys, areas, strict=True))
+        for n, parts, a in regions
+        if parts
     ]
     doc = {
         "type": "FeatureCollection",
@@ -69,15 +120,21 @@ def kml_text(label: str, polys: Sequence[Polygon], areas: Sequence[float], sourc
     style.linestyle.color = line
     style.linestyle.width = 2
     for i, (p, a) in enumerate(zip(polys, areas, strict=True)):
-        pol = kml.newpolygon(
-            name=f"{label} {i + 1}",
-            outerboundaryis=list(p.exterior.coords),
-            innerboundaryis=[list(h.coords) for h in p.interiors],
-        )
-        pol.altitudemode = simplekml.AltitudeMode.clamptoground
-        pol.tessellate = 1
-        pol.style = style
-        pol.description = html.escape(f"{label}: {a:.0f} m2; seen by {_sources_text(sources)}")
+        parts = file_parts(p)
+        if not parts:
+            continue
+        place = kml if len(parts) == 1 else kml.newmultigeometry()
+        for q in parts:
+            pol = place.newpolygon(
+                outerboundaryis=list(q.exterior.coords),
+                innerboundaryis=[list(h.coords) for h in q.interiors],
+            )
+            pol.altitudemode = simplekml.AltitudeMode.clamptoground
+            pol.tessellate = 1
+        feature = pol if len(parts) == 1 else place
+        feature.name = f"{label} {i + 1}"
+        feature.style = style
+        feature.description = html.escape(f"{label}: {a:.0f} m2; seen by {_sources_text(sources)}")
     return str(kml.kml())
 
 

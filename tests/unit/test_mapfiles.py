@@ -1,0 +1,102 @@
+"""The map files as a GIS and Google Earth read them: RFC 7946 GeoJSON and KML 2.2."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon, box, shape
+
+from common.geodesy import GeoOrigin
+from common.geopolygons import enu_to_lonlat
+from common.mapfiles import geo_to_lonlat, geojson_text, kml_text
+from common.messages import GeoPolygon, Source
+
+KML = "{http://www.opengis.net/kml/2.2}"
+SOURCES = (Source(drone="d1", frames=3, last_stamp_ns=1),)
+
+
+def _kml_polygons(text: str) -> list[Polygon]:
+    def ring(el: ET.Element) -> list[tuple[float, float]]:
+        return [(float(t.split(",")[0]), float(t.split(",")[1])) for t in (el.text or "").split()]
+
+    out = []
+    for pg in ET.fromstring(text).iter(f"{KML}Polygon"):
+        outer = pg.find(f"{KML}outerBoundaryIs/{KML}LinearRing/{KML}coordinates")
+        assert outer is not None
+        holes = pg.findall(f"{KML}innerBoundaryIs/{KML}LinearRing/{KML}coordinates")
+        out.append(Polygon(ring(outer), [ring(h) for h in holes]))
+    return out
+
+
+def _geojson_polygons(text: str) -> list[Polygon]:
+    out = []
+    for f in json.loads(text)["features"]:
+        g = shape(f["geometry"])
+        out += list(getattr(g, "geoms", [g]))
+    return out
+
+
+def _check(parts: list[Polygon]) -> None:
+    for p in parts:
+        assert p.is_valid
+        assert p.exterior.is_ccw and not any(h.is_ccw for h in p.interiors)
+        lon = np.concatenate([np.asarray(r.coords)[:, 0] for r in (p.exterior, *p.interiors)])
+        assert lon.min() >= -180.0 and lon.max() <= 180.0
+        assert lon.max() - lon.min() < 1.0  # a 110 m region, not a band around the globe
+
+
+def test_a_region_across_the_antimeridian_is_cut_in_two_each_part_counter_clockwise() -> None:
+    # Taveuni, Fiji: a 110 x 60 m region with a hole, 0.0005 degrees west of the antimeridian
+    origin = GeoOrigin(-16.8, 179.9995, 0.0)
+    enu = Polygon(box(-30, -30, 80, 30).exterior.coords, [box(-10, -10, 10, 10).exterior.coords])
+    geo = [enu_to_lonlat(enu, origin)]
+    for text, read in ((geojson_text("crowd", geo, [enu.area], SOURCES, 1, "union"), _geojson_polygons),
+                       (kml_text("crowd", geo, [enu.area], SOURCES, 1, "union"), _kml_polygons)):  # fmt: skip
+        parts = read(text)
+        assert len(parts) == 2
+        _check(parts)
+        # the cut is where the antimeridian is: the share of the region east of the origin's meridian
+        x180 = float(origin.to_enu(np.array([-16.8]), np.array([180.0]), np.array([0.0]))[0, 0])
+        east = sum(p.area for p in parts if p.bounds[0] > 0)  # lon up to +180 (the origin's side)
+        west = sum(p.area for p in parts if p.bounds[0] < 0)
+        assert east / (east + west) == pytest.approx(((x180 + 30) * 60 - 400) / 6200, abs=0.005)  # the hole's east
+        assert sum(len(p.interiors) for p in parts) == 1
+
+
+def test_one_region_is_one_feature_and_one_placemark_whatever_its_parts() -> None:
+    origin = GeoOrigin(-16.8, 179.9995, 0.0)
+    geo = [enu_to_lonlat(box(-30, -30, 80, 30), origin), enu_to_lonlat(box(200, 0, 210, 10), origin)]
+    doc = json.loads(geojson_text("crowd", geo, [6600.0, 100.0], SOURCES, 1, "union"))
+    assert [f["geometry"]["type"] for f in doc["features"]] == ["MultiPolygon", "Polygon"]
+    assert [f["properties"]["region"] for f in doc["features"]] == [1, 2]
+    placemarks = list(ET.fromstring(kml_text("crowd", geo, [6600.0, 100.0], SOURCES, 1, "union")).iter(
+        f"{KML}Placemark"))  # fmt: skip
+    assert len(placemarks) == 2
+    assert [len(list(pm.iter(f"{KML}Polygon"))) for pm in placemarks] == [2, 1]
+    for pm in placemarks:
+        assert all(pg.findtext(f"{KML}altitudeMode") == "clampToGround" for pg in pm.iter(f"{KML}Polygon"))
+
+
+def test_a_clockwise_map_state_is_written_counter_clockwise() -> None:
+    # DESIGN.md puts no winding on MapState rings: a clockwise exterior (lat, lon, h rows) and a
+    # counter-clockwise hole as another producer may send them
+    ext = np.array([[40.63, 22.95, 0.0], [40.632, 22.95, 0.0], [40.632, 22.952, 0.0], [40.63, 22.952, 0.0]])
+    hole = np.array([[40.6305, 22.9505, 0.0], [40.6305, 22.951, 0.0], [40.631, 22.951, 0.0], [40.631, 22.9505, 0.0]])
+    polys = geo_to_lonlat([GeoPolygon(ext, (hole[::-1],))])
+    for text, read in ((geojson_text("crowd", polys, [1.0], SOURCES, 1, "union"), _geojson_polygons),
+                       (kml_text("crowd", polys, [1.0], SOURCES, 1, "union"), _kml_polygons)):  # fmt: skip
+        parts = read(text)
+        assert len(parts) == 1 and len(parts[0].interiors) == 1
+        _check(parts)
+
+
+def test_an_ordinary_region_is_written_as_it_is() -> None:
+    geo = [enu_to_lonlat(Polygon(box(0, 0, 100, 80).exterior.coords, [box(10, 10, 30, 30).exterior.coords]),
+                         GeoOrigin(0.0, 0.0, 0.0))]  # fmt: skip
+    doc = json.loads(geojson_text("crowd", geo, [7600.0], SOURCES, 1, "union"))
+    rings = doc["features"][0]["geometry"]["coordinates"]
+    assert rings == [[list(c) for c in geo[0].exterior.coords], [list(c) for c in geo[0].interiors[0].coords]]
+    assert "crs" not in doc
