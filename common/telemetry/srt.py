@@ -65,11 +65,15 @@ _TAG = re.compile(r"</?font[^>]*>", re.IGNORECASE)
 _KV = re.compile(r"([A-Za-z][A-Za-z_]*)\s*:\s*([^\s\[\]:,]*)")
 _TUPLE = re.compile(r"\b(GPS|RTK|HOME)\s*\(([^()]*)\)", re.IGNORECASE)
 _PRY = re.compile(r"\b([FG])\.PRY\s*\(([^()]*)\)", re.IGNORECASE)
-_H = re.compile(r"(?:^|[\s,])H\s+([-+]?[\d.]+)\s*m\b")
+# the one-line format's "H 200.70m": the whole value up to the next comma or space, so a damaged one is named
+_H = re.compile(r"(?:^|[\s,])H\s+([^\s,]+)")
 _ONE_LINE = re.compile(r"(?:^|[\s,])(?:F/[\d.]+|SS\s+[\d.]+|ISO\s+\d+|D\s+[-\d.]+m)")
 _DATE = re.compile(
     r"(\d{4})[-./](\d{1,2})[-./](\d{1,2})[ T]+(\d{1,2}):(\d{2}):(\d{2})(?:[.,](\d{1,9}))?(?:,(\d{3}))?(?!\d)"
 )
+# a date line's "date time" tokens (``2017.08.05 14:11:51``, ``2020-04-02 15:19:58,720,764``): each must be
+# all of a _DATE, so a damaged time is an error, not a block without a stamp
+_DATE_TOKENS = re.compile(r"(?<![\w.])\d{4}[-./]\d{1,2}[-./]\d{1,2}[ T]+\S+")
 _EPOCH = dt.datetime(1970, 1, 1)
 
 # key (lower case) of a "key: value" pair -> the block field it fills
@@ -209,7 +213,8 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
     m_h = _H.search(text) if "H " in text else None
     if m_h:
         recognised = True
-        vals["rel"] = _number(m_h.group(1), path=path, line=line, name="H")
+        if m_h.group(1).lower() != "n/a":
+            vals["rel"] = _number(m_h.group(1), path=path, line=line, name="H")
     if not recognised and _ONE_LINE.search(text):
         recognised = True
     hs = math.nan
@@ -229,13 +234,26 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
             vals[field] = v
     if math.isnan(vals["rel"]) and not math.isnan(hs):
         vals["rel"] = hs
-    m_d = _DATE.search(text) if blk.stamp == NO_STAMP else None
-    if m_d:
+    if blk.stamp == NO_STAMP and _date_line(blk, text, path=path, line=line):
         recognised = True
-        blk.stamp = _date_ns(m_d, path=path, line=line)
     if not recognised:
         shown = raw.strip() if len(raw.strip()) <= 40 else raw.strip()[:37] + "..."
         raise TelemetryParseError(path, line, f"{shown!r} is not a subtitle telemetry line")
+
+
+def _date_line(blk: _Block, text: str, *, path: Path, line: int) -> bool:
+    """Set ``blk.stamp`` from the date and time in ``text``; False when it has none, an error when damaged."""
+    m_t = _DATE_TOKENS.search(text)
+    if m_t is None:
+        m_d = _DATE.search(text)
+    else:
+        m_d = _DATE.fullmatch(m_t.group(0))
+        if m_d is None:
+            raise TelemetryParseError(path, line, f"date {m_t.group(0)!r} is not a date and time")
+    if m_d is None:
+        return False
+    blk.stamp = _date_ns(m_d, path=path, line=line)
+    return True
 
 
 def _block_starts(lines: list[str]) -> list[int]:

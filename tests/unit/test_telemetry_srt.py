@@ -333,6 +333,36 @@ def test_damaged_srt_gives_one_precise_error(tmp_path: Path, text: str, error: t
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("name", "line", "old", "new", "message"),
+    [
+        # a date line whose time is damaged: the block's stamp was silently -1 (or lost its milliseconds)
+        ("Avata360_clip.SRT", 10, "13:10:00.056", "13:1O:00.056", "date '2026-05-27 13:1O:00.056' is not a date"),
+        ("Avata360_clip.SRT", 10, "13:10:00.056", "13:10:00.O56", "date '2026-05-27 13:10:00.O56' is not a date"),
+        ("m2zoom.SRT.first1200lines", 10, "58,737,447", "58,737,4x7", "date '2020-04-02 15:19:58,737,4x7' is not a"),
+        ("mavic_pro.SRT.first600lines", 9, "14:11:52", "14:1l:52", "date '2017.08.05 14:1l:52' is not a date"),
+        # a damaged height of the one-line format: rel_alt (and so alt) was silently NaN
+        ("mavic_mini.SRT.first200lines", 7, "H 200.70m", "H 2O0.70m", "H '2O0.70m' is not a number"),
+        ("p4p_sample.SRT", 8, "H 45.60m", "H 45.6O m", "H '45.6O' is not a number"),
+    ],
+)
+def test_a_damaged_value_in_a_real_file_names_its_line_field_and_value(
+    tmp_path: Path, name: str, line: int, old: str, new: str, message: str
+) -> None:
+    lines = (SRT / name).read_text().split("\n")
+    assert old in lines[line - 1]
+    lines[line - 1] = lines[line - 1].replace(old, new, 1)
+    with pytest.raises(TelemetryParseError) as err:
+        read_track(_srt(tmp_path, "\n".join(lines), name))
+    assert str(err.value).startswith(f"{name} line {line}: {message}")
+
+
+def test_a_one_line_height_of_n_a_is_absent(tmp_path: Path) -> None:
+    text = (SRT / "p4p_sample.SRT").read_text().replace("H 45.60m", "H n/a", 1)
+    t = read_track(_srt(tmp_path, text))
+    assert math.isnan(t.rel_alt[0]) and t.rel_alt[1] == 45.6
+
+
 def test_truncated_inside_a_number_drops_the_block_rather_than_keep_a_short_value(tmp_path: Path) -> None:
     text = (OURS / "edited_timeline.SRT").read_text()
     cut = text[: text.rindex("[latitude: -33.856797") + len("[latitude: -33.85")]  # the last block, mid-number
