@@ -63,6 +63,9 @@ _TIMECODE = re.compile(r"\s*(\d+):(\d{1,2}):(\d{1,2})[,.](\d{1,3})\s*-->\s*(\d+)
 _TAG = re.compile(r"</?font[^>]*>", re.IGNORECASE)
 # key: value pairs of the bracketed and colon styles ("[latitude : 1.5]", "BAROMETER:1.9", "rel_alt: 5 abs_alt: 6")
 _KV = re.compile(r"([A-Za-z][A-Za-z_]*)\s*:\s*([^\s\[\]:,]*)")
+# a value that goes on past a comma or colon ("[altitude: 213,983002]"): read whole, so it is refused, not cut
+_KV_GOES_ON = re.compile(r"[,:][^\s\[\],:]")
+_KV_WHOLE_END = re.compile(r"[\s\[\]]")
 _TUPLE = re.compile(r"\b(GPS|RTK|HOME)\s*\(([^()]*)\)", re.IGNORECASE)
 _PRY = re.compile(r"\b([FG])\.PRY\s*\(([^()]*)\)", re.IGNORECASE)
 # the one-line format's "H 200.70m": the whole value up to the next comma or space, so a damaged one is named
@@ -218,13 +221,14 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
     if not recognised and _ONE_LINE.search(text):
         recognised = True
     hs = math.nan
-    pairs = _KV.findall(text)
-    if pairs:
+    for m in _KV.finditer(text):
         recognised = True
-    for key, value in pairs:
+        key, value = m.group(1), m.group(2)
         field = _KEY_FIELD.get(key.lower())
         if field is None:
             continue
+        if _KV_GOES_ON.match(text, m.end()):
+            value = _KV_WHOLE_END.split(text[m.start(2) :], maxsplit=1)[0]
         v = _number(value, path=path, line=line, name=_NAMES.get(key.lower(), key))
         if field == "focal":
             vals["focal"] = v if "." in value else v / 10.0  # legacy files store focal_len x10

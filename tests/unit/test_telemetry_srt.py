@@ -344,6 +344,9 @@ def test_damaged_srt_gives_one_precise_error(tmp_path: Path, text: str, error: t
         # a damaged height of the one-line format: rel_alt (and so alt) was silently NaN
         ("mavic_mini.SRT.first200lines", 7, "H 200.70m", "H 2O0.70m", "H '2O0.70m' is not a number"),
         ("p4p_sample.SRT", 8, "H 45.60m", "H 45.6O m", "H '45.6O' is not a number"),
+        # a decimal comma: the value was silently cut at it (latitude 53, altitude 213)
+        ("Avata360_clip.SRT", 11, "latitude: 53.365080", "latitude: 53,365080", "latitude '53,365080' is not a"),
+        ("m2zoom.SRT.first1200lines", 11, "altitude: 213.983002", "altitude: 213,983002", "altitude '213,983002' is"),
     ],
 )
 def test_a_damaged_value_in_a_real_file_names_its_line_field_and_value(
