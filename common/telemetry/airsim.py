@@ -81,8 +81,9 @@ def parse_airsim(text: str, path: Path, origin: tuple[float, float, float] | Non
         for c in _REQUIRED[1:]:
             vals[c].append(parse_float(cells[col[c]], path=path, line=i + 1, name=c, blank_ok=False))
         q = [vals[c][-1] for c in ("Q_W", "Q_X", "Q_Y", "Q_Z")]
-        if not math.isclose(math.fsum(v * v for v in q), 1.0, abs_tol=1e-2):
-            raise TelemetryParseError(path, i + 1, f"quaternion {q} is not of unit length")
+        norm = math.sqrt(math.fsum(v * v for v in q))
+        if not abs(norm - 1.0) <= 0.01:  # off unit length by more than 1 % (as the MAVLink input)
+            raise TelemetryParseError(path, i + 1, f"quaternion {q} is not of unit length (norm {norm:.4f})")
     if not stamps:
         msg = f"{path.name}: a header but no samples"
         raise EmptyFileError(msg)

@@ -220,6 +220,16 @@ def test_airsim_damage(tmp_path: Path) -> None:
     p.write_text(good.replace("0.999988\t", "2.5\t", 1))
     with pytest.raises(TelemetryParseError, match=r"rec.txt line 2: quaternion \[2.5, .*\] is not of unit length"):
         read_track(p)
+    # line 3's quaternion (0.99992, 0.00708, -0.0102559, 0.00215091), norm 0.99998, scaled off unit length
+    row = good.split("\n")[2]
+    for scale, ok in ((1.008, True), (0.992, True), (1.012, False)):
+        q = "\t".join(repr(float(c) * scale) for c in row.split("\t")[5:9])
+        p.write_text(good.replace("0.99992\t0.00708\t-0.0102559\t0.00215091", q, 1))
+        if ok:  # within 1 %: read
+            assert len(read_track(p)) == 158
+        else:
+            with pytest.raises(TelemetryParseError, match=r"rec.txt line 3: quaternion .* \(norm 1.0120\)"):
+                read_track(p)
     p.write_text(good[: good.rindex("\t")])  # cut inside the last row
     t = read_track(p)
     assert len(t) == 157 and t.warnings[0] == "truncated last row dropped at line 159 (9 of 10 cells)"
