@@ -13,7 +13,6 @@ Earth's NetworkLink, a GIS) never see half a file and a failed write leaves the 
 
 from __future__ import annotations
 
-import html
 import json
 import os
 from collections.abc import Sequence
@@ -134,7 +133,7 @@ def kml_text(label: str, polys: Sequence[Polygon], areas: Sequence[float], sourc
         feature = pol if len(parts) == 1 else place
         feature.name = f"{label} {i + 1}"
         feature.style = style
-        feature.description = html.escape(f"{label}: {a:.0f} m2; seen by {_sources_text(sources)}")
+        feature.description = f"{label}: {a:.0f} m2; seen by {_sources_text(sources)}"  # simplekml escapes it
     return str(kml.kml())
 
 

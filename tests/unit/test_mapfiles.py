@@ -100,3 +100,14 @@ def test_an_ordinary_region_is_written_as_it_is() -> None:
     rings = doc["features"][0]["geometry"]["coordinates"]
     assert rings == [[list(c) for c in geo[0].exterior.coords], [list(c) for c in geo[0].interiors[0].coords]]
     assert "crs" not in doc
+
+
+def test_kml_descriptions_read_back_as_written_escaped_once() -> None:
+    """simplekml escapes text itself: a description escaped before it reached simplekml read back
+    as ``&amp;`` in Google Earth. Drone ids are plain names in the contract; the writer does not
+    rely on it."""
+    sources = (Source(drone="d<1>&co", frames=3, last_stamp_ns=1),)
+    text = kml_text("crowd", [box(22.95, 40.63, 22.951, 40.631)], [400.0], sources, 1, "union")
+    placemark = next(ET.fromstring(text).iter(f"{KML}Placemark"))
+    assert placemark.findtext(f"{KML}description") == "crowd: 400 m2; seen by d<1>&co (3 frames)"
+    assert "d<1>&co" in (ET.fromstring(text).find(f"{KML}Document/{KML}description").text or "")
