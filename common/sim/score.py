@@ -114,6 +114,19 @@ def read_regions(path: str | Path) -> list[Polygon]:
     return out
 
 
+def _centre(polys: list[Polygon]) -> GeoOrigin:
+    """The middle of the polygons' extent, with longitudes taken about the first vertex's: regions
+    cut at the antimeridian (parts at +179.99 and -179.99) are together, not a globe apart."""
+    ll = np.concatenate([np.asarray(p.exterior.coords, dtype=np.float64)[:, :2] for p in polys])
+    lon = ll[:, 0]
+    if lon.max() - lon.min() > 180.0:
+        lon = (lon - lon[0] + 180.0) % 360.0 - 180.0 + lon[0]
+    mid = float(lon.min() + lon.max()) / 2
+    if abs(mid) > 180.0:
+        mid = (mid + 180.0) % 360.0 - 180.0
+    return GeoOrigin(float(ll[:, 1].min() + ll[:, 1].max()) / 2, mid, 0.0)
+
+
 def _to_local(polys: list[Polygon], origin: GeoOrigin) -> BaseGeometry:
     local = [lonlat_to_enu(p, origin).buffer(0) for p in polys]
     return shapely.union_all(local) if local else Polygon()
@@ -141,8 +154,7 @@ def score_regions(truth: list[Polygon], pred: list[Polygon], within: list[Polygo
     if not truth:
         msg = "the truth holds no polygon"
         raise ScoreError(msg)
-    minx, miny, maxx, maxy = shapely.union_all(truth).bounds
-    origin = GeoOrigin((miny + maxy) / 2, (minx + maxx) / 2, 0.0)
+    origin = _centre(truth)
     t = _to_local(truth, origin)
     p = _to_local(pred, origin)
     if within is not None:

@@ -87,3 +87,25 @@ def test_bad_files_are_named(tmp_path: Path) -> None:
     )
     with pytest.raises(ScoreError, match="bad KML coordinate tuple 'x,y'"):
         read_regions(tmp_path / "bad.kml")
+
+
+def test_regions_cut_at_the_antimeridian_are_scored_where_they_are() -> None:
+    """The map files cut a region across +-180 in two; the scorer's local frame must hold both parts
+    together (a frame about the extent's middle, lon 0, put them 20,000 km apart and measured them
+    in a frame bent over half the globe)."""
+    origin = GeoOrigin(-16.8, 179.9995, 0.0)
+
+    def geo(poly_enu: Polygon) -> list[Polygon]:
+        a = np.asarray(poly_enu.exterior.coords)
+        lat, lon, _ = origin.to_geodetic(np.column_stack([a, np.zeros(len(a))]))
+        whole = Polygon(zip(np.unwrap(lon, period=360.0), lat, strict=True))
+        east = whole.intersection(Polygon([(0, -90), (180, -90), (180, 90), (0, 90)]))
+        west = whole.intersection(Polygon([(180, -90), (360, -90), (360, 90), (180, 90)]))
+        west = Polygon([(x - 360.0, y) for x, y in west.exterior.coords])
+        return [east, west]
+
+    truth = geo(_square(-50, -30, 110))
+    assert min(p.bounds[0] for p in truth) < -179.99 and max(p.bounds[2] for p in truth) > 179.99  # both sides
+    s = score_regions(truth, geo(_square(5, -30, 110)))  # shifted 55 m east: half overlaps
+    assert s.truth_area_m2 == pytest.approx(110 * 110, rel=1e-3)
+    assert s.iou == pytest.approx(55 / 165, abs=1e-3) and s.recall == pytest.approx(0.5, abs=1e-3)
