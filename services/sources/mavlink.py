@@ -13,8 +13,10 @@ Mapping (``docs/formats.md``, *MAVLink*):
   yaw and roll are one rotation, all of it is yaw). ``flags`` say the reference: earth
   (``GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME``, or the legacy ``YAW_LOCK`` without either frame
   flag): yaw is from north as is; vehicle (``YAW_IN_VEHICLE_FRAME``, or neither flag): yaw is from
-  the vehicle's nose, so the heading is added: ``delta_yaw`` when the message has it (not NaN), else
-  the last ``ATTITUDE`` yaw (without one the sample is dropped: ``no_vehicle_yaw``).
+  the vehicle's nose, so the heading is added: with ``YAW_IN_VEHICLE_FRAME``, ``delta_yaw`` when
+  the message has it (not NaN), else (and always without a frame flag, where MAVLink says
+  ``delta_yaw`` is to be ignored: older senders lack it and it reads 0) the last ``ATTITUDE`` yaw
+  (without one the sample is dropped: ``no_vehicle_yaw``).
 - ``MOUNT_STATUS`` (ArduPilot): ``pointing_a`` pitch, ``pointing_b`` roll, ``pointing_c`` yaw in
   centidegrees; the yaw is relative to the vehicle (ArduPilot reports body-frame angles), so the
   ``ATTITUDE`` heading is added (``mount_yaw = "earth"`` takes it as it is).
@@ -23,11 +25,12 @@ Mapping (``docs/formats.md``, *MAVLink*):
 - ``SYSTEM_TIME``: ``time_unix_usec`` and ``time_boot_ms`` map the vehicle's boot clock to UTC.
 
 Time: ``stamp_ns`` = the message's ``time_boot_ms`` on the UTC clock of the latest ``SYSTEM_TIME``
-(with a non-zero ``time_unix_usec``: the vehicle knows the time, usually from GPS); before one, or
-when ``time_boot_ms`` jumps back by more than 5 s (a reboot) until the next one, or with
+of the same sender (system and component id: each component counts its own boot time; with a
+non-zero ``time_unix_usec``: the vehicle knows the time, usually from GPS); before one, or when
+``time_boot_ms`` jumps back by more than 5 s (a reboot) until the next one, or with
 ``time = "arrival"``, the arrival time on this machine (the clock the video frames use).
 Values out of range (the message validation) are dropped with its reason; other message types are
-counted as ``mavlink.ignored.<TYPE>``.
+counted as ``mavlink.ignored.<TYPE>``, ids outside the dialect as ``mavlink.ignored.unknown_id``.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from common.config import ConfigError
@@ -63,6 +66,7 @@ YAW_IN_EARTH_FRAME = 64
 _REBOOT_MS = 5000
 
 Publish = Callable[[Message], bool]  # True when published
+Source = tuple[int, int]  # (system id, component id) of a message's sender
 
 
 class MavlinkDropError(ValueError):
@@ -89,6 +93,18 @@ def quaternion_to_gimbal(w: float, x: float, y: float, z: float) -> tuple[float,
 
 
 @dataclass
+class BootClock:
+    """One sender's boot clock on UTC, from its latest ``SYSTEM_TIME``."""
+
+    boot_to_utc_ns: int
+    system_boot_ms: int
+
+
+def _source(m: Any) -> Source:
+    return int(m.get_srcSystem()), int(m.get_srcComponent())
+
+
+@dataclass
 class MavlinkMapper:
     """MAVLink messages of one vehicle -> our messages. ``handle`` returns what to publish or
     raises :class:`MavlinkDropError`."""
@@ -96,18 +112,22 @@ class MavlinkMapper:
     drone: str
     time_mode: str = "auto"  # auto | arrival
     mount_yaw: str = "vehicle"  # vehicle | earth
-    boot_to_utc_ns: int | None = None
-    last_system_boot_ms: int = -1
+    clocks: dict[Source, BootClock] = field(default_factory=dict)  # each sender's own boot clock
     vehicle_yaw: float | None = None
     gimbal_seen: bool = False
 
-    def stamp(self, boot_ms: Any, arrive_ns: int) -> int:
-        if self.time_mode == "arrival" or self.boot_to_utc_ns is None or boot_ms is None:
+    def stamp(self, m: Any, arrive_ns: int) -> int:
+        """``m.time_boot_ms`` on the UTC clock of its sender's latest ``SYSTEM_TIME`` (each
+        component has its own boot time), else the arrival time."""
+        src = _source(m)
+        clock = self.clocks.get(src)
+        if self.time_mode == "arrival" or clock is None:
             return arrive_ns
-        if int(boot_ms) + _REBOOT_MS < self.last_system_boot_ms:  # rebooted: wait for a new SYSTEM_TIME
-            self.boot_to_utc_ns = None
+        boot_ms = int(m.time_boot_ms)
+        if boot_ms + _REBOOT_MS < clock.system_boot_ms:  # rebooted: wait for a new SYSTEM_TIME
+            del self.clocks[src]
             return arrive_ns
-        return int(boot_ms) * 1_000_000 + self.boot_to_utc_ns
+        return boot_ms * 1_000_000 + clock.boot_to_utc_ns
 
     def handle(self, m: Any, arrive_ns: int) -> list[Message]:
         kind = m.get_type()
@@ -127,8 +147,8 @@ class MavlinkMapper:
 
     def _system_time(self, m: Any, arrive_ns: int) -> list[Message]:
         if int(m.time_unix_usec) > 0:
-            self.boot_to_utc_ns = int(m.time_unix_usec) * 1000 - int(m.time_boot_ms) * 1_000_000
-            self.last_system_boot_ms = int(m.time_boot_ms)
+            boot_ms = int(m.time_boot_ms)
+            self.clocks[_source(m)] = BootClock(int(m.time_unix_usec) * 1000 - boot_ms * 1_000_000, boot_ms)
         return []
 
     def _global_position_int(self, m: Any, arrive_ns: int) -> list[Message]:
@@ -137,7 +157,7 @@ class MavlinkMapper:
         return [
             Gps(
                 drone=self.drone,
-                stamp_ns=self.stamp(m.time_boot_ms, arrive_ns),
+                stamp_ns=self.stamp(m, arrive_ns),
                 lat=m.lat / 1e7,
                 lon=m.lon / 1e7,
                 alt=m.alt / 1000.0,
@@ -154,7 +174,7 @@ class MavlinkMapper:
         return [
             Gimbal(
                 drone=self.drone,
-                stamp_ns=self.stamp(m.time_boot_ms, arrive_ns),
+                stamp_ns=self.stamp(m, arrive_ns),
                 yaw=self.vehicle_yaw,
                 pitch=math.degrees(m.pitch),
                 roll=math.degrees(m.roll),
@@ -176,18 +196,17 @@ class MavlinkMapper:
             raise MavlinkDropError(f"quaternion of norm {norm:.4f}", "bad_quaternion")
         yaw, pitch, roll = quaternion_to_gimbal(w / norm, x / norm, y / norm, z / norm)
         flags = int(m.flags)
+        delta_yaw: float | None = None  # MAVLink: without a frame flag delta_yaw is to be ignored
         if flags & YAW_IN_EARTH_FRAME:
             earth = True
         elif flags & YAW_IN_VEHICLE_FRAME:
-            earth = False
-        else:
+            earth, delta_yaw = False, getattr(m, "delta_yaw", None)
+        else:  # legacy: senders older than delta_yaw, whose missing bytes the parser reads as 0.0
             earth = bool(flags & YAW_LOCK)
         if not earth:
-            yaw = _wrap(yaw + self._heading(getattr(m, "delta_yaw", None)))
+            yaw = _wrap(yaw + self._heading(delta_yaw))
         self.gimbal_seen = True
-        return [
-            Gimbal(drone=self.drone, stamp_ns=self.stamp(m.time_boot_ms, arrive_ns), yaw=yaw, pitch=pitch, roll=roll)
-        ]
+        return [Gimbal(drone=self.drone, stamp_ns=self.stamp(m, arrive_ns), yaw=yaw, pitch=pitch, roll=roll)]
 
     def _mount_status(self, m: Any, arrive_ns: int) -> list[Message]:
         pitch, roll, yaw = m.pointing_a / 100.0, m.pointing_b / 100.0, m.pointing_c / 100.0
@@ -207,7 +226,7 @@ class MavlinkMapper:
         return [
             CameraInfo(
                 drone=self.drone,
-                stamp_ns=self.stamp(m.time_boot_ms, arrive_ns),
+                stamp_ns=self.stamp(m, arrive_ns),
                 width=int(m.resolution_h),
                 height=int(m.resolution_v),
                 focal_mm=vals[0],
@@ -249,6 +268,9 @@ class MavlinkInput:
                 self.counters.inc("mavlink.ignored.unknown_id")
             else:
                 self.drop(reason, str(getattr(m, "reason", "")))
+            return
+        if kind.startswith("UNKNOWN_"):  # an id outside the dialect: no CRC_EXTRA, so nothing checked
+            self.counters.inc("mavlink.ignored.unknown_id")
             return
         self.counters.inc("mavlink.messages")
         if not self.mapper.handles(kind):
