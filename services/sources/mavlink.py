@@ -260,6 +260,10 @@ class MavlinkInput:
             self._warned.add(reason)
             log.warning("mavlink: dropped (%s): %s", reason, text)
 
+    def reconnected(self, name: str, tries: int) -> None:
+        self.counters.inc("mavlink.reconnects")
+        log.info("mavlink: %s open again (after %d tries)", name, tries)
+
     def message(self, m: Any, arrive_ns: int) -> None:
         kind = m.get_type()
         if kind == "BAD_DATA":
@@ -354,32 +358,67 @@ def _open_stream(kind: str, address: str, port: int) -> tuple[Callable[[], bytes
     return read, sock.close
 
 
+#: Waits between tries to open a lost serial port or TCP link again, seconds (then the last, repeated).
+RECONNECT_S = (0.5, 1.0, 2.0, 5.0)
+
+
 def start_mavlink_thread(
     kind: str, address: str, port: int, inp: MavlinkInput, loop: asyncio.AbstractEventLoop, stop: threading.Event
 ) -> threading.Thread:
     """Read a MAVLink byte stream (``kind`` ``serial``: device and baud; ``tcp``: host and port) on
     a thread with pymavlink's parser (MAVLink 1 and 2); each message, and each damaged stretch of
-    bytes, goes to the loop with ``call_soon_threadsafe``."""
-    from pymavlink.dialects.v20 import ardupilotmega
-
-    read, close = _open_stream(kind, address, port)
-    parser = ardupilotmega.MAVLink(None)
-    parser.robust_parsing = True
+    bytes, goes to the loop with ``call_soon_threadsafe``. The first open is checked here (a
+    :class:`ConfigError` if it fails); a link lost later (a port unplugged, the peer closing) is
+    counted ``mavlink.dropped.link_lost`` and opened again, waiting ``RECONNECT_S`` between tries,
+    each success counted ``mavlink.reconnects``, until ``stop``."""
+    first = _open_stream(kind, address, port)
 
     def run() -> None:
-        try:
-            while not stop.is_set():
-                data = read()
-                if not data:
+        stream: tuple[Callable[[], bytes], Callable[[], None]] | None = first
+        tries = 0
+        while not stop.is_set():
+            if stream is None:
+                if stop.wait(RECONNECT_S[min(tries, len(RECONNECT_S) - 1)]):
+                    return
+                tries += 1
+                try:
+                    stream = _open_stream(kind, address, port)
+                except ConfigError:
                     continue
-                arrive = time.time_ns()
-                for m in parser.parse_buffer(data) or []:
-                    loop.call_soon_threadsafe(inp.message, m, arrive)
-        except Exception as err:  # a port that goes away ends the input, not the service
-            loop.call_soon_threadsafe(inp.drop, "link_lost", f"{kind}:{address}: {err}")
-        finally:
-            close()
+                loop.call_soon_threadsafe(inp.reconnected, f"{kind}:{address}", tries)
+                tries = 0
+            _read_until_lost(stream, inp, loop, stop, f"{kind}:{address}")
+            stream = None
 
     t = threading.Thread(target=run, name=f"mavlink-{kind}", daemon=True)
     t.start()
     return t
+
+
+def _read_until_lost(
+    stream: tuple[Callable[[], bytes], Callable[[], None]],
+    inp: MavlinkInput,
+    loop: asyncio.AbstractEventLoop,
+    stop: threading.Event,
+    name: str,
+) -> None:
+    """Parse one open link until ``stop`` or until it fails (counted as lost); closes it. A new
+    parser each time: bytes of a packet cut by the loss do not join the next link's."""
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    read, close = stream
+    parser = ardupilotmega.MAVLink(None)
+    parser.robust_parsing = True
+    try:
+        while not stop.is_set():
+            data = read()
+            if not data:
+                continue
+            arrive = time.time_ns()
+            for m in parser.parse_buffer(data) or []:
+                loop.call_soon_threadsafe(inp.message, m, arrive)
+    except Exception as err:  # a port that goes away: counted, and opened again
+        if not stop.is_set():
+            loop.call_soon_threadsafe(inp.drop, "link_lost", f"{name}: {err}")
+    finally:
+        close()

@@ -111,3 +111,58 @@ def test_unknown_message_ids_are_counted_under_one_name() -> None:
     got, counters = _through(bytes(frames))
     assert got == []
     assert counters.snapshot() == {"mavlink.ignored.unknown_id": 3}
+
+
+def test_a_lost_tcp_link_is_opened_again_and_both_links_messages_arrive() -> None:
+    """A real TCP peer (the flight controller's MAVLink router) sends, closes, and listens again:
+    the input counts the loss, connects again and maps what the second connection sends."""
+    import asyncio
+    import socket
+    import threading
+
+    from services.sources.mavlink import start_mavlink_thread
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    boot = [mavlink2.MAVLink_system_time_message(1_781_000_000_000_000, 1000)]
+
+    def gps(ms: int) -> Any:
+        return mavlink2.MAVLink_global_position_int_message(ms, 473977418, 85455938, 488200, 41500, 0, 0, 0, 0)
+
+    def peer() -> None:
+        for batch in ([*boot, gps(1500)], [*boot, gps(2500)]):
+            conn, _ = server.accept()
+            conn.sendall(_wire(*batch))
+            conn.close()  # the link goes away after each batch
+        server.close()  # and then for good: a third connection is refused
+
+    serving = threading.Thread(target=peer, daemon=True)
+    serving.start()
+
+    async def main() -> tuple[list[Message], Counters]:
+        loop = asyncio.get_running_loop()
+        counters, got = Counters(), []
+        both = asyncio.Event()
+
+        def publish(m: Message) -> bool:
+            got.append(m)
+            if len(got) == 2:
+                both.set()
+            return True
+
+        stop = threading.Event()
+        th = start_mavlink_thread("tcp", "127.0.0.1", port, MavlinkInput(MavlinkMapper("d1"), counters, publish),
+                                  loop, stop)  # fmt: skip
+        try:
+            await asyncio.wait_for(both.wait(), 20.0)
+        finally:
+            stop.set()
+            await asyncio.to_thread(th.join, 5.0)
+        return got, counters
+
+    try:
+        got, counters = asyncio.run(main())
+    finally:
+        server.close()
+    assert [m.stamp_ns for m in got if isinstance(m, Gps)] == [1_781_000_000_500_000_000, 1_781_000_001_500_000_000]
+    assert counters.get("mavlink.reconnects") == 1 and counters.get("mavlink.dropped.link_lost") >= 1
