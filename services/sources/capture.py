@@ -5,7 +5,8 @@ right then), ``retrieve()``, JPEG encoding, then ``call_soon_threadsafe`` hands 
 width, height, jpeg)`` to the event loop. ``seq`` counts the frames published from 0. A file plays
 at its own frame rate (``realtime``) or as fast as it decodes; ``max_fps`` skips frames (a live
 source is still grabbed at its rate, so no stale frames pile up in the driver). The end of a file
-or a lost stream ends the input; the service keeps running.
+ends the input (the service keeps running); a live camera or stream that stops giving frames (a
+USB camera unplugged, an RTSP downlink dropping) is opened again, ``seq`` counting on.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from common.config import ConfigError
 __all__ = ["Capture", "CapturedFrame", "open_capture"]
 
 log = logging.getLogger(__name__)
+#: Waits before each try to open a lost live source again, seconds (then the last, repeated).
+REOPEN_S = (0.5, 1.0, 2.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -66,40 +69,25 @@ class Capture:
         on_frame: Callable[[CapturedFrame], None],
         on_end: Callable[[str], None],
         on_error: Callable[[str], None],
+        on_reopened: Callable[[int], None] | None = None,
     ) -> None:
+        """Run the capture thread. A file ends the input at its end (``on_end``); a live source
+        (device or URL) that stops giving frames is reported (``on_error("link_lost")``) and opened
+        again, waiting ``REOPEN_S`` between tries (``on_reopened(tries)``), until :meth:`close`."""
+
         def run() -> None:
             seq = 0
-            last_ns = -(1 << 62)
-            next_t = time.monotonic()
-            reason = "end of the video"
+            reason = "stopped"
             try:
                 while not self.stop.is_set():
-                    if self.period_s:  # play a file at its own rate
-                        delay = next_t - time.monotonic()
-                        if delay > 0 and self.stop.wait(delay):
-                            break
-                        next_t = max(next_t + self.period_s, time.monotonic() - self.period_s)
-                    if not self.cap.grab():
+                    seq, reason = self._play(loop, on_frame, on_error, seq)
+                    if self.stop.is_set() or self.is_file:
                         break
-                    stamp = time.time_ns()
-                    if stamp - last_ns < self.min_gap_ns:
-                        continue
-                    ok, img = self.cap.retrieve()
-                    if not ok or img is None:
-                        loop.call_soon_threadsafe(on_error, "retrieve_failed")
-                        continue
-                    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
-                    if not ok:
-                        loop.call_soon_threadsafe(on_error, "encode_failed")
-                        continue
-                    last_ns = stamp
-                    frame = CapturedFrame(seq, stamp, int(img.shape[1]), int(img.shape[0]), buf.tobytes())
-                    loop.call_soon_threadsafe(on_frame, frame)
-                    seq += 1
-                else:
-                    reason = "stopped"
-            except cv2.error as err:  # a broken stream ends the input, not the service
-                reason = f"capture error: {err}"
+                    loop.call_soon_threadsafe(on_error, "link_lost")
+                    log.warning("video input %s lost (%s): opening it again", self.source, reason)
+                    tries = self._reopen()
+                    if tries and on_reopened is not None:
+                        loop.call_soon_threadsafe(on_reopened, tries)
             finally:
                 self.cap.release()
                 if not self.stop.is_set():
@@ -107,6 +95,57 @@ class Capture:
 
         self.thread = threading.Thread(target=run, name=f"capture-{self.source}", daemon=True)
         self.thread.start()
+
+    def _play(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        on_frame: Callable[[CapturedFrame], None],
+        on_error: Callable[[str], None],
+        seq: int,
+    ) -> tuple[int, str]:
+        """Grab and hand on frames until the source gives none or :meth:`close`; (the next seq, why)."""
+        last_ns = -(1 << 62)
+        next_t = time.monotonic()
+        try:
+            while not self.stop.is_set():
+                if self.period_s:  # play a file at its own rate
+                    delay = next_t - time.monotonic()
+                    if delay > 0 and self.stop.wait(delay):
+                        break
+                    next_t = max(next_t + self.period_s, time.monotonic() - self.period_s)
+                if not self.cap.grab():
+                    return seq, "end of the video"
+                stamp = time.time_ns()
+                if stamp - last_ns < self.min_gap_ns:
+                    continue
+                ok, img = self.cap.retrieve()
+                if not ok or img is None:
+                    loop.call_soon_threadsafe(on_error, "retrieve_failed")
+                    continue
+                ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+                if not ok:
+                    loop.call_soon_threadsafe(on_error, "encode_failed")
+                    continue
+                last_ns = stamp
+                frame = CapturedFrame(seq, stamp, int(img.shape[1]), int(img.shape[0]), buf.tobytes())
+                loop.call_soon_threadsafe(on_frame, frame)
+                seq += 1
+        except cv2.error as err:  # a broken stream ends this opening, not the service
+            return seq, f"capture error: {err}"
+        return seq, "stopped"
+
+    def _reopen(self) -> int:
+        """Open the live source again, waiting between tries; the tries it took (0: stopped first)."""
+        self.cap.release()
+        tries = 0
+        while not self.stop.wait(REOPEN_S[min(tries, len(REOPEN_S) - 1)]):
+            tries += 1
+            try:
+                self.cap = open_capture(self.source)
+            except ConfigError:
+                continue
+            return tries
+        return 0
 
     def close(self, timeout: float = 5.0) -> None:
         self.stop.set()

@@ -157,6 +157,10 @@ class Ingest:
     def _on_video_error(self, reason: str) -> None:
         self.counters.inc(f"video.dropped.{reason}")
 
+    def _on_video_reopened(self, tries: int) -> None:
+        self.counters.inc("video.reopened")
+        log.info("video input %s open again (after %d tries)", self.s.video, tries)
+
     async def _republish_cameras(self, ctx: Context) -> None:
         """The latest CameraInfo of every drone again every ``camera_every_s`` (for late joiners)."""
         while not ctx.stopping.is_set():
@@ -224,7 +228,8 @@ class Ingest:
                     # frames nobody takes are gone in any case)
                     await self._until_frames_wanted(ctx)
                 if not ctx.stopping.is_set():
-                    self.capture.start(loop, self._on_frame, self._on_video_end, self._on_video_error)
+                    self.capture.start(loop, self._on_frame, self._on_video_end, self._on_video_error,
+                                       self._on_video_reopened)  # fmt: skip
             await ctx.stopping.wait()
         finally:
             republish.cancel()

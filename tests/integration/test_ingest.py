@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import http.client
+import itertools
 import json
 import math
 import os
@@ -346,5 +347,40 @@ def test_video_from_a_file_arrives_as_jpeg_frames_with_capture_times(endpoint: s
         cam = h.of(CameraInfo)[0]
         assert (cam.width, cam.height, cam.focal_mm, cam.sensor_w_mm) == (96, 64, 6.72, 9.6)
         assert counters["video.published.frame"] == 6 and counters["video.ended"] == 1
+
+    asyncio.run(main())
+
+
+def test_a_live_stream_that_drops_is_opened_again_and_seq_counts_on(endpoint: str, tmp_path: Path) -> None:
+    """A stream URL (here FFmpeg's ``file://``, a live source to the capture: not paced, not waiting
+    for a taker) that stops giving frames is opened again: it plays once more, its frames' ``seq``
+    going on from where the first opening stopped, and the loss and the reopening are counted."""
+    path = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), 10.0, (96, 64))
+    for i in range(6):
+        img = np.zeros((64, 96, 3), np.uint8)
+        img[:, i * 16 : (i + 1) * 16] = 255
+        w.write(img)
+    w.release()
+
+    def band(f: Frame) -> int:
+        img = cv2.imdecode(np.frombuffer(f.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        return int(np.argmax(img.mean(axis=0)) // 16)
+
+    def played_again(got: list[Message]) -> bool:
+        frames = [m for m in got if isinstance(m, Frame)]
+        return any(band(a) == 5 and band(b) == 0 for a, b in itertools.pairwise(frames))
+
+    async def main() -> None:
+        async with running(endpoint, video=path.as_uri(), camera_sensor="9.6,5.4", camera_focal_mm=6.72) as h:
+            await h.until(played_again, timeout=30.0)
+            counters = await h.counters()
+        frames = h.of(Frame)
+        seqs = [f.seq for f in frames]
+        assert seqs == sorted(set(seqs)), seqs  # on from the first opening, never from 0 again
+        again = next(i for i in range(1, len(frames)) if band(frames[i - 1]) == 5 and band(frames[i]) == 0)
+        assert frames[again].seq == frames[again - 1].seq + 1
+        assert counters["video.dropped.link_lost"] >= 1 and counters["video.reopened"] >= 1
+        assert "video.ended" not in counters
 
     asyncio.run(main())
