@@ -24,6 +24,7 @@ the DEM is an error that says how much of it is covered.
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -118,7 +119,8 @@ def read_geotiff(path: str | Path, *, vertical: str = "amsl") -> Dem:
             tags = dict(page.geotiff_tags or {})
             nodata_tag = page.tags.get(_TAG_NODATA)
             data = np.asarray(page.asarray())
-    except (OSError, ValueError, tifffile.TiffFileError) as err:
+    except (OSError, ValueError, ImportError, zlib.error, tifffile.TiffFileError) as err:
+        # zlib.error: a cut or damaged deflate strip; ImportError: a compression tifffile cannot decode
         msg = f"{p}: not a readable TIFF: {err}"
         raise DemError(msg) from err
     if not tags:
@@ -131,12 +133,7 @@ def read_geotiff(path: str | Path, *, vertical: str = "amsl") -> Dem:
         raise DemError(msg)
     heights = data.astype(np.float64)
     if nodata_tag is not None:
-        try:
-            nodata = float(str(nodata_tag.value).strip().strip("\x00"))
-        except ValueError:
-            nodata = math.nan
-        if math.isfinite(nodata):
-            heights[heights == nodata] = np.nan
+        heights[_nodata_mask(data, nodata_tag.value, p)] = np.nan
     heights[~np.isfinite(heights)] = np.nan
     affine = _affine(tags, p)
     model = _key(tags, "GTModelTypeGeoKey")
@@ -166,6 +163,23 @@ def read_geotiff(path: str | Path, *, vertical: str = "amsl") -> Dem:
     return Dem(heights, affine, int(crs), geographic, vertical, p)
 
 
+def _nodata_mask(data: NDArray[Any], value: object, p: Path) -> NDArray[np.bool_]:
+    """Pixels equal to the ``GDAL_NODATA`` value, compared in the raster's own type as GDAL does: a
+    float32 DEM's ``-3.4028235e+38`` or ``-9999.9`` is the float32 nearest to it, not the double."""
+    text = str(value).strip().strip("\x00").strip()
+    try:
+        nodata = float(text)
+    except ValueError:
+        msg = f"{p.name}: GDAL_NODATA (tag {_TAG_NODATA}) {text!r} is not a number"
+        raise DemError(msg) from None
+    if not math.isfinite(nodata):
+        return np.zeros(data.shape, dtype=bool)  # NaN voids are found as non-finite values
+    if np.issubdtype(data.dtype, np.floating):
+        with np.errstate(over="ignore"):
+            return np.asarray(data == data.dtype.type(nodata))
+    return np.asarray(data.astype(np.float64) == nodata)
+
+
 def _affine(tags: dict[str, Any], p: Path) -> tuple[float, float, float, float, float, float]:
     """Pixel centre (col, row) -> model (x, y) as (a, b, c, d, e, f)."""
     point = _key(tags, "GTRasterTypeGeoKey") == 2  # PixelIsPoint: integer raster coords are centres
@@ -181,7 +195,8 @@ def _affine(tags: dict[str, Any], p: Path) -> tuple[float, float, float, float, 
         msg = f"{p.name}: GeoTIFF without ModelPixelScale + ModelTiepoint or ModelTransformation"
         raise DemError(msg)
     sx, sy = (float(v) for v in list(tags["ModelPixelScale"])[:2])
-    tie = [float(v) for v in tags["ModelTiepoint"]]
+    # the first tiepoint (as GDAL does when ModelPixelScale is given; tifffile gives several as rows)
+    tie = [float(v) for v in np.asarray(tags["ModelTiepoint"], dtype=np.float64).reshape(-1)[:6]]
     if len(tie) < 6 or not (sx > 0 and sy > 0):
         msg = f"{p.name}: bad ModelTiepoint {tie} / ModelPixelScale {(sx, sy)}"
         raise DemError(msg)
