@@ -99,6 +99,9 @@ def _floats(entries: list[tuple[int, Any]]) -> F32:
     parts = []
     for wt, val in entries:
         if wt == 2 or wt == 5:
+            if len(val) % 4:
+                msg = f"blob data (field 5) of {len(val)} bytes is not a whole number of float32 values"
+                raise CaffeFormatError(msg)
             parts.append(np.frombuffer(val, dtype="<f4"))
     return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
 
@@ -126,6 +129,9 @@ def _parse_blob(buf: bytes) -> CaffeBlob:
             legacy[num] = val
     arr = _floats(data)
     if not len(arr) and ddata:
+        if any(len(d) % 8 for d in ddata):
+            msg = "blob double_data (field 8) is not a whole number of float64 values"
+            raise CaffeFormatError(msg)
         arr = np.concatenate([np.frombuffer(d, dtype="<f8") for d in ddata]).astype(np.float32)
     shape = tuple(dims) if dims else tuple(v for v in (legacy[1], legacy[2], legacy[3], legacy[4]) if v) or (len(arr),)
     if int(np.prod(shape)) != len(arr):
@@ -262,9 +268,16 @@ def import_caffe(
             msg = f"{caffemodel}: no weights for {name}"
             raise CaffeFormatError(msg)
         w_shape = tuple(state[f"{name}.weight"].shape)
-        if len(lay.blobs) < 2 or tuple(lay.blobs[0].data.reshape(-1).shape) != (int(np.prod(w_shape)),):
-            got = lay.blobs[0].shape if lay.blobs else ()
+        if tuple(lay.blobs[0].data.reshape(-1).shape) != (int(np.prod(w_shape)),):
+            got = lay.blobs[0].shape
             msg = f"{caffemodel}: layer {lay.name} weights have shape {got}, DroneNet's {name} needs {w_shape}"
+            raise CaffeFormatError(msg)
+        if len(lay.blobs) < 2:
+            msg = f"{caffemodel}: layer {lay.name} has no bias blob (bias_term: false?); DroneNet's {name} has biases"
+            raise CaffeFormatError(msg)
+        if lay.blobs[1].data.size != num_output:
+            got = lay.blobs[1].shape
+            msg = f"{caffemodel}: layer {lay.name} bias has shape {got}, DroneNet's {name} needs ({num_output},)"
             raise CaffeFormatError(msg)
         state[f"{name}.weight"] = torch.from_numpy(lay.blobs[0].data.reshape(w_shape).copy())
         state[f"{name}.bias"] = torch.from_numpy(lay.blobs[1].data.reshape(num_output).copy())
@@ -272,9 +285,18 @@ def import_caffe(
         key = f"prelu{i + 1}.weight"
         lay = by_name.get(f"prelu{i + 1}") or (prelus[i] if i < len(prelus) else None)
         n = state[key].shape[0]
-        if lay is None or lay.blobs[0].data.size != n:
+        if lay is None:
             msg = f"{caffemodel}: no PReLU slopes for Prelu{i + 1} ({n} channels)"
             raise CaffeFormatError(msg)
-        state[key] = torch.from_numpy(lay.blobs[0].data.reshape(n).copy())
+        slopes = lay.blobs[0].data.reshape(-1)
+        if slopes.size == 1:  # channel_shared: true, one slope for every channel
+            slopes = np.repeat(slopes, n)
+        if slopes.size != n:
+            msg = (
+                f"{caffemodel}: layer {lay.name} has {slopes.size} PReLU slopes, "
+                f"DroneNet's Prelu{i + 1} needs {n} (or 1 shared)"
+            )
+            raise CaffeFormatError(msg)
+        state[key] = torch.from_numpy(slopes.astype(np.float32).copy())
     net.load_state_dict(state)
     return net, _load_mean(Path(mean)) if mean is not None else MEAN_BGR

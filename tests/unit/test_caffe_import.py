@@ -257,3 +257,32 @@ def test_import_and_eval_commands(tmp_path: Path) -> None:
         [*run, "eval", "--weights", str(tmp_path / "missing.pt"), "--synthetic", "4"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "missing.pt not found" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_shared_prelu_slope_applies_to_every_channel(tmp_path: Path) -> None:
+    w = _random_weights(5)
+    w["Prelu2"] = [np.array([0.2], dtype=np.float32)]  # prelu_param { channel_shared: true }: one slope
+    _write_caffemodel(tmp_path / "m.caffemodel", w)
+    net, _ = import_caffe(tmp_path / "m.caffemodel")
+    np.testing.assert_array_equal(net.state_dict()["prelu2.weight"].numpy(), np.full(128, 0.2, np.float32))
+    w["Prelu2"] = [np.full(64, 0.2, dtype=np.float32)]
+    _write_caffemodel(tmp_path / "bad.caffemodel", w)
+    with pytest.raises(CaffeFormatError, match="layer Prelu2 has 64 PReLU slopes, DroneNet's Prelu2 needs 128"):
+        import_caffe(tmp_path / "bad.caffemodel")
+
+
+def test_damaged_blobs_are_refused_with_the_layer_or_field_named(tmp_path: Path) -> None:
+    w = _random_weights(6)
+    w["conv3"][1] = w["conv3"][1][:255]
+    _write_caffemodel(tmp_path / "bias.caffemodel", w)
+    with pytest.raises(CaffeFormatError, match=r"layer conv3 bias has shape \(255,\), DroneNet's conv3 needs \(256,\)"):
+        import_caffe(tmp_path / "bias.caffemodel")
+    w = _random_weights(6)
+    w["conv5"] = w["conv5"][:1]  # bias_term: false
+    _write_caffemodel(tmp_path / "nobias.caffemodel", w)
+    with pytest.raises(CaffeFormatError, match="layer conv5 has no bias blob"):
+        import_caffe(tmp_path / "nobias.caffemodel")
+    blob = _ld(5, b"\x00" * 7)  # packed float32 data of 7 bytes
+    (tmp_path / "odd.caffemodel").write_bytes(_ld(100, _ld(1, b"conv1") + _ld(2, b"Convolution") + _ld(7, blob)))
+    with pytest.raises(CaffeFormatError, match=r"odd.caffemodel: .*field 5\) of 7 bytes"):
+        parse_caffemodel(tmp_path / "odd.caffemodel")
