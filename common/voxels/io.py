@@ -167,6 +167,10 @@ def _parse_header(raw: bytes, path: str | Path) -> tuple[float, int, int]:
     tree_id: str | None = None
     while True:
         end = raw.find(b"\n", pos)
+        if end < 0 and lineno == 0 and not raw.startswith(BT_MAGIC.encode("ascii")):
+            # an empty file, or a binary one with no newline (a gzipped .bt): name line 1, not the 'data' line
+            msg = f"{path}: line 1 must be {BT_MAGIC!r}, got {raw[:28]!r}"
+            raise BtFormatError(msg)
         if end < 0:
             msg = f"{path}: header ended without a 'data' line (after line {lineno})"
             raise BtFormatError(msg)

@@ -101,6 +101,14 @@ def test_bt_errors_name_the_problem(tmp_path: Path) -> None:
         read_bt(p)
 
 
+def test_bt_without_any_newline_names_line_1(tmp_path: Path) -> None:
+    p = tmp_path / "bad.bt"
+    for raw in (b"", b"\x1f\x8b\x08\x00\x00\x00"):  # empty, gzipped: no newline at all
+        p.write_bytes(raw)
+        with pytest.raises(BtFormatError, match="line 1 must be"):
+            read_bt(p)
+
+
 try:  # OctoMap itself, for the compatibility tests (in the dev extra; optional elsewhere)
     import pyoctomap
 except ImportError:  # pragma: no cover - depends on the environment
