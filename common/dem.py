@@ -119,8 +119,9 @@ def read_geotiff(path: str | Path, *, vertical: str = "amsl") -> Dem:
             tags = dict(page.geotiff_tags or {})
             nodata_tag = page.tags.get(_TAG_NODATA)
             data = np.asarray(page.asarray())
-    except (OSError, ValueError, ImportError, zlib.error, tifffile.TiffFileError) as err:
-        # zlib.error: a cut or damaged deflate strip; ImportError: a compression tifffile cannot decode
+    except (OSError, ValueError, RuntimeError, ImportError, zlib.error, tifffile.TiffFileError) as err:
+        # a cut or damaged strip: imagecodecs' errors (RuntimeError) or zlib.error; ImportError: a
+        # compression that nothing installed decodes
         msg = f"{p}: not a readable TIFF: {err}"
         raise DemError(msg) from err
     if not tags:

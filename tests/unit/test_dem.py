@@ -67,3 +67,18 @@ def test_a_cut_deflate_geotiff_is_a_dem_error(tmp_path: Path) -> None:
     (tmp_path / "cut.tif").write_bytes(raw[: len(raw) * 9 // 10])
     with pytest.raises(DemError, match="cut.tif: not a readable TIFF"):
         read_geotiff(tmp_path / "cut.tif")
+
+
+@pytest.mark.parametrize(
+    ("compression", "predictor", "dtype"),
+    [("lzw", None, np.float32), ("lzw", 2, np.int16), ("lzw", 3, np.float32), ("zlib", 3, np.float32)],
+)
+def test_compressed_dems_as_published_are_read(tmp_path: Path, compression: str, predictor: int | None,
+                                               dtype: type) -> None:  # fmt: skip
+    """Most published DEMs (USGS 3DEP, Copernicus GLO-30, GDAL's COG defaults, SRTM's int16) are LZW
+    or deflate with a horizontal (2) or floating-point (3) predictor: tifffile decodes them only with
+    imagecodecs."""
+    heights = np.random.default_rng(1).normal(300.0, 20.0, (64, 80)).astype(dtype)
+    _write(tmp_path / "dem.tif", heights, compression=compression, predictor=predictor, rowsperstrip=16)
+    dem = read_geotiff(tmp_path / "dem.tif")
+    assert np.array_equal(dem.heights, heights.astype(np.float64))
