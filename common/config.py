@@ -11,12 +11,14 @@ one per service (declared by the service). A TOML file holds tables named after 
 The environment names ``SEMMAP_<SECTION>_<FIELD>`` (``SEMMAP_PROJECTOR_CLOCK_OFFSET_S=0.12``);
 bus fields may drop the section (``SEMMAP_CONNECT``, ``SEMMAP_ROOT``, ``SEMMAP_MODE``). Lists are
 comma-separated there. The command line passes only the flags a user gave. Every value is checked
-against its field's type; an unknown field or a bad value is a :class:`ConfigError` naming both.
+against its field's type (numbers finite, integers whole); an unknown field or a bad value is a
+:class:`ConfigError` naming both.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tomllib
 import types
@@ -25,6 +27,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
+
+from .keys import KeyExprError, Keys
 
 __all__ = ["DEFAULT_ENDPOINT", "BusConfig", "ConfigError", "build", "load_settings"]
 
@@ -64,6 +68,10 @@ class BusConfig:
         if self.mode and self.mode not in MODES:
             msg = f"bus.mode must be one of {', '.join(MODES)}, got {self.mode!r}"
             raise ConfigError(msg)
+        try:
+            Keys(self.root)
+        except KeyExprError as err:
+            raise ConfigError(f"bus.root: {err}") from None
         for item in self.cfg:
             if ":" not in item:
                 msg = f"bus.cfg entries must be KEY:VALUE, got {item!r}"
@@ -93,15 +101,10 @@ def _coerce(where: str, tp: Any, value: Any) -> Any:
             return value.strip().lower() in ("1", "true", "yes", "on")
         msg = f"{where} must be true or false, got {value!r}"
         raise ConfigError(msg)
-    if tp in (int, float):
-        if isinstance(value, bool):
-            msg = f"{where} must be a number, got {value!r}"
-            raise ConfigError(msg)
-        try:
-            return tp(value)
-        except (TypeError, ValueError):
-            msg = f"{where} must be {'an integer' if tp is int else 'a number'}, got {value!r}"
-            raise ConfigError(msg) from None
+    if tp is int:
+        return _integer(where, value)
+    if tp is float:
+        return _finite(where, value)
     if tp is str:
         if not isinstance(value, str | int | float) or isinstance(value, bool):
             msg = f"{where} must be a string, got {value!r}"
@@ -110,6 +113,35 @@ def _coerce(where: str, tp: Any, value: Any) -> Any:
     if tp is Path:
         return Path(str(value))
     msg = f"{where}: unsupported setting type {tp!r}"
+    raise ConfigError(msg)
+
+
+def _integer(where: str, value: Any) -> int:
+    """``value`` as a whole number: a float must be one exactly (TOML's ``3.7`` is not ``3``)."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(value, int | str) and not isinstance(value, bool):
+        try:
+            return int(value)
+        except ValueError:
+            pass
+    msg = f"{where} must be an integer, got {value!r}"
+    raise ConfigError(msg)
+
+
+def _finite(where: str, value: Any) -> float:
+    """``value`` as a finite float: NaN passes every ``x < 0`` range check, so none is let in."""
+    if isinstance(value, int | float | str) and not isinstance(value, bool):
+        try:
+            number = float(value)
+        except ValueError:
+            pass
+        else:
+            if math.isfinite(number):
+                return number
+            msg = f"{where} must be a finite number, got {value!r}"
+            raise ConfigError(msg)
+    msg = f"{where} must be a number, got {value!r}"
     raise ConfigError(msg)
 
 
@@ -161,7 +193,7 @@ def load_settings(
         path = Path(file)
         try:
             doc = tomllib.loads(path.read_text())
-        except OSError as err:
+        except (OSError, UnicodeDecodeError) as err:
             msg = f"could not read the configuration file {path}: {err}"
             raise ConfigError(msg) from err
         except tomllib.TOMLDecodeError as err:

@@ -33,6 +33,15 @@ def test_layers_override_field_by_field(tmp_path: Path) -> None:
         ("[nonsense]\n", {}, "unknown section"),
         ("", {"SEMMAP_PROJECTOR_THRESHOLD": "1.5"}, "threshold"),
         ("[bus\n", {}, "semmap.toml"),
+        # a whole number is asked for: TOML's 3.7 is not cut to 3, inf is no OverflowError traceback
+        ("[projector]\nqueue = 3.7\n", {}, r"projector.queue must be an integer, got 3.7"),
+        ("[projector]\nqueue = inf\n", {}, r"projector.queue must be an integer, got inf"),
+        ("", {"SEMMAP_PROJECTOR_QUEUE": "2.5"}, r"projector.queue must be an integer, got '2.5'"),
+        # NaN passes every `x < 0` range check, inf every `x > 0`: neither is a setting
+        ("[projector]\nsimplify_px = nan\n", {}, r"projector.simplify_px must be a finite number, got nan"),
+        ("", {"SEMMAP_PROJECTOR_GROUND_H": "-inf"}, r"projector.ground_h must be a finite number, got '-inf'"),
+        ("[bus]\nroot = ''\n", {}, r"bus.root: key root must be"),
+        ("", {"SEMMAP_ROOT": "fleet/*"}, r"bus.root: key root must be .* got 'fleet/\*'"),
     ],
 )
 def test_bad_settings_name_the_field_and_the_value(tmp_path: Path, toml: str, env: dict[str, str], match: str) -> None:
@@ -40,6 +49,32 @@ def test_bad_settings_name_the_field_and_the_value(tmp_path: Path, toml: str, en
     f.write_text(toml)
     with pytest.raises(ConfigError, match=match):
         load_settings({"bus": BusConfig, "projector": ProjectorSettings}, file=f, env=env)
+
+
+def test_whole_numbers_and_floats_pass_as_themselves(tmp_path: Path) -> None:
+    f = tmp_path / "semmap.toml"
+    f.write_text("[projector]\nqueue = 3.0\nsimplify_px = 2\n")
+    got = load_settings({"bus": BusConfig, "projector": ProjectorSettings}, file=f, env={"SEMMAP_ROOT": "fleet/a"})
+    assert got["projector"].queue == 3 and isinstance(got["projector"].queue, int)
+    assert got["projector"].simplify_px == 2.0 and got["bus"].root == "fleet/a"
+
+
+def test_a_command_line_nan_is_refused_like_the_file_s(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from common import runtime
+    from services.cli import main
+
+    monkeypatch.setattr(runtime, "run_service", lambda service, bus: 0)  # were it let through
+    assert main(["run", "projector", "--simplify-px", "nan"]) == 2
+    assert "projector.simplify_px must be a finite number, got nan" in capsys.readouterr().err
+
+
+def test_a_file_that_is_not_text_is_named(tmp_path: Path) -> None:
+    f = tmp_path / "semmap.toml"
+    f.write_bytes(b"[bus]\nroot = '\xff\xfe'\n")
+    with pytest.raises(ConfigError, match="could not read the configuration file .*semmap.toml"):
+        load_settings({"bus": BusConfig}, file=f, env={})
 
 
 def test_every_service_command_line_builds_its_settings() -> None:
