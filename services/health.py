@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -35,7 +36,7 @@ _RETRY = "connect/retry:{period_init_ms: 100, period_max_ms: 1000, period_increa
 
 def probe_config(bus: BusConfig, timeout: float) -> BusConfig:
     """``bus`` as a probe uses it: client mode, no listener, the connection bounded by ``timeout`` s."""
-    if not timeout > 0:
+    if not (math.isfinite(timeout) and timeout > 0):  # inf: no bound to give Zenoh's connect/timeout_ms
         msg = f"health: --timeout must be a positive number of seconds, got {timeout!r}"
         raise ConfigError(msg)
     bounded = (f"connect/timeout_ms:{max(1, round(timeout * 1000))}", _RETRY)

@@ -111,3 +111,11 @@ def test_against_a_real_semmap_router_process() -> None:
         _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err.decode(errors="replace")[-2000:]
     assert _check(endpoint, "router", timeout=1.0) is not None
+
+
+def test_an_unbounded_timeout_is_a_configuration_error(capsys: pytest.CaptureFixture[str]) -> None:
+    # inf has no connect/timeout_ms to give Zenoh: an OverflowError traceback (status 1) before
+    with pytest.raises(ConfigError, match="--timeout must be a positive number of seconds, got inf"):
+        probe_config(BusConfig(), float("inf"))
+    assert main(["health", "mapper", "--connect", "tcp/127.0.0.1:1", "--timeout", "inf"]) == 2
+    assert "got inf" in capsys.readouterr().err
