@@ -12,12 +12,14 @@ The runtime installs SIGINT/SIGTERM handlers while the service runs (never at im
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import re
 import signal
 import socket
 import time
+from collections.abc import Awaitable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -120,9 +122,14 @@ async def serve(service: Service, cfg: BusConfig) -> int:
     code = 0
     try:
         t0 = time.perf_counter()
-        await service.warm_up()
+        # a stop before the service is up ends it there: no token (a replay waiting for it would start)
+        if not await _unless_stopping(service.warm_up(), ctx.stopping):
+            log.info("%s/%s stopped during warm-up", service.name, instance)
+            return code
         log.info("%s/%s warm in %.1f s", service.name, instance, time.perf_counter() - t0)
-        await _no_namesake(bus, service.name, instance)
+        if not await _unless_stopping(_no_namesake(bus, service.name, instance), ctx.stopping):
+            log.info("%s/%s stopped before it was ready", service.name, instance)
+            return code
 
         task = asyncio.create_task(service.run(ctx))
         stop_wait = asyncio.create_task(ctx.stopping.wait())
@@ -146,6 +153,24 @@ async def serve(service: Service, cfg: BusConfig) -> int:
         await bus.close()
         log.info("%s/%s counters: %s", service.name, instance, service.counters.summary())
     return code
+
+
+async def _unless_stopping(work: Awaitable[None], stopping: asyncio.Event) -> bool:
+    """Await ``work`` unless ``stopping`` is set first, which cancels it: whether it finished with
+    no stop asked for (its error, if it raised, is raised)."""
+    task = asyncio.ensure_future(work)
+    stop_wait = asyncio.create_task(stopping.wait())
+    try:
+        await asyncio.wait({task, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stop_wait.cancel()
+    if task.done():
+        task.result()
+        return not stopping.is_set()
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+    return False
 
 
 async def _no_namesake(bus: Bus, service: str, instance: str) -> None:

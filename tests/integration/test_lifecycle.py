@@ -1,0 +1,75 @@
+"""A service's life under real signals: SIGTERM while it warms up ends it there, with no token;
+SIGTERM while it runs drains it; either way the process exits 0 and the token is gone."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+
+from common.bus import Bus
+from common.counters import Counters
+from common.runtime import Context, serve
+
+from .conftest import peer_cfg
+
+
+class Slow:
+    """A service whose warm-up lasts until ``warmed`` is set and whose drain takes a moment."""
+
+    name = "probe"
+
+    def __init__(self) -> None:
+        self.counters = Counters()
+        self.warming = asyncio.Event()
+        self.warmed = asyncio.Event()
+        self.ran = asyncio.Event()
+        self.drained = False
+
+    async def warm_up(self) -> None:
+        self.warming.set()
+        await self.warmed.wait()  # a model that takes its time to load
+
+    async def run(self, ctx: Context) -> None:
+        self.ran.set()
+        ctx.ready()
+        await ctx.stopping.wait()
+        await asyncio.sleep(0.2)
+        self.drained = True
+
+
+async def _tokens(watcher: Bus) -> list[str]:
+    return await watcher.alive_now(watcher.keys.alive_of("probe"))
+
+
+def test_sigterm_during_warm_up_ends_the_service_without_a_token(endpoint: str) -> None:
+    async def main() -> None:
+        watcher = await Bus.open(peer_cfg(endpoint, first=True))
+        ups: list[str] = []
+        watcher.watch_alive(watcher.keys.alive_of("probe"), lambda key, up: up and ups.append(key))
+        slow = Slow()
+        task = asyncio.create_task(serve(slow, peer_cfg(endpoint, first=False, instance="s0")))
+        await asyncio.wait_for(slow.warming.wait(), 10)
+        os.kill(os.getpid(), signal.SIGTERM)  # the runtime's handler, not the default: the test goes on
+        # before: the warm-up ran on to its end (here: never), then the token was declared
+        assert await asyncio.wait_for(task, 10) == 0
+        assert not slow.ran.is_set() and ups == [] and await _tokens(watcher) == []
+        await watcher.close()
+
+    asyncio.run(main())
+
+
+def test_sigterm_while_running_drains_and_the_token_goes(endpoint: str) -> None:
+    async def main() -> None:
+        watcher = await Bus.open(peer_cfg(endpoint, first=True))
+        slow = Slow()
+        slow.warmed.set()
+        task = asyncio.create_task(serve(slow, peer_cfg(endpoint, first=False, instance="s1")))
+        assert not await watcher.wait_alive(["probe"], timeout=10)
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert await asyncio.wait_for(task, 10) == 0
+        assert slow.drained
+        assert await watcher.wait_gone(watcher.keys.alive_of("probe"), timeout=10)
+        await watcher.close()
+
+    asyncio.run(main())
