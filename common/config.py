@@ -30,7 +30,7 @@ from typing import Any, TypeVar
 
 from .keys import KeyExprError, Keys
 
-__all__ = ["DEFAULT_ENDPOINT", "BusConfig", "ConfigError", "build", "load_settings"]
+__all__ = ["DEFAULT_ENDPOINT", "BusConfig", "ConfigError", "build", "check_bounds", "load_settings"]
 
 #: Where peers meet on one machine without a router: the first service binds it, the others connect.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -76,6 +76,25 @@ class BusConfig:
             if ":" not in item:
                 msg = f"bus.cfg entries must be KEY:VALUE, got {item!r}"
                 raise ConfigError(msg)
+
+
+def check_bounds(
+    section: str,
+    settings: object,
+    *,
+    at_least: Mapping[str, float] | None = None,
+    above: Mapping[str, float] | None = None,
+) -> None:
+    """:class:`ConfigError` naming the first field of ``settings`` below its bound: ``at_least``
+    (``field >= bound``: counts, sizes, tolerances that may be 0) or ``above`` (``field > bound``)."""
+    for name, low in (at_least or {}).items():
+        v = getattr(settings, name)
+        if not v >= low:
+            raise ConfigError(f"{section}.{name} must be >= {low:g}, got {v!r}")
+    for name, low in (above or {}).items():
+        v = getattr(settings, name)
+        if not v > low:
+            raise ConfigError(f"{section}.{name} must be > {low:g}, got {v!r}")
 
 
 def _coerce(where: str, tp: Any, value: Any) -> Any:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from common.config import ConfigError
+from common.config import ConfigError, check_bounds
 from common.keys import check_name
 from common.model.layers import BACKENDS
 from common.model.views import VIEWS
@@ -83,6 +83,7 @@ class AnalyzerSettings:
             raise ConfigError(f"analyzer.backend must be auto, eager, compile, onnx or int8, got {self.backend!r}")
         if self.bf16 not in ("auto", "on", "off"):
             raise ConfigError(f"analyzer.bf16 must be auto, on or off, got {self.bf16!r}")
+        check_bounds("analyzer", self, at_least={"max_side": 64, "threads": 0})
         if not 0 <= self.nice <= 19:
             raise ConfigError(f"analyzer.nice must be within [0, 19], got {self.nice}")
         if self.queue < 0 or self.batch < 1 or self.handover_buffer < 0:

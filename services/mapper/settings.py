@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from common.config import ConfigError
+from common.config import ConfigError, check_bounds
 
 FUSIONS = ("union", "evidence")
 
@@ -44,6 +44,8 @@ class MapperSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"mapper.{name} must be a positive number, got {v!r}")
+        check_bounds("mapper", self, at_least={"simplify_m": 0, "min_area_m2": 0, "snapshot_every": 1, "history": 0,
+                                               "queue": 1})  # fmt: skip
         if self.origin:
             self.origin_tuple()
 

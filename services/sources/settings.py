@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common.config import ConfigError
+from common.config import ConfigError, check_bounds
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -41,6 +41,7 @@ class ReplaySettings:
                 f"replay: rate {self.rate}, fps {self.fps}, window {self.window}, lookahead_s {self.lookahead_s}, "
                 f"max_frames {self.max_frames} out of range"
             )
+        check_bounds("replay", self, above={"idle_timeout_s": 0})
         if self.loops < 1:
             raise ConfigError(f"replay.loops must be >= 1, got {self.loops}")
         if not 1 <= self.jpeg_quality <= 100:

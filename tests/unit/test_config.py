@@ -100,3 +100,28 @@ def test_the_zenoh_file_keeps_its_mode_unless_the_bus_names_one(tmp_path: Path) 
     assert zenoh_config(BusConfig()).get_json("mode") == '"peer"'
     with pytest.raises(ConfigError, match="bus.mode"):
         BusConfig(mode="mesh")
+
+
+@pytest.mark.parametrize(
+    ("service", "toml", "match"),
+    [
+        ("analyzer", "max_side = -5", r"analyzer.max_side must be >= 64, got -5"),
+        ("analyzer", "threads = -5", r"analyzer.threads must be >= 0, got -5"),
+        ("mapper", "queue = -1", r"mapper.queue must be >= 1, got -1"),
+        ("mapper", "snapshot_every = -3", r"mapper.snapshot_every must be >= 1, got -3"),
+        ("mapper", "history = -2", r"mapper.history must be >= 0, got -2"),
+        ("mapper", "simplify_m = -1", r"mapper.simplify_m must be >= 0, got -1"),
+        ("projector", "regions_history = -1", r"projector.regions_history must be >= 0, got -1"),
+        ("projector", "handover_buffer = -1", r"projector.handover_buffer must be >= 0, got -1"),
+        ("projector", "simplify_px = -2", r"projector.simplify_px must be >= 0, got -2"),
+        ("projector", "densify_px = 0", r"projector.densify_px must be > 0, got 0"),
+        ("replay", "bundle = 'b'\nidle_timeout_s = -1", r"replay.idle_timeout_s must be > 0, got -1"),
+    ],
+)
+def test_counts_and_sizes_out_of_range_are_refused_by_name(tmp_path: Path, service: str, toml: str, match: str) -> None:
+    """A negative count or size ran (a queue of -1 failed later, at start; a negative tolerance or
+    history did whatever the code under it made of it)."""
+    f = tmp_path / "semmap.toml"
+    f.write_text(f"[{service}]\n{toml}\n")
+    with pytest.raises(ConfigError, match=match):
+        load_settings({"bus": BusConfig, service: SERVICES[service].settings_class()}, file=f, env={})
