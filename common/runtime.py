@@ -5,7 +5,8 @@ A service is an object with a ``name``, ``counters`` (:class:`Counters`), ``asyn
 subscribes, then calls ``ctx.ready()``, which declares the liveliness token
 ``<root>/@alive/<service>/<instance>`` (so whoever waits for the token knows the service is warm and
 listening), and works until ``ctx.stopping`` is set; then it drains what it has queued and returns.
-The runtime installs SIGINT/SIGTERM handlers while the service runs (never at import), answers
+The runtime installs SIGINT/SIGTERM handlers while the service runs (never at import; a second
+signal while it drains cancels the drain: exit 1, as a second Ctrl-C is meant), answers
 ``<root>/@stats/<service>/<instance>`` with the counters, and on exit logs them.
 """
 
@@ -117,8 +118,13 @@ async def serve(service: Service, cfg: BusConfig) -> int:
     bus = await Bus.open(cfg)
     ctx = Context(bus=bus, service=service.name, instance=instance, counters=service.counters)
     signals = (signal.SIGINT, signal.SIGTERM)
+    again = asyncio.Event()  # a second signal while draining: stop now (Ctrl-C twice)
+
+    def on_signal() -> None:
+        (again if ctx.stopping.is_set() else ctx.stopping).set()
+
     for sig in signals:
-        loop.add_signal_handler(sig, ctx.stopping.set)
+        loop.add_signal_handler(sig, on_signal)
     code = 0
     try:
         t0 = time.perf_counter()
@@ -135,11 +141,14 @@ async def serve(service: Service, cfg: BusConfig) -> int:
         stop_wait = asyncio.create_task(ctx.stopping.wait())
         done, _ = await asyncio.wait({task, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
         if task not in done:
-            log.info("%s/%s stopping: draining", service.name, instance)
-            try:
-                await asyncio.wait_for(asyncio.shield(task), DRAIN_TIMEOUT_S)
-            except TimeoutError:
-                log.warning("%s/%s did not drain in %.0f s; cancelling", service.name, instance, DRAIN_TIMEOUT_S)
+            log.info("%s/%s stopping: draining (a second signal stops it now)", service.name, instance)
+            again_wait = asyncio.create_task(again.wait())
+            done, _ = await asyncio.wait({task, again_wait}, timeout=DRAIN_TIMEOUT_S,
+                                         return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
+            again_wait.cancel()
+            if task not in done:
+                why = "a second signal" if again.is_set() else f"no drain in {DRAIN_TIMEOUT_S:.0f} s"
+                log.warning("%s/%s cancelled: %s", service.name, instance, why)
                 task.cancel()
         stop_wait.cancel()
         try:

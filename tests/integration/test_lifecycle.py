@@ -73,3 +73,31 @@ def test_sigterm_while_running_drains_and_the_token_goes(endpoint: str) -> None:
         await watcher.close()
 
     asyncio.run(main())
+
+
+class Stuck(Slow):
+    """A service whose drain would not end by itself (a peer that never answers)."""
+
+    async def run(self, ctx: Context) -> None:
+        self.ran.set()
+        ctx.ready()
+        await ctx.stopping.wait()
+        await asyncio.Event().wait()
+
+
+def test_a_second_signal_while_draining_stops_the_service_now(endpoint: str) -> None:
+    async def main() -> None:
+        watcher = await Bus.open(peer_cfg(endpoint, first=True))
+        stuck = Stuck()
+        stuck.warmed.set()
+        task = asyncio.create_task(serve(stuck, peer_cfg(endpoint, first=False, instance="s2")))
+        assert not await watcher.wait_alive(["probe"], timeout=10)
+        os.kill(os.getpid(), signal.SIGTERM)
+        done, _ = await asyncio.wait({task}, timeout=0.5)
+        assert not done  # draining, for up to DRAIN_TIMEOUT_S (30 s)
+        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C again
+        assert await asyncio.wait_for(task, 5) == 1  # cancelled: not a clean drain
+        assert await watcher.wait_gone(watcher.keys.alive_of("probe"), timeout=10)
+        await watcher.close()
+
+    asyncio.run(main())
