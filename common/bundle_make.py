@@ -335,16 +335,9 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
         shutil.copy2(src, out / "terrain.bt")
         return {"bt": "terrain.bt", "resolution": grid.resolution, "frame": "enu", "kind": "bt", "source": str(src)}
     if suffix == ".npz":
-        with np.load(src, allow_pickle=False) as z:
-            keys = set(z.files)
-            if "heights" in keys:
-                heights = np.asarray(z["heights"], dtype=np.float64)
-                ox, oy = (float(v) for v in np.asarray(z["origin_xy"], dtype=np.float64).reshape(2))
-                cell = float(z["cell_size"])
-            elif "voxels" not in keys:
-                msg = f"{src.name}: an .npz terrain holds a semmap grid (voxels, values) or a heightmap (heights, ...)"
-                raise BundleError(msg)
-        if "heights" in keys:
+        hm = _read_heightmap(src)
+        if hm is not None:
+            heights, (ox, oy), cell = hm
             res = opts.resolution_m or min(cell, 1.0)
             grid = heightmap_ground(heights, (ox, oy), cell, res, z_top=float(heights.max()) + _TERRAIN_Z_TOP)
             save_npz(grid, out / "terrain.npz")
@@ -354,6 +347,44 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
         return {"npz": "terrain.npz", "resolution": grid.resolution, "frame": "enu", "kind": "grid", "source": str(src)}
     msg = f"--terrain {src.name}: unknown terrain type (flat, .tif DEM, .bt, .npz)"
     raise BundleError(msg)
+
+
+def _read_heightmap(src: Path) -> tuple[F64, tuple[float, float], float] | None:
+    """``heights``, ``origin_xy`` and ``cell_size`` of a heightmap ``.npz``; None for a semmap grid
+    (``voxels``), which :func:`load_npz` reads; :class:`BundleError` naming the file and the field."""
+    try:
+        with np.load(src, allow_pickle=False) as z:
+            keys = set(z.files)
+            if "heights" not in keys:
+                if "voxels" in keys:
+                    return None
+                msg = f"{src.name}: an .npz terrain holds a semmap grid (voxels, values) or a heightmap (heights, ...)"
+                raise BundleError(msg)
+            missing = [k for k in ("origin_xy", "cell_size") if k not in keys]
+            if missing:
+                msg = f"{src.name}: a heightmap (heights) needs {' and '.join(missing)} too (docs/formats.md)"
+                raise BundleError(msg)
+            heights = np.asarray(z["heights"], dtype=np.float64)
+            origin_xy = np.asarray(z["origin_xy"], dtype=np.float64).reshape(-1)
+            cell = np.asarray(z["cell_size"], dtype=np.float64).reshape(-1)
+    except (OSError, ValueError) as err:
+        if isinstance(err, BundleError):
+            raise
+        msg = f"{src.name}: cannot read the .npz terrain: {err}"
+        raise BundleError(msg) from err
+    if heights.ndim != 2 or heights.size == 0:
+        msg = f"{src.name}: heights must be a (ny, nx) array of metres, got shape {heights.shape}"
+        raise BundleError(msg)
+    if not np.isfinite(heights).all():
+        msg = f"{src.name}: heights has {int((~np.isfinite(heights)).sum())} values that are not finite (voids?)"
+        raise BundleError(msg)
+    if origin_xy.shape != (2,) or not np.isfinite(origin_xy).all():
+        msg = f"{src.name}: origin_xy must be 2 finite numbers (x, y metres), got {origin_xy.tolist()!r}"
+        raise BundleError(msg)
+    if cell.shape != (1,) or not (math.isfinite(cell[0]) and cell[0] > 0):
+        msg = f"{src.name}: cell_size must be one positive number of metres, got {cell.tolist()!r}"
+        raise BundleError(msg)
+    return heights, (float(origin_xy[0]), float(origin_xy[1])), float(cell[0])
 
 
 def _course(track: Track, window_s: float = 1.0, min_move_m: float = 1.0) -> F64:

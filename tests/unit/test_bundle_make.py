@@ -204,6 +204,31 @@ def test_a_projected_utm_geotiff_dem_goes_through_pyproj(tmp_path: Path) -> None
     assert b.meta["terrain"]["crs"] == "EPSG:32634"
 
 
+def test_a_heightmap_npz_is_read_and_a_bad_one_is_named_with_its_field(tmp_path: Path) -> None:
+    video, srt = _flight(tmp_path, frames=4)
+    good = tmp_path / "heights.npz"
+    np.savez(good, heights=np.full((81, 81), 3.0), origin_xy=np.array([-40.0, -40.0]), cell_size=1.0)
+    make_bundle(_opts(tmp_path, video, srt, terrain=str(good)))
+    b = load_bundle(tmp_path / "bundle")
+    assert b.meta["terrain"]["kind"] == "heightmap"
+    grid = load_npz(b.terrain)  # type: ignore[arg-type]
+    pts, hit = raycast(grid, np.array([[0.0, 0.0, 80.0]]), np.array([[0.0, 0.0, -1.0]]), 500.0, entry=True)
+    assert hit[0] and pts[0, 2] == pytest.approx(3.0, abs=1e-6)
+    bad = {
+        "no_origin": ({"heights": np.zeros((5, 5)), "cell_size": 1.0}, "needs origin_xy"),
+        "no_cell": ({"heights": np.zeros((5, 5)), "origin_xy": np.zeros(2)}, "needs cell_size"),
+        "origin_3": ({"heights": np.zeros((5, 5)), "origin_xy": np.zeros(3), "cell_size": 1.0}, "origin_xy must be 2"),
+        "cell_0": ({"heights": np.zeros((5, 5)), "origin_xy": np.zeros(2), "cell_size": 0.0}, "cell_size must be"),
+        "voids": ({"heights": np.full((5, 5), np.nan), "origin_xy": np.zeros(2), "cell_size": 1.0}, "not finite"),
+    }
+    for name, (arrays, match) in bad.items():
+        path = tmp_path / f"{name}.npz"
+        np.savez(path, **arrays)  # type: ignore[arg-type]
+        with pytest.raises(BundleError, match=f"{name}.npz: .*{match}"):
+            make_bundle(_opts(tmp_path, video, srt, terrain=str(path), out=tmp_path / name))
+        assert not (tmp_path / name / "bundle.json").exists()
+
+
 def test_command_line_time_formats() -> None:
     assert parse_utc_offset("+03:00") == parse_utc_offset("3") == parse_utc_offset("10800") == 10800.0
     assert parse_utc_offset("UTC-5") == -18000.0
