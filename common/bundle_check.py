@@ -198,6 +198,7 @@ def _timing(b: Bundle, track: Track, rep: CheckReport) -> None:
 
     ok = placed(gps) & placed(gim)
     part = {"clock_offset_s": b.clock_offset_s, "frames_placed": int(ok.sum()), "frames": b.frames}
+    _srt_span(b, track, rep)
     if gps.size:
         part["telemetry_from_s"] = float(gps.min() - b.video_start_ns) / 1e9
         part["telemetry_to_s"] = float(gps.max() - b.video_start_ns) / 1e9
@@ -216,6 +217,29 @@ def _timing(b: Bundle, track: Track, rep: CheckReport) -> None:
             "timing",
             f"{bad.size} of {b.frames} frames have no telemetry around them (frames "
             f"{bad[0]}..{bad[-1]}); the projector drops them",
+        )
+
+
+def _srt_span(b: Bundle, track: Track, rep: CheckReport) -> None:
+    """An SRT is written with its video, a block per frame (or per second, before 2018): the video
+    time its blocks cover is the video's duration. Where they differ, the video was cut, retimed or
+    is another clip's, and frames get the telemetry of other moments."""
+    tel = b.meta.get("telemetry")
+    original = tel.get("original_format") if isinstance(tel, dict) else None
+    if "dji_srt" not in (track.format.value, original):  # or the CSV made from one (--gimbal-pitch)
+        return
+    t = np.sort(track.t_video[np.isfinite(track.t_video)])
+    if t.size < 2:
+        return
+    step = float(t[-1] - t[0]) / (t.size - 1)  # the mean: timecodes are rounded to the millisecond
+    srt_s, video_s = float(t[-1]) + step, b.frames / b.fps
+    if abs(srt_s - video_s) > max(1.5 * step, 0.01 * srt_s):
+        rate = f", {1.0 / step:.3g} a second" if step > 0 else ""
+        rep.add(
+            "warning",
+            "timing",
+            f"the SRT covers {srt_s:.3f} s of video ({t.size} blocks{rate}), the video lasts {video_s:.3f} s "
+            f"({b.frames} frames at {b.fps:g} fps): is it this SRT's video, uncut and at its recorded frame rate?",
         )
 
 

@@ -104,6 +104,23 @@ def test_bundle_check_finds_what_is_missing_or_suspicious(tmp_path: Path) -> Non
     assert out["ok"] is False and "telemetry" in out["errors"][0]
 
 
+def test_bundle_check_says_when_the_video_is_not_as_long_as_its_srt(tmp_path: Path) -> None:
+    """A video cut at its start, or retimed, with its SRT: every frame placed, at the wrong moment."""
+    _, srt = _flight(tmp_path, frames=12, fps=2.0)  # 12 blocks, 6 s of video
+    for name, frames, fps in (("cut", 6, 2.0), ("retimed", 12, 4.0)):
+        video = tmp_path / f"{name}.mp4"
+        w = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"mp4v"), fps, (160, 90))
+        for i in range(frames):
+            w.write(np.full((90, 160, 3), 40 + 10 * i, np.uint8))
+        w.release()
+        make_bundle(_opts(tmp_path, video, srt, out=tmp_path / name))
+        rep = check_bundle(tmp_path / name)
+        assert rep.ok and rep.parts["timing"]["frames_placed"] == frames  # nothing else tells
+        warned = [f.text for f in rep.findings if f.part == "timing" and f.level == "warning"]
+        assert any(f"the SRT covers 6.000 s of video (12 blocks, 2 a second), the video lasts 3.000 s ({frames} "
+                   f"frames at {fps:g} fps)" in t for t in warned), rep.format()  # fmt: skip
+
+
 def test_camera_from_the_table_models_the_16_9_crop_of_its_sensor(tmp_path: Path) -> None:
     p4p = find_camera("DJI Phantom 4 Pro")
     assert find_camera("fc6310") is p4p and find_camera("phantom-4-pro") is p4p
