@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .bundle import BundleError
-from .camera import FULL_FRAME_DIAGONAL_MM, Camera
+from .camera import FULL_FRAME_DIAGONAL_MM, NOMINAL_SENSOR_ASPECT, Camera, sensor_px
 from .cameras import find_camera
 from .geodesy import GeoOrigin, HeightRef
 from .telemetry import Clock, Track, read_track
@@ -197,13 +197,17 @@ def _camera(track: Track, video: VideoInfo, opts: MakeOptions, notes: list[str])
         msg = "--focal needs the sensor size: give --sensor W H or --camera MODEL"
         raise BundleError(msg)
     elif f35 is not None:
-        diag = math.hypot(w, h)  # the equivalent full-frame sensor, cut to the video's aspect ratio
+        # a drone's focal_len is its lens's nominal equivalent, of its 4:3 sensor (the same 24 mm in
+        # every block whatever the video's aspect), as the table path reads it: the equivalent sensor
+        # is 4:3 with the 36 x 24 mm diagonal, and a 16:9 frame a crop of it, rows cut
+        sw, sh = sensor_px(w, h, NOMINAL_SENSOR_ASPECT)
+        diag = math.hypot(sw, sh)
         spec = {
             "focal_mm": f35,
-            "sensor_w_mm": FULL_FRAME_DIAGONAL_MM * w / diag,
-            "sensor_h_mm": FULL_FRAME_DIAGONAL_MM * h / diag,
+            "sensor_w_mm": FULL_FRAME_DIAGONAL_MM * sw / diag,
+            "sensor_h_mm": FULL_FRAME_DIAGONAL_MM * sh / diag,
         }
-        source = "35 mm equivalent focal length (square pixels, full frame diagonal)"
+        source = "35 mm equivalent focal length of a 4:3 sensor the frame is cut from (square pixels)"
     else:
         msg = (
             "no camera intrinsics: the telemetry has no focal_len; give --camera MODEL, "

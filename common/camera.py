@@ -23,12 +23,14 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "FULL_FRAME_DIAGONAL_MM",
+    "NOMINAL_SENSOR_ASPECT",
     "Camera",
     "CameraError",
     "CameraModel",
     "cam2world_from_gimbal",
     "camera_for_frame",
     "gimbal_to_cam2world",
+    "sensor_px",
 ]
 
 F64 = NDArray[np.float64]
@@ -36,12 +38,30 @@ F64 = NDArray[np.float64]
 #: Diagonal of a 36 x 24 mm ("35 mm") frame, the reference of 35 mm-equivalent focal lengths.
 FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)
 
+#: The aspect of the sensor a drone's nominal 35 mm equivalent refers to (DJI's ``focal_len``: the
+#: lens's 24 or 28 mm, the same in every block whatever the video's aspect; their sensors are 4:3
+#: and a 16:9 frame is a crop of one, rows cut).
+NOMINAL_SENSOR_ASPECT = 4.0 / 3.0
+
 #: Level camera looking north: columns are the camera's x (east), y (down), z (north) in ENU.
 _LEVEL_NORTH = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 class CameraError(ValueError):
     """Invalid camera parameters or inputs."""
+
+
+def sensor_px(width: int, height: int, sensor_aspect: float | None) -> tuple[float, float]:
+    """The sensor, in the frame's pixels, that a ``width`` x ``height`` frame is a centred crop of:
+    the frame itself without ``sensor_aspect`` (width / height of a landscape sensor, turned for a
+    portrait frame); else full width with rows cut (a frame wider than the sensor) or full height
+    with columns cut."""
+    if sensor_aspect is None:
+        return float(width), float(height)
+    aspect = sensor_aspect if width >= height else 1.0 / sensor_aspect
+    if width / height >= aspect:
+        return float(width), width / aspect
+    return height * aspect, float(height)
 
 
 def _rot_x(a: float) -> F64:
@@ -158,16 +178,26 @@ class Camera:
         return cls.from_pinhole(fx, fy, (width - 1) / 2.0, (height - 1) / 2.0, width, height, dist)
 
     @classmethod
-    def from_focal35(cls, focal35_mm: float, width: int, height: int, dist: ArrayLike | None = None) -> Camera:
-        """Intrinsics from a 35 mm-equivalent focal length (DJI's ``focal_len``), square pixels.
+    def from_focal35(
+        cls,
+        focal35_mm: float,
+        width: int,
+        height: int,
+        dist: ArrayLike | None = None,
+        *,
+        sensor_aspect: float | None = None,
+    ) -> Camera:
+        """Intrinsics from a 35 mm-equivalent focal length, square pixels.
 
         The equivalent focal length keeps the *diagonal* field of view of a 36 x 24 mm frame, so
-        ``f_px = focal35 * diagonal_px / 43.27``. DJI's value already includes digital zoom.
+        ``f_px = focal35 * diagonal_px / 43.27``: the diagonal of the frame itself, or with
+        ``sensor_aspect`` (e.g. :data:`NOMINAL_SENSOR_ASPECT` for DJI's ``focal_len``) that of the
+        sensor the frame is a centred crop of (:func:`sensor_px`). DJI's value includes digital zoom.
         """
         if not (math.isfinite(focal35_mm) and focal35_mm > 0):
             msg = f"focal_mm35 must be a positive number of millimetres, got {focal35_mm!r}"
             raise CameraError(msg)
-        f_px = focal35_mm * math.hypot(width, height) / FULL_FRAME_DIAGONAL_MM
+        f_px = focal35_mm * math.hypot(*sensor_px(width, height, sensor_aspect)) / FULL_FRAME_DIAGONAL_MM
         return cls.from_pinhole(f_px, f_px, (width - 1) / 2.0, (height - 1) / 2.0, width, height, dist)
 
     # -- derived ---------------------------------------------------------------------------------
@@ -188,10 +218,11 @@ class Camera:
             math.degrees(2.0 * math.atan(self.height / (2.0 * self.fy))),
         )
 
-    def focal35(self) -> float:
-        """The 35 mm-equivalent focal length (mm) of this camera's diagonal field of view."""
+    def focal35(self, sensor_aspect: float | None = None) -> float:
+        """The 35 mm-equivalent focal length (mm) of this camera's diagonal field of view, or with
+        ``sensor_aspect`` of the sensor its frame is cut from (the inverse of :meth:`from_focal35`)."""
         f_px = math.sqrt(self.fx * self.fy)
-        return f_px * FULL_FRAME_DIAGONAL_MM / math.hypot(self.width, self.height)
+        return f_px * FULL_FRAME_DIAGONAL_MM / math.hypot(*sensor_px(self.width, self.height, sensor_aspect))
 
     def with_zoom(self, ratio: float) -> Camera:
         """Digital zoom by ``ratio`` (>= 1): a crop about the principal point rescaled to full size."""

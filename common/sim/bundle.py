@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from shapely.geometry import mapping
 from tqdm import tqdm
 
-from common.camera import Camera, gimbal_to_cam2world
+from common.camera import NOMINAL_SENSOR_ASPECT, Camera, gimbal_to_cam2world
 from common.geopolygons import enu_to_lonlat
 from common.voxels import heightmap_ground, save_npz, write_bt
 
@@ -199,9 +199,11 @@ def simulate(
                 footprints.append(fp)
     if writer is not None:
         writer.release()
-    focal35 = cam.focal35()
-    write_telemetry_csv(tel, focal35, out / "telemetry.csv")
-    write_srt(tel, plan.fps, frames, focal35, scene.origin.geoid_undulation, out / "video.SRT")
+    focal35 = cam.focal35()  # of the frame
+    # the telemetry's focal_len as a drone writes it: its lens's nominal equivalent, of a 4:3 sensor
+    nominal35 = cam.focal35(NOMINAL_SENSOR_ASPECT)
+    write_telemetry_csv(tel, nominal35, out / "telemetry.csv")
+    write_srt(tel, plan.fps, frames, nominal35, scene.origin.geoid_undulation, out / "video.SRT")
     z_top = float(scene.heights.max()) + plan.altitude + 20.0
     grid = heightmap_ground(scene.heights, (scene.hx0, scene.hy0), scene.cell, 0.5, z_top=z_top)
     save_npz(grid, out / "terrain.npz")

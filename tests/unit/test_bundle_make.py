@@ -17,7 +17,7 @@ import tifffile
 from common.bundle import BundleError, load_bundle
 from common.bundle_check import check_bundle
 from common.bundle_make import MakeOptions, make_bundle
-from common.camera import Camera, camera_for_frame
+from common.camera import camera_for_frame
 from common.cameras import CameraTableError, find_camera
 from common.dem import DemError, dem_heightmap, read_geotiff
 from common.geodesy import GeoOrigin
@@ -71,8 +71,10 @@ def test_a_bundle_from_video_and_srt_puts_frames_and_telemetry_on_one_utc_clock(
     assert meta["takeoff"]["h_ellipsoid"] == pytest.approx(GROUND_H, abs=2e-3)
     # no sensor given: square pixels from the SRT's 35 mm equivalent (24 mm)
     cam = camera_for_frame(b.camera, 160, 90)
-    ref = Camera.from_focal35(24.0, 160, 90)
-    assert (cam.fx, cam.fy, cam.cx, cam.cy) == pytest.approx((ref.fx, ref.fy, ref.cx, ref.cy))
+    # 24 mm is the lens's equivalent on its 4:3 sensor, which the 16:9 frame is a crop of: the
+    # sensor is 160 x 120 px, diagonal 200 px
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == pytest.approx((24.0 * 200.0 / 43.2666, 24.0 * 200.0 / 43.2666,
+                                                              79.5, 44.5), rel=1e-4)  # fmt: skip
     # flat ground: a ray straight down from the camera meets it 80 m below (its top face at z = 0)
     grid = load_npz(b.terrain)  # type: ignore[arg-type]
     pts, hit = raycast(grid, np.array([[0.0, 10.0, 80.0]]), np.array([[0.0, 0.0, -1.0]]), 500.0, entry=True)
@@ -266,3 +268,16 @@ def test_the_services_take_the_clock_offset_from_the_bundle_unless_told(tmp_path
     told = ClockOffsets.resolve("projector", bundle=bundle, clock_offset_s=-0.2, drone_clock_offsets=["d2=1.5"])
     assert (told.of("drone1"), told.of("d2")) == (-200_000_000, 1_500_000_000)
     assert ClockOffsets.resolve("analyzer").of("drone1") == 0
+
+
+def test_the_srt_focal_len_gives_the_same_camera_with_or_without_the_camera_table(tmp_path: Path) -> None:
+    """DJI writes its lens's nominal equivalent (24 mm, the same in every block in 16:9 video) and the
+    table path reads it on the 4:3 sensor's diagonal; without a table camera the focal_len must mean
+    the same. It was read on the 16:9 frame's diagonal: fx 8 % short, the field of view too wide."""
+    video, srt = _flight(tmp_path, frames=4)
+    make_bundle(_opts(tmp_path / "plain", video, srt))
+    make_bundle(_opts(tmp_path / "table", video, srt, camera="Mavic 3"))  # a 17.902 x 13.358 mm sensor
+    plain = camera_for_frame(load_bundle(tmp_path / "plain" / "bundle").camera, 160, 90)
+    table = camera_for_frame(load_bundle(tmp_path / "table" / "bundle").camera, 160, 90)
+    assert plain.fx == pytest.approx(table.fx, rel=0.005)  # the table's sensor is 1.340:1, not 4:3
+    assert plain.fov_deg()[0] == pytest.approx(2 * math.degrees(math.atan(80 / (24.0 * 200 / 43.2666))), rel=1e-4)

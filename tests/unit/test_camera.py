@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.camera import Camera, CameraError, gimbal_to_cam2world
+from common.camera import NOMINAL_SENSOR_ASPECT, Camera, CameraError, gimbal_to_cam2world, sensor_px
 
 CAM = Camera.from_sensor(8.8, 13.2, 8.8, 1920, 1280)  # a 1" sensor (Phantom 4 Pro class), 3:2 crop
 TOP = np.array([[CAM.cx, 0.0]])  # top-centre pixel
@@ -88,6 +88,20 @@ def test_focal35_equivalent() -> None:
     diag_fov = 2 * math.degrees(math.atan(math.hypot(4000, 3000) / 2 / c.fx))
     assert diag_fov == pytest.approx(2 * math.degrees(math.atan(43.2666 / 2 / 24.0)), rel=1e-4)
     assert c.focal35() == pytest.approx(24.0)
+
+
+def test_a_nominal_focal35_is_of_the_sensor_the_frame_is_cut_from() -> None:
+    # a 4:3 sensor recording 16:9 keeps its width and cuts rows: 3840 x 2160 of a 3840 x 2880 sensor
+    assert sensor_px(3840, 2160, NOMINAL_SENSOR_ASPECT) == (3840.0, 2880.0)
+    assert sensor_px(2160, 3840, NOMINAL_SENSOR_ASPECT) == (2880.0, 3840.0)  # a turned camera (portrait)
+    assert sensor_px(1000, 1000, NOMINAL_SENSOR_ASPECT) == pytest.approx((4000 / 3, 1000.0))  # square: columns cut
+    assert sensor_px(3840, 2160, None) == (3840.0, 2160.0)
+    c = Camera.from_focal35(24.0, 3840, 2160, sensor_aspect=NOMINAL_SENSOR_ASPECT)
+    assert c.fx == pytest.approx(24.0 * 4800.0 / 43.2666, rel=1e-4)  # the 3840 x 2880 sensor's 4800 px diagonal
+    # the same horizontal field of view as the 4:3 frame of that sensor
+    assert c.fov_deg()[0] == pytest.approx(Camera.from_focal35(24.0, 3840, 2880).fov_deg()[0])
+    assert c.focal35(NOMINAL_SENSOR_ASPECT) == pytest.approx(24.0)
+    assert c.focal35() == pytest.approx(24.0 * 4800.0 / math.hypot(3840, 2160))  # of the 16:9 frame itself
 
 
 def test_digital_zoom_and_resize() -> None:

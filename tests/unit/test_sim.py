@@ -131,3 +131,20 @@ def test_frames_0_is_the_whole_cover_flight_and_needs_the_cover_pattern(
     cli = ["simulate", "--out", str(tmp_path / "c"), "--frames", "0", "--pattern", "lawnmower"]
     assert main(cli) == 2
     assert "--frames 0 (as many as the flight takes) needs --pattern cover" in capsys.readouterr().err
+
+
+def test_the_simulators_srt_focal_len_makes_its_own_camera_again(tmp_path: Path) -> None:
+    """The SRT writes focal_len as a drone does (the nominal equivalent, of a 4:3 sensor): a bundle
+    made from it without a camera table entry has the simulator's camera back, to the rounding of
+    focal_len's two decimals."""
+    from common.bundle import load_bundle
+    from common.bundle_make import MakeOptions, make_bundle
+    from common.camera import camera_for_frame
+
+    sim = tmp_path / "sim"
+    simulate(sim, frames=3, width=160, height=90, progress=False)
+    meta = json.loads((sim / "bundle.json").read_text())
+    make_bundle(MakeOptions(video=sim / "video.mp4", telemetry=sim / "video.SRT", out=tmp_path / "b",
+                            utc_offset_s=meta["clock"]["utc_offset_s"], extent_m=60.0))  # fmt: skip
+    made = camera_for_frame(load_bundle(tmp_path / "b").camera, 160, 90)
+    assert made.fx == pytest.approx(camera_for_frame(load_bundle(sim).camera, 160, 90).fx, rel=2e-4)
