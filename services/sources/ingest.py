@@ -205,7 +205,9 @@ class Ingest:
             ep = s.mavlink_endpoint()
             if ep is not None:
                 inp = MavlinkInput(
-                    MavlinkMapper(s.drone, s.mavlink_time, s.mount_yaw), self.counters, self._safe("mavlink")
+                    MavlinkMapper(s.drone, s.mavlink_time, s.mount_yaw, s.mavlink_system),
+                    self.counters,
+                    self._safe("mavlink"),
                 )
                 if ep[0] == "udpin":
                     transports.append(await serve_mavlink_udp(ep[1], ep[2], inp))

@@ -112,6 +112,7 @@ class MavlinkMapper:
     drone: str
     time_mode: str = "auto"  # auto | arrival
     mount_yaw: str = "vehicle"  # vehicle | earth
+    system: int = 0  # the vehicle's MAVLink system id; 0: the first system that sends its state
     clocks: dict[Source, BootClock] = field(default_factory=dict)  # each sender's own boot clock
     vehicle_yaw: float | None = None
     gimbal_seen: bool = False
@@ -134,6 +135,13 @@ class MavlinkMapper:
         handler = getattr(self, "_" + kind.lower(), None)
         if handler is None:
             return []
+        if kind != "SYSTEM_TIME":  # the vehicle's state: one system's (a clock is per sender anyway)
+            sysid = int(m.get_srcSystem())
+            if not self.system:
+                self.system = sysid
+                log.info("mavlink: %s is system %d (set ingest.mavlink_system to choose)", self.drone, sysid)
+            elif sysid != self.system:
+                raise MavlinkDropError(f"{kind} of system {sysid}, not {self.drone}'s {self.system}", "other_system")
         out: list[Message] = handler(m, arrive_ns)
         return out
 

@@ -77,6 +77,9 @@ class IngestSettings:
         default="auto", metadata={"help": "stamps: auto (SYSTEM_TIME when seen) or arrival",
                                   "choices": ["auto", "arrival"]}
     )  # fmt: skip
+    mavlink_system: int = field(
+        default=0, metadata={"help": "the drone's MAVLink system id; others' state is dropped (0: the first to send)"}
+    )
     mount_yaw: str = field(
         default="vehicle", metadata={"help": "MOUNT_STATUS yaw is relative to the vehicle or the earth",
                                      "choices": ["vehicle", "earth"]}
@@ -106,6 +109,8 @@ class IngestSettings:
             if getattr(self, name):
                 _host_port(name, getattr(self, name))
         self.mavlink_endpoint()
+        if not 0 <= self.mavlink_system <= 255:
+            raise ConfigError(f"ingest.mavlink_system must be a MAVLink system id 0-255, got {self.mavlink_system}")
         if self.max_line_bytes < 16 or self.max_body_bytes < 16 or self.video_max_fps < 0 or self.camera_every_s <= 0:
             raise ConfigError(
                 f"ingest: max_line_bytes {self.max_line_bytes}, max_body_bytes {self.max_body_bytes}, "

@@ -100,6 +100,23 @@ def test_another_components_boot_clock_neither_moves_nor_resets_the_vehicles_utc
     assert camera.stamp_ns == 123  # no SYSTEM_TIME of the camera's own clock: the arrival time
 
 
+def test_only_one_vehicles_state_is_the_drones() -> None:
+    """A link that relays a second vehicle (mavlink-router, a shared radio) must not mix its position
+    into this drone's: the first system to send its state is the drone (or the one set), the others'
+    state is dropped and counted; their SYSTEM_TIME keeps to its own sender's clock."""
+
+    def gps(lat: int) -> Any:
+        return mavlink2.MAVLink_global_position_int_message(1000, lat, 85455938, 488200, 41500, 0, 0, 0, 0)
+
+    data = _wire(gps(473977418)) + _wire(gps(400000000), src=(2, 1)) + _wire(gps(473977419))
+    got, counters = _through(data)
+    assert [m.lat for m in got if isinstance(m, Gps)] == [47.3977418, 47.3977419]
+    assert counters.get("mavlink.dropped.other_system") == 1
+    got, counters = _through(data, MavlinkMapper("d1", system=2))
+    assert [m.lat for m in got if isinstance(m, Gps)] == [40.0]
+    assert counters.get("mavlink.dropped.other_system") == 2
+
+
 def test_unknown_message_ids_are_counted_under_one_name() -> None:
     """A frame with an id outside the dialect (no CRC_EXTRA, so no CRC check) is one counter, not one
     per id: noise on a serial line would otherwise add counter names without bound."""
