@@ -2,11 +2,11 @@
 
 The buffer holds the newest ``keep_s`` seconds of Gps and Gimbal samples, ordered by ``stamp_ns``
 (the telemetry's clock). The pose at time ``t`` comes from the samples just before and just after
-``t``: position linearly (lat, lon, height), yaw on the circle (it wraps at +-180 degrees), pitch and
-roll linearly, and the camera orientation by spherical interpolation (slerp) between the two
-samples' rotations. A time after the newest sample waits for the next one (the caller bounds the
-wait); a time before the oldest sample, or between samples further apart than ``max_gap``, cannot
-be placed and is dropped with that reason.
+``t``: position linearly (lat, height; lon on the circle, as it wraps at the antimeridian), yaw on
+the circle (it wraps at +-180 degrees), pitch and roll linearly, and the camera orientation by
+spherical interpolation (slerp) between the two samples' rotations. A time after the newest sample
+waits for the next one (the caller bounds the wait); a time before the oldest sample, or between
+samples further apart than ``max_gap``, cannot be placed and is dropped with that reason.
 """
 
 from __future__ import annotations
@@ -163,7 +163,8 @@ class TelemetryBuffer:
         return Pose(
             stamp_ns=t_ns,
             lat=g0.lat + fg * (g1.lat - g0.lat),
-            lon=g0.lon + fg * (g1.lon - g0.lon),
+            # 179.9999 -> -179.9999 passes 180, not 0 (elsewhere the plain blend, the same numbers as before)
+            lon=_lerp_angle(g0.lon, g1.lon, fg) if abs(g1.lon - g0.lon) > 180.0 else g0.lon + fg * (g1.lon - g0.lon),
             alt=g0.alt + fg * (g1.alt - g0.alt),
             alt_ref=g0.alt_ref,
             rel_alt=rel,

@@ -149,3 +149,15 @@ def test_slerp_takes_the_short_way_across_yaw_180() -> None:
     assert _angle_deg(r0, r1) == pytest.approx(2.0)
     mid = slerp_rotation(r0, r1, 0.5)
     assert _angle_deg(mid, gimbal_to_cam2world(180.0, -90.0, 0.0)) < 1e-6
+
+
+@pytest.mark.parametrize(("lon0", "lon1"), [(179.9999, -179.9999), (-179.9999, 179.9999)])
+def test_longitude_goes_the_short_way_across_the_antimeridian(lon0: float, lon1: float) -> None:
+    buf = TelemetryBuffer()
+    buf.add(_gps(0.0, 10.0, lon0, 100.0))
+    buf.add(_gps(1.0, 10.0, lon1, 100.0))
+    buf.add(_gimbal(0.0, 0.0))
+    buf.add(_gimbal(1.0, 0.0))
+    # 0.0002 degrees (22 m) apart across 180: halfway is on the antimeridian, not at lon 0
+    assert abs(_pose(buf, 0.5).lon) == pytest.approx(180.0, abs=1e-9)
+    assert _pose(buf, 0.25).lon == pytest.approx(lon0 + math.copysign(0.00005, lon0), abs=1e-9)
