@@ -11,8 +11,9 @@ Files in ``<out>/state/``:
 
 Recovery reads the newest snapshot that loads, then its generation's journal; a torn or corrupt
 last record (short, or a CRC that does not match) ends the journal: it is reported, cut off, and
-appending goes on after the last good record. A journal of another format version is refused with
-a clear message, never misread.
+appending goes on after the last good record. A snapshot that does not load (short, or a member
+failing its CRC) is reported and an older one tried. A journal of another format version is
+refused with a clear message, never misread.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import logging
 import os
 import re
 import struct
+import zipfile
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
@@ -106,7 +108,7 @@ class Journal:
                     state = {k: z[k] for k in z.files}
                 self.generation = g
                 break
-            except (OSError, ValueError) as err:
+            except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # a bad member's CRC: BadZipFile
                 notes.append(f"snapshot {g} unreadable ({err}); trying an older one")
         journals = [g for g in self._generations("journal") if g >= self.generation]
         if state is None and journals:

@@ -156,3 +156,21 @@ def test_an_unreadable_snapshot_is_reported(tmp_path: Path) -> None:
     state, _, notes = Journal(tmp_path).recover()
     assert state is None
     assert any("snapshot 1 unreadable" in n for n in notes)
+
+
+def test_a_snapshot_with_a_member_failing_its_crc_is_reported_and_an_older_one_tried(tmp_path: Path) -> None:
+    j = Journal(tmp_path, fsync=False)
+    j.recover()
+    j.snapshot(_state(1))
+    older = (tmp_path / "snapshot-000001.npz").read_bytes()
+    j.snapshot(_state(2))
+    j.close()
+    (tmp_path / "snapshot-000001.npz").write_bytes(older)  # as if the mapper died before removing it
+    newest = tmp_path / "snapshot-000002.npz"
+    data = bytearray(newest.read_bytes())
+    data[data.index(_state(2)["grid"].tobytes()) + 5] ^= 0x01  # one bit of a stored member
+    newest.write_bytes(bytes(data))
+    state, _, notes = Journal(tmp_path).recover()
+    assert state is not None
+    np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
+    assert any("snapshot 2 unreadable" in n and "CRC" in n for n in notes)
