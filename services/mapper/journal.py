@@ -11,9 +11,11 @@ Files in ``<out>/state/``:
 
 Recovery reads the newest snapshot that loads, then its generation's journal; a torn or corrupt
 last record (short, or a CRC that does not match) ends the journal: it is reported, cut off, and
-appending goes on after the last good record. A snapshot that does not load (short, or a member
-failing its CRC) is reported and an older one tried. A journal of another format version is
-refused with a clear message, never misread.
+appending goes on after the last good record. A record further in that fails its CRC while a
+whole, matching record follows it (damage on the medium, not a torn write) is skipped and reported,
+so the acknowledged records after it are not cut off with it. A snapshot that does not load (short,
+or a member failing its CRC) is reported and an older one tried. A journal of another format
+version is refused with a clear message, never misread.
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ def read_journal(path: Path) -> tuple[list[bytes], int, str | None]:
         msg = f"{path}: journal format version {version}; this semmap reads version {JOURNAL_VERSION} only"
         raise JournalError(msg)
     out: list[bytes] = []
+    skipped: list[str] = []
     pos = len(HEADER)
     problem = None
     while pos < len(data):
@@ -71,12 +74,27 @@ def read_journal(path: Path) -> tuple[list[bytes], int, str | None]:
             problem = f"{path.name}: torn record at byte {pos} (declares {n} bytes, {len(data) - pos - _REC.size} left)"
             break
         payload = data[pos + _REC.size : pos + _REC.size + n]
+        end = pos + _REC.size + n
         if zlib.crc32(payload) != crc:
-            problem = f"{path.name}: record at byte {pos} fails its CRC"
-            break
-        out.append(payload)
-        pos += _REC.size + n
-    return out, pos, problem
+            if not _intact_at(data, end):
+                problem = f"{path.name}: record at byte {pos} fails its CRC"
+                break
+            # damage inside the journal, not a torn end: its length was right, since a good record
+            # follows; only this record is lost, not the acknowledged ones after it
+            skipped.append(f"{path.name}: record at byte {pos} fails its CRC: skipped, the records after it are good")
+        else:
+            out.append(payload)
+        pos = end
+    return out, pos, "; ".join([*skipped, *([problem] if problem else [])]) or None
+
+
+def _intact_at(data: bytes, pos: int) -> bool:
+    """Whether a whole record with a matching CRC starts at ``pos`` of ``data``."""
+    if pos + _REC.size > len(data):
+        return False
+    n, crc = _REC.unpack_from(data, pos)
+    end = pos + _REC.size + n
+    return bool(n <= MAX_RECORD and end <= len(data) and zlib.crc32(data[pos + _REC.size : end]) == crc)
 
 
 class Journal:
@@ -117,10 +135,12 @@ class Journal:
         records: list[bytes] = []
         if path.exists():
             records, good, problem = read_journal(path)
-            if problem:
+            if problem and good < path.stat().st_size:
                 notes.append(f"{problem}: cut off after {len(records)} good records")
                 with path.open("r+b") as f:
                     f.truncate(good)
+            elif problem:
+                notes.append(problem)
         self._open(path)
         self.records = len(records)
         return state, records, notes

@@ -158,6 +158,24 @@ def test_an_unreadable_snapshot_is_reported(tmp_path: Path) -> None:
     assert any("snapshot 1 unreadable" in n for n in notes)
 
 
+def test_a_corrupt_record_inside_the_journal_is_skipped_and_the_good_ones_after_it_are_kept(tmp_path: Path) -> None:
+    payloads = _payloads(5)
+    path = _write(tmp_path, payloads)
+    data = bytearray(path.read_bytes())
+    second = len(HEADER) + 8 + len(payloads[0])  # where record 1 starts
+    data[second + 8 + 3] ^= 0x04  # one bit of its payload
+    path.write_bytes(bytes(data))
+    j = Journal(tmp_path, fsync=False)
+    state, records, notes = j.recover()
+    assert state is None and records == [payloads[0], *payloads[2:]]
+    (note,) = notes
+    assert f"record at byte {second} fails its CRC: skipped" in note and "cut off" not in note
+    assert path.read_bytes() == bytes(data)  # nothing good was cut off
+    j.append(b"after")
+    j.close()
+    assert Journal(tmp_path).recover()[1] == [payloads[0], *payloads[2:], b"after"]
+
+
 def test_a_snapshot_with_a_member_failing_its_crc_is_reported_and_an_older_one_tried(tmp_path: Path) -> None:
     j = Journal(tmp_path, fsync=False)
     j.recover()
