@@ -233,6 +233,7 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
         f"--drone-clock-offsets={b.drone}={b.clock_offset_s if opts.clock_offset_s is None else opts.clock_offset_s}"
         for b in bundles
     ]
+    replays: list[tuple[Path, _Proc]] = []  # out of top.procs (their end is expected), stopped with them
     try:
         await top.start("router", "router")
         bus = await Bus.open(BusConfig(connect=(top.endpoint,), listen=("tcp/127.0.0.1:0",)))
@@ -257,7 +258,6 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
                     msg = f"{service} did not come up in {opts.warm_timeout_s:.0f} s"
                     raise ProcessError(msg)
             t_warm = time.perf_counter() - t0
-            replays = []
             for b in bundles:
                 rep = out / "logs" / f"replay-{b.drone}.json"
                 args = ("--bundle", str(b.path), "--lossless", "--report", str(rep),
@@ -287,7 +287,8 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
             msg = f"the mapper ended with exit {mapper.proc.returncode}:\n{mapper.tail()}"
             raise ProcessError(msg)
     finally:
-        await top.stop(top.procs, timeout=10.0)
+        # also the replays: a run that failed (a service died, Ctrl-C) leaves none waiting for the pipeline
+        await top.stop([*(rp for _, rp in replays), *top.procs], timeout=10.0)
     reports = [json.loads(rep.read_text()) for rep, _ in replays]
     frames = sum(r["frames_published"] for r in reports)
     report: dict[str, Any] = {
