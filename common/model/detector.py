@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from .backends import BACKENDS, Backend, build_backend
 from .cache import machine_key, net_digest
 from .dronenet import MEAN_BGR, RECEPTIVE_FIELD, STRIDE, DroneNet
-from .errors import ModelError
+from .errors import FrameTooSmallError, ModelError
 from .memo import HeatmapMemo
 from .selection import Bounds, select_backend
 from .train import bf16_supported
@@ -224,7 +224,7 @@ class Detector:
         nw, nh = max(round(w * scale), 1), max(round(h * scale), 1)
         if min(nw, nh) < RECEPTIVE_FIELD:
             msg = f"frame {w}x{h} at scale {scale:.3f} is {nw}x{nh}, smaller than the network's {RECEPTIVE_FIELD} px"
-            raise ModelError(msg)
+            raise FrameTooSmallError(msg)
         img = frame if (nw, nh) == (w, h) else cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)
         return np.asarray(img, dtype=np.uint8), (nw / w, nh / h)
 

@@ -9,3 +9,7 @@ class ModelError(ValueError):
 
 class CaffeFormatError(ModelError):
     """A Caffe prototxt/caffemodel that cannot be imported (names the file and what is wrong)."""
+
+
+class FrameTooSmallError(ModelError):
+    """A frame that is smaller than the network's input at the scale asked for (says both sizes)."""

@@ -34,6 +34,7 @@ from common.camera import camera_for_frame
 from common.counters import Counters
 from common.keys import KeyExprError, Stream
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, MessageError, Progress, decode
+from common.model.errors import FrameTooSmallError
 from common.runtime import Context
 from services.clock import ClockOffsets
 from services.share import DroneShare
@@ -205,11 +206,13 @@ class Analyzer:
 
     def _infer(
         self, batch: list[tuple[Frame, float | None]], images: list[U8 | MessageError]
-    ) -> list[tuple[list[tuple[str, Any]], float]]:
+    ) -> list[tuple[list[tuple[str, Any]] | MessageError, float]]:
         """Every model on the decoded frames; frames of the same size and scale go through each model
         in one pass. Per frame: (label, heatmap) pairs and the inference milliseconds (the batch's
-        shared out); nothing for a frame that did not decode."""
-        out: list[tuple[list[tuple[str, Any]], float]] = [([], 0.0) for _ in batch]
+        shared out); nothing for a frame that did not decode; a ``too_small`` error for frames smaller
+        than the network's input at their scale (a 128 px input: a small frame, or a scale from
+        telemetry near the ground, clipped at 0.05), which are dropped like undecodable ones."""
+        out: list[tuple[list[tuple[str, Any]] | MessageError, float]] = [([], 0.0) for _ in batch]
         groups: dict[tuple[int, int, float | None], list[int]] = collections.defaultdict(list)
         for i, ((frame, scale), img) in enumerate(zip(batch, images, strict=True)):
             if not isinstance(img, MessageError):
@@ -217,7 +220,12 @@ class Analyzer:
         reused = self._reused()
         for (_, _, scale), idx in groups.items():
             t1 = time.perf_counter()
-            per_model = [(label, det.infer_batch([images[i] for i in idx], scale)) for label, det in self.models]
+            try:
+                per_model = [(label, det.infer_batch([images[i] for i in idx], scale)) for label, det in self.models]
+            except FrameTooSmallError as err:
+                for i in idx:
+                    out[i] = (MessageError(str(err), reason="too_small", field="data"), 0.0)
+                continue
             share = (time.perf_counter() - t1) * 1e3 / len(idx)
             for k, i in enumerate(idx):
                 hms = [(label, hms_[k]) for label, hms_ in per_model]

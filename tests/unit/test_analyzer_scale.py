@@ -5,14 +5,16 @@ of `semmap bench mapping` analysed a third of their frames at another working si
 
 from __future__ import annotations
 
+import asyncio
 import math
 import re
 
+import numpy as np
 import pytest
 
 from common.camera import camera_for_frame
 from common.config import ConfigError
-from common.messages import CameraInfo
+from common.messages import CameraInfo, Frame, MessageError
 from common.model import load_detector
 from common.model.detector import Detector
 from services.analyzer.service import Analyzer, DroneView
@@ -89,6 +91,33 @@ def test_the_frame_takes_the_telemetry_of_its_time_on_the_telemetry_clock() -> N
     assert an.scale_for("d-own", 1280, 720, int(2.5 * S)) == pytest.approx(_expected(100.0, -75.0))
     # without an offset the same frame takes the samples of its stamp
     assert Analyzer(AnalyzerSettings(backend="eager", share=False)).clock.telemetry_ns("d-any", 7) == 7
+
+
+def test_a_frame_too_small_for_the_network_at_its_scale_is_dropped_not_the_service(analyzer: Analyzer) -> None:
+    """Near the ground (take-off, landing) the telemetry scale is clipped at 0.05: a 1280x720 frame
+    becomes 64x36, under the network's 128 px; so is a small frame at any scale. Such a frame is
+    dropped with its reason; the others of the batch are analysed (the detector's error used to end
+    the analyzer's run loop, and the service with it)."""
+    drone = "d-low"
+    view = analyzer.views[drone]
+    view.camera = CameraInfo(drone=drone, stamp_ns=0, width=1280, height=720, focal_mm=6.72, sensor_w_mm=9.6,
+                             sensor_h_mm=5.4)  # fmt: skip
+    view.add(view.heights, 0, 3.0)  # 3 m above the take-off point, looking down
+    view.add(view.pitches, 0, -90.0)
+    low = analyzer.scale_for(drone, 1280, 720, S)
+    assert low == pytest.approx(0.05)
+
+    def frame(seq: int, w: int, h: int) -> Frame:
+        return Frame(drone=drone, seq=seq, stamp_ns=S, width=w, height=h, encoding="bgr8",
+                     data=np.full((h, w, 3), 90, np.uint8).tobytes())  # fmt: skip
+
+    batch = [(frame(1, 1280, 720), low), (frame(2, 97, 61), None), (frame(3, 256, 192), None)]
+    results = asyncio.run(analyzer._work(batch))
+    for res, _, _ in results[:2]:
+        assert isinstance(res, MessageError) and res.reason == "too_small"
+    res = results[2][0]
+    assert not isinstance(res, MessageError)
+    assert [label for label, _ in res] == ["crowd"] and res[0][1].prob.shape == (9, 17)
 
 
 @pytest.mark.parametrize(
