@@ -226,7 +226,8 @@ class Detector:
             msg = f"frame {w}x{h} at scale {scale:.3f} is {nw}x{nh}, smaller than the network's {RECEPTIVE_FIELD} px"
             raise FrameTooSmallError(msg)
         img = frame if (nw, nh) == (w, h) else cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)
-        return np.asarray(img, dtype=np.uint8), (nw / w, nh / h)
+        # contiguous: a view with negative strides (rgb[..., ::-1]) is not something torch can wrap
+        return np.ascontiguousarray(img, dtype=np.uint8), (nw / w, nh / h)
 
     def _heatmap(self, prob: NDArray[np.float32], w: int, h: int, s: tuple[float, float]) -> Heatmap:
         centre = (RECEPTIVE_FIELD - 1) / 2.0  # 63.5: centre of a cell's receptive field, network pixels

@@ -170,6 +170,18 @@ def test_batched_inference_equals_single_frames() -> None:
         np.testing.assert_allclose(det.infer(f).prob, hm.prob, atol=1e-5)
 
 
+def test_a_frame_with_negative_strides_is_taken_as_its_pixels() -> None:
+    """``rgb[..., ::-1]`` (the usual RGB -> BGR) and mirrored views have negative strides, which
+    torch cannot wrap; at a scale without resizing they reached the torch backends as they were and
+    raised there."""
+    torch.manual_seed(0)
+    det = Detector(DroneNet(), bf16=False)
+    rgb = np.random.default_rng(4).integers(0, 256, (150, 170, 3), dtype=np.uint8)
+    want = det.infer(np.ascontiguousarray(rgb[..., ::-1])).prob
+    np.testing.assert_array_equal(det.infer(rgb[..., ::-1]).prob, want)
+    np.testing.assert_array_equal(det.infer(rgb[:, ::-1]).prob, det.infer(np.ascontiguousarray(rgb[:, ::-1])).prob)
+
+
 def test_scale_from_telemetry_brings_people_to_the_training_size() -> None:
     det = Detector(DroneNet(), bf16=False)
     # 100 m up at nadir with fx = 1000 px: 10 cm/px; training's typical 12 cm/px -> shrink by 0.83
