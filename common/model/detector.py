@@ -23,10 +23,11 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from .backends import BACKENDS, Backend, build_backend
+from .backends import BACKENDS, INT8_VERSION, Backend, build_backend
 from .cache import machine_key, net_digest
 from .dronenet import MEAN_BGR, RECEPTIVE_FIELD, STRIDE, DroneNet
 from .errors import FrameTooSmallError, ModelError
+from .fastnet import GRAPH_VERSION
 from .memo import HeatmapMemo
 from .selection import Bounds, select_backend
 from .train import bf16_supported
@@ -283,9 +284,13 @@ class Detector:
         if self.memo is None:
             return []
         if not self._memo_context.startswith(f"{backend.name}|{backend.dtype}|"):
+            # the versions of the inference graph and of the int8 model (its calibration): what the
+            # backends compute changes with them, as the names of their cached model files do
+            version = f"g{GRAPH_VERSION}-int8v{INT8_VERSION}"
             self._memo_context = "|".join(
-                (backend.name, backend.dtype, str(self.threads), net_digest(self.net, self.mean), machine_key())
-            )
+                (backend.name, backend.dtype, version, str(self.threads), net_digest(self.net, self.mean),
+                 machine_key())
+            )  # fmt: skip
         return [self.memo.key(self._memo_context, img) for img in images]
 
     def infer(self, frame_bgr: U8, scale: float | None = None) -> Heatmap:

@@ -2,7 +2,8 @@
 again (another clock offset, gimbal calibration, terrain or fusion rule) does not run the network again.
 
 A record is named by a hash of: the weights and input mean (:func:`~common.model.cache.net_digest`),
-the backend and its arithmetic, the threads, the machine and library versions
+the backend and its arithmetic, the versions of the inference graph and of the int8 model, the
+threads, the machine and library versions
 (:func:`~common.model.cache.machine_key`), and the pixels of the working-scale image the network is
 given (after resizing). Two frames share a record only when the network would see the same input on
 the same backend, so a hit returns what this detector would compute. A record that cannot be read is

@@ -96,6 +96,33 @@ def test_what_changes_the_input_or_the_network_is_computed(weights: Weights, pho
     assert b2.frames == 1 and b3.frames == 1
 
 
+def test_a_new_int8_model_or_inference_graph_is_computed(
+    weights: Weights, photo: U8, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The int8 model's calibration (INT8_VERSION) and InferenceNet's graph (GRAPH_VERSION) change
+    what a backend computes from the same weights and pixels; a record of the old one is not reused
+    (they were not in the key: a memo folder kept across the int8v1 -> int8v2 update would return int8v1's
+    heatmaps)."""
+    import common.model.detector as detector_module
+
+    def int8(memo: Path) -> tuple[Detector, Counting]:
+        det, b = _detector(weights, memo)
+        b.name, b.dtype = "int8", "int8"  # stands in for the int8 backend: only its name and arithmetic count
+        return det, b
+
+    det, b = int8(tmp_path)
+    det.infer(photo, 0.8)
+    det, b = int8(tmp_path)
+    det.infer(photo, 0.8)
+    assert b.frames == 0  # the same model: a hit
+    for name in ("INT8_VERSION", "GRAPH_VERSION"):
+        with monkeypatch.context() as m:
+            m.setattr(detector_module, name, getattr(detector_module, name) + 1)
+            det, b = int8(tmp_path)
+            det.infer(photo, 0.8)
+            assert b.frames == 1, name
+
+
 def test_a_damaged_record_is_computed_again_and_rewritten(weights: Weights, photo: U8, tmp_path: Path) -> None:
     det, _ = _detector(weights, tmp_path)
     good = det.infer(photo, 0.8).prob
