@@ -8,14 +8,16 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    NUMBA_CACHE_DIR=/var/cache/semmap/numba
+    NUMBA_CACHE_DIR=/var/cache/semmap/numba \
+    SEMMAP_CACHE_DIR=/var/cache/semmap/model
 
 # the services run as an unprivileged user; /out and /data are where compose mounts its volumes
-# (a new named volume takes the owner of the folder it is mounted on)
+# (a new named volume takes the owner of the folder it is mounted on); SEMMAP_CACHE_DIR holds the
+# detector's build products (its default, beside the installed package, is root's)
 RUN groupadd --system --gid 10001 semmap \
     && useradd --system --uid 10001 --gid semmap --create-home --home-dir /home/semmap --shell /usr/sbin/nologin semmap \
-    && mkdir -p /out /data /var/cache/semmap/numba \
-    && chown semmap:semmap /out /data /var/cache/semmap /var/cache/semmap/numba
+    && mkdir -p /out /data /var/cache/semmap/numba /var/cache/semmap/model \
+    && chown semmap:semmap /out /data /var/cache/semmap /var/cache/semmap/numba /var/cache/semmap/model
 
 WORKDIR /src
 COPY pyproject.toml README.md ./

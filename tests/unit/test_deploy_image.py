@@ -80,3 +80,13 @@ def test_every_copied_path_exists_and_reaches_the_build_context() -> None:
             assert not any(fnmatch.fnmatch(src, pat) or src.startswith(pat + "/") for pat in ignored), src
     # the compose services' SEMMAP_ZENOH_CONFIG (/etc/semmap/zenoh/client.json5) is in the image
     assert ("deploy/zenoh", "/etc/semmap/zenoh") in copies
+
+
+def test_the_detector_cache_is_writable_by_the_unprivileged_user() -> None:
+    # cache_root()'s default is beside the installed package (/usr/local/lib/python3.11/site-packages),
+    # which belongs to root: the analyzer's ONNX export and torch.compile's kernels would fail there
+    env = dict(zip(one("ENV").value[::2], one("ENV").value[1::2], strict=True))
+    cache = env.get("SEMMAP_CACHE_DIR")
+    assert cache is not None, "SEMMAP_CACHE_DIR is unset: the detector's cache would be in site-packages"
+    setup = " ".join(c.value[0] for c in instructions() if c.cmd == "RUN" and "useradd" in c.value[0])
+    assert re.search(rf"mkdir -p .*{re.escape(cache)}", setup) and re.search(rf"chown \S+ .*{re.escape(cache)}", setup)

@@ -138,3 +138,18 @@ def test_systemd_analyze_verify_reads_the_units(tmp_path: Path) -> None:
     text = (SIDES["ground"] / "semmap-mapper.service").read_text()
     broken.write_text(text.replace("Restart=on-failure", "Restart=on-failure\nRestartSecs=2"))
     assert any("RestartSecs" in ln for ln in _verify([broken]))
+
+
+@pytest.mark.parametrize("path", UNITS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_the_detector_cache_is_in_the_units_cache_directory(path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # cache_root()'s default is beside the installed package (/opt/semmap/lib/.../site-packages),
+    # which belongs to root: the analyzer's ONNX export and torch.compile's kernels would fail there
+    from common.model.cache import cache_root
+
+    service = read_unit(path)["Service"]
+    monkeypatch.delenv("SEMMAP_CACHE_DIR", raising=False)
+    for line in service["Environment"]:
+        key, _, value = line.partition("=")
+        monkeypatch.setenv(key, value)
+    (cache_dir,) = service["CacheDirectory"]
+    assert cache_root().is_relative_to(Path("/var/cache") / cache_dir)
