@@ -216,7 +216,7 @@ def _select(
                 try:
                     backend = build_backend(name, net, mean_bgr, bf16=bf16, threads=threads, cache_dir=cache)
                     check = check_backend(backend, frames, expected)
-                except BackendUnavailableError as err:
+                except (BackendUnavailableError, OSError) as err:  # OSError: its build products unwritable
                     log.warning("cached backend choice %s cannot be built now: %s", name, err)
                 else:
                     if check.passes(bounds):
@@ -236,7 +236,7 @@ def _select(
                 backend = cand
             check = check_backend(backend, frames, expected)  # the first call also compiles
             rec.update(dtype=backend.dtype, build_s=round(time.perf_counter() - t0, 2), **asdict(check))
-        except BackendUnavailableError as err:
+        except (BackendUnavailableError, OSError) as err:  # OSError: its export or kernels cannot be written
             rec.update(refused=str(err))
             results.append(rec)
             log.info("backend %s unavailable: %s", name, err)

@@ -285,3 +285,18 @@ def test_unknown_backend_is_a_model_error() -> None:
         load_detector(backend="tensorrt")
     with pytest.raises(ModelError, match="backend must be one of"):
         Detector(load_weights(DEFAULT_WEIGHTS)[0], backend="gpu")
+
+
+def test_a_backend_whose_build_products_cannot_be_written_is_refused_not_fatal(
+    weights: Weights, tmp_path: Path
+) -> None:
+    """The ONNX export is written under the cache folder: where that cannot be written (an installed
+    package's default, root's) the analyzer's warm-up ended with the OSError instead of running eager."""
+    pytest.importorskip("onnxruntime")
+    net, mean = weights
+    blocked = tmp_path / "not-a-folder"
+    blocked.write_text("")
+    chosen, records = select_backend(net, mean, W, H, bf16=False, candidates=["onnx", "eager"], check_dir=REAL_TRAIN,
+                                     cache_dir=blocked, use_cache=False)  # fmt: skip
+    by_name = {r["backend"]: r for r in records}
+    assert chosen.name == "eager" and "refused" in by_name["onnx"], records
