@@ -113,17 +113,26 @@ def test_flight_and_noisy_telemetry(square) -> None:  # type: ignore[no-untyped-
         FlightPlan(pitch=-10.0)
 
 
+COVER = FlightPlan(pattern="cover", speed=40.0, fps=0.5)  # a few frames, small ones
+
+
+@pytest.fixture(scope="module")
+def cover_bundle(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """The whole cover flight (``frames=0``) of small frames, and what ``simulate`` returned."""
+    out = tmp_path_factory.mktemp("cover") / "b"
+    return out, simulate(out, frames=0, width=96, height=54, plan=COVER, progress=False)
+
+
 def test_frames_0_is_the_whole_cover_flight_and_needs_the_cover_pattern(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], cover_bundle
+) -> None:  # type: ignore[no-untyped-def]
     from services.cli import main
 
-    plan = FlightPlan(pattern="cover", speed=40.0, fps=0.5)  # a few frames, small ones: the count is the test
-    res = simulate(tmp_path / "b", frames=0, width=96, height=54, plan=plan, progress=False)
-    whole = cover_frames(res.scene, plan)
-    assert whole > 1 and res.frames == whole
-    assert json.loads((tmp_path / "b" / "bundle.json").read_text())["frames"] == whole
-    video = cv2.VideoCapture(str(tmp_path / "b" / "video.mp4"))
+    b, res = cover_bundle
+    whole = cover_frames(res.scene, COVER)
+    assert whole > 1 and res.frames == whole  # the count is the test
+    assert json.loads((b / "bundle.json").read_text())["frames"] == whole
+    video = cv2.VideoCapture(str(b / "video.mp4"))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == whole
     with pytest.raises(ValueError, match="frames=0 .* needs the cover pattern, got pattern='lawnmower'"):
         simulate(tmp_path / "l", frames=0, plan=FlightPlan(pattern="lawnmower"), progress=False)
@@ -133,7 +142,7 @@ def test_frames_0_is_the_whole_cover_flight_and_needs_the_cover_pattern(
     assert "--frames 0 (as many as the flight takes) needs --pattern cover" in capsys.readouterr().err
 
 
-def test_the_simulators_srt_focal_len_makes_its_own_camera_again(tmp_path: Path) -> None:
+def test_the_simulators_srt_focal_len_makes_its_own_camera_again(tmp_path: Path, cover_bundle) -> None:  # type: ignore[no-untyped-def]
     """The SRT writes focal_len as a drone does (the nominal equivalent, of a 4:3 sensor): a bundle
     made from it without a camera table entry has the simulator's camera back, to the rounding of
     focal_len's two decimals."""
@@ -141,10 +150,10 @@ def test_the_simulators_srt_focal_len_makes_its_own_camera_again(tmp_path: Path)
     from common.bundle_make import MakeOptions, make_bundle
     from common.camera import camera_for_frame
 
-    sim = tmp_path / "sim"
-    simulate(sim, frames=3, width=160, height=90, progress=False)
+    sim, _ = cover_bundle
     meta = json.loads((sim / "bundle.json").read_text())
     make_bundle(MakeOptions(video=sim / "video.mp4", telemetry=sim / "video.SRT", out=tmp_path / "b",
                             utc_offset_s=meta["clock"]["utc_offset_s"], extent_m=60.0))  # fmt: skip
-    made = camera_for_frame(load_bundle(tmp_path / "b").camera, 160, 90)
-    assert made.fx == pytest.approx(camera_for_frame(load_bundle(sim).camera, 160, 90).fx, rel=2e-4)
+    made = camera_for_frame(load_bundle(tmp_path / "b").camera, 96, 54)
+    # focal_len is written to two decimals: 24.23 for 24.2293 (3e-5 of fx); 2e-4 the bound
+    assert made.fx == pytest.approx(camera_for_frame(load_bundle(sim).camera, 96, 54).fx, rel=2e-4)
