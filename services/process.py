@@ -267,6 +267,9 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
             for _, rp in replays:
                 top.procs.remove(rp)  # a replay ending is expected
             gathered = asyncio.gather(*(rp.proc.wait() for _, rp in replays))
+            # cancelled with its waiter when a service dies: its outcome is read, so asyncio does not
+            # print "_GatheringFuture exception was never retrieved" over the run's own error
+            gathered.add_done_callback(lambda f: f.cancelled() or f.exception())
             codes = await watch(top, asyncio.ensure_future(asyncio.wait_for(gathered, opts.replay_timeout_s)),
                                  "the flights were replayed")  # fmt: skip
             replay_s = time.perf_counter() - t_replay

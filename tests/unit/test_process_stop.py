@@ -6,6 +6,7 @@ bus a stub that sees every token at once."""
 from __future__ import annotations
 
 import asyncio
+import gc
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -26,7 +27,7 @@ class _Bus:
 
 
 def test_a_service_that_dies_during_the_replays_ends_the_run_and_stops_the_replays(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     started: list[_Proc] = []
 
@@ -57,6 +58,8 @@ def test_a_service_that_dies_during_the_replays_ends_the_run_and_stops_the_repla
             asyncio.run(proc_mod._process(bundles, tmp_path / "out", ProcessOptions()))
         assert {p.name for p in started} >= {"replay-d1", "replay-d2", "mapper", "router"}
         assert [p.name for p in started if p.proc.returncode is None] == []
+        gc.collect()  # a future whose exception nobody read is reported when it is collected
+        assert not [r.getMessage() for r in caplog.records if "never retrieved" in r.getMessage()]
     finally:
         for p in started:  # whatever the run left behind
             if p.proc.returncode is None:
