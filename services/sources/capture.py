@@ -23,11 +23,11 @@ import cv2
 
 from common.config import ConfigError
 
+from .reopen import reopen
+
 __all__ = ["Capture", "CapturedFrame", "open_capture"]
 
 log = logging.getLogger(__name__)
-#: Waits before each try to open a lost live source again, seconds (then the last, repeated).
-REOPEN_S = (0.5, 1.0, 2.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class Capture:
     ) -> None:
         """Run the capture thread. A file ends the input at its end (``on_end``); a live source
         (device or URL) that stops giving frames is reported (``on_error("link_lost")``) and opened
-        again, waiting ``REOPEN_S`` between tries (``on_reopened(tries)``), until :meth:`close`."""
+        again on :mod:`.reopen`'s schedule (``on_reopened(tries)``), until :meth:`close`."""
 
         def run() -> None:
             seq = 0
@@ -137,15 +137,11 @@ class Capture:
     def _reopen(self) -> int:
         """Open the live source again, waiting between tries; the tries it took (0: stopped first)."""
         self.cap.release()
-        tries = 0
-        while not self.stop.wait(REOPEN_S[min(tries, len(REOPEN_S) - 1)]):
-            tries += 1
-            try:
-                self.cap = open_capture(self.source)
-            except ConfigError:
-                continue
-            return tries
-        return 0
+        again = reopen(lambda: open_capture(self.source), self.stop)
+        if again is None:
+            return 0
+        self.cap, tries = again
+        return tries
 
     def close(self, timeout: float = 5.0) -> None:
         self.stop.set()

@@ -49,6 +49,8 @@ from common.config import ConfigError
 from common.counters import Counters
 from common.messages import CameraInfo, Gimbal, Gps, Message
 
+from .reopen import reopen
+
 __all__ = [
     "MavlinkDropError",
     "MavlinkInput",
@@ -366,10 +368,6 @@ def _open_stream(kind: str, address: str, port: int) -> tuple[Callable[[], bytes
     return read, sock.close
 
 
-#: Waits between tries to open a lost serial port or TCP link again, seconds (then the last, repeated).
-RECONNECT_S = (0.5, 1.0, 2.0, 5.0)
-
-
 def start_mavlink_thread(
     kind: str, address: str, port: int, inp: MavlinkInput, loop: asyncio.AbstractEventLoop, stop: threading.Event
 ) -> threading.Thread:
@@ -377,26 +375,20 @@ def start_mavlink_thread(
     a thread with pymavlink's parser (MAVLink 1 and 2); each message, and each damaged stretch of
     bytes, goes to the loop with ``call_soon_threadsafe``. The first open is checked here (a
     :class:`ConfigError` if it fails); a link lost later (a port unplugged, the peer closing) is
-    counted ``mavlink.dropped.link_lost`` and opened again, waiting ``RECONNECT_S`` between tries,
-    each success counted ``mavlink.reconnects``, until ``stop``."""
-    first = _open_stream(kind, address, port)
+    counted ``mavlink.dropped.link_lost`` and opened again on :mod:`.reopen`'s schedule, each success
+    counted ``mavlink.reconnects``, until ``stop``."""
+    name = f"{kind}:{address}"
+    stream = _open_stream(kind, address, port)
 
     def run() -> None:
-        stream: tuple[Callable[[], bytes], Callable[[], None]] | None = first
-        tries = 0
-        while not stop.is_set():
-            if stream is None:
-                if stop.wait(RECONNECT_S[min(tries, len(RECONNECT_S) - 1)]):
-                    return
-                tries += 1
-                try:
-                    stream = _open_stream(kind, address, port)
-                except ConfigError:
-                    continue
-                loop.call_soon_threadsafe(inp.reconnected, f"{kind}:{address}", tries)
-                tries = 0
-            _read_until_lost(stream, inp, loop, stop, f"{kind}:{address}")
-            stream = None
+        link = stream
+        while True:
+            _read_until_lost(link, inp, loop, stop, name)
+            again = None if stop.is_set() else reopen(lambda: _open_stream(kind, address, port), stop)
+            if again is None:
+                return
+            link, tries = again
+            loop.call_soon_threadsafe(inp.reconnected, name, tries)
 
     t = threading.Thread(target=run, name=f"mavlink-{kind}", daemon=True)
     t.start()
