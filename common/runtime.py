@@ -138,19 +138,14 @@ async def serve(service: Service, cfg: BusConfig) -> int:
             return code
 
         task = asyncio.create_task(service.run(ctx))
-        stop_wait = asyncio.create_task(ctx.stopping.wait())
-        done, _ = await asyncio.wait({task, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
-        if task not in done:
+        await _until_done_or_set(task, ctx.stopping)
+        if not task.done():
             log.info("%s/%s stopping: draining (a second signal stops it now)", service.name, instance)
-            again_wait = asyncio.create_task(again.wait())
-            done, _ = await asyncio.wait({task, again_wait}, timeout=DRAIN_TIMEOUT_S,
-                                         return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
-            again_wait.cancel()
-            if task not in done:
+            await _until_done_or_set(task, again, DRAIN_TIMEOUT_S)
+            if not task.done():
                 why = "a second signal" if again.is_set() else f"no drain in {DRAIN_TIMEOUT_S:.0f} s"
                 log.warning("%s/%s cancelled: %s", service.name, instance, why)
                 task.cancel()
-        stop_wait.cancel()
         try:
             await task
         except asyncio.CancelledError:
@@ -164,15 +159,20 @@ async def serve(service: Service, cfg: BusConfig) -> int:
     return code
 
 
+async def _until_done_or_set(task: asyncio.Future[Any], event: asyncio.Event, timeout: float | None = None) -> None:
+    """Wait until ``task`` is done or ``event`` is set (or ``timeout`` passes); cancels neither."""
+    waiter = asyncio.create_task(event.wait())
+    try:
+        await asyncio.wait({task, waiter}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        waiter.cancel()
+
+
 async def _unless_stopping(work: Awaitable[None], stopping: asyncio.Event) -> bool:
     """Await ``work`` unless ``stopping`` is set first, which cancels it: whether it finished with
     no stop asked for (its error, if it raised, is raised)."""
     task = asyncio.ensure_future(work)
-    stop_wait = asyncio.create_task(stopping.wait())
-    try:
-        await asyncio.wait({task, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        stop_wait.cancel()
+    await _until_done_or_set(task, stopping)
     if task.done():
         task.result()
         return not stopping.is_set()
