@@ -59,13 +59,19 @@ def test_sigterm_during_warm_up_ends_the_service_without_a_token(endpoint: str) 
     asyncio.run(main())
 
 
+async def _running(endpoint: str, service: Slow, instance: str) -> tuple[Bus, asyncio.Task[int]]:
+    """A watcher peer, and ``service`` (warm at once) served until its token is up."""
+    watcher = await Bus.open(peer_cfg(endpoint, first=True))
+    service.warmed.set()
+    task = asyncio.create_task(serve(service, peer_cfg(endpoint, first=False, instance=instance)))
+    assert not await watcher.wait_alive(["probe"], timeout=10)
+    return watcher, task
+
+
 def test_sigterm_while_running_drains_and_the_token_goes(endpoint: str) -> None:
     async def main() -> None:
-        watcher = await Bus.open(peer_cfg(endpoint, first=True))
         slow = Slow()
-        slow.warmed.set()
-        task = asyncio.create_task(serve(slow, peer_cfg(endpoint, first=False, instance="s1")))
-        assert not await watcher.wait_alive(["probe"], timeout=10)
+        watcher, task = await _running(endpoint, slow, "s1")
         os.kill(os.getpid(), signal.SIGTERM)
         assert await asyncio.wait_for(task, 10) == 0
         assert slow.drained
@@ -87,11 +93,7 @@ class Stuck(Slow):
 
 def test_a_second_signal_while_draining_stops_the_service_now(endpoint: str) -> None:
     async def main() -> None:
-        watcher = await Bus.open(peer_cfg(endpoint, first=True))
-        stuck = Stuck()
-        stuck.warmed.set()
-        task = asyncio.create_task(serve(stuck, peer_cfg(endpoint, first=False, instance="s2")))
-        assert not await watcher.wait_alive(["probe"], timeout=10)
+        watcher, task = await _running(endpoint, Stuck(), "s2")
         os.kill(os.getpid(), signal.SIGTERM)
         done, _ = await asyncio.wait({task}, timeout=0.5)
         assert not done  # draining, for up to DRAIN_TIMEOUT_S (30 s)
