@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from common.config import ConfigError
 
-__all__ = ["ClockOffsets", "parse_drone_offsets"]
+__all__ = ["ClockOffsets", "check_clock_settings", "parse_drone_offsets"]
 
 
 def parse_drone_offsets(section: str, items: Iterable[str]) -> dict[str, float]:
@@ -31,6 +31,14 @@ def parse_drone_offsets(section: str, items: Iterable[str]) -> dict[str, float]:
             raise ConfigError(f"{section}.drone_clock_offsets entries must be DRONE=SECONDS, got {item!r}")
         out[drone] = seconds
     return out
+
+
+def check_clock_settings(section: str, clock_offset_s: float | None, drone_clock_offsets: Iterable[str]) -> None:
+    """A :class:`ConfigError` naming ``section``'s field for a clock offset that is not a number or
+    a ``drone_clock_offsets`` entry that is not ``DRONE=SECONDS``."""
+    parse_drone_offsets(section, drone_clock_offsets)
+    if clock_offset_s is not None and not math.isfinite(clock_offset_s):
+        raise ConfigError(f"{section}.clock_offset_s must be a number, got {clock_offset_s!r}")
 
 
 @dataclass(frozen=True)

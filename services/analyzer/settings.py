@@ -9,7 +9,7 @@ from common.config import ConfigError, check_bounds
 from common.keys import check_name
 from common.model.layers import BACKENDS
 from common.model.views import VIEWS
-from services.clock import parse_drone_offsets
+from services.clock import check_clock_settings
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -67,9 +67,7 @@ class AnalyzerSettings:
                 check_name("label", label)
             except ValueError as err:
                 raise ConfigError(f"analyzer.models: {err}") from None
-        parse_drone_offsets("analyzer", self.drone_clock_offsets)
-        if self.clock_offset_s is not None and not math.isfinite(self.clock_offset_s):
-            raise ConfigError(f"analyzer.clock_offset_s must be a number, got {self.clock_offset_s!r}")
+        check_clock_settings("analyzer", self.clock_offset_s, self.drone_clock_offsets)
         if self.scale not in ("telemetry", "default"):
             try:
                 s = float(self.scale)

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from common.config import ConfigError, check_bounds
-from services.clock import parse_drone_offsets
+from services.clock import check_clock_settings, parse_drone_offsets
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,11 +54,9 @@ class ProjectorSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"projector.{name} must be a positive number, got {v!r}")
-        self.offsets()
+        check_clock_settings("projector", self.clock_offset_s, self.drone_clock_offsets)
         check_bounds("projector", self, at_least={"simplify_px": 0, "regions_history": 0, "queue": 0,
                                                   "handover_buffer": 0}, above={"densify_px": 0})  # fmt: skip
-        if self.clock_offset_s is not None and not math.isfinite(self.clock_offset_s):
-            raise ConfigError(f"projector.clock_offset_s must be a number, got {self.clock_offset_s!r}")
         if not 0.0 < self.threshold < 1.0:
             raise ConfigError(f"projector.threshold must be within (0, 1), got {self.threshold!r}")
 
