@@ -12,7 +12,10 @@ The environment names ``SEMMAP_<SECTION>_<FIELD>`` (``SEMMAP_PROJECTOR_CLOCK_OFF
 bus fields may drop the section (``SEMMAP_CONNECT``, ``SEMMAP_ROOT``, ``SEMMAP_MODE``). Lists are
 comma-separated there. The command line passes only the flags a user gave. Every value is checked
 against its field's type (numbers finite, integers whole); an unknown field or a bad value is a
-:class:`ConfigError` naming both.
+:class:`ConfigError` naming both and where the value came from: the environment variable
+(``SEMMAP_PROJECTOR_CLOCK_OFFSET_S``), the file and its ``[section] key``, or the command-line flag.
+A check of the settings class itself (``__post_init__``, :func:`check_bounds`) names its fields as
+``<section>.<field>``; the origin of each field its message names is added the same way.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import tomllib
 import types
 import typing
@@ -164,38 +168,69 @@ def _finite(where: str, value: Any) -> float:
     raise ConfigError(msg)
 
 
-def build(cls: type[T], section: str, values: Mapping[str, Any]) -> T:
-    """An instance of the settings dataclass ``cls`` from ``values`` (the rest are defaults)."""
+def _with_origins(text: str, section: str, origins: Mapping[str, str]) -> str:
+    """``text``, an error of ``section``'s settings, with where each ``<section>.<field>`` it names
+    before its ``got ...`` came from (fields left at their defaults have no origin)."""
+    named = text.split(" got ", 1)[0]
+    fields_ = dict.fromkeys(m.group(1) for m in re.finditer(rf"\b{re.escape(section)}\.(\w+)", named))
+    known = [(name, origins[name]) for name in fields_ if name in origins]
+    if not known:
+        return text
+    if len(fields_) == 1:
+        return f"{text} (from {known[0][1]})"
+    return f"{text} ({'; '.join(f'{section}.{name} from {origin}' for name, origin in known)})"
+
+
+def build(cls: type[T], section: str, values: Mapping[str, Any], origins: Mapping[str, str] | None = None) -> T:
+    """An instance of the settings dataclass ``cls`` from ``values`` (the rest are defaults).
+    ``origins`` says where each value came from (``the environment variable SEMMAP_X``, ...): a
+    :class:`ConfigError` about a value names it."""
+    origins = origins or {}
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     kwargs = {}
     for key, value in values.items():
+        origin = origins.get(key)
         if key not in names:
-            msg = f"unknown setting {section}.{key} (known: {', '.join(sorted(names))})"
+            came = f"from {origin}; " if origin else ""
+            msg = f"unknown setting {section}.{key} ({came}known: {', '.join(sorted(names))})"
             raise ConfigError(msg)
-        kwargs[key] = _coerce(f"{section}.{key}", hints[key], value)
+        try:
+            kwargs[key] = _coerce(f"{section}.{key}", hints[key], value)
+        except ConfigError as err:
+            if origin is None:
+                raise
+            msg = f"{err} (from {origin})"
+            raise ConfigError(msg) from err
     try:
         return cls(**kwargs)
-    except (TypeError, ValueError) as err:
-        if isinstance(err, ConfigError):
+    except ConfigError as err:
+        msg = _with_origins(str(err), section, origins)
+        if msg == str(err):
             raise
+        raise ConfigError(msg) from err
+    except (TypeError, ValueError) as err:
         msg = f"{section}: {err}"
         raise ConfigError(msg) from err
 
 
-def _env_layer(sections: Mapping[str, type], env: Mapping[str, str]) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {s: {} for s in sections}
+def _env_layer(sections: Mapping[str, type], env: Mapping[str, str]) -> dict[str, dict[str, tuple[str, str]]]:
+    """``{section: {field: (variable, value)}}`` of the ``SEMMAP_*`` variables of ``sections``: a
+    ``SEMMAP_<SECTION>_<FIELD>`` of a section loaded (any field: an unknown one is refused by name
+    later) and a ``SEMMAP_<FIELD>`` of a bus field. Any other variable (``SEMMAP_CACHE_DIR``, another
+    service's section) is not a setting of these sections and is left alone."""
+    out: dict[str, dict[str, tuple[str, str]]] = {s: {} for s in sections}
     for key, value in env.items():
         if not key.startswith("SEMMAP_"):
             continue
         rest = key[len("SEMMAP_") :].lower()
         head, _, tail = rest.partition("_")
         if head in sections and tail:
-            out[head][tail] = value
+            out[head][tail] = (key, value)
         elif "bus" in sections:
             fields_ = {f.name for f in dataclasses.fields(BusConfig)}
             if rest in fields_:
-                out["bus"][rest] = value
+                out["bus"][rest] = (key, value)
     return out
 
 
@@ -205,9 +240,14 @@ def load_settings(
     file: str | Path | None = None,
     env: Mapping[str, str] | None = None,
     cli: Mapping[str, Mapping[str, Any]] | None = None,
+    cli_flags: Mapping[str, Mapping[str, str]] | None = None,
 ) -> dict[str, Any]:
-    """Each section's settings, built from the layers (later layers win, field by field)."""
+    """Each section's settings, built from the layers (later layers win, field by field).
+
+    ``cli_flags`` names the flag of a ``cli`` value (``{"projector": {"wait_s": "--wait-s"}}``) for
+    the errors (else they say "the command line")."""
     merged: dict[str, dict[str, Any]] = {s: {} for s in sections}
+    origins: dict[str, dict[str, str]] = {s: {} for s in sections}
     if file:
         path = Path(file)
         try:
@@ -226,8 +266,15 @@ def load_settings(
                 msg = f"configuration file {path}: {name} must be a table"
                 raise ConfigError(msg)
             merged[name].update(table)
+            origins[name].update({key: f"{path} [{name}] {key}" for key in table})
     for name, env_values in _env_layer(sections, os.environ if env is None else env).items():
-        merged[name].update(env_values)
+        merged[name].update({key: value for key, (_, value) in env_values.items()})
+        origins[name].update({key: f"the environment variable {var}" for key, (var, _) in env_values.items()})
     for name, cli_values in (cli or {}).items():
-        merged.setdefault(name, {}).update({k: v for k, v in cli_values.items() if v is not None})
-    return {name: build(cls, name, merged[name]) for name, cls in sections.items()}
+        given = {k: v for k, v in cli_values.items() if v is not None}
+        merged.setdefault(name, {}).update(given)
+        flags = (cli_flags or {}).get(name, {})
+        origins.setdefault(name, {}).update(
+            {k: f"the command-line flag {flags[k]}" if k in flags else "the command line" for k in given}
+        )
+    return {name: build(cls, name, merged[name], origins[name]) for name, cls in sections.items()}

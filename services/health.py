@@ -91,7 +91,9 @@ async def check(cfg: BusConfig, service: str, instance: str = "", timeout: float
 def probe_settings(args: argparse.Namespace) -> BusConfig:
     """The bus settings of a ``semmap health`` command line: the layers, then :func:`probe_config`."""
     given = {"connect": args.connect, "root": args.root, "cfg": args.cfg, "zenoh_config": args.zenoh_config}
-    layers = load_settings({"bus": BusConfig}, file=Path(args.config) if args.config else None, cli={"bus": given})
+    flags = {"bus": {k: "--" + k.replace("_", "-") for k in given}}
+    file = Path(args.config) if args.config else None
+    layers = load_settings({"bus": BusConfig}, file=file, cli={"bus": given}, cli_flags=flags)
     return probe_config(layers["bus"], args.timeout)
 
 

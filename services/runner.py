@@ -145,6 +145,7 @@ def settings_from_args(spec: ServiceSpec, args: argparse.Namespace) -> tuple[Bus
         {"bus": BusConfig, spec.name: cls},
         file=Path(args.config) if args.config else None,
         cli={"bus": bus, spec.name: own},
+        cli_flags={"bus": {k: _flag(k) for k in bus}, spec.name: {k: _flag(k) for k in own}},
     )
     return layers["bus"], layers[spec.name]
 

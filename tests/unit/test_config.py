@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -125,3 +126,80 @@ def test_counts_and_sizes_out_of_range_are_refused_by_name(tmp_path: Path, servi
     f.write_text(f"[{service}]\n{toml}\n")
     with pytest.raises(ConfigError, match=match):
         load_settings({"bus": BusConfig, service: SERVICES[service].settings_class()}, file=f, env={})
+
+
+@pytest.mark.parametrize(
+    ("toml", "env", "match"),
+    [
+        # the environment: the variable's exact name, not only the setting it feeds
+        ("", {"SEMMAP_PROJECTOR_CLOCK_OFFSET_S": "abc"},
+         r"projector.clock_offset_s must be a number, got 'abc' "
+         r"\(from the environment variable SEMMAP_PROJECTOR_CLOCK_OFFSET_S\)$"),
+        ("", {"SEMMAP_PROJECTOR_THRESHHOLD": "0.5"},
+         r"^unknown setting projector.threshhold \(from the environment variable SEMMAP_PROJECTOR_THRESHHOLD; known: "),
+        ("", {"SEMMAP_BUS_MODE": "mesh"}, r"got 'mesh' \(from the environment variable SEMMAP_BUS_MODE\)$"),
+        ("", {"SEMMAP_ROOT": "fleet/*"}, r"got 'fleet/\*' \(from the environment variable SEMMAP_ROOT\)$"),
+        # the file: its path and [section] key
+        ("[projector]\nwait_s = 'soon'\n", {}, r"got 'soon' \(from .*semmap.toml \[projector\] wait_s\)$"),
+        ("[projector]\nthreshhold = 0.5\n", {}, r"^unknown setting projector.threshhold \(from .*semmap.toml "
+         r"\[projector\] threshhold; known: "),
+        # the checks of the settings class (__post_init__, check_bounds, check_clock_settings) too
+        ("[projector]\ndensify_px = 0\n", {}, r"projector.densify_px must be > 0, got 0.0 "
+         r"\(from .*semmap.toml \[projector\] densify_px\)$"),
+        ("[projector]\nthreshold = 0.7\n", {"SEMMAP_PROJECTOR_THRESHOLD": "1.5"},  # the layer that won
+         r"projector.threshold must be within \(0, 1\), got 1.5 \(from the environment variable "
+         r"SEMMAP_PROJECTOR_THRESHOLD\)$"),
+        ("[projector]\nthreshold = 1.5\n", {"SEMMAP_PROJECTOR_WAIT_S": "3"},
+         r"got 1.5 \(from .*semmap.toml \[projector\] threshold\)$"),
+        ("", {"SEMMAP_PROJECTOR_DRONE_CLOCK_OFFSETS": "d1=0.2,d2"}, r"entries must be DRONE=SECONDS, got 'd2' "
+         r"\(from the environment variable SEMMAP_PROJECTOR_DRONE_CLOCK_OFFSETS\)$"),
+    ],
+)  # fmt: skip
+def test_a_bad_value_names_where_it_came_from(tmp_path: Path, toml: str, env: dict[str, str], match: str) -> None:
+    """An operator told about projector.clock_offset_s had to guess whether the environment (a
+    compose file, a unit's EnvironmentFile) or the TOML file set it."""
+    f = tmp_path / "semmap.toml"
+    f.write_text(toml)
+    with pytest.raises(ConfigError, match=match):
+        load_settings({"bus": BusConfig, "projector": ProjectorSettings}, file=f, env=env)
+
+
+def test_a_value_left_at_its_default_has_no_origin() -> None:
+    with pytest.raises(ConfigError, match=r"^replay.bundle: a flight bundle folder is required \(--bundle DIR\)$"):
+        load_settings({"replay": SERVICES["replay"].settings_class()}, env={"SEMMAP_REPLAY_LOOPS": "2"})
+
+
+def test_a_bad_command_line_value_names_its_flag(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from common import runtime
+    from services.cli import build_parser, main
+
+    monkeypatch.setattr(runtime, "run_service", lambda service, bus: 0)  # were it let through
+    assert main(["run", "projector", "--simplify-px", "nan"]) == 2
+    assert "got nan (from the command-line flag --simplify-px)" in capsys.readouterr().err
+    args = build_parser().parse_args(["run", "projector", "--threshold", "1.5", "--root", "a/*"])
+    with pytest.raises(ConfigError, match=r"got 'a/\*' \(from the command-line flag --root\)$"):
+        settings_from_args(SERVICES["projector"], args)
+    args = build_parser().parse_args(["run", "projector", "--threshold", "1.5"])
+    with pytest.raises(ConfigError, match=r"got 1.5 \(from the command-line flag --threshold\)$"):
+        settings_from_args(SERVICES["projector"], args)
+    # a caller that does not name its flags
+    with pytest.raises(ConfigError, match=r"got 1.5 \(from the command line\)$"):
+        load_settings({"projector": ProjectorSettings}, env={}, cli={"projector": {"threshold": 1.5}})
+
+
+def test_the_variables_read_elsewhere_are_no_setting_of_any_section() -> None:
+    """The SEMMAP_* variables that the code reads itself (the caches, the check frames) stay out of
+    every service's settings: none of them starts with a section's name, which would make it an
+    unknown setting of that section."""
+    root = Path(__file__).resolve().parents[2]
+    read = set()
+    for path in [*(root / "common").rglob("*.py"), *(root / "services").rglob("*.py")]:
+        read.update(re.findall(r"""environ(?:\.get\(|\[)["'](SEMMAP_\w+)["']""", path.read_text()))
+    assert {"SEMMAP_CACHE_DIR", "SEMMAP_CHECK_FRAMES", "SEMMAP_BENCH_CACHE"} <= read
+    env = dict.fromkeys(read, "x")
+    for name, spec in SERVICES.items():
+        sections = {"bus": BusConfig, name: spec.settings_class()}
+        required = {"replay": {"SEMMAP_REPLAY_BUNDLE": "b"}, "ingest": {"SEMMAP_INGEST_HTTP": "127.0.0.1:1"}}
+        load_settings(sections, env={**env, **required.get(name, {})})
