@@ -81,13 +81,11 @@ class AnalyzerSettings:
             raise ConfigError(f"analyzer.backend must be auto, eager, compile, onnx or int8, got {self.backend!r}")
         if self.bf16 not in ("auto", "on", "off"):
             raise ConfigError(f"analyzer.bf16 must be auto, on or off, got {self.bf16!r}")
-        check_bounds("analyzer", self, at_least={"max_side": 64, "threads": 0})
+        check_bounds(
+            "analyzer", self, at_least={"max_side": 64, "threads": 0, "queue": 0, "batch": 1, "handover_buffer": 0}
+        )
         if not 0 <= self.nice <= 19:
             raise ConfigError(f"analyzer.nice must be within [0, 19], got {self.nice}")
-        if self.queue < 0 or self.batch < 1 or self.handover_buffer < 0:
-            raise ConfigError(
-                f"analyzer.queue/batch/handover_buffer out of range: {self.queue}, {self.batch}, {self.handover_buffer}"
-            )
         if self.views not in VIEWS:
             raise ConfigError(f"analyzer.views must be 1, 2, 4 or 8, got {self.views!r}")
         if not 0 <= self.overlay_port <= 65535:

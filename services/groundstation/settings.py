@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common.config import ConfigError
+from common.config import check_bounds
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -18,8 +18,6 @@ class GroundStationSettings:
     query_timeout_s: float = field(default=5.0, metadata={"help": "start-up: wait for a mapper, then its answer"})
 
     def __post_init__(self) -> None:
-        if not self.refresh_s > 0 or self.preview_size < 100 or not self.query_timeout_s > 0:
-            raise ConfigError(
-                f"groundstation: refresh_s {self.refresh_s}, preview_size {self.preview_size}, "
-                f"query_timeout_s {self.query_timeout_s} out of range"
-            )
+        check_bounds(
+            "groundstation", self, at_least={"preview_size": 100}, above={"refresh_s": 0, "query_timeout_s": 0}
+        )

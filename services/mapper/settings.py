@@ -39,7 +39,9 @@ class MapperSettings:
         if self.fusion not in FUSIONS:
             raise ConfigError(f"mapper.fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
         if not (0.0 < self.p_miss < 0.5 < self.p_hit < 1.0):
-            raise ConfigError(f"mapper: need 0 < p_miss < 0.5 < p_hit < 1, got {self.p_miss}, {self.p_hit}")
+            raise ConfigError(
+                f"mapper.p_miss and mapper.p_hit must be 0 < p_miss < 0.5 < p_hit < 1, got {self.p_miss}, {self.p_hit}"
+            )
         for name in ("cell_m", "clamp", "publish_interval_s", "write_interval_s", "max_extent_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):

@@ -36,12 +36,8 @@ class ReplaySettings:
     def __post_init__(self) -> None:
         if not self.bundle:
             raise ConfigError("replay.bundle: a flight bundle folder is required (--bundle DIR)")
-        if not self.rate > 0 or self.fps < 0 or self.window < 1 or self.lookahead_s < 0 or self.max_frames < 0:
-            raise ConfigError(
-                f"replay: rate {self.rate}, fps {self.fps}, window {self.window}, lookahead_s {self.lookahead_s}, "
-                f"max_frames {self.max_frames} out of range"
-            )
-        check_bounds("replay", self, above={"idle_timeout_s": 0})
+        check_bounds("replay", self, at_least={"fps": 0, "window": 1, "lookahead_s": 0, "max_frames": 0},
+                     above={"rate": 0, "idle_timeout_s": 0})  # fmt: skip
         if self.loops < 1:
             raise ConfigError(f"replay.loops must be >= 1, got {self.loops}")
         if not 1 <= self.jpeg_quality <= 100:
@@ -111,11 +107,8 @@ class IngestSettings:
         self.mavlink_endpoint()
         if not 0 <= self.mavlink_system <= 255:
             raise ConfigError(f"ingest.mavlink_system must be a MAVLink system id 0-255, got {self.mavlink_system}")
-        if self.max_line_bytes < 16 or self.max_body_bytes < 16 or self.video_max_fps < 0 or self.camera_every_s <= 0:
-            raise ConfigError(
-                f"ingest: max_line_bytes {self.max_line_bytes}, max_body_bytes {self.max_body_bytes}, "
-                f"video_max_fps {self.video_max_fps}, camera_every_s {self.camera_every_s} out of range"
-            )
+        check_bounds("ingest", self, at_least={"max_line_bytes": 16, "max_body_bytes": 16, "video_max_fps": 0},
+                     above={"camera_every_s": 0})  # fmt: skip
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"ingest.jpeg_quality must be within 1-100, got {self.jpeg_quality}")
         self.sensor_mm()

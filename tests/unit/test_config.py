@@ -117,6 +117,16 @@ def test_the_zenoh_file_keeps_its_mode_unless_the_bus_names_one(tmp_path: Path) 
         ("projector", "simplify_px = -2", r"projector.simplify_px must be >= 0, got -2"),
         ("projector", "densify_px = 0", r"projector.densify_px must be > 0, got 0"),
         ("replay", "bundle = 'b'\nidle_timeout_s = -1", r"replay.idle_timeout_s must be > 0, got -1"),
+        # each field by its name (these were one message for several fields: "replay: rate 0, fps ...")
+        ("analyzer", "batch = 0", r"analyzer.batch must be >= 1, got 0"),
+        ("analyzer", "handover_buffer = -1", r"analyzer.handover_buffer must be >= 0, got -1"),
+        ("replay", "bundle = 'b'\nrate = 0", r"replay.rate must be > 0, got 0"),
+        ("replay", "bundle = 'b'\nwindow = 0", r"replay.window must be >= 1, got 0"),
+        ("ingest", "http = '127.0.0.1:1'\nmax_body_bytes = 8", r"ingest.max_body_bytes must be >= 16, got 8"),
+        ("ingest", "http = '127.0.0.1:1'\ncamera_every_s = 0", r"ingest.camera_every_s must be > 0, got 0"),
+        ("groundstation", "preview_size = 50", r"groundstation.preview_size must be >= 100, got 50"),
+        ("groundstation", "query_timeout_s = 0", r"groundstation.query_timeout_s must be > 0, got 0"),
+        ("mapper", "p_hit = 0.4", r"mapper.p_miss and mapper.p_hit must be 0 < p_miss < 0.5 < p_hit < 1, got .*, 0.4"),
     ],
 )
 def test_counts_and_sizes_out_of_range_are_refused_by_name(tmp_path: Path, service: str, toml: str, match: str) -> None:
@@ -203,3 +213,19 @@ def test_the_variables_read_elsewhere_are_no_setting_of_any_section() -> None:
         sections = {"bus": BusConfig, name: spec.settings_class()}
         required = {"replay": {"SEMMAP_REPLAY_BUNDLE": "b"}, "ingest": {"SEMMAP_INGEST_HTTP": "127.0.0.1:1"}}
         load_settings(sections, env={**env, **required.get(name, {})})
+
+
+def test_a_check_of_several_fields_names_the_origin_of_each() -> None:
+    """A check of one field among several ("analyzer.queue/batch/handover_buffer out of range") could
+    not say which one came from where."""
+    analyzer, mapper = SERVICES["analyzer"].settings_class(), SERVICES["mapper"].settings_class()
+    env = {"SEMMAP_ANALYZER_QUEUE": "1", "SEMMAP_ANALYZER_BATCH": "0"}
+    with pytest.raises(ConfigError, match=r"analyzer.batch must be >= 1, got 0 "
+                       r"\(from the environment variable SEMMAP_ANALYZER_BATCH\)$"):  # fmt: skip
+        load_settings({"analyzer": analyzer}, env=env)
+    with pytest.raises(ConfigError, match=r"got 0.6, 0.65 \(mapper.p_miss from the environment variable "
+                       r"SEMMAP_MAPPER_P_MISS\)$"):  # fmt: skip
+        load_settings({"mapper": mapper}, env={"SEMMAP_MAPPER_P_MISS": "0.6"})
+    with pytest.raises(ConfigError, match=r"got 0.6, 0.4 \(mapper.p_miss from the environment variable "
+                       r"SEMMAP_MAPPER_P_MISS; mapper.p_hit from the command line\)$"):  # fmt: skip
+        load_settings({"mapper": mapper}, env={"SEMMAP_MAPPER_P_MISS": "0.6"}, cli={"mapper": {"p_hit": 0.4}})
