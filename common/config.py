@@ -27,7 +27,7 @@ import re
 import tomllib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -241,11 +241,14 @@ def load_settings(
     env: Mapping[str, str] | None = None,
     cli: Mapping[str, Mapping[str, Any]] | None = None,
     cli_flags: Mapping[str, Mapping[str, str]] | None = None,
+    other_sections: Collection[str] = (),
 ) -> dict[str, Any]:
     """Each section's settings, built from the layers (later layers win, field by field).
 
     ``cli_flags`` names the flag of a ``cli`` value (``{"projector": {"wait_s": "--wait-s"}}``) for
-    the errors (else they say "the command line")."""
+    the errors (else they say "the command line"). A file's table of one of ``other_sections`` (the
+    services', for a command that reads only the bus from a service's file) is skipped unread; a
+    table of no section at all is still an error."""
     merged: dict[str, dict[str, Any]] = {s: {} for s in sections}
     origins: dict[str, dict[str, str]] = {s: {} for s in sections}
     if file:
@@ -259,8 +262,11 @@ def load_settings(
             msg = f"configuration file {path}: {err}"
             raise ConfigError(msg) from err
         for name, table in doc.items():
+            if name not in sections and name in other_sections:
+                continue
             if name not in sections:
-                msg = f"configuration file {path}: unknown section [{name}] (known: {', '.join(sections)})"
+                known = ", ".join([*sections, *(s for s in other_sections if s not in sections)])
+                msg = f"configuration file {path}: unknown section [{name}] (known: {known})"
                 raise ConfigError(msg)
             if not isinstance(table, dict):
                 msg = f"configuration file {path}: {name} must be a table"

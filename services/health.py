@@ -8,8 +8,10 @@ configuration error (like every ``semmap`` command). It waits on liveliness itse
 
 The bus settings come in the same layers as ``semmap run``'s (defaults < ``--config`` <
 ``SEMMAP_*`` < flags), so inside a service's container or unit it reaches the router the service
-uses. Two settings are its own: the mode is always ``client`` and the connection attempt is bounded
-by ``--timeout`` (a file may say ``connect/timeout_ms: -1``, wait forever, for the services).
+uses; ``--config`` may be the service's own file (its ``[bus]`` is read, the services' tables are
+skipped unread, any other table is an error). Two settings are its own: the mode is always
+``client`` and the connection attempt is bounded by ``--timeout`` (a file may say
+``connect/timeout_ms: -1``, wait forever, for the services).
 """
 
 from __future__ import annotations
@@ -90,10 +92,12 @@ async def check(cfg: BusConfig, service: str, instance: str = "", timeout: float
 
 def probe_settings(args: argparse.Namespace) -> BusConfig:
     """The bus settings of a ``semmap health`` command line: the layers, then :func:`probe_config`."""
+    from services.runner import SERVICES  # light: the settings modules, not the services
+
     given = {"connect": args.connect, "root": args.root, "cfg": args.cfg, "zenoh_config": args.zenoh_config}
     flags = {"bus": {k: "--" + k.replace("_", "-") for k in given}}
     file = Path(args.config) if args.config else None
-    layers = load_settings({"bus": BusConfig}, file=file, cli={"bus": given}, cli_flags=flags)
+    layers = load_settings({"bus": BusConfig}, file=file, cli={"bus": given}, cli_flags=flags, other_sections=SERVICES)
     return probe_config(layers["bus"], args.timeout)
 
 
@@ -126,7 +130,7 @@ def add_health_command(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     h.add_argument("service", choices=sorted(SERVICES), help="the service to look for")
     h.add_argument("--instance", default="", help="this instance only, {host} as in `semmap run` (default: any)")
     h.add_argument("--timeout", type=float, default=5.0, help="seconds to wait, connecting included (default 5)")
-    h.add_argument("--config", default=None, help="TOML settings file holding a [bus] table only")
+    h.add_argument("--config", default=None, help="TOML settings file (its [bus]; the services' tables are skipped)")
     h.add_argument("--connect", action="append", default=None, metavar="EP", help="Zenoh endpoint to connect to")
     h.add_argument("--root", default=None, help="key root (default semmap)")
     h.add_argument("--cfg", action="append", default=None, metavar="KEY:VALUE", help="a Zenoh setting (JSON5 value)")

@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -119,3 +120,21 @@ def test_an_unbounded_timeout_is_a_configuration_error(capsys: pytest.CaptureFix
         probe_config(BusConfig(), float("inf"))
     assert main(["health", "mapper", "--connect", "tcp/127.0.0.1:1", "--timeout", "inf"]) == 2
     assert "got inf" in capsys.readouterr().err
+
+
+def test_the_service_s_own_file_gives_the_bus_and_its_other_tables_are_skipped(
+    router: str, token: object, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`semmap health --config` refused the file of the service it checks ('unknown section
+    [mapper] (known: bus)'): a healthcheck could not share the service's settings file."""
+    f = tmp_path / "mapper.toml"
+    # the services' tables are not health's to check: not even a bad value in one is read
+    f.write_text(f'[bus]\nconnect = ["{router}"]\n[mapper]\nfusion = "evidence"\n[projector]\nthreshold = 7\n')
+    assert main(["health", "mapper", "--config", str(f), "--instance", "m1", "--timeout", "10"]) == 0
+    assert "mapper/m1: alive" in capsys.readouterr().out
+    f.write_text(f'[bus]\nconnect = ["{router}"]\n[mapper]\n[nonsense]\n')  # a table of no service at all
+    assert main(["health", "mapper", "--config", str(f), "--timeout", "1"]) == 2
+    assert "unknown section [nonsense] (known: bus, analyzer, projector" in capsys.readouterr().err
+    f.write_text('[bus]\nroot = "a/*"\n[mapper]\n')  # the bus table is checked, and named
+    assert main(["health", "mapper", "--config", str(f), "--timeout", "1"]) == 2
+    assert f"got 'a/*' (from {f} [bus] root)" in capsys.readouterr().err

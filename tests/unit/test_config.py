@@ -229,3 +229,15 @@ def test_a_check_of_several_fields_names_the_origin_of_each() -> None:
     with pytest.raises(ConfigError, match=r"got 0.6, 0.4 \(mapper.p_miss from the environment variable "
                        r"SEMMAP_MAPPER_P_MISS; mapper.p_hit from the command line\)$"):  # fmt: skip
         load_settings({"mapper": mapper}, env={"SEMMAP_MAPPER_P_MISS": "0.6"}, cli={"mapper": {"p_hit": 0.4}})
+
+
+def test_other_sections_of_a_file_are_skipped_unread_and_no_section_at_all_is_refused(tmp_path: Path) -> None:
+    f = tmp_path / "semmap.toml"
+    f.write_text('[bus]\nroot = "fleet"\n[projector]\nthreshold = 7\n[mapper]\nnot_a_field = 1\n')
+    got = load_settings({"bus": BusConfig}, file=f, env={}, other_sections=SERVICES)
+    assert got == {"bus": BusConfig(root="fleet")}
+    f.write_text('[bus]\nroot = "fleet"\n[nonsense]\n')
+    with pytest.raises(ConfigError, match=r"unknown section \[nonsense\] \(known: bus, analyzer, projector, "):
+        load_settings({"bus": BusConfig}, file=f, env={}, other_sections=SERVICES)
+    with pytest.raises(ConfigError, match=r"unknown section \[nonsense\] \(known: bus\)"):
+        load_settings({"bus": BusConfig}, file=f, env={})
