@@ -1,6 +1,7 @@
 """The map manager service: Regions of every drone -> one fused map per label.
 
-For each Regions message: check it, write it to the journal (on disk before anything else), fuse
+For each Regions message: check it, acknowledge it without fusing it again if its seq and stamp
+were applied before (``applied.py``), write it to the journal (on disk before anything else), fuse
 it (``fusion.py``) in the local metric frame (the configured origin, or by default the first
 region's first vertex, so a mapper needs no setup for any drone), and report Progress. On change,
 at most every ``publish_interval_s``, the map is put on ``<root>/map/<label>`` as MapState; at most
@@ -34,6 +35,7 @@ from common.mapfiles import geojson_text, kml_text, write_atomic
 from common.messages import GeoPolygon, MapState, MessageError, Progress, Regions, Source, decode, encode
 from common.runtime import Context
 
+from .applied import Applied
 from .fusion import Fusion, make_fusion
 from .journal import Journal
 from .settings import MapperSettings
@@ -88,7 +90,7 @@ class Mapper:
             self.origin = GeoOrigin(lat, lon, h)
         self.journal = Journal(self.out / "state", fsync=settings.fsync)
         self._backlog: collections.deque[Delivery] = collections.deque()  # waiting for the journal
-        self.seen: dict[tuple[str, str], set[int]] = {}  # frames applied, per drone and label
+        self.seen: dict[tuple[str, str], Applied] = {}  # frames (seq, stamp) applied, per drone and label
         self.extent: NDArray[np.float64] | None = None  # minx, miny, maxx, maxy of all accepted (ENU m)
         self.keys = Keys()
         self._last_publish = 0.0
@@ -140,7 +142,7 @@ class Mapper:
         if self.origin is None and (r.footprint or r.polygons):
             self.origin = self._origin_for(r)
             log.info("map origin at the first region: %.7f, %.7f, %.1f m", *(r.footprint or r.polygons)[0].exterior[0])
-        self.seen.setdefault((r.drone, r.label), set()).add(r.seq)
+        self.seen.setdefault((r.drone, r.label), Applied()).add(r.seq, r.stamp_ns)
         rings = [g.exterior for g in (*r.polygons, *r.footprint)]
         if rings and self.origin is not None:
             pts = np.concatenate([self.origin.to_enu(g[:, 0], g[:, 1], g[:, 2])[:, :2] for g in rings])
@@ -166,8 +168,10 @@ class Mapper:
             meta["labels"][label] = {"version": m.version, "sources": m.sources, "rule": st.pop("rule")}
             for k, v in st.items():
                 arrays[f"{label}.{k}"] = np.frombuffer(v, np.uint8) if isinstance(v, bytes) else np.asarray(v)
-        for (drone, label), seqs in self.seen.items():
-            arrays[f"seen/{drone}/{label}"] = np.fromiter(sorted(seqs), np.int64, len(seqs))
+        for (drone, label), applied in self.seen.items():
+            arrays[f"frames/{drone}/{label}"] = applied.frames()  # (N, 2): seq, stamp_ns
+            if len(old := applied.any_stamp()):
+                arrays[f"seen/{drone}/{label}"] = old  # seqs of an old snapshot, matching any stamp
         if self.extent is not None:
             arrays["extent"] = self.extent
         arrays["meta"] = np.array(json.dumps(meta))
@@ -177,8 +181,7 @@ class Mapper:
         meta = json.loads(str(arrays["meta"]))
         if meta["origin"] is not None:
             self.origin = GeoOrigin(*meta["origin"])
-        self.seen = {(k.split("/")[1], k.split("/")[2]): {int(x) for x in v} for k, v in arrays.items()
-                     if k.startswith("seen/")}  # fmt: skip
+        self.seen = self._load_seen(arrays)
         self.extent = np.asarray(arrays["extent"], np.float64) if "extent" in arrays else None
         for label, lm in meta["labels"].items():
             if lm["rule"] != self.s.fusion:
@@ -193,6 +196,24 @@ class Mapper:
             st = {k: (v.tobytes() if k in ("coverage", "union") else v) for k, v in st.items()}
             m.fusion.load(st)
             m.changed = m.files_due = True
+
+    def _load_seen(self, arrays: dict[str, Any]) -> dict[tuple[str, str], Applied]:
+        """The frames applied: ``frames/<drone>/<label>``, (N, 2) int64 rows of (seq, stamp_ns), and
+        ``seen/<drone>/<label>``, int64 seqs without stamps (what snapshots held until 2026-12-24),
+        which match a frame of that seq whatever its stamp, as they did then."""
+        frames: dict[tuple[str, str], Any] = {}
+        old: dict[tuple[str, str], Any] = {}
+        for k, v in arrays.items():
+            kind, _, stream = k.partition("/")
+            if kind not in ("frames", "seen"):
+                continue
+            drone, _, label = stream.partition("/")
+            if v.dtype.kind not in "iu" or (v.ndim != 2 or v.shape[1] != 2 if kind == "frames" else v.ndim != 1):
+                shape = "(N, 2) integers (seq, stamp_ns)" if kind == "frames" else "(N,) integers (seqs)"
+                msg = f"the snapshot in {self.journal.folder}: {k} must be {shape}, got {v.dtype} {v.shape}"
+                raise ValueError(msg)
+            (frames if kind == "frames" else old)[(drone, label)] = v
+        return {s: Applied(frames.get(s), old.get(s)) for s in frames.keys() | old.keys()}
 
     async def warm_up(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -332,8 +353,9 @@ class Mapper:
                 self._report(ctx, *peek, reason, item.arrive_ns, (time.perf_counter() - t0) * 1e3)
             return True
         decode_ms = (time.perf_counter() - t0) * 1e3
-        if r.seq in self.seen.get((r.drone, r.label), ()):
-            # the same frame again (replayed or recovered after a restart or a cut link): applied once
+        if (applied := self.seen.get((r.drone, r.label))) is not None and (r.seq, r.stamp_ns) in applied:
+            # the same frame again (replayed or recovered after a restart or a cut link): applied once;
+            # the same seq with another stamp is another flight's frame under this drone id: applied
             self.counters.inc("regions.duplicates")
             self._report(ctx, r.drone, r.seq, r.label, r.stamp_ns, "ok", item.arrive_ns, decode_ms)
             return True
@@ -352,6 +374,8 @@ class Mapper:
                     log.error("could not journal an update (%s): updates wait, unacknowledged, and are "
                               "retried every %.1f s", err, RETRY_S)  # fmt: skip
                 return False
+        if applied is not None and applied.has_seq(r.seq):  # another flight under this drone id: shown
+            self.counters.inc("regions.seq_reused")
         self._apply(r)
         if self.s.journal and self.journal.records >= self.s.snapshot_every:
             try:
