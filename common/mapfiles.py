@@ -9,12 +9,19 @@ MultiGeometry when cut), ``clampToGround`` with
 ``tessellate`` so it drapes over the terrain, a description with its area and the contributing
 drones. A file is written to a temporary name beside it, fsynced and renamed, so readers (Google
 Earth's NetworkLink, a GIS) never see half a file and a failed write leaves the last good file.
+
+simplekml builds the KML; :func:`kml_document` serialises it valid against OGC KML 2.2's schema
+(``ogckml22.xsd``), which simplekml's own output is not: it numbers its ``id`` attributes from a
+counter that runs on through the process (``id="1"``: not an ``xs:ID``, and another number in every
+file written) and puts a Document's ``Style`` before its ``name``. Strict readers (schema
+validators, some GIS importers) refuse that; Google Earth and GDAL read both.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -30,10 +37,54 @@ from .geodesy import GeoOrigin
 from .geopolygons import lonlat_to_enu
 from .messages import GeoPolygon, Source
 
-__all__ = ["areas_m2", "file_parts", "geo_to_lonlat", "geojson_text", "kml_text", "write_atomic"]
+__all__ = ["areas_m2", "file_parts", "geo_to_lonlat", "geojson_text", "kml_document", "kml_text", "write_atomic"]
 
 STYLE = {"crowd": ("7f0000ff", "ff0000ff")}  # aabbggrr: fill, line
 DEFAULT_STYLE = ("7f00a5ff", "ff00a5ff")
+
+
+KML_NS = "http://www.opengis.net/kml/2.2"
+GX_NS = "http://www.google.com/kml/ext/2.2"
+# A Document's or Folder's children in the order of ogckml22.xsd: the feature's own elements
+# (AbstractFeatureType: name ... styleUrl), its StyleSelectors, Region, ExtendedData, then the
+# container's Schemas and features.
+_HEAD = ("name", "visibility", "open", "address", "phoneNumber", "Snippet", "description", "Camera", "LookAt",
+         "TimeStamp", "TimeSpan", "styleUrl")  # fmt: skip
+_AFTER_HEAD = ("Style", "StyleMap", "Region", "Metadata", "ExtendedData", "Schema")
+
+
+def _rank(el: ET.Element) -> int:
+    tag = el.tag.rpartition("}")[2]
+    if tag in _HEAD:
+        return _HEAD.index(tag)
+    if tag in _AFTER_HEAD:
+        return len(_HEAD) + _AFTER_HEAD.index(tag)
+    return len(_HEAD) + len(_AFTER_HEAD)  # the features (and anything else) last, in their order
+
+
+def kml_document(kml: simplekml.Kml) -> str:
+    """``kml`` as the text of a KML 2.2 file that validates against ``ogckml22.xsd``: the ``id``
+    attributes dropped but a shared Style's (``style-1``, ``style-2`` ... in the file's order, and
+    every ``styleUrl`` pointing at it), each Document's and Folder's children in the schema's order.
+    The same map gives the same text in any process."""
+    ET.register_namespace("", KML_NS)
+    ET.register_namespace("gx", GX_NS)
+    root = ET.fromstring(kml.kml())
+    styles: dict[str, str] = {}
+    for el in root.iter():
+        old = el.attrib.pop("id", None)
+        if el.tag in (f"{{{KML_NS}}}Style", f"{{{KML_NS}}}StyleMap") and old is not None:
+            styles[old] = el.attrib["id"] = f"style-{len(styles) + 1}"
+    for el in root.iter(f"{{{KML_NS}}}styleUrl"):
+        ref = (el.text or "").strip()
+        if ref.startswith("#") and ref[1:] in styles:
+            el.text = f"#{styles[ref[1:]]}"
+    for tag in ("Document", "Folder"):
+        for container in root.iter(f"{{{KML_NS}}}{tag}"):
+            children = sorted(container, key=_rank)  # stable: features keep their order
+            container[:] = children
+    ET.indent(root, space="  ")
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
 def _sources_text(sources: Sequence[Source]) -> str:
@@ -134,7 +185,7 @@ def kml_text(label: str, polys: Sequence[Polygon], areas: Sequence[float], sourc
         feature.name = f"{label} {i + 1}"
         feature.style = style
         feature.description = f"{label}: {a:.0f} m2; seen by {_sources_text(sources)}"  # simplekml escapes it
-    return str(kml.kml())
+    return kml_document(kml)
 
 
 def write_atomic(path: Path, text: str) -> None:

@@ -20,7 +20,7 @@ from shapely.geometry import Polygon
 
 from common.bus import Delivery, Intake, Overflow
 from common.counters import Counters
-from common.mapfiles import areas_m2, geo_to_lonlat, geojson_text, kml_text, write_atomic
+from common.mapfiles import areas_m2, geo_to_lonlat, geojson_text, kml_document, kml_text, write_atomic
 from common.messages import MapState, MessageError, decode
 from common.runtime import Context
 
@@ -41,7 +41,7 @@ def live_kml(labels: list[str], refresh_s: float) -> str:
         link.link.href = f"{label}.kml"
         link.link.refreshmode = simplekml.RefreshMode.oninterval
         link.link.refreshinterval = refresh_s
-    return str(kml.kml())
+    return kml_document(kml)
 
 
 # labels whose <label>.kml would be one of the ground station's own files (live.kml)
