@@ -40,12 +40,12 @@ def parse_int(text: str, *, path: Path, line: int, name: str) -> int:
         raise TelemetryParseError(path, line, f"{name} {s!r} is not an integer") from None
 
 
-def check_lat_lon(lat: float, lon: float, *, path: Path, line: int) -> None:
-    """|lat| <= 90 and |lon| <= 180 (NaN passes: no fix)."""
+def check_lat_lon(lat: float, lon: float, *, path: Path, lat_line: int, lon_line: int) -> None:
+    """|lat| <= 90 and |lon| <= 180 (NaN passes: no fix); each error names the line its value was read from."""
     if abs(lat) > 90.0:
-        raise TelemetryParseError(path, line, f"latitude {lat!r} is outside [-90, 90]")
+        raise TelemetryParseError(path, lat_line, f"latitude {lat!r} is outside [-90, 90]")
     if abs(lon) > 180.0:
-        raise TelemetryParseError(path, line, f"longitude {lon!r} is outside [-180, 180]")
+        raise TelemetryParseError(path, lon_line, f"longitude {lon!r} is outside [-180, 180]")
 
 
 def check_stamp(ns: int, *, path: Path, line: int, name: str, shown: str) -> int:

@@ -130,7 +130,7 @@ def parse_generic_csv(text: str, path: Path) -> Track:
         else:
             ns = parse_int(s, path=path, line=r, name="stamp_ns")
             stamps.append(check_stamp(ns, path=path, line=r, name="stamp_ns", shown=s))
-        check_lat_lon(cols["lat"][-1], cols["lon"][-1], path=path, line=r)
+        check_lat_lon(cols["lat"][-1], cols["lon"][-1], path=path, lat_line=r, lon_line=r)
         if "alt_ref" in col:
             ref_text = cells[col["alt_ref"]].strip()
             if ref_text:
@@ -333,7 +333,7 @@ def _wall_ns(text: str, *, path: Path, line: int, name: str) -> int:
 def _fix(lat: float, lon: float, path: Path, line: int) -> tuple[float, float]:
     if (lat == 0.0 and lon == 0.0) or math.isnan(lat) or math.isnan(lon):
         return math.nan, math.nan
-    check_lat_lon(lat, lon, path=path, line=line)
+    check_lat_lon(lat, lon, path=path, lat_line=line, lon_line=line)
     return lat, lon
 
 

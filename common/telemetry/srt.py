@@ -155,14 +155,21 @@ def _cut_at(text: str) -> int | None:
 class _Block:
     """The parsed fields of one subtitle block."""
 
-    __slots__ = ("cut", "index_line", "stamp", "t_video", "values")
+    __slots__ = ("cut", "index_line", "lines", "stamp", "t_video", "values")
 
     def __init__(self, index_line: int, t_video: float) -> None:
         self.index_line = index_line
         self.t_video = t_video
         self.stamp = NO_STAMP
         self.values = dict.fromkeys(_FIELDS, math.nan)
+        # field -> the (1-based) line its value was read from, so a check made on the whole block
+        # (a latitude out of range, a position without its longitude) names the line the value is on
+        self.lines: dict[str, int] = {}
         self.cut: str | None = None
+
+    def set(self, field: str, value: float, line: int) -> None:
+        self.values[field] = value
+        self.lines[field] = line
 
 
 def _parse_tuple(kind: str, body: str, *, path: Path, line: int) -> tuple[float, float, float | None, bool]:
@@ -201,7 +208,8 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
             gps = (lat, lon)
     pos = rtk or gps
     if pos is not None:
-        vals["lat"], vals["lon"] = pos
+        blk.set("lat", pos[0], line)
+        blk.set("lon", pos[1], line)
     for m in _PRY.finditer(text) if "PRY" in text else ():
         recognised = True
         if m.group(1).upper() != "G":
@@ -209,15 +217,13 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
         parts = m.group(2).split(",")
         if len(parts) != 3:
             raise TelemetryParseError(path, line, f"G.PRY({m.group(2)}) needs pitch, roll, yaw")
-        vals["pitch"], vals["roll"], vals["yaw"] = (
-            _number(p, path=path, line=line, name=f"G.PRY {axis}")
-            for p, axis in zip(parts, ("pitch", "roll", "yaw"), strict=True)
-        )
+        for p, axis in zip(parts, ("pitch", "roll", "yaw"), strict=True):
+            blk.set(axis, _number(p, path=path, line=line, name=f"G.PRY {axis}"), line)
     m_h = _H.search(text) if "H " in text else None
     if m_h:
         recognised = True
         if m_h.group(1).lower() != "n/a":
-            vals["rel"] = _number(m_h.group(1), path=path, line=line, name="H")
+            blk.set("rel", _number(m_h.group(1), path=path, line=line, name="H"), line)
     if not recognised and _ONE_LINE.search(text):
         recognised = True
     hs = math.nan
@@ -231,13 +237,13 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
             value = _KV_WHOLE_END.split(text[m.start(2) :], maxsplit=1)[0]
         v = _number(value, path=path, line=line, name=_NAMES.get(key.lower(), key))
         if field == "focal":
-            vals["focal"] = v if "." in value else v / 10.0  # legacy files store focal_len x10
+            blk.set("focal", v if "." in value else v / 10.0, line)  # legacy files store focal_len x10
         elif field == "hs":
             hs = v
         else:
-            vals[field] = v
+            blk.set(field, v, line)
     if math.isnan(vals["rel"]) and not math.isnan(hs):
-        vals["rel"] = hs
+        blk.set("rel", hs, line)
     if blk.stamp == NO_STAMP and _date_line(blk, text, path=path, line=line):
         recognised = True
     if not recognised:
@@ -353,10 +359,18 @@ def _to_track(blocks: list[_Block], path: Path, warnings: list[str]) -> Track:
         if (lat == 0.0 and lon == 0.0) or (half and b.cut is not None):
             v["lat"] = v["lon"] = math.nan
         elif half:
-            missing = "longitude" if math.isnan(lon) else "latitude"
-            raise TelemetryParseError(path, b.index_line, f"block {i + 1} has a position without its {missing}")
+            missing, present = ("longitude", "lat") if math.isnan(lon) else ("latitude", "lon")
+            raise TelemetryParseError(
+                path, b.lines.get(present, b.index_line), f"block {i + 1} has a position without its {missing}"
+            )
         else:
-            check_lat_lon(lat, lon, path=path, line=b.index_line)
+            check_lat_lon(
+                lat,
+                lon,
+                path=path,
+                lat_line=b.lines.get("lat", b.index_line),
+                lon_line=b.lines.get("lon", b.index_line),
+            )
         for f in _FIELDS:
             cols[f][i] = v[f]
         if i and b.t_video < blocks[i - 1].t_video:

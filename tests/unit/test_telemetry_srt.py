@@ -290,7 +290,7 @@ def _srt(tmp_path: Path, data: str | bytes, name: str = "bad.SRT") -> Path:
         (
             GOOD_BLOCK.replace("151.215297", "191.2"),
             TelemetryParseError,
-            "bad.SRT line 1: longitude 191.2 is outside [-180, 180]",
+            "bad.SRT line 5: longitude 191.2 is outside [-180, 180]",
         ),
         (
             GOOD_BLOCK.replace("00:12:34,500 -->", "00:12:3x,500 -->"),
@@ -320,7 +320,7 @@ def _srt(tmp_path: Path, data: str | bytes, name: str = "bad.SRT") -> Path:
         (
             "1\n00:00:00,000 --> 00:00:01,000\n[latitude: 40.5] [rel_alt: 3.0 abs_alt: 9.0]\n",
             TelemetryParseError,
-            "bad.SRT line 1: block 1 has a position without its longitude",
+            "bad.SRT line 3: block 1 has a position without its longitude",
         ),
         ("junk before\n" + GOOD_BLOCK, TelemetryParseError, "bad.SRT line 1: 'junk before' comes before the first"),
         ("", EmptyFileError, "bad.SRT: the file is empty"),
