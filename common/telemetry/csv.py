@@ -4,6 +4,8 @@ Column names are matched without case and surrounding spaces; a unit in brackets
 the end of a name (``OSD.height [m]``, ``height_above_takeoff(feet)``) is read and lengths in feet are
 converted to metres. A last row with fewer cells and no line end is a truncated row: dropped, and
 said in ``Track.warnings``; any other row whose cell count differs from the header's is an error.
+A quoted cell may hold line breaks: an error about a value names the line its cell starts on, one
+about a whole row (and every warning) the row's first line.
 
 Generic CSV (``telemetry.csv``; written by ``common/sim/bundle.py::write_telemetry_csv`` and
 :func:`write_generic_csv`): a header, then one row per sample::
@@ -81,17 +83,47 @@ def is_generic_header(cells: Sequence[str]) -> bool:
     return {"lat", "lon"} <= names and bool(names & {"t_video", "stamp_ns"})
 
 
-def _rows(text: str) -> list[list[str]]:
-    return list(_csv.reader(io.StringIO(text, newline="")))
+_LINE_BREAK = re.compile(r"\r\n|\r|\n")
+
+
+@dataclass(frozen=True, slots=True)
+class _Row:
+    """One CSV record: its cells and the (1-based) line it starts on; a quoted cell may hold line breaks,
+    so a record can span lines and its cells then start on different lines (``cell_lines``)."""
+
+    line: int
+    cells: list[str]
+    cell_lines: tuple[int, ...] | None = None  # None: the whole record is on ``line``
+
+    def line_of(self, index: int) -> int:
+        """The line cell ``index`` starts on: what an error about its value names."""
+        return self.line if self.cell_lines is None else self.cell_lines[index]
+
+
+def _rows(text: str) -> list[_Row]:
+    reader = _csv.reader(io.StringIO(text, newline=""))
+    out: list[_Row] = []
+    start = 1
+    for cells in reader:
+        cell_lines: tuple[int, ...] | None = None
+        if reader.line_num > start:
+            at, starts = start, []
+            for c in cells:
+                starts.append(at)
+                at += len(_LINE_BREAK.findall(c))
+            cell_lines = tuple(starts)
+        out.append(_Row(start, cells, cell_lines))
+        start = reader.line_num + 1
+    return out
 
 
 def parse_generic_csv(text: str, path: Path) -> Track:
     """Parse the generic CSV ``text`` read from ``path`` (named in errors)."""
     rows = _rows(text)
-    if not rows or not any(c.strip() for c in rows[0]):
+    if not rows or not any(c.strip() for c in rows[0].cells):
         msg = f"{path.name}: no header line"
         raise EmptyFileError(msg)
-    header = [_ALIASES.get(c.strip().lower(), c.strip().lower()) for c in rows[0]]
+    header = [_ALIASES.get(c.strip().lower(), c.strip().lower()) for c in rows[0].cells]
     seen: set[str] = set()
     for name in header:
         if name in seen:
@@ -112,42 +144,48 @@ def parse_generic_csv(text: str, path: Path) -> Track:
     alt_ref: HeightRef | None = None
     alt_ref_line = 0
     n_rows = len(rows)
-    for r, cells in enumerate(rows[1:], start=2):
+    for k, row in enumerate(rows[1:], start=2):
+        cells, line_of = row.cells, row.line_of
         if not any(c.strip() for c in cells):
             continue
         if len(cells) != len(header):
-            if r == n_rows and not ends_clean and len(cells) < len(header):
-                warnings.append(f"truncated last row dropped at line {r} ({len(cells)} of {len(header)} cells)")
+            if k == n_rows and not ends_clean and len(cells) < len(header):
+                warnings.append(f"truncated last row dropped at line {row.line} ({len(cells)} of {len(header)} cells)")
                 break
-            raise TelemetryParseError(path, r, f"{len(cells)} cells, the header has {len(header)}")
+            raise TelemetryParseError(path, row.line, f"{len(cells)} cells, the header has {len(header)}")
         for cname, field in _FLOAT_COLUMNS.items():
             i = col.get(cname)
-            cols[field].append(math.nan if i is None else parse_float(cells[i], path=path, line=r, name=cname))
+            cols[field].append(math.nan if i is None else parse_float(cells[i], path=path, line=line_of(i), name=cname))
         i = col.get("stamp_ns")
         s = cells[i].strip() if i is not None else ""
-        if s in ("", "-1"):
+        if i is None or s in ("", "-1"):
             stamps.append(NO_STAMP)
         else:
-            ns = parse_int(s, path=path, line=r, name="stamp_ns")
-            stamps.append(check_stamp(ns, path=path, line=r, name="stamp_ns", shown=s))
-        check_lat_lon(cols["lat"][-1], cols["lon"][-1], path=path, lat_line=r, lon_line=r)
+            ns = parse_int(s, path=path, line=line_of(i), name="stamp_ns")
+            stamps.append(check_stamp(ns, path=path, line=line_of(i), name="stamp_ns", shown=s))
+        check_lat_lon(
+            cols["lat"][-1], cols["lon"][-1], path=path, lat_line=line_of(col["lat"]), lon_line=line_of(col["lon"])
+        )
         if "alt_ref" in col:
             ref_text = cells[col["alt_ref"]].strip()
+            ref_line = line_of(col["alt_ref"])
             if ref_text:
                 try:
                     ref = HeightRef.parse(ref_text)
                 except ValueError:
                     raise TelemetryParseError(
-                        path, r, f"alt_ref {ref_text!r} is not one of ellipsoid, amsl, takeoff"
+                        path, ref_line, f"alt_ref {ref_text!r} is not one of ellipsoid, amsl, takeoff"
                     ) from None
                 if alt_ref is None:
-                    alt_ref, alt_ref_line = ref, r
+                    alt_ref, alt_ref_line = ref, ref_line
                 elif ref is not alt_ref:
                     raise TelemetryParseError(
-                        path, r, f"alt_ref {ref_text!r} differs from {alt_ref.value!r} of line {alt_ref_line}"
+                        path, ref_line, f"alt_ref {ref_text!r} differs from {alt_ref.value!r} of line {alt_ref_line}"
                     )
             elif not math.isnan(cols["alt"][-1]):
-                raise TelemetryParseError(path, r, f"alt {cells[col['alt']].strip()!r} has no alt_ref")
+                raise TelemetryParseError(
+                    path, line_of(col["alt"]), f"alt {cells[col['alt']].strip()!r} has no alt_ref"
+                )
     if not stamps:
         msg = f"{path.name}: a header but no samples"
         raise EmptyFileError(msg)
@@ -260,57 +298,72 @@ class _Table:
     def __init__(self, text: str, path: Path, required: Sequence[str]) -> None:
         self.path = path
         self.rows = _rows(text)
-        if not self.rows or not any(c.strip() for c in self.rows[0]):
+        if not self.rows or not any(c.strip() for c in self.rows[0].cells):
             msg = f"{path.name}: no header line"
             raise EmptyFileError(msg)
-        self.width = len(self.rows[0])
-        self.cols = _columns(self.rows[0])
+        self.width = len(self.rows[0].cells)
+        self.cols = _columns(self.rows[0].cells)
         missing = [c for c in required if c not in self.cols]
         if missing:
             raise TelemetryParseError(path, 1, f"header lacks column(s) {', '.join(missing)}")
         self.ends_clean = text.endswith(("\n", "\r"))
         self.warnings: list[str] = []
 
-    def data(self) -> Iterator[tuple[int, list[str]]]:
+    def data(self) -> Iterator[_Row]:
         n = len(self.rows)
-        for r, cells in enumerate(self.rows[1:], start=2):
+        for k, row in enumerate(self.rows[1:], start=2):
+            cells = row.cells
             if not any(c.strip() for c in cells):
                 continue
             if len(cells) != self.width:
-                if r == n and not self.ends_clean and len(cells) < self.width:
-                    self.warnings.append(f"truncated last row dropped at line {r} ({len(cells)} of {self.width} cells)")
+                if k == n and not self.ends_clean and len(cells) < self.width:
+                    self.warnings.append(
+                        f"truncated last row dropped at line {row.line} ({len(cells)} of {self.width} cells)"
+                    )
                     return
-                raise TelemetryParseError(self.path, r, f"{len(cells)} cells, the header has {self.width}")
-            yield r, cells
+                raise TelemetryParseError(self.path, row.line, f"{len(cells)} cells, the header has {self.width}")
+            yield row
 
-    def cell(self, cells: list[str], key: str) -> str:
+    def cell(self, row: _Row, key: str) -> str:
         col = self.cols.get(key)
-        return cells[col.index].strip() if col is not None else ""
+        return row.cells[col.index].strip() if col is not None else ""
 
-    def number(self, cells: list[str], key: str, line: int, scale: float = 1.0) -> float:
+    def line(self, row: _Row, key: str) -> int:
+        """The line the cell of column ``key`` starts on (the row's first line when there is no such column)."""
+        col = self.cols.get(key)
+        return row.line if col is None else row.line_of(col.index)
+
+    def number(self, row: _Row, key: str, scale: float = 1.0) -> float:
         col = self.cols.get(key)
         if col is None:
             return math.nan
-        return parse_float(cells[col.index], path=self.path, line=line, name=col.name) * scale
+        return parse_float(row.cells[col.index], path=self.path, line=row.line_of(col.index), name=col.name) * scale
 
 
 _DATE_YMD = re.compile(
     r"(\d{4})[-/.](\d{1,2})[-/.](\d{1,2})[ T]+(\d{1,2}):(\d{2}):(\d{2})(?:[.,](\d{1,9}))?\s*([AaPp][Mm])?(?:Z|UTC)?"
 )
 _DATE_MDY = re.compile(r"(\d{1,2})/(\d{1,2})/(\d{4})[ T]+(\d{1,2}):(\d{2}):(\d{2})(?:[.,](\d{1,9}))?\s*([AaPp][Mm])?")
+_DATE_ONLY = re.compile(r"\d{4}[-/.]\d{1,2}[-/.]\d{1,2}|\d{1,2}/\d{1,2}/\d{4}")
 _EPOCH = dt.datetime(1970, 1, 1)
 
 
-def _wall_ns(text: str, *, path: Path, line: int, name: str) -> int:
-    """A date and time written without a zone -> ns since the epoch, as if the clock were UTC."""
+def _wall_ns(text: str, *, path: Path, line: int, name: str, date: tuple[str, int] | None = None) -> int:
+    """A date and time written without a zone -> ns since the epoch, as if the clock were UTC.
+
+    ``date``: where ``text`` is a date cell joined to a time cell on ``line``, that date cell and its
+    line (a quoted cell between them may hold a line break): an error in the date names the date's line.
+    """
     s = text.strip()
+    date_line = line if date is None else date[1]
     m = _DATE_YMD.fullmatch(s)
     if m:
         y, mo, d = int(m.group(1)), int(m.group(2)), int(m.group(3))
     else:
         m = _DATE_MDY.fullmatch(s)
         if m is None:
-            raise TelemetryParseError(path, line, f"{name} {s!r} is not a date and time")
+            bad_date = date is not None and _DATE_ONLY.fullmatch(date[0].strip()) is None
+            raise TelemetryParseError(path, date_line if bad_date else line, f"{name} {s!r} is not a date and time")
         mo, d, y = int(m.group(1)), int(m.group(2)), int(m.group(3))
     h, mi, sec = int(m.group(4)), int(m.group(5)), int(m.group(6))
     ampm = (m.group(8) or "").lower()
@@ -323,17 +376,26 @@ def _wall_ns(text: str, *, path: Path, line: int, name: str) -> int:
     try:
         t = dt.datetime(y, mo, d, h, mi, sec)
     except ValueError:
-        raise TelemetryParseError(path, line, f"{name} {s!r} is not a valid date and time") from None
+        at = line if _valid_date(y, mo, d) else date_line
+        raise TelemetryParseError(path, at, f"{name} {s!r} is not a valid date and time") from None
     ns = (t - _EPOCH) // dt.timedelta(microseconds=1) * 1000
     frac = m.group(7)
     ns += int(frac.ljust(9, "0")[:9]) if frac else 0
-    return check_stamp(ns, path=path, line=line, name=name, shown=s)
+    return check_stamp(ns, path=path, line=date_line, name=name, shown=s)  # out of range: the year is wrong
 
 
-def _fix(lat: float, lon: float, path: Path, line: int) -> tuple[float, float]:
+def _valid_date(y: int, mo: int, d: int) -> bool:
+    try:
+        dt.date(y, mo, d)
+    except ValueError:
+        return False
+    return True
+
+
+def _fix(lat: float, lon: float, path: Path, lat_line: int, lon_line: int) -> tuple[float, float]:
     if (lat == 0.0 and lon == 0.0) or math.isnan(lat) or math.isnan(lon):
         return math.nan, math.nan
-    check_lat_lon(lat, lon, path=path, lat_line=line, lon_line=line)
+    check_lat_lon(lat, lon, path=path, lat_line=lat_line, lon_line=lon_line)
     return lat, lon
 
 
@@ -400,20 +462,30 @@ def parse_dji_flight_csv(text: str, path: Path, opts: LogOptions | None = None) 
     stamps: list[int] = []
     recording: list[bool] = []
     lines: list[int] = []
-    for r, cells in tab.data():
-        lat, lon = _fix(tab.number(cells, "osd.latitude", r), tab.number(cells, "osd.longitude", r), path, r)
+    for row in tab.data():
+        cells = row.cells
+        lat, lon = _fix(
+            tab.number(row, "osd.latitude"),
+            tab.number(row, "osd.longitude"),
+            path,
+            tab.line(row, "osd.latitude"),
+            tab.line(row, "osd.longitude"),
+        )
         cols["lat"].append(lat)
         cols["lon"].append(lon)
-        cols["rel_alt"].append(tab.number(cells, "osd.height", r, h_scale))
-        cols["yaw"].append(tab.number(cells, "gimbal.yaw", r))
-        cols["pitch"].append(tab.number(cells, "gimbal.pitch", r))
-        cols["roll"].append(tab.number(cells, "gimbal.roll", r))
+        cols["rel_alt"].append(tab.number(row, "osd.height", h_scale))
+        cols["yaw"].append(tab.number(row, "gimbal.yaw"))
+        cols["pitch"].append(tab.number(row, "gimbal.pitch"))
+        cols["roll"].append(tab.number(row, "gimbal.roll"))
         when = cells[time_col.index].strip()
+        t_line = row.line_of(time_col.index)
+        date: tuple[str, int] | None = None
         if date_col is not None and not re.search(r"\d{1,4}[-/.]\d{1,2}[-/.]\d{1,4}", when):
+            date = (cells[date_col.index], row.line_of(date_col.index))
             when = f"{cells[date_col.index].strip()} {when}"
-        stamps.append(_wall_ns(when, path=path, line=r, name=time_col.name) if when else NO_STAMP)
-        recording.append(tab.cell(cells, "custom.isvideo").lower() == "recording")
-        lines.append(r)
+        stamps.append(_wall_ns(when, path=path, line=t_line, name=time_col.name, date=date) if when else NO_STAMP)
+        recording.append(tab.cell(row, "custom.isvideo").lower() == "recording")
+        lines.append(row.line)
     if not stamps:
         msg = f"{path.name}: a header but no samples"
         raise EmptyFileError(msg)
@@ -454,23 +526,31 @@ def parse_airdata_csv(text: str, path: Path, opts: LogOptions | None = None) -> 
     wall: list[int] = []
     recording: list[bool] = []
     lines: list[int] = []
-    for r, cells in tab.data():
-        lat, lon = _fix(tab.number(cells, "latitude", r), tab.number(cells, "longitude", r), path, r)
+    for row in tab.data():
+        cells = row.cells
+        lat, lon = _fix(
+            tab.number(row, "latitude"),
+            tab.number(row, "longitude"),
+            path,
+            tab.line(row, "latitude"),
+            tab.line(row, "longitude"),
+        )
         cols["lat"].append(lat)
         cols["lon"].append(lon)
-        cols["alt"].append(tab.number(cells, "altitude_above_sealevel", r, a_scale))
-        cols["rel_alt"].append(tab.number(cells, "height_above_takeoff", r, r_scale))
-        cols["yaw"].append(tab.number(cells, "gimbal_heading", r))
-        cols["pitch"].append(tab.number(cells, "gimbal_pitch", r))
-        cols["roll"].append(tab.number(cells, "gimbal_roll", r))
-        ms = parse_float(cells[t_col.index], path=path, line=r, name=t_col.name, blank_ok=False)
+        cols["alt"].append(tab.number(row, "altitude_above_sealevel", a_scale))
+        cols["rel_alt"].append(tab.number(row, "height_above_takeoff", r_scale))
+        cols["yaw"].append(tab.number(row, "gimbal_heading"))
+        cols["pitch"].append(tab.number(row, "gimbal_pitch"))
+        cols["roll"].append(tab.number(row, "gimbal_roll"))
+        t_line = row.line_of(t_col.index)
+        ms = parse_float(cells[t_col.index], path=path, line=t_line, name=t_col.name, blank_ok=False)
         if not 0 <= ms * t_scale[t_col.unit] < 1e18:
-            raise TelemetryParseError(path, r, f"{t_col.name} {cells[t_col.index].strip()!r} is out of range")
+            raise TelemetryParseError(path, t_line, f"{t_col.name} {cells[t_col.index].strip()!r} is out of range")
         elapsed.append(round(ms * t_scale[t_col.unit]))
-        wall.append(_wall_ns(cells[d_col.index], path=path, line=r, name=d_col.name))
-        flag = tab.cell(cells, "isvideo")
+        wall.append(_wall_ns(cells[d_col.index], path=path, line=row.line_of(d_col.index), name=d_col.name))
+        flag = tab.cell(row, "isvideo")
         recording.append(flag not in ("", "0", "0.0", "false", "False"))
-        lines.append(r)
+        lines.append(row.line)
     if not lines:
         msg = f"{path.name}: a header but no samples"
         raise EmptyFileError(msg)

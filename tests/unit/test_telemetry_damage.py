@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from common.telemetry import FormatDetectionError, TelemetryError, Track, read_track
+from common.telemetry import FormatDetectionError, TelemetryError, Track, read_track, write_generic_csv
 from tests.conftest import SHARED
 
 REAL = SHARED / "realdata"
@@ -196,3 +196,145 @@ def test_latitude_and_longitude_on_two_lines_of_a_block_each_name_their_own(
     at = lines[238].index("[longtitude")
     lines[238:239] = [lines[238][:at].rstrip(), lines[238][at:]]  # block 40's fields wrapped onto two lines
     assert _refusal(tmp_path / "m2zoom.SRT", lines) == f"m2zoom.SRT line {line}: {message}"
+
+
+def _set_cell(lines: list[str], line: int, column: str, value: str) -> None:
+    """Cell ``column`` of ``lines[line - 1]`` (a CSV without quotes) := ``value``."""
+    cells = lines[line - 1].split(",")
+    cells[lines[0].split(",").index(column)] = value
+    lines[line - 1] = ",".join(cells)
+
+
+_DJI_CSV_PATH = REAL / "dji_log_csv" / "phantom4pro_txtlog_excerpt.csv"
+
+
+def _dji_csv_with_a_two_line_tip() -> list[str]:
+    """The real flight record whose app tip on line 20 is a quoted cell with a line break: every later
+    record starts one line further down than its number."""
+    lines = _DJI_CSV_PATH.read_text().split("\n")
+    _set_cell(lines, 20, "APP_TIP.tip", '"Battery low.\nReturning to home."')
+    return lines
+
+
+@pytest.mark.parametrize(
+    ("column", "record", "value", "message"),
+    [
+        ("OSD.latitude", 200, "95.0", "latitude 95.0 is outside [-90, 90]"),
+        ("OSD.longitude", 250, "-180.5", "longitude -180.5 is outside [-180, 180]"),
+        ("OSD.height [m]", 250, "1O.8", "OSD.height [m] '1O.8' is not a number"),
+        (
+            "CUSTOM.updateTime",
+            300,
+            "2318/07/04 09:22:51.056",
+            "CUSTOM.updateTime '2318/07/04 09:22:51.056' is outside the years 1970-2262",
+        ),
+    ],
+)
+def test_a_bad_value_in_a_real_dji_csv_after_a_two_line_cell_names_its_physical_line(
+    tmp_path: Path, column: str, record: int, value: str, message: str
+) -> None:
+    lines = _dji_csv_with_a_two_line_tip()
+    _set_cell(lines, record, column, value)
+    assert _refusal(tmp_path / "flight.csv", lines) == f"flight.csv line {record + 1}: {message}"
+
+
+def test_a_real_dji_csv_with_a_two_line_cell_reads_the_same_and_warns_with_physical_lines(tmp_path: Path) -> None:
+    p = tmp_path / "flight.csv"
+    p.write_text("\n".join(_dji_csv_with_a_two_line_tip()))
+    a, b = read_track(_DJI_CSV_PATH), read_track(p)
+    for f in ("stamp_ns", *Track.FLOAT_FIELDS):
+        assert getattr(a, f).tobytes() == getattr(b, f).tobytes(), f
+    assert b.warnings == (
+        "23 rows repeat the previous CUSTOM.updateTime (first at line 3); kept in file order",
+        "t_video from CUSTOM.isVideo = Recording at line 28 (recording 1 of 1, lines 28-197)",
+    )
+
+
+_AIRDATA = OURS / "airdata_sample.csv"
+
+
+@pytest.mark.parametrize(
+    ("column", "record", "value", "message"),
+    [
+        ("latitude", 6, "95.0", "latitude 95.0 is outside [-90, 90]"),
+        (
+            "datetime(utc)",
+            6,
+            "5024-05-01 07:00:17",
+            "datetime(utc) '5024-05-01 07:00:17' is outside the years 1970-2262",
+        ),
+        ("time(millisecond)", 7, "-1", "time(millisecond) '-1' is out of range"),
+    ],
+)
+def test_a_bad_value_in_an_airdata_csv_after_a_two_line_cell_names_its_physical_line(
+    tmp_path: Path, column: str, record: int, value: str, message: str
+) -> None:
+    # our Airdata sample (there is no real one to ship): row 2's message is a quoted cell with a line break
+    lines = _AIRDATA.read_text().split("\n")
+    _set_cell(lines, 3, "message", '"Home point recorded.\nMind the wind."')
+    _set_cell(lines, record, column, value)
+    assert _refusal(tmp_path / "airdata.csv", lines) == f"airdata.csv line {record + 1}: {message}"
+
+
+def _bundle_csv_from_real_srt(tmp_path: Path) -> list[str]:
+    """A bundle's telemetry.csv written from a real SRT (m2zoom, 200 rows) plus a ``note`` column whose
+    record 10 holds a quoted line break."""
+    src = tmp_path / "src.csv"
+    write_generic_csv(read_track(REAL / "dji_srt" / "m2zoom.SRT.first1200lines", utc_offset_s=0), src)
+    lines = src.read_text().split("\n")
+    lines[0] += ",note"
+    for i in range(1, len(lines)):
+        if lines[i]:
+            lines[i] += ',"reframed\nby hand"' if i == 9 else ","
+    return lines
+
+
+@pytest.mark.parametrize(
+    ("column", "record", "value", "message"),
+    [
+        ("lat", 41, "95.0", "latitude 95.0 is outside [-90, 90]"),
+        ("gimbal_yaw", 60, "l2.5", "gimbal_yaw 'l2.5' is not a number"),
+        ("stamp_ns", 100, "99999999999999999999", "stamp_ns '99999999999999999999' is outside the years 1970-2262"),
+        ("alt_ref", 150, "takeoff", "alt_ref 'takeoff' differs from 'amsl' of line 2"),
+    ],
+)
+def test_a_bad_value_in_a_generic_csv_after_a_two_line_cell_names_its_physical_line(
+    tmp_path: Path, column: str, record: int, value: str, message: str
+) -> None:
+    lines = _bundle_csv_from_real_srt(tmp_path)
+    _set_cell(lines, record, column, value)
+    assert _refusal(tmp_path / "telemetry.csv", lines) == f"telemetry.csv line {record + 1}: {message}"
+
+
+def _dji_csv_with_split_date() -> list[str]:
+    """The real flight record in the newer exports' layout: ``CUSTOM.date`` and ``CUSTOM.updateTime`` apart."""
+    lines = _DJI_CSV_PATH.read_text().split("\n")
+    lines[0] = "CUSTOM.date," + lines[0]
+    for i in range(1, len(lines)):
+        if lines[i]:
+            lines[i] = lines[i].replace(" ", ",", 1)  # "2018/07/04 09:22:30.776" -> "2018/07/04,09:22:30.776"
+    return lines
+
+
+@pytest.mark.parametrize(
+    ("date", "time", "line", "message"),
+    [
+        # the date is wrong: its own line (the record's first), not the time's line below it
+        ('"2018/13/04\n"', "09:22:51.056", 200, "CUSTOM.updateTime '2018/13/04 09:22:51.056' is not a valid date"),
+        ('"2318/07/04\n"', "09:22:51.056", 200, "CUSTOM.updateTime '2318/07/04 09:22:51.056' is outside the years"),
+        ('"2018/07/0x\n"', "09:22:51.056", 200, "CUSTOM.updateTime '2018/07/0x 09:22:51.056' is not a date and time"),
+        # the time is wrong: the line it stands on
+        ('"2018/07/04\n"', "09:62:51.056", 201, "CUSTOM.updateTime '2018/07/04 09:62:51.056' is not a valid date"),
+        ('"2018/07/04\n"', "09:2x:51.056", 201, "CUSTOM.updateTime '2018/07/04 09:2x:51.056' is not a date and time"),
+    ],
+)
+def test_a_time_from_a_date_and_a_time_cell_on_two_lines_names_the_line_of_the_wrong_part(
+    tmp_path: Path, date: str, time: str, line: int, message: str
+) -> None:
+    lines = _dji_csv_with_split_date()
+    assert (
+        read_track(_write(tmp_path / "ok.csv", lines)).stamp_ns.tolist() == read_track(_DJI_CSV_PATH).stamp_ns.tolist()
+    )
+    _set_cell(lines, 200, "CUSTOM.date", date)  # a date cell holding a line break: the time starts on line 201
+    _set_cell(lines, 200, "CUSTOM.updateTime", time)
+    assert _refusal(tmp_path / "flight.csv", lines).startswith(f"flight.csv line {line}: {message}")
