@@ -218,7 +218,9 @@ def _env_layer(sections: Mapping[str, type], env: Mapping[str, str]) -> dict[str
     """``{section: {field: (variable, value)}}`` of the ``SEMMAP_*`` variables of ``sections``: a
     ``SEMMAP_<SECTION>_<FIELD>`` of a section loaded (any field: an unknown one is refused by name
     later) and a ``SEMMAP_<FIELD>`` of a bus field. Any other variable (``SEMMAP_CACHE_DIR``, another
-    service's section) is not a setting of these sections and is left alone."""
+    service's section) is not a setting of these sections and is left alone. Two names of one bus
+    field (``SEMMAP_CONNECT``, ``SEMMAP_BUS_CONNECT``) with different values are refused: which one
+    won would depend on the order of the environment."""
     out: dict[str, dict[str, tuple[str, str]]] = {s: {} for s in sections}
     for key, value in env.items():
         if not key.startswith("SEMMAP_"):
@@ -226,11 +228,18 @@ def _env_layer(sections: Mapping[str, type], env: Mapping[str, str]) -> dict[str
         rest = key[len("SEMMAP_") :].lower()
         head, _, tail = rest.partition("_")
         if head in sections and tail:
-            out[head][tail] = (key, value)
-        elif "bus" in sections:
-            fields_ = {f.name for f in dataclasses.fields(BusConfig)}
-            if rest in fields_:
-                out["bus"][rest] = (key, value)
+            field, named = tail, key
+        elif "bus" in sections and rest in {f.name for f in dataclasses.fields(BusConfig)}:
+            head, field, named = "bus", rest, key
+        else:
+            continue
+        other = out[head].get(field)
+        if other is not None and other[1] != value:  # SEMMAP_CONNECT and SEMMAP_BUS_CONNECT disagree
+            first, second = sorted((other[0], named))
+            msg = (f"the environment variables {first} and {second} both set {head}.{field}, to "
+                   f"{env[first]!r} and {env[second]!r}: set one")  # fmt: skip
+            raise ConfigError(msg)
+        out[head][field] = (named, value)
     return out
 
 

@@ -123,7 +123,9 @@ def _add_field(p: argparse.ArgumentParser, f: dataclasses.Field[Any], tp: Any) -
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("bus")
-    g.add_argument("--config", default=None, help="TOML settings file ([bus] and [<service>] tables)")
+    g.add_argument("--config", default=None,
+                   help="TOML settings file: [bus] and [<service>] tables; the other services' tables are skipped, "
+                        "so every service can share one file")  # fmt: skip
     g.add_argument("--connect", action="append", default=None, metavar="EP", help="Zenoh endpoint to connect to")
     g.add_argument("--listen", action="append", default=None, metavar="EP", help="Zenoh endpoint to listen on")
     g.add_argument("--mode", choices=["peer", "client", "router"], default=None)
@@ -146,6 +148,7 @@ def settings_from_args(spec: ServiceSpec, args: argparse.Namespace) -> tuple[Bus
         file=Path(args.config) if args.config else None,
         cli={"bus": bus, spec.name: own},
         cli_flags={"bus": {k: _flag(k) for k in bus}, spec.name: {k: _flag(k) for k in own}},
+        other_sections=SERVICES,  # one file for every service of a host: each reads its own table
     )
     return layers["bus"], layers[spec.name]
 

@@ -241,3 +241,36 @@ def test_other_sections_of_a_file_are_skipped_unread_and_no_section_at_all_is_re
         load_settings({"bus": BusConfig}, file=f, env={}, other_sections=SERVICES)
     with pytest.raises(ConfigError, match=r"unknown section \[nonsense\] \(known: bus\)"):
         load_settings({"bus": BusConfig}, file=f, env={})
+
+
+def test_every_service_reads_its_table_from_one_file_shared_by_all(tmp_path: Path) -> None:
+    """`semmap run X --config F` refused F's tables of the other services ('unknown section'), so a
+    host could not give its services one file; each reads its own table and skips the others'."""
+    from services.cli import build_parser
+
+    f = tmp_path / "semmap.toml"
+    f.write_text('[bus]\nroot = "fleet"\n[projector]\nthreshold = 0.7\n[mapper]\ncell_m = 0.5\n'
+                 '[analyzer]\nthreads = 1\n[replay]\nbundle = "b"\n[ingest]\nhttp = "127.0.0.1:1"\n')  # fmt: skip
+    for name in SERVICES:
+        args = build_parser().parse_args(["run", name, "--config", str(f)])
+        bus, _ = settings_from_args(SERVICES[name], args)
+        assert bus.root == "fleet", name
+    args = build_parser().parse_args(["run", "projector", "--config", str(f)])
+    assert settings_from_args(SERVICES["projector"], args)[1].threshold == 0.7
+    args = build_parser().parse_args(["run", "mapper", "--config", str(f)])
+    assert settings_from_args(SERVICES["mapper"], args)[1].cell_m == 0.5
+    f.write_text("[projector]\nthreshold = 0.7\n[nonsense]\n")
+    with pytest.raises(ConfigError, match=r"unknown section \[nonsense\]"):
+        settings_from_args(SERVICES["projector"], build_parser().parse_args(["run", "projector", "--config", str(f)]))
+
+
+def test_two_names_of_one_bus_field_that_disagree_are_refused() -> None:
+    """SEMMAP_CONNECT and SEMMAP_BUS_CONNECT both set: whichever came later in the environment won."""
+    both = {"SEMMAP_CONNECT": "tcp/a:1", "SEMMAP_BUS_CONNECT": "tcp/b:2"}
+    with pytest.raises(ConfigError, match=r"SEMMAP_BUS_CONNECT and SEMMAP_CONNECT both set bus.connect, "
+                       r"to 'tcp/b:2' and 'tcp/a:1'"):  # fmt: skip
+        load_settings({"bus": BusConfig}, env=both)
+    with pytest.raises(ConfigError, match="both set bus.connect"):
+        load_settings({"bus": BusConfig}, env=dict(reversed(both.items())))
+    same = {"SEMMAP_CONNECT": "tcp/a:1", "SEMMAP_BUS_CONNECT": "tcp/a:1"}
+    assert load_settings({"bus": BusConfig}, env=same)["bus"].connect == ("tcp/a:1",)
