@@ -2,9 +2,15 @@
 
 At start it asks the mapper for the current maps (``<root>/map/*?format=msgpack``), so it can join
 late; then every MapState put on ``<root>/map/<label>`` updates ``<label>.kml``,
-``<label>.geojson``, ``live.kml`` (a NetworkLink per label that Google Earth reloads every
-``refresh_s`` seconds) and ``preview.png`` (every label over the bundle's overview, with its truth,
+``<label>.geojson`` and ``preview.png`` (every label over the bundle's overview, with its truth,
 when a bundle is given). Files are written atomically; an older state than the one shown is ignored.
+
+``live.kml`` is what a user opens in Google Earth, written at start, before any map: one
+NetworkLink to ``live-maps.kml``, which holds a NetworkLink per label's file; Google Earth reloads
+both every ``refresh_s`` seconds. Google Earth reads the file it was given once, so a label that
+appears after it was opened shows only through that second file (a ``live.kml`` of the labels'
+links itself, as before, showed none before the first map and never a later label). The labels of
+``labels`` get an empty map file at start when they have none yet, so their links resolve.
 """
 
 from __future__ import annotations
@@ -27,25 +33,37 @@ from common.runtime import Context
 from .preview import Background, draw_preview
 from .settings import GroundStationSettings
 
-__all__ = ["GroundStation", "live_kml", "make"]
+__all__ = ["GroundStation", "live_kml", "live_maps_kml", "make"]
 
 log = logging.getLogger(__name__)
 COLOURS = [(0, 220, 0), (255, 160, 0), (0, 200, 255), (255, 0, 255)]
 
 
-def live_kml(labels: list[str], refresh_s: float) -> str:
-    """A KML of NetworkLinks, one per label's file, reloaded every ``refresh_s`` seconds."""
-    kml = simplekml.Kml(name="semmap live")
-    for label in labels:
-        link = kml.newnetworklink(name=f"semmap {label}")
-        link.link.href = f"{label}.kml"
+LIVE, LIVE_MAPS = "live.kml", "live-maps.kml"
+
+
+def _network_links(name: str, targets: list[tuple[str, str]], refresh_s: float) -> str:
+    kml = simplekml.Kml(name=name)
+    for title, href in targets:
+        link = kml.newnetworklink(name=title)
+        link.link.href = href
         link.link.refreshmode = simplekml.RefreshMode.oninterval
         link.link.refreshinterval = refresh_s
     return kml_document(kml)
 
 
-# labels whose <label>.kml would be one of the ground station's own files (live.kml)
-RESERVED_LABELS = frozenset({"live"})
+def live_kml(refresh_s: float) -> str:
+    """``live.kml``: one NetworkLink to ``live-maps.kml``, reloaded every ``refresh_s`` seconds."""
+    return _network_links("semmap live", [("semmap maps", LIVE_MAPS)], refresh_s)
+
+
+def live_maps_kml(labels: list[str], refresh_s: float) -> str:
+    """``live-maps.kml``: a NetworkLink per label's file, each reloaded every ``refresh_s`` seconds."""
+    return _network_links("semmap maps", [(f"semmap {label}", f"{label}.kml") for label in labels], refresh_s)
+
+
+# labels whose <label>.kml would be one of the ground station's own files (live.kml, live-maps.kml)
+RESERVED_LABELS = frozenset({LIVE.removesuffix(".kml"), LIVE_MAPS.removesuffix(".kml")})
 
 
 class GroundStation:
@@ -62,6 +80,12 @@ class GroundStation:
 
     async def warm_up(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
+        # what a user opens, there before the first map (the labels' links come in live-maps.kml)
+        write_atomic(self.out / LIVE, live_kml(self.s.refresh_s))
+        for label in self.s.labels:  # the links of the labels asked for resolve before their maps come
+            if label not in RESERVED_LABELS and not (self.out / f"{label}.kml").exists():
+                write_atomic(self.out / f"{label}.kml", kml_text(label, [], [], (), 0, "(no map yet)"))
+        self._write_links(sorted(label for label in self.s.labels if label not in RESERVED_LABELS))
         if not self.s.bundle:
             return
         from common.bundle import load_bundle
@@ -109,15 +133,17 @@ class GroundStation:
                                                                         st.version, st.fusion))  # fmt: skip
             write_atomic(self.out / f"{st.label}.kml", kml_text(st.label, polys, areas, st.sources, st.version,
                                                                 st.fusion))  # fmt: skip
-            labels = sorted(self.states)
-            if labels != self._links:
-                write_atomic(self.out / "live.kml", live_kml(labels, self.s.refresh_s))
-                self._links = labels
+            self._write_links(sorted({*self._links, *self.states}))
             if self.s.preview:
                 self._preview()
         except OSError as err:
             self.counters.inc("files.failed")
             log.error("could not write the ground station's files (kept the last good ones): %s", err)
+
+    def _write_links(self, labels: list[str]) -> None:
+        if labels != self._links or not (self.out / LIVE_MAPS).exists():
+            write_atomic(self.out / LIVE_MAPS, live_maps_kml(labels, self.s.refresh_s))
+            self._links = labels
 
     def _preview(self) -> None:
         layers = []

@@ -125,7 +125,8 @@ def test_the_ground_station_joins_late_follows_the_map_and_ignores_stale_states(
                     assert gs.states["crowd"].version == first.version  # handled before it was ready
                     props = _geojson(gs_out / "crowd.geojson")
                     assert (props["version"], props["area_m2"]) == (first.version, pytest.approx(600.0, abs=1.0))
-                    assert _links(gs_out / "live.kml") == [("semmap crowd", "crowd.kml", "onInterval", 7.5)]
+                    assert _links(gs_out / "live.kml") == [("semmap maps", "live-maps.kml", "onInterval", 7.5)]
+                    assert _links(gs_out / "live-maps.kml") == [("semmap crowd", "crowd.kml", "onInterval", 7.5)]
                     img = cv2.imread(str(gs_out / "preview.png"))
                     assert img is not None and img.shape == (300, 300, 3)
                     assert _has_colour(img, (0, 220, 0))  # the crowd map's outline
@@ -171,7 +172,9 @@ def test_the_ground_station_joins_late_follows_the_map_and_ignores_stale_states(
                     assert _stamp(gs.states["crowd"]) == _stamp(final)
                     assert (gs_out / "crowd.kml").read_text() == kml
                     assert _geojson(gs_out / "smoke.geojson")["area_m2"] == pytest.approx(100.0, abs=0.5)
-                    assert _links(gs_out / "live.kml") == [
+                    # the labels that came after live.kml was opened show through live-maps.kml
+                    assert _links(gs_out / "live.kml") == [("semmap maps", "live-maps.kml", "onInterval", 7.5)]
+                    assert _links(gs_out / "live-maps.kml") == [
                         ("semmap crowd", "crowd.kml", "onInterval", 7.5),
                         ("semmap glitch", "glitch.kml", "onInterval", 7.5),
                         ("semmap smoke", "smoke.kml", "onInterval", 7.5),

@@ -135,7 +135,7 @@ def _invalid(schema: object, text: str) -> list[str]:
 def test_the_kml_files_validate_against_the_ogc_schema(kml_schema: object) -> None:
     """A strict reader (a schema validator, a GIS importer that validates) refused simplekml's own
     output: ``id="1"`` is no ``xs:ID`` and a Document's Style came before its name."""
-    from services.groundstation.service import live_kml
+    from services.groundstation.service import live_kml, live_maps_kml
 
     ring = [(179.9995, 50.0), (-179.9995, 50.0), (-179.9995, 50.001), (179.9995, 50.001)]
     across = Polygon(ring, [[(179.9998, 50.0002), (179.9999, 50.0002), (179.9999, 50.0003)]])
@@ -144,7 +144,9 @@ def test_the_kml_files_validate_against_the_ogc_schema(kml_schema: object) -> No
         text = kml_text(label, polys, [400.0, 80.0], SOURCES, 3, "evidence")
         assert _invalid(kml_schema, text) == [], text
         assert _invalid(kml_schema, kml_text(label, [], [], (), 0, "union")) == []
-    assert _invalid(kml_schema, live_kml(["crowd", "car"], 2.0)) == []
+    assert _invalid(kml_schema, live_kml(2.0)) == []
+    assert _invalid(kml_schema, live_maps_kml(["crowd", "car"], 2.0)) == []
+    assert _invalid(kml_schema, live_maps_kml([], 2.0)) == []
 
 
 def test_a_kml_file_is_the_same_text_for_the_same_map_and_its_style_is_found() -> None:

@@ -1,6 +1,6 @@
 """Output files are written only under the configured folder: every name that becomes part of a file
 name (drone, label) comes from a message, and the decoder refuses one that could leave the folder;
-the ground station refuses a label whose files would be its own (live.kml)."""
+the ground station refuses a label whose files would be its own (live.kml, live-maps.kml)."""
 
 from __future__ import annotations
 
@@ -42,9 +42,33 @@ def test_the_ground_station_writes_only_under_its_folder_and_not_over_its_own_fi
     for label in HOSTILE:
         gs._on_state(_with_label(label))
     gs._on_state(encode(_state("live")))
-    assert gs.counters.get("maps.dropped.reserved_label") == 1
+    gs._on_state(encode(_state("live-maps")))
+    assert gs.counters.get("maps.dropped.reserved_label") == 2
     assert not list(out.iterdir()) and [p.name for p in tmp_path.iterdir()] == ["gs"]
     gs._on_state(encode(_state("crowd")))
-    live = (out / "live.kml").read_text()
-    assert sorted(p.name for p in out.iterdir()) == ["crowd.geojson", "crowd.kml", "live.kml"]
-    assert "crowd.kml" in live
+    links = (out / "live-maps.kml").read_text()
+    assert sorted(p.name for p in out.iterdir()) == ["crowd.geojson", "crowd.kml", "live-maps.kml"]
+    assert "crowd.kml" in links
+
+
+def test_live_kml_is_there_before_any_map_and_the_labels_asked_for_resolve(tmp_path: Path) -> None:
+    """live.kml was written with the first MapState only: a user opening it before (the flight not yet
+    up) found no file, and one opened before a label's first map never showed that label."""
+    import asyncio
+    import xml.etree.ElementTree as ET
+
+    kml = "{http://www.opengis.net/kml/2.2}"
+    out = tmp_path / "gs"
+    gs = GroundStation(GroundStationSettings(out=str(out), labels=("crowd", "smoke"), preview=False, refresh_s=3.0))
+    asyncio.run(gs.warm_up())
+    assert sorted(p.name for p in out.iterdir()) == ["crowd.kml", "live-maps.kml", "live.kml", "smoke.kml"]
+    hrefs = [el.text for el in ET.parse(out / "live.kml").iter(f"{kml}href")]
+    assert hrefs == ["live-maps.kml"]
+    hrefs = [el.text for el in ET.parse(out / "live-maps.kml").iter(f"{kml}href")]
+    assert hrefs == ["crowd.kml", "smoke.kml"]
+    assert not list(ET.parse(out / "crowd.kml").iter(f"{kml}Placemark"))  # an empty map until its first
+    gs._on_state(encode(_state("crowd")))
+    assert len(list(ET.parse(out / "crowd.kml").iter(f"{kml}Placemark"))) == 1
+    # a restart keeps the last map shown, it does not empty it
+    asyncio.run(GroundStation(GroundStationSettings(out=str(out), labels=("crowd",), preview=False)).warm_up())
+    assert len(list(ET.parse(out / "crowd.kml").iter(f"{kml}Placemark"))) == 1
