@@ -3,7 +3,8 @@
 Polygons are given in WGS84 and drawn in a local ENU frame: the bundle's (its ``overview.png``
 covers ``overview_extent`` metres about the bundle origin) or, without a bundle, one about the
 map's centre with a plain background sized to the map plus a margin. Truth (red) and map (green)
-are outlined; a scale bar and a legend say what is what.
+are outlined; a scale bar and a legend say what is what (top and bottom left), the title is at the
+bottom right, clear of the caption that a simulated bundle's overview has at its bottom left.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ def draw_preview(
     bar = 10 ** np.floor(np.log10((x1 - x0) / 4))
     cv2.line(img, (10, size - 30), (10 + round(bar * kx), size - 30), (255, 255, 255), 3)
     cv2.putText(img, f"{bar:.0f} m", (10, size - 38), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
-    if title:
-        cv2.putText(img, title, (10, size - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+    if title:  # bottom right: a bundle's overview has its own caption at the bottom left
+        (w, _), _ = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+        cv2.putText(img, title, (max(10, size - 10 - w), size - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
     return np.asarray(img, dtype=np.uint8)
