@@ -1,10 +1,12 @@
 """The Zenoh session of a service, bridged to asyncio.
 
 Zenoh 1.x calls subscriber, queryable and liveliness callbacks on its own threads. Here a callback
-does only ``loop.call_soon_threadsafe(...)`` with the sample's bytes and its arrival time; the event
-loop puts them into a bounded :class:`Intake` whose overflow policy is explicit and counted. Nothing
-ever blocks a Zenoh thread and nothing sleeps to wait for a peer: readiness is a liveliness token,
-and a publisher can wait for its first subscriber with :meth:`Bus.wait_matching`.
+only copies the sample's bytes, stamps its arrival time and hands them to the session's
+:class:`~common.bridge.Bridge`, which runs them on the event loop in the order they came, with one
+loop callback pending at most; a sample for a bounded :class:`Intake` (overflow policy explicit and
+counted) is staged there under that intake's own bound, so a busy loop holds a bounded number of
+payloads. Nothing ever blocks a Zenoh thread and nothing sleeps to wait for a peer: readiness is a
+liveliness token, and a publisher can wait for its first subscriber with :meth:`Bus.wait_matching`.
 
 Streams (:class:`Qos`) pick congestion control and priority: live video frames may be dropped by
 the transport when the network is congested (``LIVE``); everything else blocks rather than drops
@@ -26,6 +28,7 @@ from typing import Any
 import zenoh
 from zenoh import ext as zenoh_ext
 
+from .bridge import Bridge
 from .config import DEFAULT_ENDPOINT, BusConfig, ConfigError
 from .counters import Counters
 from .keys import Keys
@@ -103,9 +106,10 @@ class Delivery:
 class Intake:
     """A bounded intake queue, one FIFO per group (e.g. per drone), served round-robin.
 
-    ``maxsize`` bounds each group's FIFO. Overflow is counted as ``<name>.dropped.overflow``
-    (``DROP_OLDEST``) or ``<name>.dropped.lost`` (``REJECT_NEW``), with one warning per episode
-    (from the first drop until the group drains).
+    ``maxsize`` bounds each group's FIFO, and what the bus's bridge stages for it while the event
+    loop is busy. Overflow is counted as ``<name>.dropped.overflow`` (``DROP_OLDEST``) or
+    ``<name>.dropped.lost`` (``REJECT_NEW``), with one warning per episode (from the first drop
+    until the group drains).
     """
 
     def __init__(
@@ -140,17 +144,37 @@ class Intake:
         if fifo is None:
             fifo = self._fifos[g] = collections.deque()
         if len(fifo) >= self.maxsize:
-            reason = "overflow" if self.overflow is Overflow.DROP_OLDEST else "lost"
-            self.counters.inc(f"{self.name}.dropped.{reason}")
-            if g not in self._warned:
-                self._warned.add(g)
-                what = "dropping the oldest" if reason == "overflow" else "refusing new items"
-                log.warning("%s: consumer too slow for %r, %s (queue of %d)", self.name, g, what, self.maxsize)
+            self._overflowed(g, 1)
             if self.overflow is Overflow.REJECT_NEW:
                 return
             fifo.popleft()
         fifo.append(item)
         self._ready.set()
+
+    @property
+    def drops_oldest(self) -> bool:
+        return self.overflow is Overflow.DROP_OLDEST
+
+    def group_of(self, item: Delivery) -> str:
+        return self._group(item)
+
+    def dropped_before_put(self, group: str, count: int) -> None:
+        """``count`` items of ``group`` that the bus's bridge dropped under this intake's bound and
+        policy before they reached :meth:`put` (on the event loop's thread): counted as received and
+        dropped, as :meth:`put` counts its own overflow."""
+        if self._closed:
+            self.counters.inc(f"{self.name}.dropped.closed", count)
+            return
+        self.counters.inc(f"{self.name}.received", count)
+        self._overflowed(group, count)
+
+    def _overflowed(self, group: str, count: int) -> None:
+        reason = "overflow" if self.overflow is Overflow.DROP_OLDEST else "lost"
+        self.counters.inc(f"{self.name}.dropped.{reason}", count)
+        if group not in self._warned:
+            self._warned.add(group)
+            what = "dropping the oldest" if reason == "overflow" else "refusing new items"
+            log.warning("%s: consumer too slow for %r, %s (queue of %d)", self.name, group, what, self.maxsize)
 
     def _pop(self) -> Delivery | None:
         for g in list(self._fifos):
@@ -228,6 +252,7 @@ class Bus:
         self.session = session
         self.keys = keys
         self.loop = loop
+        self.bridge = Bridge(loop)  # every Zenoh callback hands over through it
         self._publishers: dict[str, Any] = {}
         self._declared: list[Any] = []
         self._query_tasks: set[asyncio.Task[None]] = set()
@@ -279,9 +304,13 @@ class Bus:
         if pub.matching_status.matching:
             return True
         ev = asyncio.Event()
-        listener = pub.declare_matching_listener(
-            lambda status: status.matching and self.loop.call_soon_threadsafe(ev.set)
-        )
+        bridge = self.bridge
+
+        def on_status(status: Any) -> None:  # on a zenoh thread
+            if status.matching:
+                bridge.call(ev.set)
+
+        listener = pub.declare_matching_listener(on_status)
         try:
             return bool(pub.matching_status.matching) or await _set_within(ev, timeout)
         finally:
@@ -294,21 +323,26 @@ class Bus:
         ``history`` samples per key from the advanced publishers' caches, and it detects samples it
         missed (the publishers' heartbeats) and fetches them: after a restart or a cut link it
         catches up on what was published meanwhile. Samples may then come twice: the consumer
-        deduplicates."""
-        return self.listen(key_expr, intake.put, history=history)
+        deduplicates. While the event loop is busy, at most ``intake.maxsize`` samples per group wait
+        in the bridge (its policy applies there, counted by the intake when the loop comes back)."""
+        bridge = self.bridge
+        return self._declare(key_expr, lambda item: bridge.offer(intake, item), history)
 
     def listen(self, key_expr: str, on_delivery: Callable[[Delivery], None], *, history: int = 0) -> Any:
         """Call ``on_delivery`` on the event loop for every sample on ``key_expr`` (``history`` as in
         :meth:`subscribe`). With no queue in between, it suits small control records that must be
         applied in their order of arrival relative to liveliness changes (``watch_alive`` callbacks
-        come the same way); such a callback must be quick and must not raise."""
-        loop = self.loop
+        come through the same bridge, in the order Zenoh's threads handed them over); such a callback
+        must be quick and must not raise. Nothing is dropped: while the loop is busy every sample
+        waits in the bridge."""
+        bridge = self.bridge
+        return self._declare(key_expr, lambda item: bridge.call(on_delivery, item), history)
 
-        def on_sample(sample: zenoh.Sample) -> None:
+    def _declare(self, key_expr: str, hand_over: Callable[[Delivery], None], history: int) -> Any:
+        def on_sample(sample: zenoh.Sample) -> None:  # on a zenoh thread
             if sample.kind != zenoh.SampleKind.PUT:
                 return
-            item = Delivery(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
-            loop.call_soon_threadsafe(on_delivery, item)
+            hand_over(Delivery(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
 
         sub: Any
         if history > 0:
@@ -326,11 +360,11 @@ class Bus:
     def watch_alive(self, key_expr: str, on_change: Callable[[str, bool], None]) -> Any:
         """Call ``on_change(key, alive)`` on the event loop for every liveliness token matching
         ``key_expr``: those present now, then each that appears or goes."""
-        loop = self.loop
+        bridge = self.bridge
 
         def on_sample(sample: zenoh.Sample) -> None:
             alive = sample.kind == zenoh.SampleKind.PUT
-            loop.call_soon_threadsafe(on_change, str(sample.key_expr), alive)
+            bridge.call(on_change, str(sample.key_expr), alive)
 
         sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
         self._declared.append(sub)
@@ -404,7 +438,7 @@ class Bus:
             task.add_done_callback(self._query_tasks.discard)
 
         def on_query(query: zenoh.Query) -> None:  # on a zenoh thread
-            loop.call_soon_threadsafe(start, query)
+            self.bridge.call(start, query)
 
         q = self.session.declare_queryable(key_expr, on_query)
         self._declared.append(q)
@@ -434,24 +468,24 @@ class Bus:
     async def _replies(self, start: Callable[[Any], Any]) -> tuple[list[tuple[str, bytes]], list[str]]:
         """Every reply of the query ``start(handler)`` sends, once Zenoh says there are no more:
         ``[(key, payload)]`` and the error replies' texts (gathered on the loop, in order)."""
-        loop = self.loop
-        fut: asyncio.Future[None] = loop.create_future()
+        bridge = self.bridge
+        fut: asyncio.Future[None] = self.loop.create_future()
         replies: list[tuple[str, bytes]] = []
         errors: list[str] = []
 
         def on_reply(reply: zenoh.Reply) -> None:
             if reply.ok is not None:
                 item = (str(reply.ok.key_expr), reply.ok.payload.to_bytes())
-                loop.call_soon_threadsafe(replies.append, item)
+                bridge.call(replies.append, item)
             elif reply.err is not None:
-                loop.call_soon_threadsafe(errors.append, reply.err.payload.to_string())
+                bridge.call(errors.append, reply.err.payload.to_string())
 
         def finish() -> None:
             if not fut.done():
                 fut.set_result(None)
 
         def on_done() -> None:
-            loop.call_soon_threadsafe(finish)
+            bridge.call(finish)
 
         start(zenoh.handlers.Callback(on_reply, drop=on_done))
         await fut

@@ -106,6 +106,7 @@ class Context:
             "uptime_s": (time.time_ns() - self.started_ns) / 1e9,
             "counters": self.counters.snapshot(),
             "latencies": self.latencies.summary(),
+            "bridge": self.bus.bridge.stats(),  # samples staged for the loop now and at most (a stalled loop)
             # a callable is read when the stats are asked for (a live view, not the one at start)
             **{k: (v() if callable(v) else v) for k, v in self.extra_stats.items()},
         }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 
 import msgpack
 import pytest
@@ -123,3 +124,73 @@ def test_a_bad_payload_is_refused_with_the_field_named() -> None:
         decode(bad, Gps)
     assert err.value.reason == "type"
     assert Qos.LIVE.value[0] != Qos.DATA.value[0]
+
+
+@pytest.mark.parametrize("overflow", [Overflow.DROP_OLDEST, Overflow.REJECT_NEW])
+def test_a_blocked_loop_holds_no_more_samples_than_the_intake_bound(endpoint: str, overflow: Overflow) -> None:
+    """While the event loop is blocked (a long synchronous step), N >> maxsize samples come in: the
+    loop's callback queue holds one bridge flush (not one callback, and payload, per sample), the
+    bridge holds at most ``maxsize`` of them, and once the loop is back the intake has counted every
+    one: received == delivered + dropped, in order, the policy's own choice delivered."""
+    n, maxsize, size = 2_000, 4, 10_000
+
+    async def main() -> None:
+        a, b = await _pair(endpoint)
+        ping = None
+        try:
+            loop = asyncio.get_running_loop()
+            counters = Counters()
+            intake = Intake("frames", maxsize, overflow, counters, group=lambda d: d.key)
+            b.subscribe(b.keys.all_frames, intake)  # one subscriber, so one order for both keys
+            data, end = b.keys.frame("d1"), b.keys.frame("end")
+            # answered on the zenoh thread: its round trip tells the publisher that b's session has
+            # received all it sent before (same link, same priority)
+            ping_key = b.keys.map("ping")
+            ping = b.session.declare_queryable(ping_key, lambda q: q.reply(ping_key, b"pong"))
+            assert await a.wait_matching(data, timeout=10.0) and await a.wait_matching(end, timeout=10.0)
+            data_pub, end_pub = a.publisher(data), a.publisher(end)
+            sent = threading.Event()
+
+            def publish() -> None:
+                for i in range(n):
+                    data_pub.put(i.to_bytes(4, "big") * (size // 4))
+                end_pub.put(b"end")
+                assert list(a.session.get(ping_key, timeout=10.0))
+                sent.set()
+
+            before = len(loop._ready)  # type: ignore[attr-defined]
+            thread = threading.Thread(target=publish)
+            thread.start()
+            # the loop blocked: no callback runs until the publisher is done and its ping came back
+            assert sent.wait(30.0)
+            # CPython's asyncio keeps the callbacks due to run in loop._ready (a detail, read here
+            # on the loop's own thread to measure what a blocked loop holds)
+            pending = len(loop._ready) - before  # type: ignore[attr-defined]
+            assert pending <= 1, f"{pending} callbacks wait on the blocked loop"
+            assert b.bridge.stats()["staged"] <= maxsize + 1  # the data group's bound, and the end marker
+            thread.join()
+            got: list[int] = []
+            while True:
+                item = await asyncio.wait_for(intake.get(), 10.0)
+                assert item is not None
+                if item.key == end:
+                    break
+                got.append(int.from_bytes(item.payload[:4], "big"))
+            while (item := intake.get_nowait()) is not None:
+                got.append(int.from_bytes(item.payload[:4], "big"))
+            assert counters.get("frames.received") == n + 1  # the end marker too
+            reason = "overflow" if overflow is Overflow.DROP_OLDEST else "lost"
+            assert len(got) + counters.get(f"frames.dropped.{reason}") == n
+            assert got == sorted(got) and len(got) >= maxsize
+            if overflow is Overflow.DROP_OLDEST:
+                assert got[-1] == n - 1  # the newest kept
+            else:
+                assert got[:maxsize] == list(range(maxsize))  # the first kept, the rest refused
+            assert b.bridge.stats()["staged_peak"] <= maxsize + 2
+        finally:
+            if ping is not None:
+                ping.undeclare()
+            await a.close()
+            await b.close()
+
+    asyncio.run(main())

@@ -1,0 +1,155 @@
+"""Zenoh's threads to one asyncio event loop: one ordered hand-over, bounded where the receiver is.
+
+Zenoh 1.x runs every callback on a thread of its own. A callback hands its work to the
+:class:`Bridge` of its event loop and returns at once: the bridge stages it in one FIFO (the order
+in which Zenoh's threads handed it over, across every subscription, liveliness watch and query of a
+session) and keeps at most one callback pending on the loop, which runs everything staged by then,
+in that order. With one ``call_soon_threadsafe`` per sample the loop's own callback queue was the
+buffer: while the loop was busy (a slow handler, a long synchronous step) every sample waited there
+with its payload, however full its intake, and the intake's bound applied only once the loop came
+back.
+
+A sample for a bounded receiver (an :class:`~common.bus.Intake`) is staged under that receiver's
+bound and policy, per group: at most ``maxsize`` of a group wait here; beyond that the oldest staged
+one is dropped (``drops_oldest``) or the new one refused, exactly the samples the receiver would
+drop once they reached it. The receiver counts them on the loop, at the next flush, as its own
+overflow (``received`` and ``dropped.*`` keep their meaning). Plain calls (control records,
+liveliness changes, query replies) are not bounded: they are small and must not be lost.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import threading
+from collections.abc import Callable
+from typing import Any, Protocol
+
+__all__ = ["Bridge", "Receiver"]
+
+_COMPACT_MIN = 1024  # dropped entries tolerated in the FIFO before it is rebuilt without them
+
+
+class Receiver(Protocol):
+    """A bounded receiver on the loop (an :class:`~common.bus.Intake`)."""
+
+    maxsize: int
+
+    @property
+    def drops_oldest(self) -> bool: ...
+
+    def group_of(self, item: Any) -> str: ...
+
+    def put(self, item: Any) -> None: ...
+
+    def dropped_before_put(self, group: str, count: int) -> None:
+        """``count`` items of ``group`` were dropped before they reached ``put`` (on the loop)."""
+
+
+class _Entry:
+    """One staged call; ``fn`` is None once dropped (its payload released)."""
+
+    __slots__ = ("args", "fn")
+
+    def __init__(self, fn: Callable[..., object], args: tuple[Any, ...]) -> None:
+        self.fn: Callable[..., object] | None = fn
+        self.args = args
+
+
+class Bridge:
+    """Hands calls from any thread to ``loop``, in order, with at most one loop callback pending."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._lock = threading.Lock()
+        self._fifo: collections.deque[_Entry] = collections.deque()
+        # per bounded receiver, per group: its live staged entries, and how many it dropped
+        self._groups: dict[Receiver, dict[str, collections.deque[_Entry]]] = {}
+        self._dropped: dict[Receiver, dict[str, int]] = {}
+        self._live = 0  # entries in _fifo not dropped
+        self._peak = 0
+        self._scheduled = False
+
+    def call(self, fn: Callable[..., object], *args: Any) -> None:
+        """Run ``fn(*args)`` on the loop, after everything handed over before (any thread)."""
+        with self._lock:
+            self._append(_Entry(fn, args))
+            schedule = self._take_schedule()
+        if schedule:
+            self._schedule()
+
+    def offer(self, receiver: Receiver, item: Any) -> None:
+        """``receiver.put(item)`` on the loop, like :meth:`call`, but with at most
+        ``receiver.maxsize`` items of the item's group staged (any thread)."""
+        try:
+            group = receiver.group_of(item)
+        except Exception:  # its error is for the loop, where put raises it, as before
+            self.call(receiver.put, item)
+            return
+        with self._lock:
+            groups = self._groups.setdefault(receiver, {})
+            staged = groups.get(group)
+            if staged is None:
+                staged = groups[group] = collections.deque()
+            if len(staged) >= receiver.maxsize:
+                dropped = self._dropped.setdefault(receiver, {})
+                dropped[group] = dropped.get(group, 0) + 1
+                if not receiver.drops_oldest:
+                    return  # refused; a flush is pending (items are staged): it counts this one
+                oldest = staged.popleft()
+                oldest.fn, oldest.args = None, ()
+                self._live -= 1
+                self._compact()
+            entry = _Entry(receiver.put, (item,))
+            staged.append(entry)
+            self._append(entry)
+            schedule = self._take_schedule()
+        if schedule:
+            self._schedule()
+
+    def stats(self) -> dict[str, int]:
+        """Calls staged now, and the most ever staged at once."""
+        with self._lock:
+            return {"staged": self._live, "staged_peak": self._peak}
+
+    # -- under the lock ------------------------------------------------------------------------
+    def _append(self, entry: _Entry) -> None:
+        self._fifo.append(entry)
+        self._live += 1
+        self._peak = max(self._peak, self._live)
+
+    def _take_schedule(self) -> bool:
+        """Whether this caller must schedule the flush (none pending yet)."""
+        if self._scheduled:
+            return False
+        self._scheduled = True
+        return True
+
+    def _compact(self) -> None:
+        holes = len(self._fifo) - self._live
+        if holes >= _COMPACT_MIN and holes * 2 > len(self._fifo):
+            self._fifo = collections.deque(e for e in self._fifo if e.fn is not None)
+
+    # -- scheduling and the flush --------------------------------------------------------------
+    def _schedule(self) -> None:
+        self._loop.call_soon_threadsafe(self._flush)
+
+    def _flush(self) -> None:
+        """Run everything staged, in order (on the loop)."""
+        with self._lock:
+            batch, self._fifo = self._fifo, collections.deque()
+            dropped, self._dropped = self._dropped, {}
+            self._groups = {}
+            self._live = 0
+            self._scheduled = False
+        for receiver, per_group in dropped.items():
+            for group, count in per_group.items():
+                receiver.dropped_before_put(group, count)
+        for entry in batch:
+            fn = entry.fn
+            if fn is None:
+                continue
+            try:
+                fn(*entry.args)
+            except Exception as err:  # as the loop reports a callback's error, and go on with the next
+                self._loop.call_exception_handler({"message": f"Exception in bus callback {fn!r}", "exception": err})

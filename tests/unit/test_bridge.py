@@ -1,0 +1,106 @@
+"""The bus's bridge from Zenoh's threads to the event loop, without a network: order, bounds, counters,
+a callback's error."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+
+from common.bridge import Bridge
+from common.bus import Delivery, Intake, Overflow
+from common.counters import Counters
+
+
+@pytest.fixture
+def loop() -> Iterator[asyncio.AbstractEventLoop]:
+    lp = asyncio.new_event_loop()
+    yield lp
+    if not lp.is_closed():
+        lp.close()
+
+
+def _from_a_thread(work: Callable[[], None]) -> None:
+    t = threading.Thread(target=work)
+    t.start()
+    t.join()
+
+
+def _run_pending(loop: asyncio.AbstractEventLoop) -> None:
+    loop.run_until_complete(asyncio.sleep(0))  # one pass: the bridge's flush (due before) runs
+
+
+def _d(key: str, i: int) -> Delivery:
+    return Delivery(key, bytes([i]), i)
+
+
+def test_calls_and_bounded_samples_run_in_the_order_handed_over_with_one_loop_callback(
+    loop: asyncio.AbstractEventLoop,
+) -> None:
+    bridge = Bridge(loop)
+    c = Counters()
+    frames = Intake("frames", 2, Overflow.DROP_OLDEST, c, group=lambda d: d.key)
+    seen: list[str] = []
+    real_put = frames.put
+
+    def put(item: Delivery) -> None:
+        seen.append(f"{item.key}{item.payload[0]}")
+        real_put(item)
+
+    frames.put = put  # type: ignore[method-assign]
+
+    def zenoh_side() -> None:
+        bridge.call(seen.append, "t0")  # telemetry before the frames: applied before them
+        for i in range(5):
+            bridge.offer(frames, _d("a", i))
+        bridge.call(seen.append, "t1")
+        bridge.offer(frames, _d("b", 9))
+
+    _from_a_thread(zenoh_side)
+    assert len(loop._ready) == 1  # type: ignore[attr-defined]  # CPython's queue of due callbacks
+    assert bridge.stats()["staged"] == 5  # two of "a" (the newest), "b", and two calls
+    _run_pending(loop)
+    assert seen == ["t0", "a3", "a4", "t1", "b9"]
+    assert c.get("frames.received") == 6 and c.get("frames.dropped.overflow") == 3
+    assert [(d.key, d.payload[0]) for d in iter(frames.get_nowait, None)] == [("a", 3), ("b", 9), ("a", 4)]
+    assert bridge.stats() == {"staged": 0, "staged_peak": 5}
+
+
+def test_reject_new_refuses_beyond_the_bound_and_the_intake_counts_it_as_lost(loop: asyncio.AbstractEventLoop) -> None:
+    bridge = Bridge(loop)
+    c = Counters()
+    held = Intake("held", 3, Overflow.REJECT_NEW, c)
+    held.put(_d("a", 0))  # one queued already: the intake itself refuses one more of the staged
+    _from_a_thread(lambda: [bridge.offer(held, _d("a", i)) for i in range(1, 6)])
+    assert bridge.stats()["staged"] == 3
+    _run_pending(loop)
+    assert [d.payload[0] for d in iter(held.get_nowait, None)] == [0, 1, 2]
+    assert c.get("held.received") == 6 and c.get("held.dropped.lost") == 3
+
+
+def test_a_closed_intake_counts_what_the_bridge_dropped_for_it_as_closed(loop: asyncio.AbstractEventLoop) -> None:
+    bridge = Bridge(loop)
+    c = Counters()
+    live = Intake("frames", 1, Overflow.DROP_OLDEST, c)
+    _from_a_thread(lambda: [bridge.offer(live, _d("a", i)) for i in range(3)])
+    live.close()
+    _run_pending(loop)
+    assert c.get("frames.dropped.closed") == 3 and c.get("frames.received") == 0
+
+
+def test_a_raising_callback_is_reported_and_the_rest_still_runs(loop: asyncio.AbstractEventLoop) -> None:
+    bridge = Bridge(loop)
+    reported: list[dict[str, Any]] = []
+    loop.set_exception_handler(lambda _loop, context: reported.append(context))
+    seen: list[int] = []
+
+    def bad(_: int) -> None:
+        raise ValueError("bad record")
+
+    _from_a_thread(lambda: [bridge.call(bad, 0), bridge.call(seen.append, 1)])
+    _run_pending(loop)
+    assert seen == [1]
+    assert [type(r["exception"]) for r in reported] == [ValueError]
