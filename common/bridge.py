@@ -15,17 +15,24 @@ one is dropped (``drops_oldest``) or the new one refused, exactly the samples th
 drop once they reached it. The receiver counts them on the loop, at the next flush, as its own
 overflow (``received`` and ``dropped.*`` keep their meaning). Plain calls (control records,
 liveliness changes, query replies) are not bounded: they are small and must not be lost.
+
+Once the loop is closed, what Zenoh still hands over (a late reply, a sample, a liveliness change)
+is dropped and counted (:meth:`Bridge.stats` ``late``): ``call_soon_threadsafe`` would raise on
+Zenoh's thread.
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import logging
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
 __all__ = ["Bridge", "Receiver"]
+
+log = logging.getLogger(__name__)
 
 _COMPACT_MIN = 1024  # dropped entries tolerated in the FIFO before it is rebuilt without them
 
@@ -68,11 +75,15 @@ class Bridge:
         self._dropped: dict[Receiver, dict[str, int]] = {}
         self._live = 0  # entries in _fifo not dropped
         self._peak = 0
+        self._late = 0
         self._scheduled = False
+        self._loop_closed = False
 
     def call(self, fn: Callable[..., object], *args: Any) -> None:
         """Run ``fn(*args)`` on the loop, after everything handed over before (any thread)."""
         with self._lock:
+            if self._refused_late():
+                return
             self._append(_Entry(fn, args))
             schedule = self._take_schedule()
         if schedule:
@@ -87,6 +98,8 @@ class Bridge:
             self.call(receiver.put, item)
             return
         with self._lock:
+            if self._refused_late():
+                return
             groups = self._groups.setdefault(receiver, {})
             staged = groups.get(group)
             if staged is None:
@@ -108,9 +121,9 @@ class Bridge:
             self._schedule()
 
     def stats(self) -> dict[str, int]:
-        """Calls staged now, and the most ever staged at once."""
+        """Calls staged now, the most ever staged at once, and calls dropped after the loop closed."""
         with self._lock:
-            return {"staged": self._live, "staged_peak": self._peak}
+            return {"staged": self._live, "staged_peak": self._peak, "late": self._late}
 
     # -- under the lock ------------------------------------------------------------------------
     def _append(self, entry: _Entry) -> None:
@@ -125,6 +138,24 @@ class Bridge:
         self._scheduled = True
         return True
 
+    def _refused_late(self) -> bool:
+        """Whether the loop is closed (a call now is dropped and counted)."""
+        if not self._loop_closed and self._scheduled and self._loop.is_closed():
+            self._drop_all()  # closed with a flush pending, which will never run
+        if self._loop_closed:
+            self._late += 1
+            log.debug("bus bridge: the event loop is closed; a late call is dropped")
+            return True
+        return False
+
+    def _drop_all(self) -> None:
+        self._loop_closed = True
+        self._late += self._live
+        self._fifo.clear()
+        self._groups.clear()
+        self._dropped.clear()
+        self._live = 0
+
     def _compact(self) -> None:
         holes = len(self._fifo) - self._live
         if holes >= _COMPACT_MIN and holes * 2 > len(self._fifo):
@@ -132,7 +163,12 @@ class Bridge:
 
     # -- scheduling and the flush --------------------------------------------------------------
     def _schedule(self) -> None:
-        self._loop.call_soon_threadsafe(self._flush)
+        try:
+            self._loop.call_soon_threadsafe(self._flush)
+        except RuntimeError:  # the loop is closed: nothing staged will run
+            with self._lock:
+                self._drop_all()
+            log.debug("bus bridge: the event loop is closed; late calls are dropped")
 
     def _flush(self) -> None:
         """Run everything staged, in order (on the loop)."""

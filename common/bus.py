@@ -484,7 +484,7 @@ class Bus:
             if not fut.done():
                 fut.set_result(None)
 
-        def on_done() -> None:
+        def on_done() -> None:  # also after the loop closed (a query cancelled, then the session closed)
             bridge.call(finish)
 
         start(zenoh.handlers.Callback(on_reply, drop=on_done))

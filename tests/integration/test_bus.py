@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import threading
 
 import msgpack
 import pytest
+import zenoh
 
-from common.bus import Bus, Delivery, Intake, Overflow, Qos
+from common.bus import Bus, Delivery, Intake, Overflow, Qos, zenoh_config
 from common.counters import Counters
 from common.keys import Keys
 from common.messages import Gps, MessageError, decode
@@ -194,3 +196,63 @@ def test_a_blocked_loop_holds_no_more_samples_than_the_intake_bound(endpoint: st
             await b.close()
 
     asyncio.run(main())
+
+
+def test_a_reply_after_the_event_loop_closed_is_dropped_not_raised_on_a_zenoh_thread(
+    endpoint: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A query in flight when the loop ends (cancelled, the session still open): its late reply and
+    its end come on Zenoh's threads after the loop closed; they are dropped and counted, where
+    ``call_soon_threadsafe`` raised 'Event loop is closed' there (logged by zenoh as a callback error)."""
+    caplog.set_level(logging.DEBUG, logger="common.bridge")
+    keys = Keys()
+    key = keys.map("late")
+    holder = zenoh.open(zenoh_config(peer_cfg(endpoint, first=True)))
+    held: list[zenoh.Query] = []
+    asked = threading.Event()
+
+    def on_query(query: zenoh.Query) -> None:  # kept unanswered until the loop is gone
+        held.append(query)
+        asked.set()
+
+    queryable = holder.declare_queryable(key, on_query)
+    token = holder.liveliness().declare_token(keys.alive("holder", "h1"))  # after the queryable: seen after it
+
+    async def main() -> Bus:
+        b = await Bus.open(peer_cfg(endpoint, first=False))
+        assert not await b.wait_alive(["holder"], timeout=10.0)
+        query = asyncio.create_task(b.get(key, timeout=30.0))
+        assert await asyncio.to_thread(asked.wait, 10.0)
+        query.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await query
+        return b  # not closed: the loop ends with the query in flight
+
+    b = asyncio.run(main())
+    seen: list[logging.LogRecord] = []
+    done = threading.Condition()
+
+    class Seen(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            with done:
+                seen.append(record)
+                done.notify_all()
+
+    handler = Seen(logging.DEBUG)
+    watched = [logging.getLogger("zenoh.handlers"), logging.getLogger("common.bridge")]
+    for logger in watched:
+        logger.addHandler(handler)
+    try:
+        held[0].reply(key, b"late")  # b's reply callback, then its end (the query's drop)
+        held.pop().drop()  # type: ignore[no-untyped-call]
+        with done:  # one record per late call: the bridge's (dropped) or zenoh's (the callback raised)
+            assert done.wait_for(lambda: len(seen) >= 2, 10.0), [r.getMessage() for r in seen]
+        assert [r.name for r in seen] == ["common.bridge", "common.bridge"], [r.getMessage() for r in seen]
+        assert b.bridge.stats()["late"] == 2
+    finally:
+        for logger in watched:
+            logger.removeHandler(handler)
+        b.session.close()
+        token.undeclare()
+        queryable.undeclare()
+        holder.close()

@@ -1,5 +1,5 @@
 """The bus's bridge from Zenoh's threads to the event loop, without a network: order, bounds, counters,
-a callback's error."""
+a callback's error, a closed loop."""
 
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ def test_calls_and_bounded_samples_run_in_the_order_handed_over_with_one_loop_ca
     assert seen == ["t0", "a3", "a4", "t1", "b9"]
     assert c.get("frames.received") == 6 and c.get("frames.dropped.overflow") == 3
     assert [(d.key, d.payload[0]) for d in iter(frames.get_nowait, None)] == [("a", 3), ("b", 9), ("a", 4)]
-    assert bridge.stats() == {"staged": 0, "staged_peak": 5}
+    assert bridge.stats() == {"staged": 0, "staged_peak": 5, "late": 0}
 
 
 def test_reject_new_refuses_beyond_the_bound_and_the_intake_counts_it_as_lost(loop: asyncio.AbstractEventLoop) -> None:
@@ -104,3 +104,18 @@ def test_a_raising_callback_is_reported_and_the_rest_still_runs(loop: asyncio.Ab
     _run_pending(loop)
     assert seen == [1]
     assert [type(r["exception"]) for r in reported] == [ValueError]
+
+
+def test_after_the_loop_closed_calls_are_dropped_and_counted_not_raised(loop: asyncio.AbstractEventLoop) -> None:
+    bridge = Bridge(loop)
+    intake = Intake("frames", 2, Overflow.DROP_OLDEST, Counters())
+    _from_a_thread(lambda: bridge.call(print, "never"))  # a flush pending when the loop closes
+    loop.close()
+    _from_a_thread(lambda: [bridge.offer(intake, _d("a", 1)), bridge.call(print, "late")])
+    assert bridge.stats() == {"staged": 0, "staged_peak": 1, "late": 3}
+
+    fresh = asyncio.new_event_loop()
+    fresh.close()
+    other = Bridge(fresh)  # closed with nothing pending: call_soon_threadsafe's refusal is the signal
+    _from_a_thread(lambda: [other.call(print, "late"), other.call(print, "late")])
+    assert other.stats()["late"] == 2
