@@ -97,7 +97,7 @@ class Replay:
         self.s = settings
         self.counters = Counters()
         self.bundle: Bundle | None = None
-        self.tracker = FrameTracker(settings.complete_at)
+        self.tracker = FrameTracker(settings.complete_at, self.counters)
         self._next_index = 0.0
         self._tel_i = 0
         self._tel: list[tuple[int, str, Message]] = []  # (due on the video clock, stream, message)
@@ -159,7 +159,7 @@ class Replay:
         if self.counters.get("frames.published") % 100 == 0:  # before the first frame, then every 100th
             ctx.bus.put(ctx.bus.keys.camera_info(self.drone), camera_message(self.bundle, self.drone, msg.stamp_ns),
                         Qos.DATA)  # fmt: skip
-        self.tracker.published(self.drone, seq, time.time_ns(), enc.encode_ms)
+        self.tracker.published(self.drone, seq, time.time_ns(), enc.encode_ms, stamp_ns=msg.stamp_ns)
         ctx.bus.put(ctx.bus.keys.frame(self.drone), msg, qos)
         if self.s.lossless:
             self._unfinished[seq] = msg

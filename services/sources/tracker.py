@@ -4,23 +4,34 @@ A frame is finished when the analyzer dropped it, or, for every label the analyz
 when the projector dropped that heatmap or the mapper took (or refused) its regions. With
 ``complete_at="projector"`` (no mapper running) a projector record finishes the label. The
 tracker also turns the records' wall-clock times into per-stage latencies and transport times.
+
+A record is the frame's when its drone, seq *and* ``stamp_ns`` are the frame's (every stage copies
+the frame's capture stamp into its records): another flight under the same drone id (a second
+replay, a source numbered from 0 again after a reboot), or an earlier run's late record, shares
+seqs but not stamps; its records are counted ``progress.other_run`` and ignored. Until 2026-12-24
+the seq alone decided, so such a record finished a frame that was lost (never sent again) or that
+was still in the pipeline.
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
-from common.counters import Latencies
+from common.counters import Counters, Latencies
 from common.messages import Progress
 
 __all__ = ["FrameTracker"]
 
+log = logging.getLogger(__name__)
+
 
 @dataclass
 class _FrameState:
+    stamp_ns: int
     pub_ns: int
     encode_ms: float = 0.0
     labels: tuple[str, ...] | None = None
@@ -31,7 +42,7 @@ class _FrameState:
 
 
 class FrameTracker:
-    def __init__(self, complete_at: str = "mapper") -> None:
+    def __init__(self, complete_at: str = "mapper", counters: Counters | None = None) -> None:
         if complete_at not in ("analyzer", "projector", "mapper"):
             msg = f"complete_at must be analyzer, projector or mapper, got {complete_at!r}"
             raise ValueError(msg)
@@ -40,11 +51,13 @@ class FrameTracker:
         self.done: set[tuple[str, int]] = set()
         self.drops: Counter[str] = Counter()
         self.duplicates = 0
+        self.counters = counters if counters is not None else Counters()
         self.latencies = Latencies()
         self.changed = asyncio.Event()
 
-    def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0) -> None:
-        self.frames[(drone, seq)] = _FrameState(pub_ns, encode_ms)
+    def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0, *, stamp_ns: int) -> None:
+        """Frame ``seq`` of ``drone``, captured at ``stamp_ns``, went out at ``pub_ns`` (wall clock)."""
+        self.frames[(drone, seq)] = _FrameState(stamp_ns, pub_ns, encode_ms)
 
     @property
     def in_flight(self) -> int:
@@ -54,6 +67,11 @@ class FrameTracker:
         st = self.frames.get((p.drone, p.seq))
         if st is None:
             return  # a frame of another replay, or from before we started
+        if p.stamp_ns != st.stamp_ns:  # the same seq of another flight under this drone id
+            self.counters.inc("progress.other_run")
+            log.debug("%s progress of %s frame %d stamped %d, not %d: another run's, ignored", p.stage, p.drone,
+                      p.seq, p.stamp_ns, st.stamp_ns)  # fmt: skip
+            return
         if p.stage == "analyzer":
             if st.analyzer is not None:
                 self.duplicates += 1

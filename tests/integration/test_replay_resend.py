@@ -165,3 +165,56 @@ def test_a_restarted_service_gets_every_frame_again_with_telemetry_to_place_each
     for life in (life1, life2):
         late = {seq: p for seq, p in sorted(life.on_arrival.items()) if isinstance(p, str) and seq not in before}
         assert not late, late
+
+
+def test_another_runs_progress_for_the_same_seq_does_not_stop_a_resend(flight: Path, endpoint: str) -> None:
+    """Another flight under the same drone id (a second replay, an earlier run's late records)
+    numbers its frames from 0 too: its Progress for the seqs this replay has in flight, stamped with
+    its own frames' times, must not finish this replay's frames, so a restarted service still gets
+    them again. Until 2026-12-24 the tracker matched records by drone and seq: frame 0 was taken for
+    finished and never sent again."""
+    b = load_bundle(flight)
+    offset_ns = round(b.clock_offset_s * 1e9)
+
+    async def scenario() -> tuple[_StandIn, dict[str, int], set[tuple[str, int]]]:
+        first = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            life1 = _StandIn(first, offset_ns)
+            replay = Replay(ReplaySettings(bundle=str(flight), lossless=True, encoding="bgr8", window=WINDOW,
+                                           wait_for=("projector",), complete_at="projector"))  # fmt: skip
+            async with running(replay, peer_cfg(endpoint, first=False, instance="replay")) as ctx:
+                await life1.until_frames(WINDOW)  # frames 0 and 1 in flight, the window full
+                key = first.keys.progress(replay.drone, "analyzer")
+                for seq in range(WINDOW):  # the other run dropped its frames 0 and 1 at the analyzer
+                    f = life1.frames[seq]
+                    foreign = Progress(drone=f.drone, seq=seq, stamp_ns=f.stamp_ns + 1_000_000_000, stage="analyzer",
+                                       label="", status="image", arrive_ns=1, done_ns=2)  # fmt: skip
+                    first.put(key, foreign, Qos.CONTROL)
+                # then this run's frame 1 is dropped for real, on the same key after the foreign records:
+                # once the replay counts it finished, it has seen the foreign ones too
+                f1 = life1.frames[1]
+                own = Progress(drone=f1.drone, seq=1, stamp_ns=f1.stamp_ns, stage="analyzer", label="",
+                               status="image", arrive_ns=1, done_ns=2)  # fmt: skip
+                first.put(key, own, Qos.CONTROL)
+                assert await replay.tracker.wait(lambda: (replay.drone, 1) in replay.tracker.done, TIMEOUT_S)
+                life1.token.undeclare()  # the projector restarts: frame 0 never finished and must go again
+                second = await Bus.open(peer_cfg(endpoint, first=False, instance="projector2"))
+                try:
+                    life2 = _StandIn(second, offset_ns)
+                    life2.finishing = True  # every frame it gets finishes (on the event loop: none came yet)
+                    done = await replay.tracker.wait(lambda: len(replay.tracker.done) == FRAMES, TIMEOUT_S)
+                    assert done, replay.tracker.missing()
+                    counters = {k: ctx.counters.get(k) for k in ("frames.resent", "progress.other_run")}
+                    finished = set(replay.tracker.done)
+                finally:
+                    await second.close()
+        finally:
+            await first.close()
+        return life2, counters, finished
+
+    life2, counters, finished = asyncio.run(scenario())
+    # frame 0 sent again (frame 1 was finished before the restart), the others as they come
+    assert sorted(life2.frames) == [0, *range(2, FRAMES)], f"sent after the restart: {sorted(life2.frames)}"
+    assert counters["frames.resent"] >= 1, counters
+    assert counters["progress.other_run"] == WINDOW, counters
+    assert finished == {(b.drone, s) for s in range(FRAMES)}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 
 from hypothesis import given
 from hypothesis import strategies as st
@@ -20,7 +21,7 @@ def _p(stage: str, seq: int, status: str = "ok", label: str = "", labels: tuple[
 def test_a_frame_is_done_when_every_label_reached_the_mapper_or_was_dropped() -> None:
     tr = FrameTracker()
     for s in range(4):
-        tr.published("d1", s, 0)
+        tr.published("d1", s, 0, stamp_ns=1)
     tr.on_progress(_p("analyzer", 0, labels=("crowd", "vehicle")))
     tr.on_progress(_p("projector", 0, label="crowd"))
     tr.on_progress(_p("mapper", 0, label="crowd"))
@@ -36,7 +37,7 @@ def test_a_frame_is_done_when_every_label_reached_the_mapper_or_was_dropped() ->
     assert rep["drops"] == {"projector.telemetry_gap": 1, "analyzer.image": 1}
     assert rep["latency"]["end_to_end"]["count"] == 2
     tr2 = FrameTracker(complete_at="projector")
-    tr2.published("d1", 2, 0)
+    tr2.published("d1", 2, 0, stamp_ns=1)
     tr2.on_progress(_p("analyzer", 2, labels=("crowd",)))
     tr2.on_progress(_p("projector", 2, label="crowd"))
     assert tr2.in_flight == 0
@@ -45,11 +46,11 @@ def test_a_frame_is_done_when_every_label_reached_the_mapper_or_was_dropped() ->
 def test_wait_returns_on_progress_and_times_out_without() -> None:
     async def main() -> tuple[bool, bool]:
         tr = FrameTracker(complete_at="analyzer")
-        tr.published("d1", 0, 0)
+        tr.published("d1", 0, 0, stamp_ns=1)
         loop = asyncio.get_running_loop()
         loop.call_later(0.01, tr.on_progress, _p("analyzer", 0, labels=("crowd",)))
         ok = await tr.wait(lambda: tr.in_flight == 0, timeout=5.0)
-        tr.published("d1", 1, 0)
+        tr.published("d1", 1, 0, stamp_ns=1)
         stuck = await tr.wait(lambda: tr.in_flight == 0, timeout=0.05)
         return ok, stuck
 
@@ -79,3 +80,23 @@ def test_assignment_follows_liveliness_and_always_counts_itself() -> None:
     assert a.generation == 1
     mine = [d for d in (f"d{k}" for k in range(40)) if a.mine(d)]
     assert 0 < len(mine) < 40
+
+
+def test_a_progress_of_another_run_with_the_same_seq_finishes_nothing() -> None:
+    """Two flights under one drone id (a second replay, a source numbered from 0 again) share
+    seqs, not stamps: a record whose stamp is not the frame's is another run's and is ignored."""
+    tr = FrameTracker()
+    tr.published("d1", 0, 0, stamp_ns=1)
+    tr.published("d1", 1, 0, stamp_ns=5)
+    tr.on_progress(_p("analyzer", 0, labels=("crowd",)))
+    foreign = replace(_p("analyzer", 1, status="image"), stamp_ns=7)  # the other run dropped its frame 1
+    tr.on_progress(foreign)
+    tr.on_progress(replace(_p("mapper", 0, label="crowd"), stamp_ns=9))  # and fused its frame 0
+    assert tr.done == set() and tr.in_flight == 2 and tr.missing() == [("d1", 0), ("d1", 1)]
+    assert tr.counters.get("progress.other_run") == 2 and tr.duplicates == 0 and tr.drops == {}
+    # the frame's own records still finish it, also after another run's
+    tr.on_progress(replace(_p("analyzer", 1, status="image"), stamp_ns=5))
+    tr.on_progress(_p("projector", 0, label="crowd"))
+    tr.on_progress(_p("mapper", 0, label="crowd"))
+    assert tr.done == {("d1", 0), ("d1", 1)} and tr.in_flight == 0
+    assert tr.report()["drops"] == {"analyzer.image": 1}
