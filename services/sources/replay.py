@@ -48,6 +48,8 @@ from .tracker import FrameTracker
 __all__ = ["Replay", "make", "telemetry_messages"]
 
 log = logging.getLogger(__name__)
+# why frames of a lossless replay most often never finish: a stage that keeps only the newest
+LOSSLESS_HINT = "are the analyzer and the projector running with --lossless? without it they drop frames"
 
 
 def telemetry_messages(track: Track, drone: str, video_start_ns: int) -> list[tuple[int, str, Message]]:
@@ -235,8 +237,8 @@ class Replay:
         if self.s.lossless and not ctx.stopping.is_set() and ctx.exit_code == 0:
             ok = await self.tracker.wait(lambda: self.tracker.in_flight == 0, self.s.idle_timeout_s)
             if not ok:
-                log.error("lossless replay: %d frames never finished: %s", self.tracker.in_flight,
-                          self.tracker.missing()[:20])  # fmt: skip
+                log.error("lossless replay: %d frames never finished: %s (%s)", self.tracker.in_flight,
+                          self.tracker.missing()[:20], LOSSLESS_HINT)  # fmt: skip
                 ctx.exit_code = 4
 
     async def _pass(self, ctx: Context, t0: int, wall0: float) -> bool:
@@ -257,8 +259,8 @@ class Replay:
                 self._publish_telemetry(ctx, stamp + round(self.s.lookahead_s * 1e9))
                 ok = await self.tracker.wait(lambda: self.tracker.in_flight < self.s.window, self.s.idle_timeout_s)
                 if not ok:
-                    log.error("lossless replay: no frame finished for %.0f s (%d in flight)", self.s.idle_timeout_s,
-                              self.tracker.in_flight)  # fmt: skip
+                    log.error("lossless replay: no frame finished for %.0f s (%d in flight; %s)",
+                              self.s.idle_timeout_s, self.tracker.in_flight, LOSSLESS_HINT)  # fmt: skip
                     ctx.exit_code = 4
                     return False
                 self._publish_frame(ctx, enc, Qos.DATA)

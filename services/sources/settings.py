@@ -11,7 +11,13 @@ from common.config import ConfigError, check_bounds
 class ReplaySettings:
     bundle: str = field(default="", metadata={"help": "the flight bundle folder"})
     rate: float = field(default=1.0, metadata={"help": "real-time factor (2 = twice as fast) when not lossless"})
-    lossless: bool = field(default=False, metadata={"help": "as fast as the pipeline takes the frames, none lost"})
+    lossless: bool = field(
+        default=False,
+        metadata={
+            "help": "as fast as the pipeline takes the frames, none lost "
+            "(the analyzer and projector need --lossless too)"
+        },
+    )
     fps: float = field(default=0.0, metadata={"help": "publish at most this many frames per second of video (0: all)"})
     drone: str = field(default="", metadata={"help": "drone id (default: the bundle's)"})
     encoding: str = field(default="jpeg", metadata={"help": "frame encoding", "choices": ["jpeg", "png", "bgr8"]})
