@@ -300,7 +300,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
                             "backgrounds": args.backgrounds}  # fmt: skip
     save_weights(net, Path(args.out), meta, mean)
     c = meta["calibration"]
-    print(f"wrote {args.out}: crowd logit shifted by {c['logit_shift']:+.3f}; false alarms on {c['negatives']} "
+    b = c["logit_shift"]  # p' = sigmoid(logit(p) - b): a positive shift lowers every crowd logit
+    moved = f"lowered by {b:.3f}" if b >= 0 else f"raised by {-b:.3f}"
+    print(f"wrote {args.out}: crowd logit {moved} (logit_shift {b:+.3f}); false alarms on {c['negatives']} "
           f"negatives {c['fpr_before']:.4f} -> {c['fpr_after']:.4f} (target {c['target_fpr']:.4f})",
           file=sys.stderr)  # fmt: skip
     return 0

@@ -114,8 +114,11 @@ def test_the_command_writes_calibrated_weights_the_detector_runs(biased: Path, t
     run = subprocess.run([*cmd, "--fpr", "0.05", "--negatives", "100", "--seed", "7", "--out", str(out)],
                          capture_output=True, text=True, check=False)  # fmt: skip
     assert run.returncode == 0, run.stderr
-    assert "crowd logit shifted by" in run.stderr and "(target 0.0500)" in run.stderr
     meta = torch.load(out, weights_only=False)["meta"]["calibration"]
+    # the biased weights raise too many false alarms: the shift is positive and lowers the logit
+    # (the message said "shifted by +2.836" of a logit that went down)
+    assert meta["logit_shift"] > 0
+    assert f"crowd logit lowered by {meta['logit_shift']:.3f}" in run.stderr and "(target 0.0500)" in run.stderr
     assert meta["fpr_after"] == pytest.approx(0.05) and meta["seed"] == 7 and meta["negatives"] == 100
     frame = np.random.default_rng(0).integers(0, 255, (200, 300, 3), dtype=np.uint8)
     hm = load_detector(out, backend="eager", bf16=False).infer(frame)
