@@ -31,7 +31,7 @@ from common.counters import Counters
 from common.geodesy import GeoOrigin
 from common.geopolygons import enu_to_lonlat
 from common.keys import KeyExprError, Keys, check_name, intersects
-from common.mapfiles import geojson_text, kml_text, write_atomic
+from common.mapfiles import areas_m2, geojson_text, kml_text, write_atomic
 from common.messages import GeoPolygon, MapState, MessageError, Progress, Regions, Source, decode, encode
 from common.runtime import Context
 
@@ -239,7 +239,9 @@ class Mapper:
         assert self.origin is not None
         polys = m.fusion.polygons()
         geo = [enu_to_lonlat(p, self.origin) for p in polys]
-        m.geo, m.areas = geo, [p.area for p in polys]
+        # each region measured as every file writer measures it (common.mapfiles.areas_m2, on the WGS84
+        # polygon that the MapState carries), so the ground station writes the same numbers
+        m.geo, m.areas = geo, areas_m2(geo)
         h = self.origin.h
         gp = tuple(
             GeoPolygon(

@@ -185,3 +185,22 @@ def test_the_ground_station_joins_late_follows_the_map_and_ignores_stale_states(
             await client.close()
 
     asyncio.run(main())
+
+
+def test_the_ground_station_writes_the_mapper_s_files_to_the_byte(tmp_path: Path) -> None:
+    """The same map, two writers: the mapper measured a region's area on its metric polygon, the
+    ground station on the WGS84 one it was sent, so their GeoJSON said 589.0 and 588.99 m2 (found in
+    a new user's demo run). Both now measure the polygon the MapState carries."""
+    mapper = Mapper(MapperSettings(out=str(tmp_path / "mapper"), fsync=False, journal=False))
+    tilted = Polygon([(3.3, 1.7), (41.9, 12.2), (30.1, 48.6), (-7.4, 33.3)])  # a region that is no box
+    for k, r in enumerate([_regions("d1", 0, tilted, box(-60, -60, 60, 60)), *D2]):
+        mapper._apply(dataclasses.replace(r, seq=k))
+    mapper._flush(None, force=True)
+    state = mapper.maps["crowd"].published
+    assert state is not None
+    gs = GroundStation(GroundStationSettings(out=str(tmp_path / "gs"), preview=False))
+    (tmp_path / "gs").mkdir()
+    gs._on_state(encode(state))
+    for name in ("crowd.geojson", "crowd.kml"):
+        assert (tmp_path / "gs" / name).read_text() == (tmp_path / "mapper" / name).read_text(), name
+    assert state.area_m2 == pytest.approx(_geojson(tmp_path / "gs" / "crowd.geojson")["area_m2"], abs=0.005)
