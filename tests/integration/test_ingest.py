@@ -384,3 +384,26 @@ def test_a_live_stream_that_drops_is_opened_again_and_seq_counts_on(endpoint: st
         assert "video.ended" not in counters
 
     asyncio.run(main())
+
+
+def test_an_ingest_started_again_numbers_its_frames_from_0_with_later_stamps(endpoint: str, tmp_path: Path) -> None:
+    """What a drone's restart mid-flight (the edge unit rebooted, the service crashed and restarted)
+    gives the services: no seq is kept across processes, the stamps are the clock's. Every stage
+    takes a frame for its seq and stamp (tests/integration/test_drone_restart.py)."""
+    path = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), 10.0, (96, 64))
+    for _ in range(3):
+        w.write(np.zeros((64, 96, 3), np.uint8))
+    w.release()
+
+    async def main() -> list[list[Frame]]:
+        runs = []
+        for ep in (endpoint, f"tcp/127.0.0.1:{free_port()}"):
+            async with running(ep, video=str(path), video_realtime=False) as h:
+                await h.until(lambda g: len(h.of(Frame)) == 3)
+            runs.append(h.of(Frame))
+        return runs
+
+    first, second = asyncio.run(main())
+    assert [f.seq for f in first] == [f.seq for f in second] == [0, 1, 2]
+    assert first[-1].stamp_ns < second[0].stamp_ns
