@@ -510,24 +510,31 @@ class Progress(Message):
 class ShareView(Message):
     """What one instance of a service that shares the drones (analyzer, projector) sees: the live
     instances (its own name among them), published whenever that changes. ``streams[i]``:
-    ``taken[i]`` is the newest input of that stream it took to process (it finishes those up to
-    it itself). An instance that wins a drone starts on it once every other live instance's view
-    names it, after the newest input they took."""
+    ``taken[i]`` (seq) stamped ``taken_ns[i]`` is the newest input of that stream it took to
+    process (it finishes those up to it itself); inputs are ordered by stamp, then seq, so that a
+    numbering that starts again from 0 after a drone's restart comes after the first. An instance
+    that wins a drone starts on it once every other live instance's view names it, after the
+    newest input they took."""
 
     KIND: ClassVar[str] = "share"
     SPEC: ClassVar[dict[str, Checker]] = {
         "stamp_ns": _STAMP, "instance": _name("instance"), "live": _names("instance"),
         "streams": _list_of(_text(200), "stream names", MAX_STREAMS),
         "taken": _list_of(_SEQ, "input numbers", MAX_STREAMS),
+        "taken_ns": _list_of(_STAMP, "input stamps", MAX_STREAMS),
     }  # fmt: skip
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"taken_ns"})  # a view naming no stream, before 2026-12-24
     instance: str
     live: tuple[str, ...]
     streams: tuple[str, ...] = ()
     taken: tuple[int, ...] = ()
+    taken_ns: tuple[int, ...] = ()
 
     def validate(self) -> None:
         if len(self.streams) != len(self.taken):
             raise _fail("taken", len(self.taken), f"needs one number per stream ({len(self.streams)})", "size")
+        if len(self.streams) != len(self.taken_ns):
+            raise _fail("taken_ns", len(self.taken_ns), f"needs one stamp per stream ({len(self.streams)})", "size")
         if self.instance not in self.live:
             raise _fail("live", list(self.live), f"must name the instance itself ({self.instance!r})", "range")
 

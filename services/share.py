@@ -18,6 +18,15 @@ stage's Progress records, so it knows the newest input of each stream some insta
   twice. (Instances that start within one round trip of each other, before either's liveliness
   query sees the other, can still both take an input; whoever sees the other's record counts it
   as ``duplicates``.)
+
+An input is placed in its stream by its capture time, then its number: ``(stamp_ns, seq)``
+(:data:`Pos`), wherever "newer" or "the newest" is said here, in the views too. A drone's numbering
+starts again from 0 when its source restarts mid-flight (``semmap run ingest`` or its video source
+rebooted) while its stamps go on; by the number alone its new inputs were older than the first
+numbering's, and a handover after the restart dropped them as done elsewhere until the new
+numbers passed the old ones. Within one numbering stamps grow with the numbers, so the order is
+the same as by number. A stream whose stamps go back (another flight replayed under the same
+drone id, recorded earlier) is still taken as older at a handover.
 """
 
 from __future__ import annotations
@@ -40,11 +49,15 @@ __all__ = ["DroneShare"]
 log = logging.getLogger(__name__)
 
 
+Pos = tuple[int, int]  # an input's place in its stream: (stamp_ns, seq)
+NONE: Pos = (-1, -1)  # before every input
+
+
 class _View(NamedTuple):
     """Another instance's latest ShareView: whom it sees, and the newest input it took per stream."""
 
     live: frozenset[str]
-    taken: dict[str, int]
+    taken: dict[str, Pos]
 
 
 class DroneShare:
@@ -56,24 +69,24 @@ class DroneShare:
         self.counters = counters
         self.name = name
         self.assignment = Assignment(me)
-        self.done: dict[str, int] = {}  # newest finished seq per stream (any instance)
-        # recent finished seqs per stream (any instance): an input handed over that some instance
+        self.done: dict[str, Pos] = {}  # newest finished input per stream (any instance)
+        # recent finished inputs per stream (any instance): an input handed over that some instance
         # finished meanwhile is not processed twice
-        self.recent: dict[str, collections.deque[int]] = collections.defaultdict(
+        self.recent: dict[str, collections.deque[Pos]] = collections.defaultdict(
             lambda: collections.deque(maxlen=4 * max(buffer, 1))
         )
-        self.mine_done: dict[str, set[int]] = collections.defaultdict(set)
-        self.parked: dict[str, collections.deque[tuple[int, Delivery]]] = collections.defaultdict(
+        self.mine_done: dict[str, set[Pos]] = collections.defaultdict(set)
+        self.parked: dict[str, collections.deque[tuple[Pos, Delivery]]] = collections.defaultdict(
             lambda: collections.deque(maxlen=max(buffer, 1))
         )
-        self.handed: dict[str, set[int]] = collections.defaultdict(set)  # handed over, not yet accepted
+        self.handed: dict[str, set[Pos]] = collections.defaultdict(set)  # handed over, not yet accepted
         self.drone_of_stream: dict[str, str] = {}
         # newest input of each stream this instance took, the stream taken last at the end
-        self.taken: dict[str, int] = {}
+        self.taken: dict[str, Pos] = {}
         self.views: dict[str, _View] = {}  # the latest view of each other instance
         # per stream that became this instance's: the newest input another one may have taken;
         # an input up to it that reaches the service afterwards is not processed again
-        self.floor: dict[str, int] = {}
+        self.floor: dict[str, Pos] = {}
         self._reinject: Callable[[Delivery], None] = lambda d: None
         self._publish: Callable[[ShareView], None] = lambda v: None
         self._held_logged = -1
@@ -132,30 +145,31 @@ class DroneShare:
     def _active(self, stream: str) -> bool:
         return self.assignment.mine(self.drone_of_stream.get(stream, "")) and self.cleared()
 
-    def accept(self, drone: str, stream: str, seq: int, item: Delivery) -> bool:
-        """Whether this instance processes ``item`` now; otherwise it is parked (not ours, or not
-        yet: another live instance may not know this one yet)."""
+    def accept(self, drone: str, stream: str, seq: int, stamp_ns: int, item: Delivery) -> bool:
+        """Whether this instance processes ``item`` (input ``seq`` stamped ``stamp_ns``) now;
+        otherwise it is parked (not ours, or not yet: another live instance may not know this one yet)."""
         self.drone_of_stream[stream] = drone
         if not self.enabled:
             return True
-        if seq in self.handed.get(stream, ()):
-            self.handed[stream].discard(seq)
-            if seq in self.recent[stream]:  # finished by its old owner while the handover was queued
+        pos = (stamp_ns, seq)
+        if pos in self.handed.get(stream, ()):
+            self.handed[stream].discard(pos)
+            if pos in self.recent[stream]:  # finished by its old owner while the handover was queued
                 self.counters.inc(f"{self.name}.done_elsewhere")
                 return False
         if self._active(stream):
             floor = self.floor.get(stream)
             if floor is not None:
-                if seq <= floor or (seq in self.recent[stream] and seq not in self.mine_done[stream]):
+                if pos <= floor or (pos in self.recent[stream] and pos not in self.mine_done[stream]):
                     self.counters.inc(f"{self.name}.done_elsewhere")  # taken or finished by another
                     return False
                 del self.floor[stream]  # inputs come in order: the handover is behind
-            self.taken[stream] = max(seq, self.taken.pop(stream, -1))  # (re)inserted last
+            self.taken[stream] = max(pos, self.taken.pop(stream, NONE))  # (re)inserted last
             return True
         parked = self.parked[stream]
         if len(parked) == parked.maxlen:
             self.counters.inc(f"{self.name}.parked_dropped")  # the oldest goes: a handover will miss it
-        parked.append((seq, item))
+        parked.append((pos, item))
         if not self.assignment.mine(drone):
             self.counters.inc(f"{self.name}.not_mine")
             return False
@@ -166,15 +180,16 @@ class DroneShare:
             log.info("%s: holding %s until the views of %s name this instance", self.me, stream, ", ".join(waiting))
         return False
 
-    def finished(self, stream: str, seq: int, instance: str) -> None:
-        """A Progress record: ``instance`` finished input ``seq`` of ``stream``."""
+    def finished(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
+        """A Progress record: ``instance`` finished input ``seq``, stamped ``stamp_ns``, of ``stream``."""
+        pos = (stamp_ns, seq)
         if instance == self.me:
-            self.mine_done[stream].add(seq)
-        elif seq in self.mine_done.get(stream, ()):
+            self.mine_done[stream].add(pos)
+        elif pos in self.mine_done.get(stream, ()):
             self.counters.inc(f"{self.name}.duplicates")
-        if seq > self.done.get(stream, -1):
-            self.done[stream] = seq
-        self.recent[stream].append(seq)
+        if pos > self.done.get(stream, NONE):
+            self.done[stream] = pos
+        self.recent[stream].append(pos)
 
     def _changing(self, change: Callable[[], bool]) -> bool:
         """Apply ``change`` (true if what this instance sees changed); hand the parked inputs of
@@ -186,19 +201,20 @@ class DroneShare:
             if stream in before or not self._active(stream):
                 continue
             # newer than what any instance finished, and than what any other live one took
-            others = [v.taken.get(stream, -1) for i, v in self.views.items() if i in self.assignment.live]
-            last = max([self.done.get(stream, -1), *others])
+            others = [v.taken.get(stream, NONE) for i, v in self.views.items() if i in self.assignment.live]
+            last = max([self.done.get(stream, NONE), *others])
             self.floor[stream] = last
             parked = self.parked.get(stream)
             if not parked:
                 continue
-            taken = [(seq, item) for seq, item in parked if seq > last]
+            taken = [(pos, item) for pos, item in parked if pos > last]
             parked.clear()
-            for seq, item in taken:
-                self.handed[stream].add(seq)
+            for pos, item in taken:
+                self.handed[stream].add(pos)
                 self._reinject(item)
             self.counters.inc(f"{self.name}.handed_over", len(taken))
-            log.info("%s: took over %s after seq %d (%d buffered inputs)", self.me, stream, last, len(taken))
+            log.info("%s: took over %s after seq %d stamped %d (%d buffered inputs)", self.me, stream, last[1],
+                     last[0], len(taken))  # fmt: skip
         return True
 
     def _on_alive(self, bus: Bus, key: str, alive: bool) -> None:
@@ -230,7 +246,8 @@ class DroneShare:
         def change() -> bool:
             # a view of an instance whose token is gone (or not yet seen) is kept: it counts once the
             # token is seen, and is dropped when the token goes
-            self.views[view.instance] = _View(frozenset(view.live), dict(zip(view.streams, view.taken, strict=True)))
+            taken = zip(view.streams, view.taken_ns, view.taken, strict=True)
+            self.views[view.instance] = _View(frozenset(view.live), {s: (t, q) for s, t, q in taken})
             return True
 
         self._changing(change)
@@ -240,7 +257,8 @@ class DroneShare:
         streams = list(reversed(self.taken))[:MAX_STREAMS]
         try:
             view = ShareView(stamp_ns=time.time_ns(), instance=self.me, live=tuple(sorted(self.assignment.live)),
-                             streams=tuple(streams), taken=tuple(self.taken[s] for s in streams))  # fmt: skip
+                             streams=tuple(streams), taken=tuple(self.taken[s][1] for s in streams),
+                             taken_ns=tuple(self.taken[s][0] for s in streams))  # fmt: skip
             self._publish(view)
         except Exception as err:  # e.g. Zenoh's error at shutdown: a callback must not raise
             self.counters.inc(f"{self.name}.views_unsent")

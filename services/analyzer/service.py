@@ -163,7 +163,7 @@ class Analyzer:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        self.share.finished(p.drone, p.seq, p.instance)
+        self.share.finished(p.drone, p.seq, p.stamp_ns, p.instance)
 
     def scale_for(self, drone: str, width: int, height: int, stamp_ns: int) -> float | None:
         """The inference scale of a ``drone``'s frame stamped ``stamp_ns`` (video clock): from telemetry
@@ -292,7 +292,7 @@ class Analyzer:
             decode_ms=decode_ms, work_ms=work_ms, encode_ms=encode_ms,
         )  # fmt: skip
         ctx.bus.put(ctx.bus.keys.progress(drone, "analyzer"), p, Qos.CONTROL)
-        self.share.finished(drone, seq, ctx.instance)
+        self.share.finished(drone, seq, stamp_ns, ctx.instance)
 
     def _accept(self, ctx: Context, item: Delivery) -> Frame | None:
         """The frame of ``item`` if this instance should process it now; parks or drops it otherwise."""
@@ -309,7 +309,7 @@ class Analyzer:
             log.warning("frame on %s says drone %r: dropped", item.key, frame.drone)
             self._report(ctx, pk.drone, frame.seq, frame.stamp_ns, "drone_mismatch", [], item.arrive_ns)
             return None
-        if not self.share.accept(frame.drone, frame.drone, frame.seq, item):
+        if not self.share.accept(frame.drone, frame.drone, frame.seq, frame.stamp_ns, item):
             return None
         return frame
 

@@ -124,7 +124,7 @@ class Projector:
             self.counters.inc(f"heatmaps.dropped.{getattr(err, 'reason', 'key')}")
             log.warning("heatmap on %s dropped: %s", item.key, err)
             return
-        if not self.share.accept(hm.drone, f"{hm.drone}/{hm.label}", hm.seq, item):
+        if not self.share.accept(hm.drone, f"{hm.drone}/{hm.label}", hm.seq, hm.stamp_ns, item):
             return
         self.counters.inc("heatmaps.accepted")
         loop = asyncio.get_running_loop()
@@ -137,7 +137,7 @@ class Projector:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        self.share.finished(f"{p.drone}/{p.label}", p.seq, p.instance)
+        self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
 
     # -- placing heatmaps in time ----------------------------------------------------------------
     def _kick(self, ctx: Context, drone: str) -> None:
@@ -181,7 +181,7 @@ class Projector:
             work_ms=work_ms, encode_ms=encode_ms,
         )  # fmt: skip
         ctx.bus.put(ctx.bus.keys.progress(hm.drone, "projector"), rec, Qos.CONTROL)
-        self.share.finished(f"{hm.drone}/{hm.label}", hm.seq, ctx.instance)
+        self.share.finished(f"{hm.drone}/{hm.label}", hm.seq, hm.stamp_ns, ctx.instance)
 
     # -- the geometry ---------------------------------------------------------------------------
     def _project(self, p: _Pending, pose: Pose, world: World, cam: CameraInfo) -> Projection:

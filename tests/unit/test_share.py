@@ -9,12 +9,13 @@ import asyncio
 from types import SimpleNamespace
 from typing import Any
 
+import msgpack
 import pytest
 
 from common.bus import Delivery
 from common.counters import Counters
 from common.keys import Keys
-from common.messages import MessageError, ShareView, encode
+from common.messages import MessageError, ShareView, decode, encode
 from services.analyzer.assign import owner
 from services.share import DroneShare
 
@@ -40,6 +41,11 @@ def _drone_of(victim: str, heir: str) -> str:
     raise AssertionError("no drone found")
 
 
+def _ns(seq: int, numbering: int = 0) -> int:
+    """The stamp of input ``seq``: 0.1 s apart, a drone's numbering after a restart an hour later."""
+    return 1_000 + seq * 100_000_000 + numbering * 3600 * 10**9
+
+
 def _item(drone: str, seq: int) -> Delivery:
     return Delivery(KEYS.frame(drone), seq.to_bytes(4, "big"), 0)
 
@@ -48,12 +54,12 @@ def test_the_heir_takes_the_parked_frames_its_old_owner_never_finished() -> None
     share, taken, bus = _share("b", ["a"])
     drone = _drone_of("a", "b")
     for seq in range(5):
-        assert not share.accept(drone, drone, seq, _item(drone, seq))
-    share.finished(drone, 0, "a")
-    share.finished(drone, 1, "a")
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.finished(drone, 0, _ns(0), "a")
+    share.finished(drone, 1, _ns(1), "a")
     share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
     assert [int.from_bytes(t.payload, "big") for t in taken] == [2, 3, 4]
-    assert all(share.accept(drone, drone, s, _item(drone, s)) for s in (2, 3, 4))
+    assert all(share.accept(drone, drone, s, _ns(s), _item(drone, s)) for s in (2, 3, 4))
     assert share.counters.get("frames.handed_over") == 3
 
 
@@ -61,26 +67,27 @@ def test_a_frame_finished_while_its_handover_was_queued_is_not_processed_twice()
     share, taken, bus = _share("b", ["a"])
     drone = _drone_of("a", "b")
     for seq in range(3):
-        share.accept(drone, drone, seq, _item(drone, seq))
-    share.finished(drone, 0, "a")
+        share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.finished(drone, 0, _ns(0), "a")
     share._on_alive(bus, KEYS.alive("analyzer", "a"), False)  # the token goes before seq 1's record is applied
     assert [int.from_bytes(t.payload, "big") for t in taken] == [1, 2]
-    share.finished(drone, 1, "a")
-    assert not share.accept(drone, drone, 1, taken[0])
-    assert share.accept(drone, drone, 2, taken[1])
+    share.finished(drone, 1, _ns(1), "a")
+    assert not share.accept(drone, drone, 1, _ns(1), taken[0])
+    assert share.accept(drone, drone, 2, _ns(2), taken[1])
     assert share.counters.get("frames.done_elsewhere") == 1
 
 
 def test_a_replayed_flight_with_the_same_numbers_is_processed_again() -> None:
     share, _, _ = _share("b", [])
-    share.finished("d0", 0, "b")
-    assert share.accept("d0", "d0", 0, _item("d0", 0))
+    share.finished("d0", 0, _ns(0), "b")
+    assert share.accept("d0", "d0", 0, _ns(0), _item("d0", 0))
 
 
-def _view(instance: str, live: list[str], taken: dict[str, int] | None = None) -> Delivery:
+def _view(instance: str, live: list[str], taken: dict[str, int] | None = None, numbering: int = 0) -> Delivery:
     taken = taken or {}
+    stamps = tuple(_ns(q, numbering) for q in taken.values())
     view = ShareView(stamp_ns=1, instance=instance, live=tuple(live), streams=tuple(taken),
-                     taken=tuple(taken.values()))  # fmt: skip
+                     taken=tuple(taken.values()), taken_ns=stamps)  # fmt: skip
     return Delivery(KEYS.share("analyzer", instance), encode(view), 0)
 
 
@@ -89,13 +96,13 @@ def test_a_newcomer_holds_its_drones_until_the_old_owner_names_it_then_starts_af
     drone = _drone_of("b", "a")  # b wins it; a held it before b came
     assert owner(drone, ["a", "b"]) == "b"
     for seq in range(4):
-        assert not share.accept(drone, drone, seq, _item(drone, seq))
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
     assert share.counters.get("frames.held") == 4
     share._on_view(_view("a", ["a"], {drone: 3}))  # a's view from before it saw b
-    assert taken == [] and not share.accept(drone, drone, 4, _item(drone, 4))
+    assert taken == [] and not share.accept(drone, drone, 4, _ns(4), _item(drone, 4))
     share._on_view(_view("a", ["a", "b"], {drone: 2}))  # a saw b; it took up to seq 2 and finishes those
     assert [int.from_bytes(t.payload, "big") for t in taken] == [3, 4]
-    assert all(share.accept(drone, drone, s, _item(drone, s)) for s in (3, 4, 5))
+    assert all(share.accept(drone, drone, s, _ns(s), _item(drone, s)) for s in (3, 4, 5))
     assert share.counters.get("frames.handed_over") == 2
 
 
@@ -104,9 +111,11 @@ def test_the_old_owner_stops_taking_a_drone_once_it_sees_the_winner_and_says_wha
     views: list[ShareView] = []
     share._publish = views.append
     drone = _drone_of("b", "a")
-    assert share.accept(drone, drone, 0, _item(drone, 0)) and share.accept(drone, drone, 1, _item(drone, 1))
+    assert share.accept(drone, drone, 0, _ns(0), _item(drone, 0)) and share.accept(
+        drone, drone, 1, _ns(1), _item(drone, 1)
+    )
     share._on_alive(bus, KEYS.alive("analyzer", "b"), True)
-    assert not share.accept(drone, drone, 2, _item(drone, 2))
+    assert not share.accept(drone, drone, 2, _ns(2), _item(drone, 2))
     assert views[-1].live == ("a", "b") and dict(zip(views[-1].streams, views[-1].taken, strict=True)) == {drone: 1}
     share._on_alive(bus, KEYS.alive("analyzer", "b"), True)  # the same token again: nothing new to say
     assert len(views) == 1
@@ -116,8 +125,8 @@ def test_a_newcomer_whose_old_owner_leaves_before_naming_it_takes_what_nobody_fi
     share, taken, bus = _share("b", ["a"])
     drone = _drone_of("b", "a")
     for seq in range(3):
-        share.accept(drone, drone, seq, _item(drone, seq))
-    share.finished(drone, 0, "a")
+        share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.finished(drone, 0, _ns(0), "a")
     share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
     assert [int.from_bytes(t.payload, "big") for t in taken] == [1, 2]
 
@@ -130,6 +139,10 @@ def test_a_bad_view_is_counted_and_dropped_and_a_view_must_be_consistent() -> No
         encode(ShareView(stamp_ns=1, instance="a", live=("a", "b"), streams=("d1",), taken=()))
     with pytest.raises(MessageError, match="'live'"):
         encode(ShareView(stamp_ns=1, instance="a", live=("b",)))
+    with pytest.raises(MessageError, match="'taken_ns'"):  # what a view of before 2026-12-24 says
+        encode(ShareView(stamp_ns=1, instance="a", live=("a", "b"), streams=("d1",), taken=(3,)))
+    empty = {"v": 1, "kind": "share", "stamp_ns": 1, "instance": "a", "live": ["a", "b"], "streams": [], "taken": []}
+    assert decode(msgpack.packb(empty), ShareView).taken_ns == ()  # naming no stream, it still reads
 
 
 def test_a_view_names_the_streams_taken_most_recently_when_there_are_more_than_it_holds(
@@ -140,7 +153,7 @@ def test_a_view_names_the_streams_taken_most_recently_when_there_are_more_than_i
     views: list[ShareView] = []
     share._publish = views.append
     for d in ("d1", "d2", "d3", "d1"):
-        assert share.accept(d, d, 7, _item(d, 7))
+        assert share.accept(d, d, 7, _ns(7), _item(d, 7))
     share._on_alive(bus, KEYS.alive("analyzer", "zz"), True)
     assert views[-1].streams == ("d1", "d3")
 
@@ -148,9 +161,9 @@ def test_a_view_names_the_streams_taken_most_recently_when_there_are_more_than_i
 def test_every_other_live_instance_must_name_the_newcomer_not_just_one() -> None:
     share, taken, _ = _share("b", ["a", "c"])
     drone = next(f"d{i}" for i in range(1000) if owner(f"d{i}", ["a", "b", "c"]) == "b")
-    assert not share.accept(drone, drone, 0, _item(drone, 0))
+    assert not share.accept(drone, drone, 0, _ns(0), _item(drone, 0))
     share._on_view(_view("a", ["a", "b", "c"]))
-    assert not share.cleared() and taken == [] and not share.accept(drone, drone, 1, _item(drone, 1))
+    assert not share.cleared() and taken == [] and not share.accept(drone, drone, 1, _ns(1), _item(drone, 1))
     share._on_view(_view("c", ["a", "b", "c"]))
     assert share.cleared() and [int.from_bytes(t.payload, "big") for t in taken] == [0, 1]
 
@@ -160,16 +173,16 @@ def test_an_input_another_instance_took_is_not_processed_when_it_reaches_the_new
     drone = _drone_of("b", "a")
     share.drone_of_stream[drone] = drone  # known, nothing parked yet
     share._on_view(_view("a", ["a", "b"], {drone: 5}))
-    assert not share.accept(drone, drone, 4, _item(drone, 4))  # still queued when the view came
+    assert not share.accept(drone, drone, 4, _ns(4), _item(drone, 4))  # still queued when the view came
     assert share.counters.get("frames.done_elsewhere") == 1
-    assert share.accept(drone, drone, 6, _item(drone, 6))
+    assert share.accept(drone, drone, 6, _ns(6), _item(drone, 6))
 
 
 def test_the_view_of_an_instance_that_is_not_live_does_not_move_the_handover() -> None:
     share, taken, _ = _share("b", ["a"])
     drone = _drone_of("b", "a")
     for seq in range(4):
-        share.accept(drone, drone, seq, _item(drone, seq))
+        share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
     share._on_view(_view("z", ["b", "z"], {drone: 100}))  # z's token is gone, or never came
     share._on_view(_view("a", ["a", "b"], {drone: 1}))
     assert [int.from_bytes(t.payload, "big") for t in taken] == [2, 3]
@@ -179,7 +192,7 @@ def test_a_parked_input_pushed_out_of_the_buffer_is_counted() -> None:
     share, _, _ = _share("b", ["a"])
     drone = _drone_of("a", "b")
     for seq in range(10):
-        share.accept(drone, drone, seq, _item(drone, seq))
+        share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
     assert share.counters.get("frames.parked_dropped") == 2  # a buffer of 8
 
 
@@ -208,3 +221,72 @@ def test_a_token_that_goes_while_the_live_set_is_queried_is_not_kept_as_live() -
     asyncio.run(share.attach(Bus(), lambda d: None))  # type: ignore[arg-type]
     assert share.assignment.live == {"b"} and share.cleared()
     assert put[-1].live == ("b",)
+
+
+# -- a drone whose numbering starts again from 0 (its ingest or video source restarted mid-flight),
+# its stamps going on: until 2026-12-24 the share compared seqs alone and took the new numbering's
+# inputs for old ones at a handover
+
+
+def _restart(drone: str, share: DroneShare, old: int, new: int, finisher: str) -> list[Delivery]:
+    """``old`` inputs of the first numbering, all finished by ``finisher``, then ``new`` inputs of
+    the second (seq 0.., an hour later), none finished yet; the second numbering's items."""
+    for q in range(old):
+        share.accept(drone, drone, q, _ns(q), _item(drone, q))
+        share.finished(drone, q, _ns(q), finisher)
+    items = [_item(drone, q) for q in range(new)]
+    for q, item in enumerate(items):
+        share.accept(drone, drone, q, _ns(q, 1), item)
+    return items
+
+
+def test_after_a_drones_restart_the_heir_takes_the_new_numbering_its_old_owner_never_finished() -> None:
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("a", "b")
+    items = _restart(drone, share, 10, 6, "a")  # the first numbering's seqs 0-9 are all recent
+    for q in range(3):
+        share.finished(drone, q, _ns(q, 1), "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert taken == items[3:]
+    assert all(share.accept(drone, drone, q, _ns(q, 1), items[q]) for q in (3, 4, 5))
+    assert all(share.accept(drone, drone, q, _ns(q, 1), _item(drone, q)) for q in (6, 7))  # live again
+    assert share.counters.get("frames.done_elsewhere") == 0 and share.counters.get("frames.handed_over") == 3
+
+
+def test_a_drone_restarting_after_a_handover_is_taken_before_its_new_numbers_pass_the_old() -> None:
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("a", "b")
+    _restart(drone, share, 10, 0, "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)  # b's floor: a's last input, seq 9
+    assert taken == []
+    assert all(share.accept(drone, drone, q, _ns(q, 1), _item(drone, q)) for q in range(4))
+    assert share.counters.get("frames.done_elsewhere") == 0
+
+
+def test_a_newcomer_starts_after_what_the_old_owner_took_of_a_restarted_numbering() -> None:
+    share, taken, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    items = _restart(drone, share, 50, 5, "a")
+    share._on_view(_view("a", ["a", "b"], {drone: 2}, numbering=1))  # a took up to the new seq 2
+    assert taken == items[3:]
+    assert not share.accept(drone, drone, 2, _ns(2, 1), items[2])  # queued when the view came: a took it
+    assert all(share.accept(drone, drone, q, _ns(q, 1), items[q]) for q in (3, 4))
+    assert share.counters.get("frames.done_elsewhere") == 1
+
+
+def test_the_old_owner_says_what_it_took_of_a_restarted_numbering_and_counts_no_duplicate() -> None:
+    share, _, bus = _share("a", [])
+    views: list[ShareView] = []
+    share._publish = views.append
+    drone = _drone_of("b", "a")
+    for q in range(5):  # a processed the first numbering itself
+        assert share.accept(drone, drone, q, _ns(q), _item(drone, q))
+        share.finished(drone, q, _ns(q), "a")
+    assert share.accept(drone, drone, 0, _ns(0, 1), _item(drone, 0))
+    assert share.accept(drone, drone, 1, _ns(1, 1), _item(drone, 1))
+    share.finished(drone, 1, _ns(1, 1), "c")  # another instance's record of a new input: not one of a's
+    assert share.counters.get("frames.duplicates") == 0
+    share._on_alive(bus, KEYS.alive("analyzer", "b"), True)
+    assert dict(zip(views[-1].streams, zip(views[-1].taken, views[-1].taken_ns, strict=True), strict=True)) == {
+        drone: (1, _ns(1, 1))
+    }
