@@ -372,13 +372,12 @@ def check_bundle(path: str | Path) -> CheckReport:
     _origin(b, track, rep)
     _terrain(b, track, rep)
     if b.truth is not None:
-        import json
+        from common.sim.score import ScoreError, read_regions
 
-        try:
-            n = len(json.loads(b.truth.read_text()).get("features", []))
-            rep.parts["truth"] = {"file": b.truth.name, "regions": n}
-        except (OSError, ValueError) as err:
-            rep.add("warning", "truth", f"{b.truth.name}: {err}")
+        try:  # read as `semmap process` scores it: a file it cannot read fails that after the whole run
+            rep.parts["truth"] = {"file": b.truth.name, "regions": len(read_regions(b.truth))}
+        except ScoreError as err:
+            rep.add("error", "truth", str(err))
     else:
         rep.parts["truth"] = {"file": "none (a real flight: no score)"}
     for w in b.meta.get("warnings", []) or []:

@@ -26,6 +26,8 @@ from common.geopolygons import lonlat_to_enu
 __all__ = ["Score", "ScoreError", "read_regions", "score_files", "score_regions"]
 
 KML_NS = "{http://www.opengis.net/kml/2.2}"
+GEOMETRY_TYPES = ("Point", "MultiPoint", "LineString", "MultiLineString", "Polygon", "MultiPolygon",
+                  "GeometryCollection")  # fmt: skip
 
 
 class ScoreError(ValueError):
@@ -100,12 +102,27 @@ def read_regions(path: str | Path) -> list[Polygon]:
     except json.JSONDecodeError as err:
         msg = f"{p}: not valid JSON: line {err.lineno}: {err.msg}"
         raise ScoreError(msg) from err
-    feats = doc.get("features") if doc.get("type") == "FeatureCollection" else [doc]
+    kind = doc.get("type") if isinstance(doc, dict) else None
+    if kind not in ("FeatureCollection", "Feature", *GEOMETRY_TYPES):
+        got = f"'type' {kind!r}" if isinstance(doc, dict) else f"a JSON {type(doc).__name__}"
+        msg = f"{p}: not a GeoJSON FeatureCollection, Feature or geometry, nor a KML file of regions (got {got})"
+        raise ScoreError(msg)
+    feats = doc.get("features") if kind == "FeatureCollection" else [doc]
+    if not isinstance(feats, list | None):
+        msg = f"{p}: 'features' must be a list, got {type(feats).__name__}"
+        raise ScoreError(msg)
     out = []
     for i, f in enumerate(feats or []):
+        if not isinstance(f, dict):
+            msg = f"{p}: feature {i}: not a GeoJSON object, got {f!r:.40}"
+            raise ScoreError(msg)
         geom = f.get("geometry") if f.get("type") == "Feature" else f
         if geom is None:
             continue
+        if not isinstance(geom, dict) or geom.get("type") not in GEOMETRY_TYPES:
+            got = f"'type' {geom.get('type')!r}" if isinstance(geom, dict) else f"{geom!r:.40}"
+            msg = f"{p}: feature {i}: not a GeoJSON geometry (got {got})"
+            raise ScoreError(msg)
         try:
             out += _polys(shape(geom))
         except (ValueError, TypeError, AttributeError) as err:

@@ -281,3 +281,17 @@ def test_the_srt_focal_len_gives_the_same_camera_with_or_without_the_camera_tabl
     table = camera_for_frame(load_bundle(tmp_path / "table" / "bundle").camera, 160, 90)
     assert plain.fx == pytest.approx(table.fx, rel=0.005)  # the table's sensor is 1.340:1, not 4:3
     assert plain.fov_deg()[0] == pytest.approx(2 * math.degrees(math.atan(80 / (24.0 * 200 / 43.2666))), rel=1e-4)
+
+
+def test_bundle_check_reads_the_truth_as_process_scores_it(tmp_path: Path) -> None:
+    """A truth that is JSON but no GeoJSON (here a list) was an AttributeError traceback in `bundle
+    check`, and `semmap process` failed on it only after the whole run."""
+    video, srt = _flight(tmp_path)
+    make_bundle(_opts(tmp_path, video, srt))
+    meta_path = tmp_path / "bundle" / "bundle.json"
+    meta = json.loads(meta_path.read_text())
+    (tmp_path / "bundle" / "truth.geojson").write_text("[1, 2]")
+    meta_path.write_text(json.dumps({**meta, "truth": "truth.geojson"}))
+    rep = check_bundle(tmp_path / "bundle")
+    errors = [f.text for f in rep.findings if f.part == "truth" and f.level == "error"]
+    assert not rep.ok and errors and "truth.geojson: not a GeoJSON FeatureCollection" in errors[0], rep.format()

@@ -109,3 +109,39 @@ def test_regions_cut_at_the_antimeridian_are_scored_where_they_are() -> None:
     s = score_regions(truth, geo(_square(5, -30, 110)))  # shifted 55 m east: half overlaps
     assert s.truth_area_m2 == pytest.approx(110 * 110, rel=1e-3)
     assert s.iou == pytest.approx(55 / 165, abs=1e-3) and s.recall == pytest.approx(0.5, abs=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("text", "got"),
+    [
+        ('{"frames": 10, "iou": 0.5}', "'type' None"),  # a report.json
+        ("[1, 2]", "a JSON list"),
+        ('{"type": "Topology"}', "'type' 'Topology'"),
+    ],
+)
+def test_a_json_that_is_no_geojson_is_named_as_such(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, got: str
+) -> None:
+    """`semmap score --pred report.json` said "feature 0: bad geometry: 'NoneType' object has no
+    attribute 'lower'" (shapely's words about a dict it took for a geometry)."""
+    from services.cli import main
+
+    t = _geo(_square(0, 0, 20))
+    truth = tmp_path / "t.geojson"
+    truth.write_text(json.dumps({"type": "Feature", "properties": {}, "geometry": mapping(t)}))
+    (tmp_path / "report.json").write_text(text)
+    assert main(["score", "--truth", str(truth), "--pred", str(tmp_path / "report.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"semmap score: {tmp_path / 'report.json'}: not a GeoJSON FeatureCollection")
+    assert got in err and "lower" not in err and "Traceback" not in err
+
+
+def test_a_feature_without_a_geometry_object_is_named(tmp_path: Path) -> None:
+    doc = {"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": None}, {"type": "Feature",
+           "geometry": {"kind": "Polygon"}}]}  # fmt: skip
+    (tmp_path / "f.geojson").write_text(json.dumps(doc))
+    with pytest.raises(ScoreError, match=r"f.geojson: feature 1: not a GeoJSON geometry \(got 'type' None\)"):
+        read_regions(tmp_path / "f.geojson")
+    (tmp_path / "g.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": {"a": 1}}))
+    with pytest.raises(ScoreError, match="g.geojson: 'features' must be a list, got dict"):
+        read_regions(tmp_path / "g.geojson")
