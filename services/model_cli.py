@@ -111,6 +111,10 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 def prepare_training(args: argparse.Namespace) -> TrainingJob:
     """The settings and data of a ``semmap train`` command line (parsed), each flag checked."""
     cfg = train_config(args)
+    if cfg.init:  # said before the minutes the data takes, not after
+        from common.model.detector import load_weights
+
+        load_weights(cfg.init)
     seconds: dict[str, float] = {}
     miner, meta = None, ({"car_parks": args.car_parks} if args.car_parks else {})
     if args.real_look:

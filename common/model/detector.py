@@ -76,20 +76,27 @@ def load_weights(path: str | Path) -> tuple[DroneNet, tuple[float, float, float]
         raise ModelError(msg)
     try:
         blob = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many kinds for a broken file
-        msg = f"could not load weights {p}: {err}"
+    except Exception as err:  # torch raises many kinds for a broken file, in paragraphs of advice
+        log.debug("torch.load(%s): %s", p, err)
+        msg = f"could not read weights file {p} (not a semmap/torch weights file)"
         raise ModelError(msg) from err
     if not isinstance(blob, dict) or blob.get("format") != "semmap-dronenet":
-        fmt = blob.get("format") if isinstance(blob, dict) else None
-        msg = f"{p} is not a semmap DroneNet weights file (format {fmt!r})"
+        what = f"format {blob.get('format')!r}" if isinstance(blob, dict) else f"a {type(blob).__name__}"
+        msg = f"could not read weights file {p} (a torch file, but not semmap's: {what}, not a 'semmap-dronenet' dict)"
+        raise ModelError(msg)
+    state, mean_bgr = blob.get("state_dict"), blob.get("mean_bgr", MEAN_BGR)
+    if not isinstance(state, dict) or not isinstance(mean_bgr, list | tuple) or len(mean_bgr) != 3:
+        msg = f"{p}: a semmap weights file without a state_dict or a 3-value mean_bgr (got mean_bgr {mean_bgr!r:.60})"
         raise ModelError(msg)
     net = DroneNet()
     try:
-        net.load_state_dict(blob["state_dict"])
+        net.load_state_dict(state)
     except RuntimeError as err:
-        msg = f"{p}: weights do not fit DroneNet: {err}"
+        lines = [line.strip() for line in str(err).splitlines()[1:] if line.strip()]  # under torch's heading
+        detail = "; ".join(lines) or str(err)
+        msg = f"{p}: weights do not fit DroneNet: {detail if len(detail) <= 200 else detail[:200] + '...'}"
         raise ModelError(msg) from err
-    mean = tuple(float(x) for x in blob.get("mean_bgr", MEAN_BGR))
+    mean = tuple(float(x) for x in mean_bgr)
     return net, (mean[0], mean[1], mean[2]), dict(blob.get("meta", {}))
 
 
