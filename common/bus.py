@@ -20,6 +20,7 @@ import collections
 import enum
 import json
 import logging
+import re
 import time
 from collections.abc import Awaitable, Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -41,12 +42,40 @@ log = logging.getLogger(__name__)
 HEARTBEAT_S = 1.0  # advanced publishers tell their newest sample number this often (loss detection)
 
 
+def zenoh_error(err: BaseException) -> str:
+    """Zenoh's error text without its Rust source location (`` at /root/.cargo/.../x.rs:388.``) and
+    debug wrappings (``Str("unknown key")``, ``[Single(tcp/...)]``): what a user can act on."""
+    text = re.sub(r"\s+at \S+\.rs:\d+(:\d+)?\.?$", "", str(err).strip())
+    text = re.sub(r'^Str\("(.*)"\)$', r"\1", text)
+    return re.sub(r"Single\(([^()]*)\)", r"\1", text)
+
+
+def _endpoints(conf: zenoh.Config, key: str, mode: str) -> list[str]:
+    """The endpoints ``conf`` holds under ``key`` for ``mode`` (Zenoh keeps a list, or one per mode)."""
+    try:
+        got = json.loads(conf.get_json(key))
+    except Exception:  # only for a message: say nothing rather than fail on it
+        return []
+    got = got.get(mode, []) if isinstance(got, dict) else got
+    return [str(e) for e in got] if isinstance(got, list) else []
+
+
+def _where(conf: zenoh.Config) -> str:
+    """The mode and endpoints a session of ``conf`` uses (defaults and the Zenoh file included)."""
+    try:
+        mode = json.loads(conf.get_json("mode")) or "peer"
+    except Exception:  # only for a message
+        mode = "peer"
+    connect, listen = _endpoints(conf, "connect/endpoints", mode), _endpoints(conf, "listen/endpoints", mode)
+    return f"{mode} mode; connect to {', '.join(connect) or 'none'}; listen on {', '.join(listen) or 'none'}"
+
+
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     """The Zenoh configuration of ``cfg``: file, then mode and endpoints, then ``cfg`` insertions."""
     try:
         conf = zenoh.Config.from_file(cfg.zenoh_config) if cfg.zenoh_config else zenoh.Config()
     except Exception as err:  # zenoh raises ZError for a bad file
-        msg = f"bus.zenoh_config {cfg.zenoh_config!r}: {err}"
+        msg = f"bus.zenoh_config {cfg.zenoh_config!r}: {zenoh_error(err)}"
         raise ConfigError(msg) from err
     listen, connect = list(cfg.listen), list(cfg.connect)
     mode = cfg.mode or ("" if cfg.zenoh_config else "peer")  # empty: the file's own mode
@@ -74,7 +103,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         try:
             conf.insert_json5(key, value)
         except Exception as err:  # zenoh raises ZError for an unknown key or bad value
-            msg = f"zenoh setting {key}={value}: {err}"
+            msg = f"zenoh setting {key}={value}: {zenoh_error(err)}"
             raise ConfigError(msg) from err
     return conf
 
@@ -264,8 +293,7 @@ class Bus:
         try:
             session = await asyncio.to_thread(zenoh.open, conf)
         except Exception as err:  # ZError: bad endpoint, port in use in router mode, ...
-            where = f"{cfg.mode or 'peer'}, connect {list(cfg.connect)}, listen {list(cfg.listen)}"
-            msg = f"could not open a Zenoh session ({where}): {err}"
+            msg = f"could not open a Zenoh session ({_where(conf)}): {zenoh_error(err)}"
             raise ConfigError(msg) from err
         return cls(session, Keys(cfg.root), asyncio.get_running_loop())
 

@@ -274,3 +274,43 @@ def test_two_names_of_one_bus_field_that_disagree_are_refused() -> None:
         load_settings({"bus": BusConfig}, env=dict(reversed(both.items())))
     same = {"SEMMAP_CONNECT": "tcp/a:1", "SEMMAP_BUS_CONNECT": "tcp/a:1"}
     assert load_settings({"bus": BusConfig}, env=same)["bus"].connect == ("tcp/a:1",)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_no_router_names_the_endpoint_tried_without_zenohs_source_path(capsys: pytest.CaptureFixture[str]) -> None:
+    """`semmap health analyzer` said "(client, connect [], listen []): ... Timeout! at
+    /root/.cargo/git/checkouts/.../orchestrator.rs:388" although it had tried the default endpoint."""
+    from services.cli import main
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"  # nobody listens there
+    assert main(["health", "analyzer", "--connect", endpoint, "--timeout", "1"]) == 1
+    err = capsys.readouterr().err
+    assert f"could not open a Zenoh session (client mode; connect to {endpoint}; listen on none): " in err, err
+    assert f"Unable to connect to any of [{endpoint}]" in err and ".rs:" not in err and "Single(" not in err
+
+
+def test_the_endpoints_said_are_those_zenoh_is_given() -> None:
+    from common.bus import _where, zenoh_config
+
+    # no endpoint flag: the defaults (a client connects to the local router's meeting point)
+    got = _where(zenoh_config(BusConfig(mode="client")))
+    assert got == "client mode; connect to tcp/127.0.0.1:7447; listen on none"
+    got = _where(zenoh_config(BusConfig()))
+    assert got == "peer mode; connect to tcp/127.0.0.1:7447; listen on tcp/127.0.0.1:7447, tcp/127.0.0.1:0"
+    got = _where(zenoh_config(BusConfig(mode="router", cfg=('listen/endpoints:["tcp/0.0.0.0:7448"]',))))
+    assert got == "router mode; connect to none; listen on tcp/0.0.0.0:7448"  # a --cfg insertion counts too
+
+
+def test_zenoh_setting_errors_are_without_rust_wrappings() -> None:
+    from common.bus import zenoh_config
+
+    with pytest.raises(ConfigError) as got:
+        zenoh_config(BusConfig(cfg=("nonsense/x:1",)))
+    assert str(got.value) == "zenoh setting nonsense/x=1: unknown key"
