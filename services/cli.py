@@ -171,7 +171,19 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--patches", type=int, default=640, help="train: patches (and windows, at most) made per command")
     b.add_argument("--steps", type=int, default=8, help="train: steps timed per command (after one untimed)")
     b.set_defaults(func=_cmd_bench)
+    _name_leaves(p)
     return p
+
+
+def _name_leaves(p: argparse.ArgumentParser) -> None:
+    """Every command that runs (a parser without subcommands) keeps its own name (``semmap bundle
+    make``, ``semmap run analyzer``), for its errors to say, as argparse's own do."""
+    subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        p.set_defaults(command_prog=p.prog)
+    for action in subs:
+        for child in action.choices.values():
+            _name_leaves(child)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -183,7 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         code: int = args.func(args)
     except (ValueError, OSError, RuntimeError) as err:  # our errors name the field and the value
-        print(f"semmap {args.command}: error: {err}", file=sys.stderr)
+        print(f"{args.command_prog}: error: {err}", file=sys.stderr)
         return 2
     return code
 
