@@ -109,6 +109,9 @@ def load_bundle(path: str | Path) -> Bundle:
     """The bundle in folder ``path``; :class:`BundleError` naming what is missing or wrong."""
     root = Path(path)
     meta_path = root / "bundle.json"
+    if not root.is_dir():
+        msg = f"bundle folder {root} does not exist" if not root.exists() else f"{root} is a file, not a bundle folder"
+        raise BundleError(msg)
     try:
         meta = json.loads(meta_path.read_text())
     except FileNotFoundError:

@@ -295,3 +295,16 @@ def test_bundle_check_reads_the_truth_as_process_scores_it(tmp_path: Path) -> No
     rep = check_bundle(tmp_path / "bundle")
     errors = [f.text for f in rep.findings if f.part == "truth" and f.level == "error"]
     assert not rep.ok and errors and "truth.geojson: not a GeoJSON FeatureCollection" in errors[0], rep.format()
+
+
+def test_bundle_check_says_a_folder_that_is_not_there(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`semmap bundle check nonexist` said "is not a flight bundle: no bundle.json"."""
+    from services.cli import main
+
+    assert main(["bundle", "check", str(tmp_path / "nonexist")]) == 1
+    assert f"ERROR   bundle: bundle folder {tmp_path / 'nonexist'} does not exist" in capsys.readouterr().out
+    (tmp_path / "video.mp4").write_bytes(b"")
+    with pytest.raises(BundleError, match=r"video.mp4 is a file, not a bundle folder"):
+        load_bundle(tmp_path / "video.mp4")
+    with pytest.raises(BundleError, match=r"is not a flight bundle: no bundle.json"):
+        load_bundle(tmp_path)  # a folder without one
