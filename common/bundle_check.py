@@ -314,6 +314,13 @@ def _terrain(b: Bundle, track: Track | None, rep: CheckReport) -> None:
         "occupied_voxels": grid.n_occupied,
     }
     rep.parts["terrain"] = part
+    if tmeta.get("origin_given") is False:
+        rep.add(
+            "warning",
+            "terrain",
+            f"{b.terrain.name} is in a local frame and no --origin was given: it is placed about the first "
+            "fix's take-off point, off by the distance from there to its true origin (remake with --origin)",
+        )
     if track is None or not track.has_fix.any():
         return
     ok = track.has_fix & np.isfinite(track.alt)

@@ -332,12 +332,14 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
     if opts.origin is None:
         notes.append(
             f"{src.name} is in a local frame and no --origin was given: assumed ENU about the first fix's "
-            "take-off point"
+            "take-off point, which misplaces the terrain by the distance from there to its true origin"
         )
+    given = {"origin_given": opts.origin is not None}  # bundle check warns when not
     if suffix == ".bt":
         grid = read_bt(src, keep_free=False)
         shutil.copy2(src, out / "terrain.bt")
-        return {"bt": "terrain.bt", "resolution": grid.resolution, "frame": "enu", "kind": "bt", "source": str(src)}
+        return {"bt": "terrain.bt", "resolution": grid.resolution, "frame": "enu", "kind": "bt", "source": str(src),
+                **given}  # fmt: skip
     if suffix == ".npz":
         hm = _read_heightmap(src)
         if hm is not None:
@@ -345,10 +347,12 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
             res = opts.resolution_m or min(cell, 1.0)
             grid = heightmap_ground(heights, (ox, oy), cell, res, z_top=float(heights.max()) + _TERRAIN_Z_TOP)
             save_npz(grid, out / "terrain.npz")
-            return {"npz": "terrain.npz", "resolution": res, "frame": "enu", "kind": "heightmap", "source": str(src)}
+            return {"npz": "terrain.npz", "resolution": res, "frame": "enu", "kind": "heightmap", "source": str(src),
+                    **given}  # fmt: skip
         grid = load_npz(src)
         shutil.copy2(src, out / "terrain.npz")
-        return {"npz": "terrain.npz", "resolution": grid.resolution, "frame": "enu", "kind": "grid", "source": str(src)}
+        return {"npz": "terrain.npz", "resolution": grid.resolution, "frame": "enu", "kind": "grid", "source": str(src),
+                **given}  # fmt: skip
     msg = f"--terrain {src.name}: unknown terrain type (flat, .tif DEM, .bt, .npz)"
     raise BundleError(msg)
 

@@ -308,3 +308,23 @@ def test_bundle_check_says_a_folder_that_is_not_there(tmp_path: Path, capsys: py
         load_bundle(tmp_path / "video.mp4")
     with pytest.raises(BundleError, match=r"is not a flight bundle: no bundle.json"):
         load_bundle(tmp_path)  # a folder without one
+
+
+def test_a_local_terrain_without_origin_is_a_warning_of_bundle_check(tmp_path: Path) -> None:
+    """The take-off point assumed as a local terrain's origin can misplace it by any distance: bundle
+    check listed it as INFO only (what make assumed), beside the harmless notes."""
+    video, srt = _flight(tmp_path, frames=4)
+    heights = tmp_path / "heights.npz"
+    np.savez(heights, heights=np.full((81, 81), 3.0), origin_xy=np.array([-40.0, -40.0]), cell_size=1.0)
+    make_bundle(_opts(tmp_path, video, srt, terrain=str(heights)))
+    assert load_bundle(tmp_path / "bundle").meta["terrain"]["origin_given"] is False
+    rep = check_bundle(tmp_path / "bundle")
+    warned = [f.text for f in rep.findings if f.part == "terrain" and f.level == "warning"]
+    assert rep.ok and any("no --origin was given" in t and "off by the distance" in t for t in warned), rep.format()
+    assert "WARNING terrain: terrain.npz is in a local frame" in rep.format()
+    made = [f.text for f in rep.findings if f.part == "made"]
+    assert any("misplaces the terrain by the distance from there to its true origin" in t for t in made)
+    # the same terrain with its origin (here the first fix's take-off point, where it truly lies)
+    make_bundle(_opts(tmp_path, video, srt, terrain=str(heights), origin=(LAT0, LON0, GROUND_H), out=tmp_path / "o"))
+    rep = check_bundle(tmp_path / "o")
+    assert rep.ok and not [f for f in rep.findings if "--origin" in f.text], rep.format()
