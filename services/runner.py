@@ -104,15 +104,17 @@ def _flag(name: str) -> str:
 def _add_field(p: argparse.ArgumentParser, f: dataclasses.Field[Any], tp: Any) -> None:
     help_text = f.metadata.get("help", "")
     default = f.default if f.default is not dataclasses.MISSING else None
-    if default not in (None, "", ()):
-        help_text = f"{help_text} (default {default})" if help_text else f"default {default}"
     origin = typing.get_origin(tp)
+    if origin is tuple:  # a list is the flag repeated; its default as SEMMAP_* and the docs write it
+        shown = "repeat the flag for each" + (f"; default {','.join(str(v) for v in default)}" if default else "")
+        help_text = f"{help_text} ({shown})" if help_text else shown
+    elif default not in (None, ""):
+        help_text = f"{help_text} (default {default})" if help_text else f"default {default}"
     args = [a for a in typing.get_args(tp) if a is not type(None)]
     if tp is bool:
         p.add_argument(_flag(f.name), dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=help_text)
     elif origin is tuple:
-        p.add_argument(_flag(f.name), dest=f.name, action="append", default=None, metavar="VALUE",
-                       help=f"{help_text} (repeat for more)")  # fmt: skip
+        p.add_argument(_flag(f.name), dest=f.name, action="append", default=None, metavar="VALUE", help=help_text)
     elif tp in (int, float) or (args and args[0] in (int, float)):
         conv = tp if tp in (int, float) else args[0]
         p.add_argument(_flag(f.name), dest=f.name, type=conv, default=None, help=help_text)

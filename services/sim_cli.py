@@ -67,33 +67,37 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 def add_sim_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("simulate", help="render a synthetic flight with ground truth into a flight bundle")
-    s.add_argument("--out", required=True)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="bundle folder to write (video, telemetry, terrain, truth.geojson)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the scene's people and of the telemetry's noise")
     s.add_argument("--frames", type=int, default=200, help="frames of video (0 with --pattern cover: the whole flight)")
-    s.add_argument("--scene", choices=SCENES, default="square")
+    s.add_argument("--scene", choices=SCENES, default="square", help="the preset scene flown over")
     s.add_argument("--frames-dir", action="store_true", help="write frames/*.jpg instead of video.mp4")
-    s.add_argument("--width", type=int, default=1280)
-    s.add_argument("--height", type=int, default=720)
-    s.add_argument("--fps", type=float, default=10.0)
+    s.add_argument("--width", type=int, default=1280, help="frame width, pixels")
+    s.add_argument("--height", type=int, default=720, help="frame height, pixels")
+    s.add_argument("--fps", type=float, default=10.0, help="video frames per second")
     s.add_argument(
         "--pattern",
         choices=["lawnmower", "orbit", "cover"],
         default=None,
-        help="flight pattern (cover: passes over every crowd)",
+        help="flight pattern (cover: passes over every crowd; default orbit for festival, else lawnmower)",
     )
     s.add_argument("--heading", choices=["ns", "ew"], default="ns", help="cover: lines north-south or east-west")
     s.add_argument("--speed", type=float, default=6.0, help="ground speed, m/s")
     s.add_argument("--altitude", type=float, default=100.0, help="metres above the take-off point")
     s.add_argument("--pitch", type=float, default=-75.0, help="gimbal pitch, degrees (-90 = nadir)")
-    s.add_argument("--yaw", choices=["follow", "fixed"], default="follow")
+    s.add_argument("--yaw", choices=["follow", "fixed"], default="follow",
+                   help="gimbal yaw: along the flight direction (follow) or north (fixed)")  # fmt: skip
     s.add_argument("--gps-noise", type=float, default=0.5, help="GPS sigma, metres (horizontal)")
     s.add_argument("--angle-noise", type=float, default=0.3, help="gimbal angle sigma, degrees")
     s.add_argument("--clock-offset", type=float, default=0.12, help="telemetry clock minus video clock, s")
-    s.add_argument("--drone", default="sim1")
+    s.add_argument("--drone", default="sim1", help="the drone's id in the bundle (and on the bus when replayed)")
+    for a in s._actions:  # every default said, as `semmap run`'s flags say theirs
+        if a.help and a.default is not None and a.default is not False and a.default != argparse.SUPPRESS:
+            a.help += " (default %(default)s)"
     s.set_defaults(func=_cmd_simulate)
 
     c = sub.add_parser("score", help="IoU, precision, recall of predicted vs true regions")
-    c.add_argument("--truth", required=True)
+    c.add_argument("--truth", required=True, help="the true regions: a bundle's truth.geojson (GeoJSON or KML)")
     c.add_argument("--pred", required=True, help="map.geojson or map.kml")
-    c.add_argument("--json", action="store_true")
+    c.add_argument("--json", action="store_true", help="one JSON object instead of a table")
     c.set_defaults(func=_cmd_score)
