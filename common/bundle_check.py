@@ -146,7 +146,9 @@ def _telemetry(b: Bundle, rep: CheckReport) -> Track | None:
         part["span_s"] = float(stamps.max() - stamps.min()) / 1e9
     f35 = track.focal_mm35[np.isfinite(track.focal_mm35)]
     if f35.size:
-        part["focal_mm35"] = f"{f35.min():g}-{f35.max():g}" if f35.max() > f35.min() else f"{f35[0]:g}"
+        part["focal_mm35"] = float(np.median(f35))  # what bundle make takes for the camera
+        if f35.max() > f35.min():  # a zooming flight
+            part["focal_mm35_min"], part["focal_mm35_max"] = float(f35.min()), float(f35.max())
     gimbal = np.isfinite(track.yaw) & np.isfinite(track.pitch)
     part["attitudes"] = int(gimbal.sum())
     for w in track.warnings:

@@ -328,3 +328,28 @@ def test_a_local_terrain_without_origin_is_a_warning_of_bundle_check(tmp_path: P
     make_bundle(_opts(tmp_path, video, srt, terrain=str(heights), origin=(LAT0, LON0, GROUND_H), out=tmp_path / "o"))
     rep = check_bundle(tmp_path / "o")
     assert rep.ok and not [f for f in rep.findings if "--origin" in f.text], rep.format()
+
+
+def test_bundle_check_json_gives_the_focal_length_as_a_number(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`bundle check --json` gave "focal_mm35": "24" (text) while its other numbers are numbers."""
+    from services.cli import main
+
+    video, srt = _flight(tmp_path, frames=4)
+    make_bundle(_opts(tmp_path, video, srt))
+    assert main(["bundle", "check", str(tmp_path / "bundle"), "--json"]) == 0
+    tel = json.loads(capsys.readouterr().out)["telemetry"]
+    assert tel["focal_mm35"] == 24.0 and isinstance(tel["focal_mm35"], float)
+    assert "focal_mm35_min" not in tel  # one focal length: no range
+    # a zooming flight: its median (what make takes for the camera) and the range, all numbers
+    text = srt.read_text()
+    blocks = text.split("\n\n")
+    zoomed = "\n\n".join(b.replace("[focal_len: 24.00]", "[focal_len: 48.00]") if i % 2 else b
+                         for i, b in enumerate(blocks))  # fmt: skip
+    assert zoomed != text
+    srt.write_text(zoomed)
+    make_bundle(_opts(tmp_path, video, srt, out=tmp_path / "zoom"))
+    tel = check_bundle(tmp_path / "zoom").parts["telemetry"]
+    assert (tel["focal_mm35_min"], tel["focal_mm35_max"]) == (24.0, 48.0)
+    assert isinstance(tel["focal_mm35"], float) and 24.0 <= tel["focal_mm35"] <= 48.0
