@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pytest
 
@@ -39,3 +40,31 @@ def test_every_flag_of_simulate_is_described_with_its_default(name: str) -> None
     text = " ".join(sim.format_help().split())
     assert "--seed SEED seed of the scene's people and of the telemetry's noise (default 0)" in text
     assert "--fps FPS video frames per second (default 10.0)" in text
+
+
+def _leaves(p: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    return [p] if not subs else [leaf for a in subs for child in a.choices.values() for leaf in _leaves(child)]
+
+
+def test_readme_lists_every_command() -> None:
+    """README's Commands list missed `bench overload`, `model sheet`, `model export`, `demo --scene`
+    and `ingest` among `semmap run`'s services."""
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    lines = [line for line in readme.splitlines() if line.startswith("semmap ")]
+    run_line = next(line for line in lines if line.startswith("semmap run analyzer|"))
+    bench = " ".join(line for line in lines if line.startswith("semmap bench "))
+    p = build_parser()
+    for leaf in _leaves(p):
+        prog = leaf.prog
+        if prog.startswith("semmap run "):
+            assert prog.removeprefix("semmap run ") in run_line.split()[2].split("|"), prog
+        elif prog == "semmap bench":
+            what = next(a for a in leaf._actions if a.dest == "what")
+            for choice in what.choices or ():
+                assert f" {choice}" in bench or f"|{choice}" in bench, choice
+        else:
+            assert any(line.startswith(f"{prog} ") for line in lines), prog
+    demo = next(line for line in lines if line.startswith("semmap demo "))
+    for flag in ("--out", "--drones", "--scene", "--fusion"):
+        assert flag in demo, flag
