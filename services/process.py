@@ -189,17 +189,26 @@ def drop_counts(stats: dict[str, Any], reports: list[dict[str, Any]]) -> dict[st
 
 
 def _preview(bundle: Bundle, geojson: Path, out: Path) -> None:
+    """``preview.png``: the map ``geojson`` (green) and the truth (red) over the bundle's overview
+    (which shows the flight and the footprints); without one, over the coverage (cyan: the
+    footprints' union, which the mapper writes beside the map as ``<label>.coverage.geojson``) and
+    the flight track of the bundle's telemetry (yellow)."""
     from common.sim.score import read_regions
-    from services.groundstation.preview import Background, draw_preview
+    from services.groundstation.preview import COVERAGE, TRACK, Background, Layer, bundle_track, draw_preview
 
     ext = bundle.meta.get("overview_extent")
     bg = None
     if bundle.overview is not None and ext:
         bg = Background.from_file(bundle.overview, bundle.origin, (ext["x"][0], ext["x"][1], ext["y"][0], ext["y"][1]))
     layers = []
+    if bg is None:
+        coverage = geojson.with_name(geojson.name.removesuffix(".geojson") + ".coverage.geojson")
+        layers.append(Layer(read_regions(coverage) if coverage.exists() else [], COVERAGE, "coverage", fill=0.15))
+        if (track := bundle_track(bundle)) is not None:
+            layers.append(Layer([track], TRACK, "flight"))
     if bundle.truth is not None:
-        layers.append((read_regions(bundle.truth), (0, 0, 255), "truth"))
-    layers.append((read_regions(geojson) if geojson.exists() else [], (0, 220, 0), "semmap"))
+        layers.append(Layer(read_regions(bundle.truth), (0, 0, 255), "truth"))
+    layers.append(Layer(read_regions(geojson) if geojson.exists() else [], (0, 220, 0), "semmap"))
     cv2.imwrite(str(out), draw_preview(layers, background=bg, title=f"semmap process {bundle.path.name}"))
 
 

@@ -1,29 +1,42 @@
 """The preview picture of a map: north up, metres to scale, over the bundle's overview if there is one.
 
-Polygons are given in WGS84 and drawn in a local ENU frame: the bundle's (its ``overview.png``
-covers ``overview_extent`` metres about the bundle origin) or, without a bundle, one about the
-map's centre with a plain background sized to the map plus a margin. Truth (red) and map (green)
-are outlined; a scale bar and a legend say what is what (top and bottom left), the title is at the
-bottom right, clear of the caption that a simulated bundle's overview has at its bottom left.
+Shapes are given in WGS84 (lon, lat) and drawn in a local ENU frame: the bundle's (its
+``overview.png`` covers ``overview_extent`` metres about the bundle origin) or, without an
+overview, one about the shapes' centre with a plain background sized to them plus a margin.
+Polygons are outlined (a layer may also fill them lightly), lines drawn as polylines; a scale bar
+and a legend say what is what (top and bottom left), the title is at the bottom right, clear of
+the caption that a simulated bundle's overview has at its bottom left.
+
+A simulated bundle's overview already shows the flight track (yellow) and the camera footprints
+(cyan); without one, the callers draw what the run knows in the same colours: the coverage (the
+union of the footprints, ``<label>.coverage.geojson``) and the track of the bundle's telemetry
+(:func:`bundle_track`).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from shapely.geometry import Polygon
+from shapely.geometry import LineString, Polygon
 
+from common.bundle import Bundle
 from common.geodesy import GeoOrigin
 from common.geopolygons import lonlat_to_enu
 
-__all__ = ["Background", "draw_preview"]
+__all__ = ["COVERAGE", "TRACK", "Background", "Layer", "bundle_track", "draw_preview"]
 
+log = logging.getLogger(__name__)
 U8 = NDArray[np.uint8]
+BGR = tuple[int, int, int]
+TRACK: BGR = (0, 255, 255)  # yellow, as the simulator's overview draws the flight
+COVERAGE: BGR = (255, 255, 0)  # cyan, as the overview draws the camera footprints
 
 
 class Background:
@@ -38,26 +51,71 @@ class Background:
         return None if img is None else cls(np.asarray(img, np.uint8), origin, extent)
 
 
+@dataclass(frozen=True)
+class Layer:
+    """Shapes in (lon, lat) drawn in ``colour`` under ``label``; ``fill``: the opacity (0..1) of a
+    fill under the polygons' outlines (0: outlines only)."""
+
+    shapes: Sequence[Polygon | LineString]
+    colour: BGR
+    label: str
+    fill: float = 0.0
+
+
+def bundle_track(bundle: Bundle) -> LineString | None:
+    """The drone's positions during the bundle's video, from its telemetry, as a (lon, lat) line;
+    every fix when fewer than two fall in the video; None without two fixes or without readable
+    telemetry (said in the log). A fix is placed in time as the replay places it (its stamp, else
+    the video start plus its ``t_video``), shifted by the bundle's clock offset."""
+    from common.telemetry import Clock, TelemetryError, apply_utc_offset, read_track
+
+    try:
+        track = read_track(bundle.telemetry)
+        if track.clock is Clock.LOCAL and bundle.utc_offset_s is not None:
+            track = apply_utc_offset(track, bundle.utc_offset_s)
+    except TelemetryError as err:
+        log.warning("no flight track in the preview: %s", err)
+        return None
+    t_video = np.where(np.isfinite(track.t_video), track.t_video, np.nan)
+    stamp = np.where(track.stamp_ns >= 0, track.stamp_ns.astype(np.float64), bundle.video_start_ns + t_video * 1e9)
+    t = (stamp - bundle.clock_offset_s * 1e9 - bundle.video_start_ns) / 1e9  # seconds into the video
+    fix = track.has_fix
+    during = fix & (t >= -1.0 / bundle.fps) & (t <= bundle.frames / bundle.fps)
+    keep = during if during.sum() >= 2 else fix
+    if keep.sum() < 2:
+        return None
+    return LineString(np.column_stack([track.lon[keep], track.lat[keep]]))
+
+
+def _enu(shape: Polygon | LineString, origin: GeoOrigin) -> Polygon | LineString:
+    if isinstance(shape, Polygon):
+        return lonlat_to_enu(shape, origin)
+    a = np.asarray(shape.coords, dtype=np.float64)[:, :2]
+    return LineString(origin.to_enu(a[:, 1], a[:, 0], np.full(len(a), origin.h))[:, :2])
+
+
 def draw_preview(
-    layers: Sequence[tuple[Sequence[Polygon], tuple[int, int, int], str]],
+    layers: Sequence[Layer | tuple[Sequence[Polygon], BGR, str]],
     *,
     background: Background | None = None,
     size: int = 1000,
     title: str = "",
 ) -> U8:
-    """A BGR picture (size x size) of ``layers``: (polygons in lon/lat, BGR colour, legend)."""
-    polys_all = [p for polys, _, _ in layers for p in polys]
+    """A BGR picture (size x size) of ``layers`` (a :class:`Layer` or (polygons, colour, legend)),
+    drawn in their order (the last on top), their legends in that order."""
+    ls = [x if isinstance(x, Layer) else Layer(*x) for x in layers]
+    shapes_all = [s for x in ls for s in x.shapes if not s.is_empty]
     if background is not None:
         origin = background.origin
         x0, x1, y0, y1 = background.extent
         img = cv2.resize(background.image, (size, size), interpolation=cv2.INTER_AREA)
     else:
-        if polys_all:
-            minx, miny, maxx, maxy = shapely.total_bounds(polys_all)
+        if shapes_all:
+            minx, miny, maxx, maxy = shapely.total_bounds(shapes_all)
             origin = GeoOrigin((miny + maxy) / 2, (minx + maxx) / 2, 0.0)
         else:
             origin = GeoOrigin(0.0, 0.0, 0.0)
-        enu = [lonlat_to_enu(p, origin) for p in polys_all]
+        enu = [_enu(s, origin) for s in shapes_all]
         half = max([50.0] + [max(abs(c) for c in e.bounds) * 1.15 for e in enu])
         x0, x1, y0, y1 = -half, half, -half, half
         img = np.full((size, size, 3), 40, np.uint8)
@@ -66,13 +124,23 @@ def draw_preview(
     def px(xy: NDArray[np.float64]) -> NDArray[np.int32]:
         return np.round(np.column_stack([(xy[:, 0] - x0) * kx, (y1 - xy[:, 1]) * ky]) * 16).astype(np.int32)
 
-    for row, (polys, colour, label) in enumerate(layers):
-        for p in polys:
-            e = lonlat_to_enu(p, origin)
-            cv2.polylines(img, [px(np.asarray(e.exterior.coords))], True, colour, 2, cv2.LINE_AA, 4)
+    for row, layer in enumerate(ls):
+        drawn = [_enu(s, origin) for s in layer.shapes if not s.is_empty]
+        polys = [e for e in drawn if isinstance(e, Polygon)]
+        if layer.fill > 0 and polys:
+            rings = [px(np.asarray(r.coords)) for e in polys for r in (e.exterior, *e.interiors)]
+            filled = img.copy()
+            cv2.fillPoly(filled, rings, layer.colour, cv2.LINE_AA, 4)  # holes (and overlaps) stay open
+            img = cv2.addWeighted(filled, layer.fill, img, 1.0 - layer.fill, 0.0)
+        for e in drawn:
+            if isinstance(e, LineString):
+                cv2.polylines(img, [px(np.asarray(e.coords))], False, layer.colour, 2, cv2.LINE_AA, 4)
+                continue
+            cv2.polylines(img, [px(np.asarray(e.exterior.coords))], True, layer.colour, 2, cv2.LINE_AA, 4)
             for hole in e.interiors:
-                cv2.polylines(img, [px(np.asarray(hole.coords))], True, colour, 1, cv2.LINE_AA, 4)
-        cv2.putText(img, label, (10, 25 + 22 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.7, colour, 2, cv2.LINE_AA)
+                cv2.polylines(img, [px(np.asarray(hole.coords))], True, layer.colour, 1, cv2.LINE_AA, 4)
+        cv2.putText(img, layer.label, (10, 25 + 22 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.7, layer.colour, 2,
+                    cv2.LINE_AA)  # fmt: skip
     bar = 10 ** np.floor(np.log10((x1 - x0) / 4))
     cv2.line(img, (10, size - 30), (10 + round(bar * kx), size - 30), (255, 255, 255), 3)
     cv2.putText(img, f"{bar:.0f} m", (10, size - 38), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)

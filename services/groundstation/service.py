@@ -2,8 +2,11 @@
 
 At start it asks the mapper for the current maps (``<root>/map/*?format=msgpack``), so it can join
 late; then every MapState put on ``<root>/map/<label>`` updates ``<label>.kml``,
-``<label>.geojson`` and ``preview.png`` (every label over the bundle's overview, with its truth,
-when a bundle is given). Files are written atomically; an older state than the one shown is ignored.
+``<label>.geojson`` and ``preview.png`` (every label, with the bundle's truth when a bundle is
+given, over its overview, or without one beside the flight track of its telemetry). MapState
+carries the map's polygons only, not its coverage (the footprints' union, which the mapper writes
+to ``<label>.coverage.geojson``), so this preview cannot show where the drone has looked. Files are
+written atomically; an older state than the one shown is ignored.
 
 ``live.kml`` is what a user opens in Google Earth, written at start, before any map: one
 NetworkLink to ``live-maps.kml``, which holds a NetworkLink per label's file; Google Earth reloads
@@ -22,7 +25,7 @@ from pathlib import Path
 
 import cv2
 import simplekml
-from shapely.geometry import Polygon
+from shapely.geometry import LineString, Polygon
 
 from common.bus import Delivery, Intake, Overflow
 from common.counters import Counters
@@ -30,7 +33,7 @@ from common.mapfiles import areas_m2, geo_to_lonlat, geojson_text, kml_document,
 from common.messages import MapState, MessageError, decode
 from common.runtime import Context
 
-from .preview import Background, draw_preview
+from .preview import TRACK, Background, Layer, bundle_track, draw_preview
 from .settings import GroundStationSettings
 
 __all__ = ["GroundStation", "live_kml", "live_maps_kml", "make"]
@@ -76,6 +79,7 @@ class GroundStation:
         self.states: dict[str, MapState] = {}
         self.background: Background | None = None
         self.truth: list[Polygon] = []
+        self.track: LineString | None = None  # the bundle's flight, drawn where it has no overview
         self._links: list[str] = []
 
     async def warm_up(self) -> None:
@@ -96,6 +100,8 @@ class GroundStation:
         if b.overview is not None and ext:
             self.background = Background.from_file(b.overview, b.origin, (ext["x"][0], ext["x"][1], ext["y"][0],
                                                                            ext["y"][1]))  # fmt: skip
+        if self.background is None:
+            self.track = bundle_track(b)
         if b.truth is not None:
             self.truth = read_regions(b.truth)
 
@@ -147,10 +153,12 @@ class GroundStation:
 
     def _preview(self) -> None:
         layers = []
+        if self.track is not None:
+            layers.append(Layer([self.track], TRACK, "flight"))
         if self.truth:
-            layers.append((self.truth, (0, 0, 255), "truth"))
+            layers.append(Layer(self.truth, (0, 0, 255), "truth"))
         for i, (label, st) in enumerate(sorted(self.states.items())):
-            layers.append((geo_to_lonlat(st.polygons), COLOURS[i % len(COLOURS)], f"semmap {label}"))
+            layers.append(Layer(geo_to_lonlat(st.polygons), COLOURS[i % len(COLOURS)], f"semmap {label}"))
         img = draw_preview(layers, background=self.background, size=self.s.preview_size,
                            title=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()))  # fmt: skip
         ok, buf = cv2.imencode(".png", img)

@@ -1,13 +1,26 @@
-"""The preview picture's own texts stay clear of the caption a simulated bundle's overview carries."""
+"""The preview picture: its own texts stay clear of the caption a simulated bundle's overview
+carries; without an overview it shows what the run knows (coverage, flight track, map) to scale."""
 
 from __future__ import annotations
 
+import asyncio
+from pathlib import Path
+
+import cv2
 import numpy as np
+import pytest
 from shapely.geometry import box
 
+from common.bundle import Bundle, load_bundle
+from common.bundle_make import make_bundle
 from common.geodesy import GeoOrigin
 from common.geopolygons import enu_to_lonlat
+from common.mapfiles import geojson_text
 from services.groundstation.preview import Background, draw_preview
+from services.groundstation.service import GroundStation
+from services.groundstation.settings import GroundStationSettings
+from services.process import _preview
+from tests.unit.test_bundle_make import _flight, _opts
 
 
 def test_the_title_is_drawn_clear_of_the_overview_s_caption_at_the_bottom_left() -> None:
@@ -23,3 +36,79 @@ def test_the_title_is_drawn_clear_of_the_overview_s_caption_at_the_bottom_left()
     assert np.array_equal(caption, grey[size - 26 :, : size // 2])
     title = img[size - 26 :, size // 2 :]
     assert (title > 200).all(axis=-1).sum() > 50  # the title is there, white, at the bottom right
+
+
+# -- a bundle without an overview (one made by `semmap bundle make` from a video and its SRT) --------
+YELLOW, CYAN = "track", "coverage"
+
+
+def _where(img: np.ndarray, colour: str) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the pixels in the colour the overview gives the flight (yellow) or the
+    footprints (cyan), outside the legend (top left)."""
+    b, g, r = (img[..., k].astype(int) for k in range(3))
+    hit = (g > 200) & ((b < 80) & (r > 200) if colour == YELLOW else (b > 200) & (r < 80))
+    hit[:90, :220] = False
+    return np.nonzero(hit)
+
+
+@pytest.fixture
+def made_bundle(tmp_path: Path) -> Bundle:
+    """test_bundle_make's flight: 80 m up, north at 5 m/s from the take-off point (the bundle's
+    origin), 12 frames at 2 fps and their SRT; no overview, no truth."""
+    video, srt = _flight(tmp_path)
+    make_bundle(_opts(tmp_path, video, srt))
+    b = load_bundle(tmp_path / "bundle")
+    assert b.overview is None and b.truth is None
+    return b
+
+
+def test_the_preview_of_a_bundle_without_an_overview_shows_the_coverage_and_the_flight_where_they_are(
+    made_bundle: Bundle, tmp_path: Path
+) -> None:
+    """The preview of `semmap bundle make`'s bundle was grey but for its legend and a 10 m bar: only a
+    simulated bundle's overview showed the flight and the footprints. Now the coverage the mapper
+    wrote (cyan) and the telemetry's track (yellow) are drawn, to scale, with the map (green)."""
+    b = made_bundle
+    out = tmp_path / "out"
+    out.mkdir()
+    cover = box(-25.0, -15.0, 25.0, 50.0)  # ENU metres about the origin: around the 0..30 m flight
+    crowd = box(7.0, 17.0, 13.0, 23.0)
+    for name, poly in (("crowd.coverage.geojson", cover), ("crowd.geojson", crowd)):
+        geo = enu_to_lonlat(poly, b.origin)
+        (out / name).write_text(geojson_text("crowd", [geo], [poly.area], (), 1, "evidence"))
+    _preview(b, out / "crowd.geojson", out / "preview.png")
+    img = cv2.imread(str(out / "preview.png"))
+    assert img.shape == (1000, 1000, 3)
+    rows, cols = _where(img, CYAN)
+    assert rows.size > 500, "no coverage outline"
+    top, bottom, left, right = rows.min(), rows.max(), cols.min(), cols.max()
+    assert left > 0 and right < 999 and top > 0 and bottom < 999  # all of it in the picture
+    assert bottom - top > 600  # and sized to it: the 65 m of coverage fill most of the 1000 px
+    k = (right - left) / 50.0  # px per metre, the same north and east (to scale)
+    assert (bottom - top) / 65.0 == pytest.approx(k, rel=0.03)
+
+    def at(x: float, y: float) -> tuple[float, float]:  # ENU metres -> (row, column)
+        return bottom - (y + 15.0) * k, left + (x + 25.0) * k
+
+    rows, cols = _where(img, YELLOW)
+    assert rows.size > 100, "no flight track"
+    # the SRT has a fix per frame: frame 0 at the origin, frame 11 5.5 s (27.5 m) north
+    (r_end, c0), (r_start, _) = at(0.0, 27.5), at(0.0, 0.0)
+    assert np.abs(cols - c0).max() <= 4  # straight north along x = 0
+    assert rows.min() == pytest.approx(r_end, abs=4) and rows.max() == pytest.approx(r_start, abs=4)
+    r, c = at(10.0, 20.0)  # the map's crowd, green, at its place
+    assert tuple(img[round(r), round(c - 3.0 * k)]) == pytest.approx((0, 220, 0), abs=40)
+    inside = img[round(r), round(c - 12.0 * k)].astype(int)  # within the coverage: lightly filled cyan
+    assert inside[0] > inside[2] + 20 and inside[1] > inside[2] + 20
+
+
+def test_the_ground_station_draws_the_bundle_s_flight_where_it_has_no_overview(
+    made_bundle: Bundle, tmp_path: Path
+) -> None:
+    """MapState carries no coverage, so the ground station's preview can show the flight only."""
+    gs = GroundStation(GroundStationSettings(out=str(tmp_path / "gs"), bundle=str(made_bundle.path)))
+    asyncio.run(gs.warm_up())
+    gs._preview()
+    rows, cols = _where(cv2.imread(str(tmp_path / "gs" / "preview.png")), YELLOW)
+    assert rows.size > 100, "no flight track"
+    assert rows.max() - rows.min() > 200 and cols.max() - cols.min() < 10  # north, 27.5 m, in the picture's middle
