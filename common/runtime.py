@@ -7,13 +7,17 @@ subscribes, then calls ``ctx.ready()``, which declares the liveliness token
 listening), and works until ``ctx.stopping`` is set; then it drains what it has queued and returns.
 The runtime installs SIGINT/SIGTERM handlers while the service runs (never at import; a second
 signal while it drains cancels the drain: exit 1, as a second Ctrl-C is meant), answers
-``<root>/@stats/<service>/<instance>`` with the counters, and on exit logs them.
+``<root>/@stats/<service>/<instance>`` with the counters, and on exit logs them and, given a
+``stats_file`` (``semmap run <service> --stats-file F``), writes there what ``@stats`` would answer
+then, as JSON: the counters after the drain (a query before the stop misses what the drain does: the
+mapper's final publication and files).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import os
 import re
@@ -22,6 +26,7 @@ import socket
 import time
 from collections.abc import Awaitable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import msgpack
@@ -112,8 +117,9 @@ class Context:
         }
 
 
-async def serve(service: Service, cfg: BusConfig) -> int:
-    """Run ``service`` on a bus opened from ``cfg`` until it returns or a signal stops it."""
+async def serve(service: Service, cfg: BusConfig, stats_file: str | os.PathLike[str] | None = None) -> int:
+    """Run ``service`` on a bus opened from ``cfg`` until it returns or a signal stops it; at exit
+    its stats go to ``stats_file`` (JSON, written atomically) when given."""
     loop = asyncio.get_running_loop()
     instance = instance_name(cfg.instance)
     bus = await Bus.open(cfg)
@@ -157,7 +163,20 @@ async def serve(service: Service, cfg: BusConfig) -> int:
             loop.remove_signal_handler(sig)
         await bus.close()
         log.info("%s/%s counters: %s", service.name, instance, service.counters.summary())
+        if stats_file is not None:
+            _write_stats(Path(stats_file), ctx)
     return code
+
+
+def _write_stats(path: Path, ctx: Context) -> None:
+    """``ctx.stats()`` as JSON into ``path`` (through a temporary file: a reader sees all or none);
+    a failure is logged, never raised over the service's own outcome."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(ctx.stats(), default=str))
+        tmp.replace(path)
+    except (OSError, TypeError, ValueError) as err:
+        log.error("%s/%s: could not write the stats to %s: %s", ctx.service, ctx.instance, path, err)
 
 
 async def _until_done_or_set(task: asyncio.Future[Any], event: asyncio.Event, timeout: float | None = None) -> None:
@@ -199,6 +218,6 @@ async def _no_namesake(bus: Bus, service: str, instance: str) -> None:
         raise ConfigError(msg)
 
 
-def run_service(service: Service, cfg: BusConfig) -> int:
+def run_service(service: Service, cfg: BusConfig, stats_file: str | os.PathLike[str] | None = None) -> int:
     """The process entry of a service: ``asyncio.run(serve(...))``."""
-    return asyncio.run(serve(service, cfg))
+    return asyncio.run(serve(service, cfg, stats_file))

@@ -9,7 +9,9 @@ collects what they made. On loopback, on a free port:
 3. one lossless replay per bundle (``semmap run replay --lossless``): each ends when the pipeline
    has finished every one of its frames (the stages' Progress records);
 4. it asks every service for its counters (``@stats``), stops the services with SIGTERM (they drain
-   and the mapper writes its final files), and writes into ``DIR``: ``crowd.kml``,
+   and the mapper publishes its final map and writes its final files), takes each service's final
+   counters from the file it writes at exit (``--stats-file``; the query's stand in for a service
+   that wrote none, killed after not stopping), and writes into ``DIR``: ``crowd.kml``,
    ``crowd.geojson`` (the mapper's), ``preview.png``, ``report.json`` (frames, drops per reason,
    per-stage latency p50/p95 and, with truth: ``iou``, ``precision``, ``recall`` and
    ``iou_observed``, the IoU within the union of the camera footprints) and the truth's copy.
@@ -101,10 +103,17 @@ class Topology:
         self.procs: list[_Proc] = []
         (out / "logs").mkdir(parents=True, exist_ok=True)
 
+    def stats_file(self, name: str) -> Path:
+        """Where process ``name`` writes its stats at exit (``--stats-file``)."""
+        return self.out / "logs" / f"{name}.stats.json"
+
     async def start(self, name: str, service: str, *args: str) -> _Proc:
         bus = ["--listen", self.endpoint] if service == "router" else \
             ["--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"]  # fmt: skip
-        cmd = [sys.executable, "-m", "services.cli", "run", service, *bus, "--instance", name, *args]
+        stats = self.stats_file(name)
+        stats.unlink(missing_ok=True)  # an earlier run's, in the same folder, is not this one's
+        cmd = [sys.executable, "-m", "services.cli", "run", service, *bus, "--instance", name,
+               "--stats-file", str(stats), *args]  # fmt: skip
         log_path = self.out / "logs" / f"{name}.log"
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.opts.env}
         with log_path.open("wb") as f:
@@ -113,6 +122,19 @@ class Topology:
         self.procs.append(p)
         log.debug("started %s: %s", name, " ".join(cmd))
         return p
+
+    def final_stats(self, procs: Sequence[_Proc], queried: dict[str, Any]) -> dict[str, Any]:
+        """``queried`` (``service/instance`` -> its ``@stats`` answer) with the stats each of ``procs``
+        (stopped) wrote at exit in place of its answer: those hold what the drain did too."""
+        out = dict(queried)
+        for p in procs:
+            try:
+                st = json.loads(self.stats_file(p.name).read_text())
+            except (OSError, ValueError) as err:
+                log.warning("%s wrote no stats at exit (%s): its counters are from before its stop", p.name, err)
+                continue
+            out[f"{st['service']}/{st['instance']}"] = st
+        return out
 
     def dead(self) -> list[_Proc]:
         return [p for p in self.procs if p.proc.returncode is not None]
@@ -295,6 +317,7 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
         await top.stop([mapper])
         await top.stop(gs)
         await top.stop(top.procs)
+        stats = top.final_stats(top.procs, stats)  # after the drains: the mapper's last map and files
         if mapper.proc.returncode != 0:
             msg = f"the mapper ended with exit {mapper.proc.returncode}:\n{mapper.tail()}"
             raise ProcessError(msg)

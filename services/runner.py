@@ -1,11 +1,12 @@
 """`semmap run <service>`: one sub-command per service, its flags made from its settings dataclass.
 
 Every service takes the bus flags (``--config F``, ``--connect EP``, ``--listen EP``, ``--mode``,
-``--root KEY``, ``--cfg KEY:VALUE``, ``--zenoh-config F``, ``--instance ID``) and one flag per
-field of its own settings (``overlay_port`` -> ``--overlay-port``; booleans as ``--x/--no-x``; lists
-repeat the flag). Flags not given leave the lower layers (TOML file, ``SEMMAP_*``) in force.
-Settings modules are light (no torch, no numba) so that building the parser is quick; the service
-itself is imported only when it runs.
+``--root KEY``, ``--cfg KEY:VALUE``, ``--zenoh-config F``, ``--instance ID``), ``--stats-file F``
+(its stats at exit, as JSON: what ``semmap process`` reports) and one flag per field of its own
+settings (``overlay_port`` -> ``--overlay-port``; booleans as ``--x/--no-x``; lists repeat the flag).
+Flags not given leave the lower layers (TOML file, ``SEMMAP_*``) in force. Settings modules are
+light (no torch, no numba) so that building the parser is quick; the service itself is imported
+only when it runs.
 """
 
 from __future__ import annotations
@@ -171,7 +172,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if spec.name == "router" and args.mode is None:
         bus = router_bus(bus)
     log.info("%s settings: %s", spec.name, settings)
-    return run_service(spec.make(settings), bus)
+    return run_service(spec.make(settings), bus, args.stats_file)
 
 
 def add_run_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -180,6 +181,9 @@ def add_run_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     for spec in SERVICES.values():
         p = rs.add_parser(spec.name, help=spec.help)
         add_bus_arguments(p)
+        p.add_argument("--stats-file", default=None, metavar="F",
+                       help="at exit, write the service's stats (what @stats answers, after the drain) "
+                            "to F as JSON")  # fmt: skip
         cls = spec.settings_class()
         hints = typing.get_type_hints(cls)
         g = p.add_argument_group(spec.name)

@@ -120,6 +120,26 @@ def test_the_map_matches_the_truth_and_the_report_says_so(bundle: Path, run: tup
     assert cv2.imread(str(out / "preview.png")).shape == (1000, 1000, 3)
 
 
+def _exit_counters(log: Path) -> dict[str, int]:
+    """The counters a service logged at exit (common/runtime.py: ``<service>/<instance> counters: k=v, ...``)."""
+    line = next(x for x in reversed(log.read_text().splitlines()) if " counters: " in x)
+    text = line.split(" counters: ", 1)[1]
+    return {} if text == "nothing counted" else {k: int(v) for k, v in (kv.rsplit("=", 1) for kv in text.split(", "))}
+
+
+def test_the_report_holds_the_counters_the_services_had_at_exit(run: tuple[Path, dict[str, Any]]) -> None:
+    """The report's counters were read before the stops: the mapper's last MapState and file write,
+    made while it drains, were missing (maps.published 286 where its exit log said 287)."""
+    out, report = run
+    services = report["services"]
+    assert {"mapper/mapper", "groundstation/groundstation", "projector/projector", "analyzer/analyzer1"} <= set(
+        services
+    )
+    for key, counters in services.items():
+        assert counters == _exit_counters(out / "logs" / f"{key.split('/')[1]}.log"), key
+    assert services["mapper/mapper"]["maps.published"] >= 1
+
+
 def test_the_map_files_are_what_google_earth_and_gis_tools_expect(run: tuple[Path, dict[str, Any]]) -> None:
     out, _ = run
     gj = json.loads((out / "crowd.geojson").read_text())

@@ -1,11 +1,16 @@
 """A service's life under real signals: SIGTERM while it warms up ends it there, with no token;
-SIGTERM while it runs drains it; either way the process exits 0 and the token is gone."""
+SIGTERM while it runs drains it; either way the process exits 0 and the token is gone; given a
+stats file, it writes its stats there at exit, after the drain."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
+from pathlib import Path
+
+import msgpack
 
 from common.bus import Bus
 from common.counters import Counters
@@ -100,6 +105,47 @@ def test_a_second_signal_while_draining_stops_the_service_now(endpoint: str) -> 
         os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C again
         assert await asyncio.wait_for(task, 5) == 1  # cancelled: not a clean drain
         assert await watcher.wait_gone(watcher.keys.alive_of("probe"), timeout=10)
+        await watcher.close()
+
+    asyncio.run(main())
+
+
+class Publisher(Slow):
+    """A service whose drain does work that counts (the mapper's last publication and files)."""
+
+    async def run(self, ctx: Context) -> None:
+        self.counters.inc("maps.published")
+        self.ran.set()
+        ctx.ready()
+        await ctx.stopping.wait()
+        self.counters.inc("maps.published")  # the final state, published while draining
+        self.drained = True
+
+
+def test_the_stats_file_holds_the_counters_after_the_drain_which_a_query_before_the_stop_misses(
+    endpoint: str, tmp_path: Path
+) -> None:
+    """`semmap process` read its report's counters with an @stats query after the replays and
+    before the stops: the mapper's last MapState and file write (its drain) were missing from it
+    (maps.published 286 where the mapper's exit log said 287). At exit the service writes its
+    stats to ``stats_file``: what @stats would answer then."""
+
+    async def main() -> None:
+        pub = Publisher()
+        pub.warmed.set()
+        watcher = await Bus.open(peer_cfg(endpoint, first=True))
+        stats_file = tmp_path / "probe.stats.json"
+        task = asyncio.create_task(serve(pub, peer_cfg(endpoint, first=False, instance="p0"), stats_file))
+        assert not await watcher.wait_alive(["probe"], timeout=10)
+        ((_, before),) = await watcher.get(watcher.keys.stats("probe", "p0"), timeout=10)
+        assert msgpack.unpackb(before)["counters"] == {"maps.published": 1}
+        assert not stats_file.exists()  # written at exit, not before
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert await asyncio.wait_for(task, 10) == 0 and pub.drained
+        final = json.loads(stats_file.read_text())
+        assert (final["service"], final["instance"]) == ("probe", "p0")
+        assert final["counters"] == {"maps.published": 2}
+        assert [p.name for p in tmp_path.iterdir()] == ["probe.stats.json"]  # no temporary left
         await watcher.close()
 
     asyncio.run(main())
