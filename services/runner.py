@@ -131,7 +131,12 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
                         "so every service can share one file")  # fmt: skip
     g.add_argument("--connect", action="append", default=None, metavar="EP", help="Zenoh endpoint to connect to")
     g.add_argument("--listen", action="append", default=None, metavar="EP", help="Zenoh endpoint to listen on")
-    g.add_argument("--mode", choices=["peer", "client", "router"], default=None)
+    g.add_argument(
+        "--mode",
+        choices=["peer", "client", "router"],
+        default=None,
+        help="Zenoh session mode (default: the Zenoh file's, else peer; router for `run router`)",
+    )
     g.add_argument("--root", default=None, help="key root (default semmap)")
     g.add_argument("--cfg", action="append", default=None, metavar="KEY:VALUE", help="a Zenoh setting (JSON5 value)")
     g.add_argument("--zenoh-config", dest="zenoh_config", default=None, help="a Zenoh JSON5 configuration file")

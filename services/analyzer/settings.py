@@ -20,16 +20,22 @@ class AnalyzerSettings:
     lossless: bool = field(default=False, metadata={"help": "refuse (and count) rather than drop frames when full"})
     queue: int = field(default=0, metadata={"help": "frames queued per drone (0: 2 live, 32 lossless)"})
     batch: int = field(default=1, metadata={"help": "frames of different drones run in one pass, at most"})
-    bundle: str = field(default="", metadata={"help": "take the telemetry clock offset from this bundle"})
+    bundle: str = field(default="", metadata={"help": "take the telemetry clock offset from this bundle (empty: none)"})
     clock_offset_s: float | None = field(
         default=None, metadata={"help": "telemetry clock minus video clock, s (default: the bundle's, else 0)"}
     )
     drone_clock_offsets: tuple[str, ...] = field(
         default=(), metadata={"help": "DRONE=SECONDS: a clock offset for one drone (overrides clock_offset_s)"}
     )
-    scale: str = field(default="telemetry", metadata={"help": "inference scale: telemetry, default or a number"})
+    scale: str = field(
+        default="telemetry",
+        metadata={"help": "inference scale: telemetry (aims at --target-gsd), default (--max-side) or a factor 0.05-2"},
+    )
     target_gsd: float = field(default=0.12, metadata={"help": "ground sampling distance (m/px) the scale aims at"})
-    max_side: int = field(default=700, metadata={"help": "longest side of the working image without telemetry"})
+    max_side: int = field(
+        default=700,
+        metadata={"help": "longest side of the working image at the default scale (also without telemetry), pixels"},
+    )
     threads: int = field(default=0, metadata={"help": "torch threads (0: torch's default)"})
     nice: int = field(
         default=10, metadata={"help": "niceness added to the detector's threads (0: none): inference yields to I/O"}
@@ -45,15 +51,22 @@ class AnalyzerSettings:
     share: bool = field(default=True, metadata={"help": "share drones with the other live analyzers (rendezvous hash)"})
     handover_buffer: int = field(default=16, metadata={"help": "frames kept per unassigned drone for a handover"})
     alive_delay_s: float = field(
-        default=0.0, metadata={"help": "apply the others' liveliness changes this late (rehearses a slow network)"}
+        default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
     )
-    overlay_port: int = field(default=0, metadata={"help": "serve the newest frame + heatmap as MJPEG on this port"})
-    overlay_dir: str = field(default="", metadata={"help": "write the newest frame + heatmap as PNGs here"})
+    overlay_port: int = field(
+        default=0, metadata={"help": "serve the newest frame + heatmap as MJPEG on this TCP port (0: no server)"}
+    )
+    overlay_dir: str = field(
+        default="", metadata={"help": "write the newest frame + heatmap as PNGs in this folder (empty: none)"}
+    )
     views: int = field(
         default=1, metadata={"help": "turns and mirrorings of each frame averaged: 1, 2, 4 or 8 (that many passes)"}
     )
     heatmap_cache: str = field(
-        default="", metadata={"help": "keep heatmaps here by network input and reuse them (a flight mapped again)"}
+        default="",
+        metadata={
+            "help": "keep heatmaps in this folder by network input and reuse them (a flight mapped again; empty: none)"
+        },
     )
 
     def __post_init__(self) -> None:

@@ -10,12 +10,16 @@ from common.config import check_bounds
 @dataclass(frozen=True, kw_only=True)
 class GroundStationSettings:
     out: str = field(default="groundstation_out", metadata={"help": "folder for the local files"})
-    bundle: str = field(default="", metadata={"help": "a flight bundle: its overview under the preview, its truth"})
+    bundle: str = field(
+        default="", metadata={"help": "a flight bundle: its overview under the preview, its truth (empty: none)"}
+    )
     labels: tuple[str, ...] = field(default=(), metadata={"help": "labels to follow (default: all)"})
     refresh_s: float = field(default=2.0, metadata={"help": "Google Earth reloads live.kml this often, seconds"})
     preview: bool = field(default=True, metadata={"help": "draw preview.png on every map update"})
     preview_size: int = field(default=1000, metadata={"help": "preview.png side, pixels"})
-    query_timeout_s: float = field(default=5.0, metadata={"help": "start-up: wait for a mapper, then its answer"})
+    query_timeout_s: float = field(
+        default=5.0, metadata={"help": "start-up: wait this long for a mapper, then for its answer, s"}
+    )
 
     def __post_init__(self) -> None:
         check_bounds(

@@ -19,19 +19,26 @@ class MapperSettings:
     p_hit: float = field(default=0.65, metadata={"help": "evidence: P(crowd) a frame that saw crowd in a cell gives"})
     p_miss: float = field(default=0.35, metadata={"help": "evidence: P(crowd) a frame that saw the cell empty gives"})
     clamp: float = field(default=3.5, metadata={"help": "evidence: log-odds clamped to +-this"})
-    simplify_m: float = field(default=0.5, metadata={"help": "map polygons simplified to this tolerance, metres"})
-    min_area_m2: float = field(default=4.0, metadata={"help": "map polygons smaller than this are dropped"})
-    publish_interval_s: float = field(default=0.25, metadata={"help": "MapState put at most this often"})
-    write_interval_s: float = field(default=1.0, metadata={"help": "KML/GeoJSON rewritten at most this often"})
+    simplify_m: float = field(
+        default=0.5, metadata={"help": "map polygons simplified to this tolerance, metres (0: not simplified)"}
+    )
+    min_area_m2: float = field(
+        default=4.0, metadata={"help": "map polygons smaller than this, m2, are dropped (0: keep all)"}
+    )
+    publish_interval_s: float = field(default=0.25, metadata={"help": "MapState put at most this often, s"})
+    write_interval_s: float = field(default=1.0, metadata={"help": "KML/GeoJSON rewritten at most this often, s"})
     snapshot_every: int = field(default=500, metadata={"help": "snapshot the state every N journal records"})
     fsync: bool = field(default=True, metadata={"help": "fsync the journal after every record"})
     journal: bool = field(default=True, metadata={"help": "persist accepted updates (journal + snapshots)"})
     history: int = field(
         default=1000,
-        metadata={"help": "Regions fetched per drone and label from the projectors' caches at start and after losses"},
+        metadata={
+            "help": "Regions fetched per drone and label from the projectors' caches at start, after losses (0: none)"
+        },
     )
     max_extent_m: float = field(
-        default=4000.0, metadata={"help": "a region that would stretch the map beyond this (m, each side) is refused"}
+        default=4000.0,
+        metadata={"help": "a region that would stretch the map beyond this, m east-west or north-south, is refused"},
     )
     queue: int = field(default=10_000, metadata={"help": "regions queued at most"})
 

@@ -11,9 +11,17 @@ from services.clock import check_clock_settings, parse_drone_offsets
 
 @dataclass(frozen=True, kw_only=True)
 class ProjectorSettings:
-    bundle: str = field(default="", metadata={"help": "take terrain, map origin and clock offset from this bundle"})
-    terrain: str = field(default="", metadata={"help": "terrain voxel grid: terrain.npz or an OctoMap .bt"})
-    origin: str = field(default="", metadata={"help": "the terrain's geographic origin: LAT,LON,H[,GEOID_N]"})
+    bundle: str = field(
+        default="", metadata={"help": "take terrain, map origin and clock offset from this bundle (empty: none)"}
+    )
+    terrain: str = field(
+        default="",
+        metadata={"help": "terrain voxel grid: terrain.npz or an OctoMap .bt (empty: the bundle's, else flat ground)"},
+    )
+    origin: str = field(
+        default="",
+        metadata={"help": "the terrain's geographic origin: LAT,LON,H[,GEOID_N] (deg, m; --terrain without --bundle)"},
+    )
     geoid_undulation: float = field(default=0.0, metadata={"help": "geoid height N (m) for amsl heights"})
     ground_h: float | None = field(
         default=None, metadata={"help": "without terrain: the ground's ellipsoidal height (default: from rel_alt)"}
@@ -24,15 +32,27 @@ class ProjectorSettings:
     drone_clock_offsets: tuple[str, ...] = field(
         default=(), metadata={"help": "DRONE=SECONDS: a clock offset for one drone (overrides clock_offset_s)"}
     )
-    threshold: float = field(default=0.5, metadata={"help": "a cell is the label where p >= this"})
-    simplify_px: float = field(default=2.0, metadata={"help": "Ramer-Douglas-Peucker tolerance, pixels"})
+    threshold: float = field(
+        default=0.5, metadata={"help": "a heatmap cell is the label where its probability p >= this, within (0, 1)"}
+    )
+    simplify_px: float = field(
+        default=2.0, metadata={"help": "Ramer-Douglas-Peucker tolerance of the heatmap polygons, pixels (0: none)"}
+    )
     densify_px: float = field(default=40.0, metadata={"help": "longest polygon edge before casting, pixels"})
-    max_range_m: float = field(default=1000.0, metadata={"help": "rays further than this see nothing"})
-    wait_s: float = field(default=2.0, metadata={"help": "longest wait for the telemetry sample after a frame"})
-    max_gap_s: float = field(default=1.0, metadata={"help": "longest gap between the samples around a frame"})
+    max_range_m: float = field(
+        default=1000.0, metadata={"help": "a ray that hits no ground within this, metres, sees nothing"}
+    )
+    wait_s: float = field(default=2.0, metadata={"help": "longest wait for the telemetry sample after a frame, s"})
+    max_gap_s: float = field(
+        default=1.0, metadata={"help": "longest gap between the telemetry samples around a frame, s"}
+    )
     keep_s: float = field(default=60.0, metadata={"help": "telemetry kept per drone, seconds"})
-    flat_extent_m: float = field(default=1000.0, metadata={"help": "without terrain: half-size of the flat ground"})
-    flat_resolution_m: float = field(default=1.0, metadata={"help": "without terrain: voxel size of the flat ground"})
+    flat_extent_m: float = field(
+        default=1000.0, metadata={"help": "without terrain: half-size of the flat ground, metres"}
+    )
+    flat_resolution_m: float = field(
+        default=1.0, metadata={"help": "without terrain: voxel size of the flat ground, metres"}
+    )
     regions_history: int = field(
         default=1000,
         metadata={"help": "Regions kept per drone and label for a map manager that restarts or was cut off (0: none)"},
@@ -42,7 +62,7 @@ class ProjectorSettings:
     share: bool = field(default=True, metadata={"help": "share drones with the other live projectors"})
     handover_buffer: int = field(default=32, metadata={"help": "heatmaps kept per unassigned stream for a handover"})
     alive_delay_s: float = field(
-        default=0.0, metadata={"help": "apply the others' liveliness changes this late (rehearses a slow network)"}
+        default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
     )
 
     def __post_init__(self) -> None:

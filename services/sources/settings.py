@@ -21,7 +21,7 @@ class ReplaySettings:
     fps: float = field(default=0.0, metadata={"help": "publish at most this many frames per second of video (0: all)"})
     drone: str = field(default="", metadata={"help": "drone id (default: the bundle's)"})
     encoding: str = field(default="jpeg", metadata={"help": "frame encoding", "choices": ["jpeg", "png", "bgr8"]})
-    jpeg_quality: int = field(default=90, metadata={"help": "JPEG quality of published frames"})
+    jpeg_quality: int = field(default=90, metadata={"help": "JPEG quality of published frames, 1-100"})
     window: int = field(default=6, metadata={"help": "lossless: frames in the pipeline at once"})
     lookahead_s: float = field(default=1.0, metadata={"help": "lossless: telemetry published ahead of the frames, s"})
     wait_for: tuple[str, ...] = field(
@@ -33,11 +33,14 @@ class ReplaySettings:
                                     "choices": ["analyzer", "projector", "mapper"]}
     )  # fmt: skip
     idle_timeout_s: float = field(
-        default=120.0, metadata={"help": "lossless: give up after this long without progress"}
+        default=120.0, metadata={"help": "lossless: give up after this long without progress, s"}
     )
-    loops: int = field(default=1, metadata={"help": "replay the flight this many times, later each time"})
+    loops: int = field(
+        default=1,
+        metadata={"help": "replay the flight this many times, each pass later on the clocks by the flight's length"},
+    )
     max_frames: int = field(default=0, metadata={"help": "stop after this many frames (0: all)"})
-    report: str = field(default="", metadata={"help": "write the replay's report (JSON) here"})
+    report: str = field(default="", metadata={"help": "write the replay's report (JSON) to this file (empty: none)"})
 
     def __post_init__(self) -> None:
         if not self.bundle:
@@ -89,8 +92,10 @@ class IngestSettings:
     video: str = field(default="", metadata={"help": "camera device index, video file or stream URL (OpenCV)"})
     video_realtime: bool = field(default=True, metadata={"help": "a video file plays at its own frame rate"})
     video_max_fps: float = field(default=0.0, metadata={"help": "publish at most this many frames/s (0: all)"})
-    jpeg_quality: int = field(default=90, metadata={"help": "JPEG quality of published frames"})
-    camera: str = field(default="", metadata={"help": "the video's camera: a model of the camera table"})
+    jpeg_quality: int = field(default=90, metadata={"help": "JPEG quality of published frames, 1-100"})
+    camera: str = field(
+        default="", metadata={"help": "the video's camera: a model of the camera table (gives the sensor size)"}
+    )
     camera_sensor: str = field(default="", metadata={"help": "the video's camera: sensor W,H in mm"})
     camera_focal_mm: float | None = field(default=None, metadata={"help": "the video's camera: focal length, mm"})
     camera_focal35_mm: float | None = field(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -68,3 +69,14 @@ def test_readme_lists_every_command() -> None:
     demo = next(line for line in lines if line.startswith("semmap demo "))
     for flag in ("--out", "--drones", "--scene", "--fusion"):
         assert flag in demo, flag
+
+
+@pytest.mark.parametrize("service", sorted(SERVICES))
+def test_every_flag_of_run_has_a_help_text(service: str) -> None:
+    """`semmap run <service> --help` listed --mode with no text; a settings field without ``help``
+    metadata would show only its default."""
+    p = _sub(build_parser(), "run", service)
+    bare = [a.option_strings[0] for a in p._actions if a.option_strings and not (a.help or "").strip()]
+    assert not bare, f"{service}: flags without a help text: {bare}"
+    for f in dataclasses.fields(SERVICES[service].settings_class()):
+        assert str(f.metadata.get("help", "")).strip(), f"{service}: settings field {f.name} has no help metadata"
