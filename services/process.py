@@ -16,8 +16,9 @@ collects what they made. On loopback, on a free port:
    per-stage latency p50/p95 and, with truth: ``iou``, ``precision``, ``recall`` and
    ``iou_observed``, the IoU within the union of the camera footprints) and the truth's copy.
 
-Service logs go to ``DIR/logs/``. A service that dies, or a replay that fails, ends the run with
-its log's last lines in the error.
+The first bundle's truth (scored and drawn) is read before anything starts: one that is not GeoJSON
+or KML of regions is refused then, not after the run. Service logs go to ``DIR/logs/``. A service
+that dies, or a replay that fails, ends the run with its log's last lines in the error.
 """
 
 from __future__ import annotations
@@ -45,7 +46,16 @@ from common.bundle import Bundle, load_bundle
 from common.bus import Bus
 from common.config import BusConfig
 
-__all__ = ["ProcessError", "ProcessOptions", "Topology", "drop_counts", "process", "service_stats", "watch"]
+__all__ = [
+    "ProcessError",
+    "ProcessOptions",
+    "Topology",
+    "check_truth",
+    "drop_counts",
+    "process",
+    "service_stats",
+    "watch",
+]
 
 log = logging.getLogger(__name__)
 LABEL = "crowd"
@@ -352,6 +362,16 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
     return report
 
 
+def check_truth(bundle: Bundle) -> None:
+    """:class:`~common.sim.score.ScoreError` (naming the file and what is wrong) if ``bundle`` has a
+    truth file that is not GeoJSON or KML of regions: the run scores against it and draws it only at
+    its end, after every frame went through the services."""
+    from common.sim.score import read_regions
+
+    if bundle.truth is not None:
+        read_regions(bundle.truth)
+
+
 def process(bundles: Sequence[str | Path], out: str | Path, opts: ProcessOptions | None = None) -> dict[str, Any]:
     """Run the services over ``bundles`` (replayed together) into ``out``; the report."""
     loaded = [load_bundle(b) for b in bundles]
@@ -359,6 +379,7 @@ def process(bundles: Sequence[str | Path], out: str | Path, opts: ProcessOptions
     if len(set(drones)) != len(drones):
         msg = f"every bundle needs its own drone id, got {drones}"
         raise ValueError(msg)
+    check_truth(loaded[0])  # the truth scored and drawn: the first bundle's
     out_path = Path(out)
     out_path.mkdir(parents=True, exist_ok=True)
     return asyncio.run(_process(loaded, out_path, opts or ProcessOptions()))
