@@ -125,7 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the whole system on an embedded default")
     d.add_argument("--out", default="demo_out", help="output folder")
     d.add_argument("--drones", type=int, default=1, help="1, or 2 drones over the same scene at once")
-    d.add_argument("--scene", default="square", help="square, hills or festival")
+    from common.sim.scene import SCENES  # sim_cli (below) imports it too
+
+    d.add_argument("--scene", choices=SCENES, default="square",
+                   help=f"the preset scene flown over: {', '.join(SCENES)} (default %(default)s)")  # fmt: skip
     _add_process_flags(d)
     d.set_defaults(func=_cmd_demo)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from common.sim.scene import SCENES
 from services.cli import build_parser
 from services.runner import SERVICES
 
@@ -80,3 +81,19 @@ def test_every_flag_of_run_has_a_help_text(service: str) -> None:
     assert not bare, f"{service}: flags without a help text: {bare}"
     for f in dataclasses.fields(SERVICES[service].settings_class()):
         assert str(f.metadata.get("help", "")).strip(), f"{service}: settings field {f.name} has no help metadata"
+
+
+def test_demo_refuses_an_unknown_scene_at_parse_time_and_lists_the_scenes(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`semmap demo --scene X` took any name and failed only later, in build_scene (after the
+    parse, when the flight was simulated); its help said the names in words of its own."""
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["demo", "--scene", "forest"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --scene: invalid choice: 'forest'" in err, err
+    for scene in SCENES:
+        assert repr(scene) in err, (scene, err)
+    demo = " ".join(_sub(build_parser(), "demo").format_help().split())
+    assert f"the preset scene flown over: {', '.join(SCENES)} (default square)" in demo, demo
