@@ -49,7 +49,9 @@ class AnalyzerSettings:
         default="auto", metadata={"help": "bf16 autocast: auto, on or off", "choices": ["auto", "on", "off"]}
     )
     share: bool = field(default=True, metadata={"help": "share drones with the other live analyzers (rendezvous hash)"})
-    handover_buffer: int = field(default=16, metadata={"help": "frames kept per unassigned drone for a handover"})
+    handover_buffer: int = field(
+        default=16, metadata={"help": "frames kept per unassigned drone for a handover (0 is taken as 1)"}
+    )
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
     )

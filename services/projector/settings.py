@@ -60,7 +60,9 @@ class ProjectorSettings:
     lossless: bool = field(default=False, metadata={"help": "refuse (and count) rather than drop heatmaps when full"})
     queue: int = field(default=0, metadata={"help": "heatmaps queued per drone (0: 8 live, 64 lossless)"})
     share: bool = field(default=True, metadata={"help": "share drones with the other live projectors"})
-    handover_buffer: int = field(default=32, metadata={"help": "heatmaps kept per unassigned stream for a handover"})
+    handover_buffer: int = field(
+        default=32, metadata={"help": "heatmaps kept per unassigned stream for a handover (0 is taken as 1)"}
+    )
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
     )
