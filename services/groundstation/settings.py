@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common.config import check_bounds
+from common.config import ConfigError, check_bounds
+from common.keys import KeyExprError, check_name
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -25,3 +26,9 @@ class GroundStationSettings:
         check_bounds(
             "groundstation", self, at_least={"preview_size": 100}, above={"refresh_s": 0, "query_timeout_s": 0}
         )
+        for label in self.labels:  # each becomes a file name at start (<label>.kml, its link in live-maps.kml)
+            try:
+                check_name("label", label)
+            except KeyExprError as err:  # no MapState can carry it: its file would be written as given
+                msg = f"groundstation.labels: {err}"
+                raise ConfigError(msg) from err

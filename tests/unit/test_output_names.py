@@ -72,3 +72,16 @@ def test_live_kml_is_there_before_any_map_and_the_labels_asked_for_resolve(tmp_p
     # a restart keeps the last map shown, it does not empty it
     asyncio.run(GroundStation(GroundStationSettings(out=str(out), labels=("crowd",), preview=False)).warm_up())
     assert len(list(ET.parse(out / "crowd.kml").iter(f"{kml}Placemark"))) == 1
+
+
+@pytest.mark.parametrize("label", HOSTILE)
+def test_a_label_asked_for_that_no_map_can_have_is_refused_before_a_file_is_written(label: str, tmp_path: Path) -> None:
+    """The labels asked for (``labels``) become file names at start (an empty ``<label>.kml`` and
+    its link). One that no MapState can carry (the decoder refuses it) was written as given, under
+    or outside the folder (``../crowd``), or failed as an OSError at warm-up; it is a settings
+    error naming the field and the value now."""
+    from common.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"groundstation\.labels") as err:
+        GroundStationSettings(out=str(tmp_path / "gs"), labels=("crowd", label), preview=False)
+    assert repr(label[:20]).strip("'\"")[:10] in str(err.value)
