@@ -523,7 +523,8 @@ class ShareView(Message):
         "taken": _list_of(_SEQ, "input numbers", MAX_STREAMS),
         "taken_ns": _list_of(_STAMP, "input stamps", MAX_STREAMS),
     }  # fmt: skip
-    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"taken_ns"})  # a view naming no stream, before 2026-12-24
+    # before 2026-12-24 a view had no stamps: ``taken_ns`` empty, whatever ``streams`` names
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"taken_ns"})
     instance: str
     live: tuple[str, ...]
     streams: tuple[str, ...] = ()
@@ -533,7 +534,7 @@ class ShareView(Message):
     def validate(self) -> None:
         if len(self.streams) != len(self.taken):
             raise _fail("taken", len(self.taken), f"needs one number per stream ({len(self.streams)})", "size")
-        if len(self.streams) != len(self.taken_ns):
+        if self.taken_ns and len(self.streams) != len(self.taken_ns):
             raise _fail("taken_ns", len(self.taken_ns), f"needs one stamp per stream ({len(self.streams)})", "size")
         if self.instance not in self.live:
             raise _fail("live", list(self.live), f"must name the instance itself ({self.instance!r})", "range")

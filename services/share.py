@@ -191,6 +191,16 @@ class DroneShare:
             self.done[stream] = pos
         self.recent[stream].append(pos)
 
+    def _position_of(self, stream: str, seq: int) -> Pos:
+        """The place of input ``seq`` of ``stream`` named by a view without stamps (an instance of an
+        older release): its stamp where this instance has seen that input finished or parked, else
+        none (``(0, seq)``: before every stamped input, so the view holds back nothing; at worst an
+        input it took and had not finished is processed again, counted ``duplicates``, rather than
+        none of its drones' inputs being processed while it lives, as when such views were refused)."""
+        seen = [p for p in self.recent.get(stream, ()) if p[1] == seq]
+        seen += [p for p, _ in self.parked.get(stream, ()) if p[1] == seq]
+        return max(seen) if seen else (0, seq)
+
     def _changing(self, change: Callable[[], bool]) -> bool:
         """Apply ``change`` (true if what this instance sees changed); hand the parked inputs of
         the streams that became this instance's to the service. Whether it changed."""
@@ -246,8 +256,11 @@ class DroneShare:
         def change() -> bool:
             # a view of an instance whose token is gone (or not yet seen) is kept: it counts once the
             # token is seen, and is dropped when the token goes
-            taken = zip(view.streams, view.taken_ns, view.taken, strict=True)
-            self.views[view.instance] = _View(frozenset(view.live), {s: (t, q) for s, t, q in taken})
+            if view.taken_ns or not view.streams:
+                taken = {s: (t, q) for s, t, q in zip(view.streams, view.taken_ns, view.taken, strict=True)}
+            else:  # an instance of before 2026-12-24 (seqs only): during a rolling upgrade
+                taken = {s: self._position_of(s, q) for s, q in zip(view.streams, view.taken, strict=True)}
+            self.views[view.instance] = _View(frozenset(view.live), taken)
             return True
 
         self._changing(change)

@@ -139,8 +139,8 @@ def test_a_bad_view_is_counted_and_dropped_and_a_view_must_be_consistent() -> No
         encode(ShareView(stamp_ns=1, instance="a", live=("a", "b"), streams=("d1",), taken=()))
     with pytest.raises(MessageError, match="'live'"):
         encode(ShareView(stamp_ns=1, instance="a", live=("b",)))
-    with pytest.raises(MessageError, match="'taken_ns'"):  # what a view of before 2026-12-24 says
-        encode(ShareView(stamp_ns=1, instance="a", live=("a", "b"), streams=("d1",), taken=(3,)))
+    with pytest.raises(MessageError, match="'taken_ns'"):  # stamps, where given, one per stream
+        encode(ShareView(stamp_ns=1, instance="a", live=("a", "b"), streams=("d1", "d2"), taken=(3, 4), taken_ns=(5,)))
     empty = {"v": 1, "kind": "share", "stamp_ns": 1, "instance": "a", "live": ["a", "b"], "streams": [], "taken": []}
     assert decode(msgpack.packb(empty), ShareView).taken_ns == ()  # naming no stream, it still reads
 
@@ -290,3 +290,29 @@ def test_the_old_owner_says_what_it_took_of_a_restarted_numbering_and_counts_no_
     assert dict(zip(views[-1].streams, zip(views[-1].taken, views[-1].taken_ns, strict=True), strict=True)) == {
         drone: (1, _ns(1, 1))
     }
+
+
+def _old_view(instance: str, live: list[str], taken: dict[str, int]) -> Delivery:
+    """A view as an instance of before 2026-12-24 writes it: seqs, no stamps."""
+    wire = {"v": 1, "kind": "share", "stamp_ns": 1, "instance": instance, "live": live, "streams": list(taken),
+            "taken": list(taken.values())}  # fmt: skip
+    return Delivery(KEYS.share("analyzer", instance), msgpack.packb(wire), 0)
+
+
+def test_a_view_of_an_older_release_clears_the_newcomer_in_a_rolling_upgrade() -> None:
+    """Such a view (streams, no stamps) was refused: the newcomer was never cleared while the old
+    instance lived, and the old one gave up the drones the newcomer won: nobody processed them."""
+    share, taken, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    for seq in range(4):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.finished(drone, 1, _ns(1), "a")
+    share._on_view(_old_view("a", ["a", "b"], {drone: 2}))  # it took up to 2, finished 1 of them
+    assert share.counters.get("frames.views_dropped.size") == 0 and share.cleared()
+    # seq 2's stamp is known from its parked copy: the old instance finishes it, the newcomer goes on after it
+    assert [int.from_bytes(t.payload, "big") for t in taken] == [3]
+    assert all(share.accept(drone, drone, s, _ns(s), _item(drone, s)) for s in (3, 4))
+    # a seq this instance never saw is taken as older than every stamped input: it holds nothing back
+    other = next(f"e{i}" for i in range(1000) if owner(f"e{i}", ["a", "b"]) == "b")
+    share._on_view(_old_view("a", ["a", "b"], {drone: 2, other: 7}))
+    assert share.views["a"].taken[other] == (0, 7) and share.accept(other, other, 0, _ns(0), _item(other, 0))
