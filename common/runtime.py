@@ -175,7 +175,7 @@ def _write_stats(path: Path, ctx: Context) -> None:
     try:
         tmp.write_text(json.dumps(ctx.stats(), default=str))
         tmp.replace(path)
-    except (OSError, TypeError, ValueError) as err:
+    except Exception as err:  # a disk error, or a service's extra_stats callable failing at exit
         log.error("%s/%s: could not write the stats to %s: %s", ctx.service, ctx.instance, path, err)
 
 

@@ -11,6 +11,7 @@ import signal
 from pathlib import Path
 
 import msgpack
+import pytest
 
 from common.bus import Bus
 from common.counters import Counters
@@ -64,11 +65,13 @@ def test_sigterm_during_warm_up_ends_the_service_without_a_token(endpoint: str) 
     asyncio.run(main())
 
 
-async def _running(endpoint: str, service: Slow, instance: str) -> tuple[Bus, asyncio.Task[int]]:
+async def _running(
+    endpoint: str, service: Slow, instance: str, stats_file: Path | None = None
+) -> tuple[Bus, asyncio.Task[int]]:
     """A watcher peer, and ``service`` (warm at once) served until its token is up."""
     watcher = await Bus.open(peer_cfg(endpoint, first=True))
     service.warmed.set()
-    task = asyncio.create_task(serve(service, peer_cfg(endpoint, first=False, instance=instance)))
+    task = asyncio.create_task(serve(service, peer_cfg(endpoint, first=False, instance=instance), stats_file))
     assert not await watcher.wait_alive(["probe"], timeout=10)
     return watcher, task
 
@@ -149,3 +152,28 @@ def test_the_stats_file_holds_the_counters_after_the_drain_which_a_query_before_
         await watcher.close()
 
     asyncio.run(main())
+
+
+class BrokenStats(Publisher):
+    """A service whose stats callable fails once it has stopped (its state torn down)."""
+
+    async def run(self, ctx: Context) -> None:
+        ctx.extra_stats["share"] = lambda: {"live": 1 // int(not self.drained)}
+        await super().run(ctx)
+
+
+def test_a_stats_file_that_cannot_be_made_does_not_change_the_service_s_outcome(
+    endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Only OSError, TypeError and ValueError were caught: any other error of a stats callable at
+    exit escaped serve's finally over the service's own clean exit."""
+
+    async def main() -> None:
+        watcher, task = await _running(endpoint, BrokenStats(), "b0", stats_file=tmp_path / "b0.stats.json")
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert await asyncio.wait_for(task, 10) == 0
+        await watcher.close()
+
+    asyncio.run(main())
+    assert not (tmp_path / "b0.stats.json").exists()
+    assert any("could not write the stats" in r.getMessage() for r in caplog.records)
