@@ -34,15 +34,12 @@ from common.messages import MapState, MessageError, decode
 from common.runtime import Context
 
 from .preview import TRACK, Background, Layer, bundle_track, draw_preview
-from .settings import GroundStationSettings
+from .settings import LIVE, LIVE_MAPS, RESERVED_LABELS, GroundStationSettings
 
 __all__ = ["GroundStation", "live_kml", "live_maps_kml", "make"]
 
 log = logging.getLogger(__name__)
 COLOURS = [(0, 220, 0), (255, 160, 0), (0, 200, 255), (255, 0, 255)]
-
-
-LIVE, LIVE_MAPS = "live.kml", "live-maps.kml"
 
 
 def _network_links(name: str, targets: list[tuple[str, str]], refresh_s: float) -> str:
@@ -65,10 +62,6 @@ def live_maps_kml(labels: list[str], refresh_s: float) -> str:
     return _network_links("semmap maps", [(f"semmap {label}", f"{label}.kml") for label in labels], refresh_s)
 
 
-# labels whose <label>.kml would be one of the ground station's own files (live.kml, live-maps.kml)
-RESERVED_LABELS = frozenset({LIVE.removesuffix(".kml"), LIVE_MAPS.removesuffix(".kml")})
-
-
 class GroundStation:
     name = "groundstation"
 
@@ -87,9 +80,9 @@ class GroundStation:
         # what a user opens, there before the first map (the labels' links come in live-maps.kml)
         write_atomic(self.out / LIVE, live_kml(self.s.refresh_s))
         for label in self.s.labels:  # the links of the labels asked for resolve before their maps come
-            if label not in RESERVED_LABELS and not (self.out / f"{label}.kml").exists():
+            if not (self.out / f"{label}.kml").exists():
                 write_atomic(self.out / f"{label}.kml", kml_text(label, [], [], (), 0, "(no map yet)"))
-        self._write_links(sorted(label for label in self.s.labels if label not in RESERVED_LABELS))
+        self._write_links(sorted(self.s.labels))
         if not self.s.bundle:
             return
         from common.bundle import load_bundle

@@ -7,6 +7,10 @@ from dataclasses import dataclass, field
 from common.config import ConfigError, check_bounds
 from common.keys import KeyExprError, check_name
 
+LIVE, LIVE_MAPS = "live.kml", "live-maps.kml"  # the ground station's own files
+# labels whose <label>.kml would be one of the ground station's own files
+RESERVED_LABELS = frozenset({LIVE.removesuffix(".kml"), LIVE_MAPS.removesuffix(".kml")})
+
 
 @dataclass(frozen=True, kw_only=True)
 class GroundStationSettings:
@@ -32,3 +36,6 @@ class GroundStationSettings:
             except KeyExprError as err:  # no MapState can carry it: its file would be written as given
                 msg = f"groundstation.labels: {err}"
                 raise ConfigError(msg) from err
+            if label in RESERVED_LABELS:  # its map would overwrite the ground station's own file
+                msg = f"groundstation.labels: {label!r} is the name of the ground station's own {label}.kml"
+                raise ConfigError(msg)

@@ -85,3 +85,12 @@ def test_a_label_asked_for_that_no_map_can_have_is_refused_before_a_file_is_writ
     with pytest.raises(ConfigError, match=r"groundstation\.labels") as err:
         GroundStationSettings(out=str(tmp_path / "gs"), labels=("crowd", label), preview=False)
     assert repr(label[:20]).strip("'\"")[:10] in str(err.value)
+
+
+@pytest.mark.parametrize("label", ["live", "live-maps"])
+def test_a_label_asked_for_that_is_the_ground_station_s_own_file_is_refused(label: str, tmp_path: Path) -> None:
+    """``labels = ["live"]`` was skipped without a word: the map asked for never showed."""
+    from common.config import ConfigError
+
+    with pytest.raises(ConfigError, match=rf"groundstation\.labels: '{label}' is the name of the ground station's own"):
+        GroundStationSettings(out=str(tmp_path / "gs"), labels=("crowd", label), preview=False)
