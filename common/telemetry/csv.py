@@ -339,6 +339,15 @@ class _Table:
             return math.nan
         return parse_float(row.cells[col.index], path=self.path, line=row.line_of(col.index), name=col.name) * scale
 
+    def position(self, row: _Row, lat_key: str, lon_key: str) -> tuple[float, float]:
+        """The row's fix (NaN, NaN where it has none: 0, 0 or an empty cell); a latitude or
+        longitude out of range names the line of its own cell."""
+        lat, lon = self.number(row, lat_key), self.number(row, lon_key)
+        if (lat == 0.0 and lon == 0.0) or math.isnan(lat) or math.isnan(lon):
+            return math.nan, math.nan
+        check_lat_lon(lat, lon, path=self.path, lat_line=self.line(row, lat_key), lon_line=self.line(row, lon_key))
+        return lat, lon
+
 
 _DATE_YMD = re.compile(
     r"(\d{4})[-/.](\d{1,2})[-/.](\d{1,2})[ T]+(\d{1,2}):(\d{2}):(\d{2})(?:[.,](\d{1,9}))?\s*([AaPp][Mm])?(?:Z|UTC)?"
@@ -390,13 +399,6 @@ def _valid_date(y: int, mo: int, d: int) -> bool:
     except ValueError:
         return False
     return True
-
-
-def _fix(lat: float, lon: float, path: Path, lat_line: int, lon_line: int) -> tuple[float, float]:
-    if (lat == 0.0 and lon == 0.0) or math.isnan(lat) or math.isnan(lon):
-        return math.nan, math.nan
-    check_lat_lon(lat, lon, path=path, lat_line=lat_line, lon_line=lon_line)
-    return lat, lon
 
 
 def _t_video(
@@ -464,13 +466,7 @@ def parse_dji_flight_csv(text: str, path: Path, opts: LogOptions | None = None) 
     lines: list[int] = []
     for row in tab.data():
         cells = row.cells
-        lat, lon = _fix(
-            tab.number(row, "osd.latitude"),
-            tab.number(row, "osd.longitude"),
-            path,
-            tab.line(row, "osd.latitude"),
-            tab.line(row, "osd.longitude"),
-        )
+        lat, lon = tab.position(row, "osd.latitude", "osd.longitude")
         cols["lat"].append(lat)
         cols["lon"].append(lon)
         cols["rel_alt"].append(tab.number(row, "osd.height", h_scale))
@@ -528,13 +524,7 @@ def parse_airdata_csv(text: str, path: Path, opts: LogOptions | None = None) -> 
     lines: list[int] = []
     for row in tab.data():
         cells = row.cells
-        lat, lon = _fix(
-            tab.number(row, "latitude"),
-            tab.number(row, "longitude"),
-            path,
-            tab.line(row, "latitude"),
-            tab.line(row, "longitude"),
-        )
+        lat, lon = tab.position(row, "latitude", "longitude")
         cols["lat"].append(lat)
         cols["lon"].append(lon)
         cols["alt"].append(tab.number(row, "altitude_above_sealevel", a_scale))
