@@ -10,12 +10,12 @@ from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
-from shapely.geometry import Polygon
+from shapely.geometry import LineString, Polygon
 from shapely.geometry.polygon import orient
 
 from .geodesy import GeoOrigin
 
-__all__ = ["enu_to_lonlat", "lonlat_to_enu"]
+__all__ = ["enu_to_lonlat", "lonlat_line_to_enu", "lonlat_to_enu"]
 
 HeightFn = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
 
@@ -40,11 +40,18 @@ def enu_to_lonlat(poly: Polygon, origin: GeoOrigin, height: HeightFn | None = No
     return Polygon(ring(poly.exterior.coords), [ring(h.coords) for h in poly.interiors])
 
 
+def _coords_to_enu(coords: object, origin: GeoOrigin) -> NDArray[np.float64]:
+    a = np.asarray(coords, dtype=np.float64)[:, :2]
+    return origin.to_enu(a[:, 1], a[:, 0], np.full(len(a), origin.h))[:, :2]
+
+
 def lonlat_to_enu(poly: Polygon, origin: GeoOrigin) -> Polygon:
     """A (lon, lat) polygon -> ENU (x, y metres), its vertices taken at the origin's height."""
+    return Polygon(
+        _coords_to_enu(poly.exterior.coords, origin), [_coords_to_enu(h.coords, origin) for h in poly.interiors]
+    )
 
-    def ring(coords: object) -> NDArray[np.float64]:
-        a = np.asarray(coords, dtype=np.float64)[:, :2]
-        return origin.to_enu(a[:, 1], a[:, 0], np.full(len(a), origin.h))[:, :2]
 
-    return Polygon(ring(poly.exterior.coords), [ring(h.coords) for h in poly.interiors])
+def lonlat_line_to_enu(line: LineString, origin: GeoOrigin) -> LineString:
+    """A (lon, lat) line (a flight track) -> ENU (x, y metres), as :func:`lonlat_to_enu` does a polygon."""
+    return LineString(_coords_to_enu(line.coords, origin))

@@ -28,7 +28,7 @@ from shapely.geometry import LineString, Polygon
 
 from common.bundle import Bundle
 from common.geodesy import GeoOrigin
-from common.geopolygons import lonlat_to_enu
+from common.geopolygons import lonlat_line_to_enu, lonlat_to_enu
 
 __all__ = ["COVERAGE", "TRACK", "Background", "Layer", "bundle_track", "draw_preview"]
 
@@ -88,10 +88,7 @@ def bundle_track(bundle: Bundle) -> LineString | None:
 
 
 def _enu(shape: Polygon | LineString, origin: GeoOrigin) -> Polygon | LineString:
-    if isinstance(shape, Polygon):
-        return lonlat_to_enu(shape, origin)
-    a = np.asarray(shape.coords, dtype=np.float64)[:, :2]
-    return LineString(origin.to_enu(a[:, 1], a[:, 0], np.full(len(a), origin.h))[:, :2])
+    return lonlat_to_enu(shape, origin) if isinstance(shape, Polygon) else lonlat_line_to_enu(shape, origin)
 
 
 def draw_preview(
