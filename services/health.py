@@ -92,10 +92,10 @@ async def check(cfg: BusConfig, service: str, instance: str = "", timeout: float
 
 def probe_settings(args: argparse.Namespace) -> BusConfig:
     """The bus settings of a ``semmap health`` command line: the layers, then :func:`probe_config`."""
-    from services.runner import SERVICES  # light: the settings modules, not the services
+    from services.runner import SERVICES, flag_of  # light: the settings modules, not the services
 
     given = {"connect": args.connect, "root": args.root, "cfg": args.cfg, "zenoh_config": args.zenoh_config}
-    flags = {"bus": {k: "--" + k.replace("_", "-") for k in given}}
+    flags = {"bus": {k: flag_of(k) for k in given}}
     file = Path(args.config) if args.config else None
     layers = load_settings({"bus": BusConfig}, file=file, cli={"bus": given}, cli_flags=flags, other_sections=SERVICES)
     return probe_config(layers["bus"], args.timeout)

@@ -22,7 +22,7 @@ from typing import Any
 
 from common.config import BusConfig, load_settings
 
-__all__ = ["SERVICES", "ServiceSpec", "add_run_command", "router_bus", "settings_from_args"]
+__all__ = ["SERVICES", "ServiceSpec", "add_run_command", "flag_of", "router_bus", "settings_from_args"]
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,8 @@ SERVICES: dict[str, ServiceSpec] = {
 }
 
 
-def _flag(name: str) -> str:
+def flag_of(name: str) -> str:
+    """The command-line flag of a settings field (``overlay_port`` -> ``--overlay-port``)."""
     return "--" + name.replace("_", "-")
 
 
@@ -113,15 +114,17 @@ def _add_field(p: argparse.ArgumentParser, f: dataclasses.Field[Any], tp: Any) -
         help_text = f"{help_text} (default {default})" if help_text else f"default {default}"
     args = [a for a in typing.get_args(tp) if a is not type(None)]
     if tp is bool:
-        p.add_argument(_flag(f.name), dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=help_text)
+        p.add_argument(
+            flag_of(f.name), dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=help_text
+        )
     elif origin is tuple:
-        p.add_argument(_flag(f.name), dest=f.name, action="append", default=None, metavar="VALUE", help=help_text)
+        p.add_argument(flag_of(f.name), dest=f.name, action="append", default=None, metavar="VALUE", help=help_text)
     elif tp in (int, float) or (args and args[0] in (int, float)):
         conv = tp if tp in (int, float) else args[0]
-        p.add_argument(_flag(f.name), dest=f.name, type=conv, default=None, help=help_text)
+        p.add_argument(flag_of(f.name), dest=f.name, type=conv, default=None, help=help_text)
     else:
         choices = f.metadata.get("choices")
-        p.add_argument(_flag(f.name), dest=f.name, default=None, choices=choices, help=help_text)
+        p.add_argument(flag_of(f.name), dest=f.name, default=None, choices=choices, help=help_text)
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -155,7 +158,7 @@ def settings_from_args(spec: ServiceSpec, args: argparse.Namespace) -> tuple[Bus
         {"bus": BusConfig, spec.name: cls},
         file=Path(args.config) if args.config else None,
         cli={"bus": bus, spec.name: own},
-        cli_flags={"bus": {k: _flag(k) for k in bus}, spec.name: {k: _flag(k) for k in own}},
+        cli_flags={"bus": {k: flag_of(k) for k in bus}, spec.name: {k: flag_of(k) for k in own}},
         other_sections=SERVICES,  # one file for every service of a host: each reads its own table
     )
     return layers["bus"], layers[spec.name]
