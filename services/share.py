@@ -60,6 +60,32 @@ class _View(NamedTuple):
     taken: dict[str, Pos]
 
 
+MINE_KEPT = 4096  # at least this many of the inputs this instance finished are kept per stream
+
+
+class _Newest:
+    """A set of the newest ``maxlen`` positions added (the oldest goes first); membership in O(1)."""
+
+    def __init__(self, maxlen: int) -> None:
+        self.maxlen = maxlen
+        self._order: collections.deque[Pos] = collections.deque()
+        self._members: set[Pos] = set()
+
+    def add(self, pos: Pos) -> None:
+        if pos in self._members:
+            return
+        self._order.append(pos)
+        self._members.add(pos)
+        if len(self._order) > self.maxlen:
+            self._members.discard(self._order.popleft())
+
+    def __contains__(self, pos: object) -> bool:
+        return pos in self._members
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+
 class DroneShare:
     def __init__(self, service: str, me: str, *, enabled: bool, buffer: int, counters: Counters, name: str,
                  alive_delay_s: float = 0.0) -> None:  # fmt: skip
@@ -75,7 +101,13 @@ class DroneShare:
         self.recent: dict[str, collections.deque[Pos]] = collections.defaultdict(
             lambda: collections.deque(maxlen=4 * max(buffer, 1))
         )
-        self.mine_done: dict[str, set[Pos]] = collections.defaultdict(set)
+        # the inputs this instance finished, per stream, the newest ``kept`` of them: as many as
+        # ``recent`` holds at least (an input in ``recent`` that this instance finished is here), and
+        # a few minutes of frames, so that another instance finishing one of them late is counted as
+        # a duplicate. Bounded: a set of every input of a flight grew by about 170 bytes a frame,
+        # 18 MB an hour of a 30 fps stream.
+        kept = max(4 * max(buffer, 1), MINE_KEPT)
+        self.mine_done: dict[str, _Newest] = collections.defaultdict(lambda: _Newest(kept))
         self.parked: dict[str, collections.deque[tuple[Pos, Delivery]]] = collections.defaultdict(
             lambda: collections.deque(maxlen=max(buffer, 1))
         )

@@ -17,7 +17,7 @@ from common.counters import Counters
 from common.keys import Keys
 from common.messages import MessageError, ShareView, decode, encode
 from services.analyzer.assign import owner
-from services.share import DroneShare
+from services.share import MINE_KEPT, DroneShare
 
 KEYS = Keys()
 
@@ -316,3 +316,20 @@ def test_a_view_of_an_older_release_clears_the_newcomer_in_a_rolling_upgrade() -
     other = next(f"e{i}" for i in range(1000) if owner(f"e{i}", ["a", "b"]) == "b")
     share._on_view(_old_view("a", ["a", "b"], {drone: 2, other: 7}))
     assert share.views["a"].taken[other] == (0, 7) and share.accept(other, other, 0, _ns(0), _item(other, 0))
+
+
+def test_what_an_instance_finished_is_kept_for_the_newest_inputs_only_and_a_late_duplicate_still_counts() -> None:
+    """A long flight: the inputs this instance finished are kept per stream for the newest few
+    thousand only (a set of every frame grew without bound); another instance finishing one of the
+    newest is still counted as a duplicate."""
+    share, _, _ = _share("b", [])
+    frames = 3 * MINE_KEPT
+    for seq in range(frames):
+        assert share.accept("d0", "d0", seq, _ns(seq), _item("d0", seq))
+        share.finished("d0", seq, _ns(seq), "b")
+    assert len(share.mine_done["d0"]) == MINE_KEPT
+    late = frames - MINE_KEPT // 2
+    share.finished("d0", late, _ns(late), "a")
+    assert share.counters.get("frames.duplicates") == 1
+    share.finished("d0", 5, _ns(5), "a")  # long forgotten: not told apart from a frame nobody here took
+    assert share.counters.get("frames.duplicates") == 1
