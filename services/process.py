@@ -16,9 +16,11 @@ collects what they made. On loopback, on a free port:
    per-stage latency p50/p95 and, with truth: ``iou``, ``precision``, ``recall`` and
    ``iou_observed``, the IoU within the union of the camera footprints) and the truth's copy.
 
-The first bundle's truth (scored and drawn) is read before anything starts: one that is not GeoJSON
-or KML of regions is refused then, not after the run. Service logs go to ``DIR/logs/``. A service
-that dies, or a replay that fails, ends the run with its log's last lines in the error.
+With several bundles (drones over one scene), the truth is the union of every bundle's truth
+(bundles that hold the same truth count it once). Every truth is read before anything starts: one
+that is not GeoJSON or KML of regions is refused then, naming its bundle, not after the run.
+Service logs go to ``DIR/logs/``. A service that dies, or a replay that fails, ends the run with its
+log's last lines in the error.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import msgpack
@@ -56,6 +58,9 @@ __all__ = [
     "service_stats",
     "watch",
 ]
+
+if TYPE_CHECKING:
+    from shapely.geometry import Polygon
 
 log = logging.getLogger(__name__)
 LABEL = "crowd"
@@ -220,7 +225,7 @@ def drop_counts(stats: dict[str, Any], reports: list[dict[str, Any]]) -> dict[st
     return drops
 
 
-def _preview(bundle: Bundle, geojson: Path, out: Path) -> None:
+def _preview(bundle: Bundle, truth: list[Polygon] | None, geojson: Path, out: Path) -> None:
     """``preview.png``: the map ``geojson`` (green) and the truth (red) over the bundle's overview
     (which shows the flight and the footprints); without one, over the coverage (cyan: the
     footprints' union, which the mapper writes beside the map as ``<label>.coverage.geojson``) and
@@ -238,18 +243,17 @@ def _preview(bundle: Bundle, geojson: Path, out: Path) -> None:
         layers.append(Layer(read_regions(coverage) if coverage.exists() else [], COVERAGE, "coverage", fill=0.15))
         if (track := bundle_track(bundle)) is not None:
             layers.append(Layer([track], TRACK, "flight"))
-    if bundle.truth is not None:
-        layers.append(Layer(read_regions(bundle.truth), (0, 0, 255), "truth"))
+    if truth is not None:
+        layers.append(Layer(truth, (0, 0, 255), "truth"))
     layers.append(Layer(read_regions(geojson) if geojson.exists() else [], (0, 220, 0), "semmap"))
     cv2.imwrite(str(out), draw_preview(layers, background=bg, title=f"semmap process {bundle.path.name}"))
 
 
-def _score(bundle: Bundle, out: Path) -> dict[str, Any]:
+def _score(truth: list[Polygon] | None, out: Path) -> dict[str, Any]:
     from common.sim.score import read_regions, score_regions
 
-    if bundle.truth is None:
+    if truth is None:
         return {}
-    truth = read_regions(bundle.truth)
     pred_path = out / f"{LABEL}.geojson"
     pred = read_regions(pred_path) if pred_path.exists() else []
     s = score_regions(truth, pred).as_dict()
@@ -354,22 +358,56 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
         },
         "services": {k: v.get("counters", {}) for k, v in stats.items()},
     }
-    report.update(_score(first, out))
-    if first.truth is not None:
-        shutil.copyfile(first.truth, out / "truth.geojson")
-    _preview(first, out / f"{LABEL}.geojson", out / "preview.png")
+    truths = read_truths(bundles)
+    truth = [p for _, polys in truths for p in polys] if truths else None
+    report.update(_score(truth, out))
+    if len(truths) == 1 and (only := truths[0][0].truth) is not None:
+        shutil.copyfile(only, out / "truth.geojson")
+    elif truths:
+        (out / "truth.geojson").write_text(_truths_geojson(truths))
+    _preview(first, truth, out / f"{LABEL}.geojson", out / "preview.png")
     (out / "report.json").write_text(json.dumps(report, indent=1))
     return report
 
 
-def check_truth(bundle: Bundle) -> None:
-    """:class:`~common.sim.score.ScoreError` (naming the file and what is wrong) if ``bundle`` has a
-    truth file that is not GeoJSON or KML of regions: the run scores against it and draws it only at
-    its end, after every frame went through the services."""
-    from common.sim.score import read_regions
+def read_truths(bundles: Sequence[Bundle]) -> list[tuple[Bundle, list[Polygon]]]:
+    """The truth of every bundle that has one, each distinct file's content once (two drones'
+    bundles of one scene hold the same truth), with its regions (lon, lat).
+    :class:`~common.sim.score.ScoreError`, naming the bundle and the file, for one that is not
+    GeoJSON or KML of regions."""
+    from common.sim.score import ScoreError, read_regions
 
-    if bundle.truth is not None:
-        read_regions(bundle.truth)
+    seen: set[bytes] = set()
+    out = []
+    for b in bundles:
+        if b.truth is None:
+            continue
+        try:
+            content = Path(b.truth).read_bytes()
+            if content in seen:
+                continue
+            seen.add(content)
+            out.append((b, read_regions(b.truth)))
+        except (OSError, ScoreError) as err:
+            msg = f"bundle {b.path}: {err}"
+            raise ScoreError(msg) from err
+    return out
+
+
+def check_truth(bundles: Sequence[Bundle]) -> None:
+    """:class:`~common.sim.score.ScoreError` (naming the bundle, the file and what is wrong) if a
+    bundle has a truth file that is not GeoJSON or KML of regions: the run scores against them and
+    draws them only at its end, after every frame went through the services."""
+    read_truths(bundles)
+
+
+def _truths_geojson(truths: list[tuple[Bundle, list[Polygon]]]) -> str:
+    """The truths of several bundles as one GeoJSON FeatureCollection, each region with its bundle."""
+    from shapely.geometry import mapping
+
+    features = [{"type": "Feature", "properties": {"bundle": b.path.name}, "geometry": mapping(p)}
+                for b, polys in truths for p in polys]  # fmt: skip
+    return json.dumps({"type": "FeatureCollection", "features": features})
 
 
 def process(bundles: Sequence[str | Path], out: str | Path, opts: ProcessOptions | None = None) -> dict[str, Any]:
@@ -379,7 +417,7 @@ def process(bundles: Sequence[str | Path], out: str | Path, opts: ProcessOptions
     if len(set(drones)) != len(drones):
         msg = f"every bundle needs its own drone id, got {drones}"
         raise ValueError(msg)
-    check_truth(loaded[0])  # the truth scored and drawn: the first bundle's
+    check_truth(loaded)  # the truth scored and drawn: every bundle's
     out_path = Path(out)
     out_path.mkdir(parents=True, exist_ok=True)
     return asyncio.run(_process(loaded, out_path, opts or ProcessOptions()))
