@@ -231,7 +231,16 @@ def _preview(bundle: Bundle, truth: list[Polygon] | None, geojson: Path, out: Pa
     footprints' union, which the mapper writes beside the map as ``<label>.coverage.geojson``) and
     the flight track of the bundle's telemetry (yellow)."""
     from common.sim.score import read_regions
-    from services.groundstation.preview import COVERAGE, TRACK, Background, Layer, bundle_track, draw_preview
+    from services.groundstation.preview import (
+        COVERAGE,
+        MAP_COLOURS,
+        TRACK,
+        TRUTH,
+        Background,
+        Layer,
+        bundle_track,
+        draw_preview,
+    )
 
     ext = bundle.meta.get("overview_extent")
     bg = None
@@ -244,8 +253,8 @@ def _preview(bundle: Bundle, truth: list[Polygon] | None, geojson: Path, out: Pa
         if (track := bundle_track(bundle)) is not None:
             layers.append(Layer([track], TRACK, "flight"))
     if truth is not None:
-        layers.append(Layer(truth, (0, 0, 255), "truth"))
-    layers.append(Layer(read_regions(geojson) if geojson.exists() else [], (0, 220, 0), "semmap"))
+        layers.append(Layer(truth, TRUTH, "truth"))
+    layers.append(Layer(read_regions(geojson) if geojson.exists() else [], MAP_COLOURS[0], "semmap"))
     cv2.imwrite(str(out), draw_preview(layers, background=bg, title=f"semmap process {bundle.path.name}"))
 
 

@@ -30,13 +30,37 @@ from common.bundle import Bundle
 from common.geodesy import GeoOrigin
 from common.geopolygons import lonlat_line_to_enu, lonlat_to_enu
 
-__all__ = ["COVERAGE", "TRACK", "Background", "Layer", "bundle_track", "draw_preview"]
+__all__ = [
+    "COVERAGE",
+    "MAP_COLOURS",
+    "TRACK",
+    "TRUTH",
+    "Background",
+    "Layer",
+    "bundle_track",
+    "draw_preview",
+    "scale_bar_m",
+]
 
 log = logging.getLogger(__name__)
 U8 = NDArray[np.uint8]
 BGR = tuple[int, int, int]
 TRACK: BGR = (0, 255, 255)  # yellow, as the simulator's overview draws the flight
 COVERAGE: BGR = (255, 255, 0)  # cyan, as the overview draws the camera footprints
+TRUTH: BGR = (0, 0, 255)  # red
+# the maps, one colour a label in turn: green, blue, magenta, white; each far from the track's,
+# the footprints' and the truth's colours (the third was orange, hard to tell from the yellow track)
+MAP_COLOURS: tuple[BGR, ...] = ((0, 220, 0), (255, 90, 0), (255, 0, 255), (255, 255, 255))
+
+
+def scale_bar_m(width_m: float) -> float:
+    """The scale bar's length for a picture ``width_m`` metres wide: the longest 1, 2 or 5 times a
+    power of ten metres that is at most a quarter of the width (a tenth of it at least)."""
+    if not width_m > 0:
+        msg = f"width_m must be positive, got {width_m}"
+        raise ValueError(msg)
+    power = 10.0 ** np.floor(np.log10(width_m / 4))
+    return float(max(step * power for step in (1, 2, 5) if step * power <= width_m / 4 * (1 + 1e-9)))
 
 
 class Background:
@@ -138,9 +162,9 @@ def draw_preview(
                 cv2.polylines(img, [px(np.asarray(hole.coords))], True, layer.colour, 1, cv2.LINE_AA, 4)
         cv2.putText(img, layer.label, (10, 25 + 22 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.7, layer.colour, 2,
                     cv2.LINE_AA)  # fmt: skip
-    bar = 10 ** np.floor(np.log10((x1 - x0) / 4))
+    bar = scale_bar_m(x1 - x0)
     cv2.line(img, (10, size - 30), (10 + round(bar * kx), size - 30), (255, 255, 255), 3)
-    cv2.putText(img, f"{bar:.0f} m", (10, size - 38), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+    cv2.putText(img, f"{bar:g} m", (10, size - 38), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
     if title:  # bottom right: a bundle's overview has its own caption at the bottom left
         (w, _), _ = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
         cv2.putText(img, title, (max(10, size - 10 - w), size - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)

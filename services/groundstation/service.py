@@ -33,13 +33,12 @@ from common.mapfiles import areas_m2, geo_to_lonlat, geojson_text, kml_document,
 from common.messages import MapState, MessageError, decode
 from common.runtime import Context
 
-from .preview import TRACK, Background, Layer, bundle_track, draw_preview
+from .preview import MAP_COLOURS, TRACK, TRUTH, Background, Layer, bundle_track, draw_preview
 from .settings import LIVE, LIVE_MAPS, RESERVED_LABELS, GroundStationSettings
 
 __all__ = ["GroundStation", "live_kml", "live_maps_kml", "make"]
 
 log = logging.getLogger(__name__)
-COLOURS = [(0, 220, 0), (255, 160, 0), (0, 200, 255), (255, 0, 255)]
 
 
 def _network_links(name: str, targets: list[tuple[str, str]], refresh_s: float) -> str:
@@ -149,9 +148,9 @@ class GroundStation:
         if self.track is not None:
             layers.append(Layer([self.track], TRACK, "flight"))
         if self.truth:
-            layers.append(Layer(self.truth, (0, 0, 255), "truth"))
+            layers.append(Layer(self.truth, TRUTH, "truth"))
         for i, (label, st) in enumerate(sorted(self.states.items())):
-            layers.append(Layer(geo_to_lonlat(st.polygons), COLOURS[i % len(COLOURS)], f"semmap {label}"))
+            layers.append(Layer(geo_to_lonlat(st.polygons), MAP_COLOURS[i % len(MAP_COLOURS)], f"semmap {label}"))
         img = draw_preview(layers, background=self.background, size=self.s.preview_size,
                            title=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()))  # fmt: skip
         ok, buf = cv2.imencode(".png", img)

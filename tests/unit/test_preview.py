@@ -16,7 +16,7 @@ from common.bundle_make import make_bundle
 from common.geodesy import GeoOrigin
 from common.geopolygons import enu_to_lonlat
 from common.mapfiles import geojson_text
-from services.groundstation.preview import Background, draw_preview
+from services.groundstation.preview import COVERAGE, MAP_COLOURS, TRACK, TRUTH, Background, draw_preview
 from services.groundstation.service import GroundStation
 from services.groundstation.settings import GroundStationSettings
 from services.process import _preview
@@ -36,6 +36,30 @@ def test_the_title_is_drawn_clear_of_the_overview_s_caption_at_the_bottom_left()
     assert np.array_equal(caption, grey[size - 26 :, : size // 2])
     title = img[size - 26 :, size // 2 :]
     assert (title > 200).all(axis=-1).sum() > 50  # the title is there, white, at the bottom right
+
+
+@pytest.mark.parametrize("width_m", [3.0, 17.0, 40.0, 65.0, 170.0, 230.0, 999.0, 1000.0, 12345.0])
+def test_the_scale_bar_is_a_round_length_between_a_tenth_and_a_quarter_of_the_picture(width_m: float) -> None:
+    """A 170 m picture had a 10 m bar (a power of ten: 6 % of its width); the bar is 1, 2 or 5 times
+    a power of ten, at most a quarter of the width and at least a tenth. Measured in the picture."""
+    size = 1000
+    black = np.zeros((size, size, 3), np.uint8)
+    bg = Background(black, GeoOrigin(40.6, 22.9, 0.0), (0.0, width_m, 0.0, width_m))
+    img = draw_preview([], background=bg, size=size)
+    bar = np.nonzero((img[size - 30] > 200).all(axis=-1))[0]
+    assert 6 <= bar.min() <= 10 and bar.size == bar.max() - bar.min() + 1  # one white line from x = 10
+    metres = (bar.max() + bar.min() - 20) * width_m / size  # its caps stick out alike at both ends
+    assert width_m / 10 - 2 * width_m / size <= metres <= width_m / 4 + 2 * width_m / size, metres
+    power = 10.0 ** np.floor(np.log10(metres * 1.01))
+    assert min(abs(metres - k * power) for k in (1, 2, 5, 10)) <= 2 * width_m / size, metres
+
+
+def test_the_maps_colours_are_far_from_the_track_the_footprints_the_truth_and_each_other() -> None:
+    """The ground station's third label was orange (BGR 0, 200, 255), 55 from the flight's yellow."""
+    others = [TRACK, COVERAGE, TRUTH]
+    for i, c in enumerate(MAP_COLOURS):
+        for o in others + list(MAP_COLOURS[:i]):
+            assert np.linalg.norm(np.subtract(c, o, dtype=float)) >= 150, (c, o)
 
 
 # -- a bundle without an overview (one made by `semmap bundle make` from a video and its SRT) --------
@@ -76,7 +100,7 @@ def test_the_preview_of_a_bundle_without_an_overview_shows_the_coverage_and_the_
     for name, poly in (("crowd.coverage.geojson", cover), ("crowd.geojson", crowd)):
         geo = enu_to_lonlat(poly, b.origin)
         (out / name).write_text(geojson_text("crowd", [geo], [poly.area], (), 1, "evidence"))
-    _preview(b, out / "crowd.geojson", out / "preview.png")
+    _preview(b, None, out / "crowd.geojson", out / "preview.png")
     img = cv2.imread(str(out / "preview.png"))
     assert img.shape == (1000, 1000, 3)
     rows, cols = _where(img, CYAN)
