@@ -16,7 +16,7 @@ import datetime as dt
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -25,9 +25,43 @@ from numpy.typing import NDArray
 from .bundle import Bundle, BundleError, load_bundle
 from .telemetry import Clock, TelemetryError, Track, apply_utc_offset, read_track
 
-__all__ = ["CheckReport", "Finding", "check_bundle"]
+__all__ = ["CheckReport", "Finding", "Pair", "Span", "check_bundle"]
 
 _MAX_GAP_S = 1.0  # the projector's default max_gap_s
+
+
+class Pair(NamedTuple):
+    """Two numbers that go together (a size, a field of view, a count of a total), shown as
+    ``a x b`` (``a/b`` with ``sep="/"``) in the text and as ``[a, b]`` in the JSON."""
+
+    a: float
+    b: float
+    sep: str = " x "
+    digits: str = "g"
+
+    def __str__(self) -> str:
+        return f"{self.a:{self.digits}}{self.sep}{self.b:{self.digits}}"
+
+    def json(self) -> list[float]:
+        return [self.a, self.b]
+
+
+class Span(NamedTuple):
+    """A range of values, ``lo..hi`` in the text and ``[lo, hi]`` in the JSON."""
+
+    lo: float
+    hi: float
+    digits: str = ".1f"
+
+    def __str__(self) -> str:
+        return f"{self.lo:{self.digits}}..{self.hi:{self.digits}}"
+
+    def json(self) -> list[float]:
+        return [self.lo, self.hi]
+
+
+def _json_value(v: Any) -> Any:
+    return v.json() if isinstance(v, Pair | Span) else v
 
 
 @dataclass(frozen=True)
@@ -54,7 +88,7 @@ class CheckReport:
         return {
             "bundle": str(self.path),
             "ok": self.ok,
-            **self.parts,
+            **{part: {k: _json_value(v) for k, v in values.items()} for part, values in self.parts.items()},
             "errors": [f"{f.part}: {f.text}" for f in self.findings if f.level == "error"],
             "warnings": [f"{f.part}: {f.text}" for f in self.findings if f.level == "warning"],
             "notes": [f"{f.part}: {f.text}" for f in self.findings if f.level == "info"],
@@ -113,7 +147,7 @@ def _video(b: Bundle, rep: CheckReport) -> tuple[int, int] | None:
     if size is None:
         rep.add("error", "video", f"{b.video.name}: no frame decodes")
         return None
-    part["size"] = f"{size[0]}x{size[1]}"
+    part["size"] = Pair(size[0], size[1], "x")
     if n and n != b.frames:
         rep.add("warning", "video", f"{n} frames found, bundle.json says {b.frames}")
     return size
@@ -250,9 +284,9 @@ def _camera(b: Bundle, size: tuple[int, int] | None, rep: CheckReport) -> None:
 
     c = b.camera
     part: dict[str, Any] = {
-        "size": f"{c.width}x{c.height}",
+        "size": Pair(c.width, c.height, "x"),
         "focal_mm": c.focal_mm,
-        "sensor_mm": f"{c.sensor_w_mm:g} x {c.sensor_h_mm:g}",
+        "sensor_mm": Pair(c.sensor_w_mm, c.sensor_h_mm),
     }
     meta = b.meta.get("camera", {})
     if meta.get("model"):
@@ -267,7 +301,7 @@ def _camera(b: Bundle, size: tuple[int, int] | None, rep: CheckReport) -> None:
         return
     part["fx_px"] = cam.fx
     hfov, vfov = cam.fov_deg()
-    part["fov_deg"] = f"{hfov:.1f} x {vfov:.1f}"
+    part["fov_deg"] = Pair(hfov, vfov, digits=".1f")
     part["focal_mm35"] = cam.focal35()
     if size is not None and abs(size[0] / size[1] - c.width / c.height) > 0.01:
         rep.add(
@@ -310,9 +344,9 @@ def _terrain(b: Bundle, track: Track | None, rep: CheckReport) -> None:
         "file": b.terrain.name,
         "kind": tmeta.get("kind", "grid"),
         "resolution_m": grid.resolution,
-        "x_m": f"{lo[0]:.0f}..{hi[0]:.0f}",
-        "y_m": f"{lo[1]:.0f}..{hi[1]:.0f}",
-        "z_m": f"{lo[2]:.1f}..{hi[2]:.1f}",
+        "x_m": Span(float(lo[0]), float(hi[0]), ".0f"),
+        "y_m": Span(float(lo[1]), float(hi[1]), ".0f"),
+        "z_m": Span(float(lo[2]), float(hi[2])),
         "occupied_voxels": grid.n_occupied,
     }
     rep.parts["terrain"] = part
@@ -334,7 +368,7 @@ def _terrain(b: Bundle, track: Track | None, rep: CheckReport) -> None:
         return
     pos = b.origin.to_enu(track.lat[ok], track.lon[ok], h)
     inside = np.all((pos[:, :2] >= lo[:2]) & (pos[:, :2] <= hi[:2]), axis=1)
-    part["fixes_over_terrain"] = f"{int(inside.sum())}/{len(pos)}"
+    part["fixes_over_terrain"] = Pair(int(inside.sum()), len(pos), "/")
     if not inside.any():
         rep.add("error", "terrain", "no fix of the flight lies over the terrain grid (wrong origin?)")
         return
@@ -346,7 +380,7 @@ def _terrain(b: Bundle, track: Track | None, rep: CheckReport) -> None:
     pts, hit = raycast(grid, start, np.tile([0.0, 0.0, -1.0], (len(sel), 1)), float(hi[2] - lo[2]) + 1.0)
     above = sel[hit, 2] - pts[hit, 2]
     if hit.any():
-        part["height_above_ground_m"] = f"{above.min():.1f}..{above.max():.1f}"
+        part["height_above_ground_m"] = Span(float(above.min()), float(above.max()))
         below = int((above < 0.5 * grid.resolution).sum())
         inside_ground = int((sel[hit, 2] <= lo[2]).sum())
         if below or inside_ground:

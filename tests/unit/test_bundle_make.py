@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -353,3 +354,31 @@ def test_bundle_check_json_gives_the_focal_length_as_a_number(
     tel = check_bundle(tmp_path / "zoom").parts["telemetry"]
     assert (tel["focal_mm35_min"], tel["focal_mm35_max"]) == (24.0, 48.0)
     assert isinstance(tel["focal_mm35"], float) and 24.0 <= tel["focal_mm35"] <= 48.0
+
+
+def test_bundle_check_json_gives_sizes_and_ranges_as_numbers_and_the_text_as_before(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`bundle check --json` wrote "160x90", "-120..120", "12/12" as text: a program reading it had
+    to parse them. Now two numbers each; the text report shows them as it did."""
+    from services.cli import main
+
+    video, srt = _flight(tmp_path)
+    make_bundle(_opts(tmp_path, video, srt))
+    assert main(["bundle", "check", str(tmp_path / "bundle"), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["video"]["size"] == [160, 90] and rep["camera"]["size"] == [160, 90]
+    w, h = rep["camera"]["sensor_mm"]
+    assert w / h == pytest.approx(160 / 120, rel=1e-3)  # the 4:3 sensor the 35 mm equivalent implies
+    hfov, vfov = rep["camera"]["fov_deg"]
+    assert hfov > vfov > 0
+    assert rep["terrain"]["fixes_over_terrain"] == [12, 12]
+    for k in ("x_m", "y_m", "z_m", "height_above_ground_m"):
+        lo, hi = rep["terrain"][k]
+        assert isinstance(lo, float) and lo <= hi, (k, lo, hi)
+    assert rep["terrain"]["height_above_ground_m"] == pytest.approx([80.0, 80.0], abs=0.6)  # 80 m up, flat
+    assert main(["bundle", "check", str(tmp_path / "bundle")]) == 0
+    text = capsys.readouterr().out
+    assert re.search(r"^  size +160x90$", text, re.M) and re.search(r"^  fixes_over_terrain +12/12$", text, re.M)
+    assert re.search(r"^  height_above_ground_m +\d+\.\d\.\.\d+\.\d$", text, re.M), text
+    assert re.search(r"^  fov_deg +\d+\.\d x \d+\.\d$", text, re.M), text
