@@ -5,7 +5,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from common.camera import NOMINAL_SENSOR_ASPECT, Camera, CameraError, gimbal_to_cam2world, sensor_px
@@ -52,6 +52,7 @@ def test_level_camera_and_roll() -> None:
     k1=st.floats(-0.2, 0.2),
     k2=st.floats(-0.05, 0.05),
 )
+@example(yaw=180.0, pitch=0.0, roll=1e-05, k1=0.0, k2=0.0)  # a turn of near 180 degrees (see below)
 def test_project_and_cast_back_round_trip(yaw: float, pitch: float, roll: float, k1: float, k2: float) -> None:
     cam = Camera.from_pinhole(1400.0, 1400.0, 959.5, 539.5, 1920, 1080, dist=[k1, k2, 0.001, -0.0005, 0.0])
     rot = gimbal_to_cam2world(yaw, pitch, roll)
@@ -62,9 +63,10 @@ def test_project_and_cast_back_round_trip(yaw: float, pitch: float, roll: float,
     depth = rng.uniform(20, 300, 50)
     p_cam = np.column_stack([xy * depth[:, None], depth])
     p_world = p_cam @ rot.T + c_world
-    rvec, _ = cv2.Rodrigues(rot.T)
-    tvec = -rot.T @ c_world
-    uv, _ = cv2.projectPoints(p_world, rvec, tvec, cam.matrix, cam.dist_coeffs)
+    # OpenCV's projection of the points in the camera's frame, where they were made: given as the
+    # world points with rvec = cv2.Rodrigues(rot.T), a turn of near 180 degrees (yaw 180, pitch 0,
+    # roll 1e-5) came back from Rodrigues 1.5e-3 px off (its axis is ill-conditioned there)
+    uv, _ = cv2.projectPoints(p_cam, np.zeros(3), np.zeros(3), cam.matrix, cam.dist_coeffs)
     uv = uv.reshape(-1, 2)
     rays = cam.pixel_rays(uv, rot)
     back = c_world + rays * (np.linalg.norm(p_world - c_world, axis=1))[:, None]
