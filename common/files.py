@@ -1,0 +1,83 @@
+"""Whole-or-nothing file writes: a temporary file beside the target, renamed over it.
+
+A reader (Google Earth's NetworkLink on ``crowd.kml``, a GIS, the mapper's recovery) opens the old
+file or the new one, never half of one, and a failed write leaves the old file as it was. The
+temporary file is hidden (``.<name>.<pid>.<thread>.<n>.tmp``, in the target's folder so the rename
+stays on one file system): a folder watcher never takes it for the real file. Its name is unique per
+process, thread and call, so two writers of one path (two ground stations given one ``--out``,
+``semmap run`` and a test) never write into the same temporary file: the result is one writer's
+whole content, the last rename's. On any failure (an exception, an interrupt) the temporary file is
+removed and the error raised.
+
+``fsync`` (the default) puts the data on disk before the rename, so after a power loss the name
+holds the old or the new content, not an empty file. ``fsync_dir`` also fsyncs the folder after the
+rename, so the rename itself survives a power loss: for a file whose loss loses data (the mapper's
+snapshot, after which the older generation is deleted), not for those rewritten every second.
+
+Standard library only: every service's runtime imports it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+__all__ = ["atomic_path", "fsync_dir", "write_atomic"]
+
+StrPath = str | os.PathLike[str]
+_calls = itertools.count()
+_DIR = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)
+
+
+def _tmp_path(target: Path) -> Path:
+    """A hidden name beside ``target`` that no other process, thread or call uses at the same time."""
+    return target.with_name(f".{target.name}.{os.getpid()}.{threading.get_native_id()}.{next(_calls)}.tmp")
+
+
+@contextlib.contextmanager
+def atomic_path(path: StrPath, *, fsync: bool = True, fsync_dir: bool = False) -> Iterator[Path]:
+    """A temporary path beside ``path`` for a writer that opens the file itself (``np.savez``,
+    ``torch.onnx.export``, an encoder). When the block ends without an error, what was written there
+    is fsynced (unless ``fsync`` is False) and renamed to ``path``, then the folder fsynced if
+    ``fsync_dir``; on an error the temporary file is removed and the error raised."""
+    target = Path(path)
+    tmp = _tmp_path(target)
+    try:
+        yield tmp
+        if fsync:
+            _fsync_path(tmp, os.O_RDONLY)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
+    if fsync_dir:
+        _fsync_path(target.parent, _DIR)
+
+
+def write_atomic(path: StrPath, data: str | bytes, *, fsync: bool = True, fsync_dir: bool = False) -> None:
+    """Write ``data`` (text as UTF-8) to ``path`` whole or not at all (see :func:`atomic_path`).
+    The folder must exist."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    with atomic_path(path, fsync=False, fsync_dir=fsync_dir) as tmp, tmp.open("wb") as f:
+        f.write(raw)
+        if fsync:
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def fsync_dir(folder: StrPath) -> None:
+    """Put ``folder``'s entries (a file created, renamed or removed in it) on disk."""
+    _fsync_path(Path(folder), _DIR)
+
+
+def _fsync_path(path: Path, flags: int) -> None:
+    fd = os.open(path, flags)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
