@@ -20,7 +20,6 @@ validators, some GIS importers) refuse that; Google Earth and GDAL read both.
 from __future__ import annotations
 
 import json
-import os
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,6 +32,7 @@ from shapely.geometry import MultiPolygon, Polygon, box, mapping
 from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
+from . import files
 from .geodesy import GeoOrigin
 from .geopolygons import lonlat_to_enu
 from .messages import GeoPolygon, Source
@@ -189,14 +189,10 @@ def kml_text(label: str, polys: Sequence[Polygon], areas: Sequence[float], sourc
 
 
 def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename (fsynced)."""
+    """Write ``text`` to ``path`` (its folder made if missing) through a temporary file of this
+    writer's own, fsynced and renamed (:func:`common.files.write_atomic`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    files.write_atomic(path, text)
 
 
 def geo_to_lonlat(polys: Sequence[GeoPolygon]) -> list[Polygon]:

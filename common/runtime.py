@@ -34,6 +34,7 @@ import msgpack
 from .bus import Bus
 from .config import BusConfig, ConfigError
 from .counters import Counters, Latencies
+from .files import write_atomic
 from .keys import KeyExprError, check_name
 
 __all__ = ["Context", "Service", "default_instance", "instance_name", "run_service", "serve"]
@@ -169,12 +170,10 @@ async def serve(service: Service, cfg: BusConfig, stats_file: str | os.PathLike[
 
 
 def _write_stats(path: Path, ctx: Context) -> None:
-    """``ctx.stats()`` as JSON into ``path`` (through a temporary file: a reader sees all or none);
-    a failure is logged, never raised over the service's own outcome."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    """``ctx.stats()`` as JSON into ``path`` (through a temporary file, fsynced: a reader sees all or
+    none); a failure is logged, never raised over the service's own outcome."""
     try:
-        tmp.write_text(json.dumps(ctx.stats(), default=str))
-        tmp.replace(path)
+        write_atomic(path, json.dumps(ctx.stats(), default=str))
     except Exception as err:  # a disk error, or a service's extra_stats callable failing at exit
         log.error("%s/%s: could not write the stats to %s: %s", ctx.service, ctx.instance, path, err)
 

@@ -10,12 +10,12 @@ one file serves every frame size. Exported with torch's ``torch.export``-based e
 from __future__ import annotations
 
 import logging
-import os
 import warnings
 from pathlib import Path
 
 import torch
 
+from ..files import atomic_path
 from .dronenet import RECEPTIVE_FIELD, DroneNet
 from .errors import ModelError
 from .fastnet import InferenceNet
@@ -39,7 +39,6 @@ def export_onnx(net: DroneNet, mean_bgr: tuple[float, float, float], path: str |
         raise ModelError(msg) from err
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     model = InferenceNet(net, mean_bgr, torch.float32)
     x = torch.zeros(2, 3, 394, 700)  # a typical frame; a 1 in the batch would be specialised away
     dim = torch.export.Dim
@@ -52,15 +51,14 @@ def export_onnx(net: DroneNet, mean_bgr: tuple[float, float, float], path: str |
         for lg in chatty:  # the exporter's per-pass INFO lines
             lg.setLevel(logging.WARNING)
         try:
-            torch.onnx.export(model, (x,), str(tmp), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                              dynamic_shapes=shapes, dynamo=True, external_data=False, verbose=False)  # fmt: skip
+            with atomic_path(out) as tmp:  # removed if the export fails
+                torch.onnx.export(model, (x,), str(tmp), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
+                                  dynamic_shapes=shapes, dynamo=True, external_data=False, verbose=False)  # fmt: skip
         except Exception as err:  # the exporter raises many kinds
-            tmp.unlink(missing_ok=True)
             msg = f"could not export DroneNet to ONNX at {out}: {err}"
             raise ModelError(msg) from err
         finally:
             for lg, level in zip(chatty, levels, strict=True):
                 lg.setLevel(level)
-    tmp.replace(out)
     log.info("exported DroneNet to %s", out)
     return out

@@ -13,14 +13,14 @@ a few tens of KB per frame); nothing is evicted: the folder is the user's, to de
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from ..files import atomic_path
 
 __all__ = ["HeatmapMemo"]
 
@@ -72,15 +72,12 @@ class HeatmapMemo:
         record that cannot be written (a full disk, a folder that is a file) is logged once and
         counted in ``write_errors``: the heatmap itself is not lost, only its reuse."""
         path = self._path(key)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with tmp.open("wb") as f:
+            # not fsynced: one record a frame, and a record lost to a power cut is only computed again
+            with atomic_path(path, fsync=False) as tmp, tmp.open("wb") as f:
                 np.save(f, np.ascontiguousarray(prob, dtype=np.float32), allow_pickle=False)
-            os.replace(tmp, path)
         except OSError as err:
             if not self.write_errors:
                 log.warning("heatmap cache %s: cannot write records (%s); going on without", self.directory, err)
             self.write_errors += 1
-            with contextlib.suppress(OSError):
-                tmp.unlink(missing_ok=True)

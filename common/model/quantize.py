@@ -13,13 +13,13 @@ the most sensitive. ONNX Runtime runs the int8 convolutions with VNNI on x86 and
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..files import atomic_path
 from .errors import ModelError
 from .export import INPUT_NAME
 
@@ -82,21 +82,20 @@ def quantize_onnx(
     if len(convs) - len(keep) != len(QUANTIZED_CONVS):
         msg = f"{src}: expected the convolutions {', '.join(QUANTIZED_CONVS)} in the graph"
         raise ModelError(msg)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     opts: dict[str, Any] = {"ActivationSymmetric": False, "WeightSymmetric": True,
                             "CalibPercentile": percentile}  # fmt: skip
-    quantize_static(
-        str(src),
-        str(tmp),
-        _Frames(frames if frames is not None else calibration_frames()),
-        quant_format=QuantFormat.QDQ,
-        per_channel=True,
-        activation_type=QuantType.QUInt8,
-        weight_type=QuantType.QInt8,
-        op_types_to_quantize=["Conv"],
-        nodes_to_exclude=keep,
-        calibrate_method=CalibrationMethod.Percentile,
-        extra_options=opts,
-    )
-    tmp.replace(out)
+    with atomic_path(out) as tmp:  # removed if the quantisation fails
+        quantize_static(
+            str(src),
+            str(tmp),
+            _Frames(frames if frames is not None else calibration_frames()),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            op_types_to_quantize=["Conv"],
+            nodes_to_exclude=keep,
+            calibrate_method=CalibrationMethod.Percentile,
+            extra_options=opts,
+        )
     return out

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from ..files import write_atomic
 from .backends import BACKENDS, INT8_VERSION, Backend, BackendUnavailableError, build_backend, reference_backend
 from .cache import PROJECT_ROOT, cache_root, machine_key, net_digest
 from .dronenet import DroneNet
@@ -258,9 +259,7 @@ def _select(
     log.info("backend %s/%s chosen at %dx%d: %s", chosen.name, chosen.dtype, width, height, results)
     if choice is not None:
         try:
-            tmp = choice.with_name(f".{choice.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps({"backend": chosen.name, "results": results}, indent=1))
-            tmp.replace(choice)
+            write_atomic(choice, json.dumps({"backend": chosen.name, "results": results}, indent=1))
         except OSError as err:
             log.warning("could not cache the backend choice at %s: %s", choice, err)
     return chosen, results

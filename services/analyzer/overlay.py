@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import http.server
 import logging
-import os
 import threading
 import time
 from pathlib import Path
@@ -19,6 +18,8 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
+from common.files import write_atomic
 
 __all__ = ["Overlay", "compose"]
 
@@ -61,11 +62,9 @@ class Overlay:
             if now - self._written.get(drone, 0.0) >= 0.5:
                 self._written[drone] = now
                 self.directory.mkdir(parents=True, exist_ok=True)
-                tmp = self.directory / f".{drone}.png.tmp"
                 ok, buf = cv2.imencode(".png", pic)
-                if ok:
-                    tmp.write_bytes(buf.tobytes())
-                    os.replace(tmp, self.directory / f"{drone}.png")
+                if ok:  # a picture to look at, rewritten twice a second: not fsynced
+                    write_atomic(self.directory / f"{drone}.png", buf.tobytes(), fsync=False)
 
     def _jpeg(self, wait: bool, timeout: float = 5.0) -> bytes | None:
         with self._changed:

@@ -27,6 +27,7 @@ import cv2
 import simplekml
 from shapely.geometry import LineString, Polygon
 
+from common import files
 from common.bus import Delivery, Intake, Overflow
 from common.counters import Counters
 from common.mapfiles import areas_m2, geo_to_lonlat, geojson_text, kml_document, kml_text, write_atomic
@@ -154,10 +155,8 @@ class GroundStation:
         img = draw_preview(layers, background=self.background, size=self.s.preview_size,
                            title=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()))  # fmt: skip
         ok, buf = cv2.imencode(".png", img)
-        if ok:
-            tmp = self.out / ".preview.png.tmp"
-            tmp.write_bytes(buf.tobytes())
-            tmp.replace(self.out / "preview.png")
+        if ok:  # a picture to look at, rewritten at every refresh: not fsynced
+            files.write_atomic(self.out / "preview.png", buf.tobytes(), fsync=False)
 
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from common.bundle import Bundle, load_bundle, read_frames
 from common.bus import Delivery, Intake, Overflow, Qos
 from common.counters import Counters
+from common.files import write_atomic
 from common.keys import check_name
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Message, MessageError, Progress, decode
 from common.runtime import Context
@@ -349,9 +350,7 @@ class Replay:
         if self.s.report:
             path = Path(self.s.report)
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(path.suffix + ".tmp")
-            tmp.write_text(json.dumps(rep, indent=1))
-            tmp.replace(path)
+            write_atomic(path, json.dumps(rep, indent=1))
         log.info("replay of %s: %d/%d frames finished in %.1f s", self.drone, rep["frames_done"],
                  rep["frames_published"], seconds)  # fmt: skip
 
