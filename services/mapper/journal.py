@@ -7,7 +7,9 @@ Files in ``<out>/state/``:
   the payload (the Regions message as received, msgpack). Each record is flushed and, unless
   disabled, fsynced before the update is applied, so an update that was acknowledged is on disk.
 - ``snapshot-<g>.npz``: the whole state after the journal of generation ``g - 1``, written to a
-  temporary file, fsynced and renamed. Once it is there, journal ``g`` starts and the older files go.
+  temporary file, fsynced, renamed, and the folder fsynced (:func:`common.files.write_atomic`), so
+  the rename is on disk too. Once it is there, journal ``g`` starts (a new journal's folder entry
+  is fsynced with its header, unless fsync is disabled) and the older files go.
 
 Recovery reads the newest snapshot that loads, then its generation's journal; a torn or corrupt
 last record (short, or a CRC that does not match) ends the journal: it is reported, cut off, and
@@ -33,6 +35,8 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+
+from common.files import fsync_dir, write_atomic
 
 __all__ = ["JOURNAL_VERSION", "Journal", "JournalError", "read_journal"]
 
@@ -151,6 +155,8 @@ class Journal:
         if new:
             self._f.write(HEADER)
             self._sync()
+            if self.fsync:  # its name too: the records fsynced into it must not lose their file
+                fsync_dir(path.parent)
 
     def _sync(self) -> None:
         assert self._f is not None
@@ -187,15 +193,10 @@ class Journal:
     def snapshot(self, state: dict[str, Any]) -> None:
         """Write the whole state as generation ``g + 1`` and start its journal; drop older files."""
         g = self.generation + 1
-        final = self._path("snapshot", g)
-        tmp = final.with_suffix(".npz.tmp")
         buf = io.BytesIO()
         np.savez(buf, **state)
-        with tmp.open("wb") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
+        # the folder too: the rename must be on disk before the older generation is deleted below
+        write_atomic(self._path("snapshot", g), buf.getvalue(), fsync=True, fsync_dir=True)
         if self._f is not None:
             self._f.close()
         self.generation = g

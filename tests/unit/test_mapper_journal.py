@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from services.mapper.journal import HEADER, MAGIC, Journal, JournalError, read_journal
+
+from .filelimit import run_with_file_limit
 
 
 def _payloads(n: int, start: int = 0) -> list[bytes]:
@@ -192,3 +196,75 @@ def test_a_snapshot_with_a_member_failing_its_crc_is_reported_and_an_older_one_t
     assert state is not None
     np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
     assert any("snapshot 2 unreadable" in n and "CRC" in n for n in notes)
+
+
+_SNAPSHOT_ON_A_FULL_DISK = """
+import sys
+from pathlib import Path
+import numpy as np
+from services.mapper.journal import Journal
+j = Journal(Path(sys.argv[1]), fsync=False)
+j.recover()
+j.append(b"acknowledged")
+try:
+    j.snapshot({"grid": np.ones(200_000, dtype=np.float32)})
+except OSError as err:
+    print(err.errno)
+"""
+
+
+def test_a_snapshot_the_disk_cuts_short_leaves_no_temporary_file_and_the_generation_as_it_was(tmp_path: Path) -> None:
+    """The file size limit stands in for a full disk: the half-written snapshot is not left behind
+    (on a full disk it held the very space the next try needs), the journal goes on."""
+    run = run_with_file_limit(_SNAPSHOT_ON_A_FULL_DISK, 65536, str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "27"  # EFBIG
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000000.log"]
+    state, records, notes = Journal(tmp_path).recover()
+    assert state is None and records == [b"acknowledged"] and notes == []
+
+
+def _fsyncs(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """What ``os.fsync`` is called on from now: a file's name, or the folder's files at that moment."""
+    seen: list[str] = []
+    real = os.fsync
+
+    def spy(fd: int) -> None:
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            seen.append("folder: " + " ".join(sorted(os.listdir(f"/proc/self/fd/{fd}"))))
+        else:
+            name = Path(os.readlink(f"/proc/self/fd/{fd}")).name
+            seen.append(".snapshot tmp" if name.startswith(".snapshot-") else name)
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", spy)
+    return seen
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="reads a descriptor's name from /proc")
+def test_a_snapshots_rename_and_a_new_journals_name_are_fsynced_in_the_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An fsynced record is lost with its file if the file's name is not on disk, and a snapshot's
+    rename must be on disk before the older generation it replaces is deleted."""
+    seen = _fsyncs(monkeypatch)
+    j = Journal(tmp_path)
+    j.recover()
+    j.append(b"r")
+    j.snapshot(_state(1))
+    j.close()
+    assert seen == [
+        "journal-000000.log",
+        "folder: journal-000000.log",
+        "journal-000000.log",
+        ".snapshot tmp",
+        "folder: journal-000000.log snapshot-000001.npz",  # the older generation still there
+        "journal-000001.log",
+        "folder: journal-000000.log journal-000001.log snapshot-000001.npz",
+    ]
+    seen.clear()
+    j = Journal(tmp_path / "fast", fsync=False)  # records not fsynced: their file's name neither
+    j.recover()
+    j.append(b"r")
+    j.snapshot(_state(1))
+    assert seen == [".snapshot tmp", "folder: journal-000000.log snapshot-000001.npz"]
