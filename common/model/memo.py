@@ -56,7 +56,7 @@ class HeatmapMemo:
         except FileNotFoundError:
             self.misses += 1
             return None
-        except (OSError, ValueError) as err:
+        except (OSError, ValueError, EOFError) as err:  # EOFError: an empty file (its bytes lost to a power cut)
             log.warning("heatmap record %s unreadable (%s): computing it again", path, err)
             self.misses += 1
             return None

@@ -159,3 +159,17 @@ def test_records_are_named_by_context_and_pixels(tmp_path: Path) -> None:
     got = memo.get(k)
     assert got is not None and got.dtype == np.float32 and memo.hits == 1
     np.testing.assert_array_equal(got, np.full((2, 3), 0.25, np.float32))
+
+
+def test_an_empty_record_is_a_miss(tmp_path: Path) -> None:
+    """Records are not fsynced: after a power cut a record's name can be on disk with none of its
+    bytes. np.load raises EOFError on an empty file (neither OSError nor ValueError)."""
+    memo = HeatmapMemo(tmp_path)
+    k = memo.key("eager|fp32", np.zeros((4, 5, 3), np.uint8))
+    memo.put(k, np.full((2, 3), 0.25, np.float32))
+    (record,) = list(tmp_path.rglob("*.npy"))
+    record.write_bytes(b"")
+    assert memo.get(k) is None and memo.misses == 1 and memo.hits == 0
+    memo.put(k, np.full((2, 3), 0.5, np.float32))  # computed again, written again
+    got = memo.get(k)
+    assert got is not None and float(got[0, 0]) == 0.5
