@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from torch import nn
 from tqdm import tqdm
 
+from ..files import atomic_path
 from .data import make_dataset
 from .dronenet import CONV_LAYERS, MEAN_BGR, DroneNet
 from .errors import ModelError
@@ -391,10 +392,9 @@ def train(
         else:
             bad_epochs += 1
         if out is not None:
-            torch.save(
-                {"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "step": step},
-                out.with_suffix(".ckpt"),
-            )
+            with atomic_path(out.with_suffix(".ckpt"), fsync=False) as tmp:
+                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "step": step},
+                           tmp)  # fmt: skip
         if bad_epochs >= cfg.patience or step >= total_steps:
             break
     bar.close()
@@ -464,16 +464,19 @@ def save_weights(
         msg = f"mean_bgr must be 3 finite BGR values, got {mean_bgr!r}"
         raise ModelError(msg)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(
-        {
-            "format": "semmap-dronenet",
-            "version": 1,
-            "state_dict": {k: v.float() for k, v in model.state_dict().items()},
-            "mean_bgr": [float(m) for m in mean_bgr],
-            "meta": meta,
-        },
-        path,
-    )
+    # whole or not at all: a training stopped mid-save, or a meta that does not pickle, left the
+    # previous best weights (perhaps the shipped file, for ``--out common/model/weights/...``) cut short
+    with atomic_path(path) as tmp:
+        torch.save(
+            {
+                "format": "semmap-dronenet",
+                "version": 1,
+                "state_dict": {k: v.float() for k, v in model.state_dict().items()},
+                "mean_bgr": [float(m) for m in mean_bgr],
+                "meta": meta,
+            },
+            tmp,
+        )
 
 
 def synthetic_training_set(

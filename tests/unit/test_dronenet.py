@@ -226,3 +226,21 @@ def test_the_turn_consistency_loss_is_zero_for_symmetric_patches_and_pulls_turne
     assert not torch.equal(ends[0], ends[1])
     with pytest.raises(ModelError, match="equivariance"):
         TrainConfig(equivariance=-1.0)
+
+
+def test_a_save_that_fails_leaves_the_previous_weights_whole(tmp_path: Path) -> None:
+    """torch.save wrote onto the weights path itself: a training stopped mid-save (or a meta that
+    does not pickle) left the previous best weights, perhaps the shipped file, cut short."""
+    from common.model.train import save_weights
+
+    path = tmp_path / "w.pt"
+    torch.manual_seed(0)
+    net = DroneNet()
+    save_weights(net, path, {"run": 1})
+    before = path.read_bytes()
+    with pytest.raises(Exception, match="pickle|lambda"):
+        save_weights(DroneNet(), path, {"run": 2, "bad": lambda: None})
+    assert path.read_bytes() == before
+    _, _, meta = load_weights(path)
+    assert meta["run"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["w.pt"]  # no temporary file left
