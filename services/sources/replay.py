@@ -100,13 +100,15 @@ class Replay:
         self.s = settings
         self.counters = Counters()
         self.bundle: Bundle | None = None
-        self.tracker = FrameTracker(settings.complete_at, self.counters)
+        # a finished frame leaves ``_unfinished`` at once: kept until a resend, every frame of the
+        # flight stayed there with its pixels
+        self.tracker = FrameTracker(settings.complete_at, self.counters, on_done=self._finished)
         self._next_index = 0.0
         self._tel_i = 0
         self._tel: list[tuple[int, str, Message]] = []  # (due on the video clock, stream, message)
         self._shift_ns = 0
         self._seq0 = 0
-        self._unfinished: dict[int, Frame] = {}  # lossless: published and not finished, by seq
+        self._unfinished: dict[int, Frame] = {}  # lossless: published and not finished, by seq (<= window)
         self._resend = asyncio.Event()
         self._seen_tokens: set[str] = set()
         self._seen_tokens_ready = False
@@ -176,6 +178,10 @@ class Replay:
             ctx.bus.put(key, msg, Qos.DATA)
             self.counters.inc(f"telemetry.{stream}.published")
             self._tel_i += 1
+
+    def _finished(self, drone: str, seq: int) -> None:
+        """The tracker finished frame ``seq``: it is not sent again, nor kept."""
+        self._unfinished.pop(seq, None)
 
     def _on_progress(self, item: Delivery) -> None:
         try:
@@ -298,8 +304,6 @@ class Replay:
             await self._resend.wait()
             self._resend.clear()
             assert self.bundle is not None
-            for seq in [s for s in self._unfinished if (self.drone, s) in self.tracker.done]:
-                del self._unfinished[seq]
             frames = list(self._unfinished.values())
             if not frames:
                 continue

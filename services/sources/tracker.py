@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,7 +43,8 @@ class _FrameState:
 
 
 class FrameTracker:
-    def __init__(self, complete_at: str = "mapper", counters: Counters | None = None) -> None:
+    def __init__(self, complete_at: str = "mapper", counters: Counters | None = None,
+                 on_done: Callable[[str, int], None] | None = None) -> None:  # fmt: skip
         if complete_at not in ("analyzer", "projector", "mapper"):
             msg = f"complete_at must be analyzer, projector or mapper, got {complete_at!r}"
             raise ValueError(msg)
@@ -54,6 +56,7 @@ class FrameTracker:
         self.counters = counters if counters is not None else Counters()
         self.latencies = Latencies()
         self.changed = asyncio.Event()
+        self.on_done = on_done  # called with (drone, seq) when a frame is finished
 
     def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0, *, stamp_ns: int) -> None:
         """Frame ``seq`` of ``drone``, captured at ``stamp_ns``, went out at ``pub_ns`` (wall clock)."""
@@ -128,6 +131,8 @@ class FrameTracker:
         last = max([st.analyzer.done_ns] + [q.done_ns for q in (*st.projector.values(), *st.mapper.values())])
         st.done_ns = last
         self.latencies.add("end_to_end", (last - st.pub_ns) / 1e6)
+        if self.on_done is not None:
+            self.on_done(drone, seq)
         self.changed.set()
 
     async def wait(self, predicate: Any, timeout: float | None) -> bool:

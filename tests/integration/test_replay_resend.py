@@ -218,3 +218,38 @@ def test_another_runs_progress_for_the_same_seq_does_not_stop_a_resend(flight: P
     assert counters["frames.resent"] >= 1, counters
     assert counters["progress.other_run"] == WINDOW, counters
     assert finished == {(b.drone, s) for s in range(FRAMES)}
+
+
+def test_a_long_lossless_replay_keeps_only_the_frames_still_in_flight(flight: Path, endpoint: str) -> None:
+    """What a lossless replay keeps to send again is its unfinished frames, at most its window of
+    them: until 2026-12-24 a frame left that store only when a service restarted, so every frame of
+    the flight stayed in memory with its pixels (a 1280x720 bgr8 frame is 2.7 MB)."""
+    loops = 4
+    total = FRAMES * loops
+
+    async def scenario() -> tuple[list[int], int, int]:
+        first = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            life = _StandIn(first, 0)
+            life.finishing = True  # every frame it gets finishes
+            replay = Replay(ReplaySettings(bundle=str(flight), lossless=True, encoding="bgr8", window=WINDOW,
+                                           wait_for=("projector",), complete_at="projector", loops=loops))  # fmt: skip
+            kept: list[int] = []
+            on_frame = life._on_frame
+
+            def seen(item: Delivery) -> None:  # what the replay keeps as each frame arrives
+                kept.append(len(replay._unfinished))
+                on_frame(item)
+
+            life._on_frame = seen  # type: ignore[method-assign]
+            async with running(replay, peer_cfg(endpoint, first=False, instance="replay")):
+                done = await replay.tracker.wait(lambda: replay.tracker.report()["frames_done"] == total, TIMEOUT_S)
+                assert done, replay.tracker.missing()
+                return kept, len(replay._unfinished), replay.tracker.report()["frames_published"]
+        finally:
+            await first.close()
+
+    kept, left, published = asyncio.run(scenario())
+    assert published == total and len(kept) == total
+    assert max(kept) <= WINDOW, kept
+    assert left == 0
