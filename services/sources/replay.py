@@ -44,7 +44,7 @@ from common.runtime import Context
 from common.telemetry import Clock, Track, apply_utc_offset, read_track
 
 from .settings import ReplaySettings
-from .tracker import FrameTracker
+from .tracker import KEEP, FrameTracker
 
 __all__ = ["Replay", "make", "telemetry_messages"]
 
@@ -102,7 +102,8 @@ class Replay:
         self.bundle: Bundle | None = None
         # a finished frame leaves ``_unfinished`` at once: kept until a resend, every frame of the
         # flight stayed there with its pixels
-        self.tracker = FrameTracker(settings.complete_at, self.counters, on_done=self._finished)
+        self.tracker = FrameTracker(settings.complete_at, self.counters, on_done=self._finished,
+                                    keep=max(KEEP, settings.window))  # fmt: skip
         self._next_index = 0.0
         self._tel_i = 0
         self._tel: list[tuple[int, str, Message]] = []  # (due on the video clock, stream, message)

@@ -11,13 +11,19 @@ replay, a source numbered from 0 again after a reboot), or an earlier run's late
 seqs but not stamps; its records are counted ``progress.other_run`` and ignored. Until 2026-12-24
 the seq alone decided, so such a record finished a frame that was lost (never sent again) or that
 was still in the pipeline.
+
+What it holds is bounded (:data:`KEEP`): the newest ``keep`` finished frames (a late duplicate
+record of one of them is still counted) and the newest ``keep`` unfinished ones; an older
+unfinished frame (a live pipeline drops frames without a record: a full queue) is forgotten,
+counted ``frames.forgotten``, and its late records are ignored. The report's counts cover every
+frame. Until 2026-12-24 every frame of the run stayed, with its records (1.2 kB a frame).
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
-from collections import Counter, defaultdict
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,9 +31,11 @@ from typing import Any
 from common.counters import Counters, Latencies
 from common.messages import Progress
 
-__all__ = ["FrameTracker"]
+__all__ = ["KEEP", "FrameTracker"]
 
 log = logging.getLogger(__name__)
+
+KEEP = 4096  # finished frames kept, and unfinished ones (at 30 fps over two minutes of each)
 
 
 @dataclass
@@ -44,13 +52,19 @@ class _FrameState:
 
 class FrameTracker:
     def __init__(self, complete_at: str = "mapper", counters: Counters | None = None,
-                 on_done: Callable[[str, int], None] | None = None) -> None:  # fmt: skip
+                 on_done: Callable[[str, int], None] | None = None, keep: int = KEEP) -> None:  # fmt: skip
         if complete_at not in ("analyzer", "projector", "mapper"):
             msg = f"complete_at must be analyzer, projector or mapper, got {complete_at!r}"
             raise ValueError(msg)
         self.complete_at = complete_at
-        self.frames: dict[tuple[str, int], _FrameState] = {}
-        self.done: set[tuple[str, int]] = set()
+        self.keep = max(keep, 1)
+        self.frames: dict[tuple[str, int], _FrameState] = {}  # the unfinished and the newest finished
+        self.done: set[tuple[str, int]] = set()  # the newest ``keep`` finished frames
+        self._done_order: deque[tuple[str, int]] = deque()  # ``done`` in the order they finished
+        self._open: dict[tuple[str, int], None] = {}  # the unfinished frames, oldest first
+        self.published_count = 0
+        self.done_count = 0
+        self.done_per_drone: Counter[str] = Counter()
         self.drops: Counter[str] = Counter()
         self.duplicates = 0
         self.counters = counters if counters is not None else Counters()
@@ -60,11 +74,20 @@ class FrameTracker:
 
     def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0, *, stamp_ns: int) -> None:
         """Frame ``seq`` of ``drone``, captured at ``stamp_ns``, went out at ``pub_ns`` (wall clock)."""
-        self.frames[(drone, seq)] = _FrameState(stamp_ns, pub_ns, encode_ms)
+        key = (drone, seq)
+        if key not in self.frames:
+            self.published_count += 1
+            self._open[key] = None
+            if len(self._open) > self.keep:  # the oldest unfinished one is given up
+                oldest = next(iter(self._open))
+                del self._open[oldest], self.frames[oldest]
+                self.counters.inc("frames.forgotten")
+        self.frames[key] = _FrameState(stamp_ns, pub_ns, encode_ms)
 
     @property
     def in_flight(self) -> int:
-        return len(self.frames) - len(self.done)
+        """Frames published and not finished (of the newest ``keep``)."""
+        return len(self._open)
 
     def on_progress(self, p: Progress) -> None:
         st = self.frames.get((p.drone, p.seq))
@@ -127,7 +150,16 @@ class FrameTracker:
             return
         if self.complete_at != "analyzer" and not all(self._label_done(st, lab) for lab in st.labels):
             return
-        self.done.add((drone, seq))
+        key = (drone, seq)
+        self.done.add(key)
+        self._done_order.append(key)
+        self._open.pop(key, None)
+        self.done_count += 1
+        self.done_per_drone[drone] += 1
+        if len(self._done_order) > self.keep:
+            oldest = self._done_order.popleft()
+            self.done.discard(oldest)
+            self.frames.pop(oldest, None)
         last = max([st.analyzer.done_ns] + [q.done_ns for q in (*st.projector.values(), *st.mapper.values())])
         st.done_ns = last
         self.latencies.add("end_to_end", (last - st.pub_ns) / 1e6)
@@ -146,17 +178,15 @@ class FrameTracker:
         return True
 
     def missing(self) -> list[tuple[str, int]]:
-        return sorted(k for k in self.frames if k not in self.done)
+        """The unfinished frames (of the newest ``keep``)."""
+        return sorted(self._open)
 
     def report(self) -> dict[str, Any]:
-        per_drone: dict[str, int] = defaultdict(int)
-        for drone, _ in self.done:
-            per_drone[drone] += 1
         return {
-            "frames_published": len(self.frames),
-            "frames_done": len(self.done),
-            "frames_missing": len(self.frames) - len(self.done),
-            "done_per_drone": dict(per_drone),
+            "frames_published": self.published_count,
+            "frames_done": self.done_count,
+            "frames_missing": self.published_count - self.done_count,
+            "done_per_drone": dict(self.done_per_drone),
             "drops": dict(self.drops),
             "duplicates": self.duplicates,
             "latency": self.latencies.summary(),

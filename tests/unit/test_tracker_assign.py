@@ -100,3 +100,26 @@ def test_a_progress_of_another_run_with_the_same_seq_finishes_nothing() -> None:
     tr.on_progress(_p("mapper", 0, label="crowd"))
     assert tr.done == {("d1", 0), ("d1", 1)} and tr.in_flight == 0
     assert tr.report()["drops"] == {"analyzer.image": 1}
+
+
+def test_a_long_run_keeps_a_bounded_number_of_frames_and_counts_every_one() -> None:
+    """Hours of frames: the tracker keeps the newest 4,096 finished frames (a late duplicate of one
+    still counts) and the newest 4,096 unfinished ones (a live pipeline drops frames without a
+    record); until 2026-12-24 it kept every frame with its records. The report counts all."""
+    tr = FrameTracker(complete_at="analyzer")
+    n = 3 * 4096
+    for s in range(n):
+        tr.published("d1", s, 0, stamp_ns=1)
+        tr.on_progress(_p("analyzer", s, labels=("crowd",)))
+    assert len(tr.frames) <= 4096 and len(tr.done) <= 4096
+    rep = tr.report()
+    assert (rep["frames_published"], rep["frames_done"], rep["frames_missing"]) == (n, n, 0)
+    assert rep["done_per_drone"] == {"d1": n} and tr.in_flight == 0
+    tr.on_progress(_p("analyzer", n - 10, labels=("crowd",)))  # a late second record of a recent frame
+    assert tr.duplicates == 1
+    for s in range(n, 2 * n):  # published, never finished: dropped on the way without a record
+        tr.published("d1", s, 0, stamp_ns=1)
+    assert len(tr.frames) <= 2 * 4096 and tr.in_flight <= 4096
+    assert tr.report()["frames_missing"] == n and tr.counters.get("frames.forgotten") == n - 4096
+    tr.on_progress(_p("analyzer", 2 * n - 1, labels=("crowd",)))  # the newest still finish
+    assert tr.report()["frames_done"] == n + 1
