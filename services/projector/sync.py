@@ -1,12 +1,16 @@
 """Telemetry per drone, and the camera pose at a heatmap's time.
 
 The buffer holds the newest ``keep_s`` seconds of Gps and Gimbal samples, ordered by ``stamp_ns``
-(the telemetry's clock). The pose at time ``t`` comes from the samples just before and just after
-``t``: position linearly (lat, height; lon on the circle, as it wraps at the antimeridian), yaw on
-the circle (it wraps at +-180 degrees), pitch and roll linearly, and the camera orientation by
-spherical interpolation (slerp) between the two samples' rotations. A time after the newest sample
-waits for the next one (the caller bounds the wait); a time before the oldest sample, or between
-samples further apart than ``max_gap``, cannot be placed and is dropped with that reason.
+(the telemetry's clock), and at most :data:`MAX_SAMPLES` of each (the newest by stamp): the seconds
+alone bound nothing when stamps barely move (a source stamping in microseconds for nanoseconds, a
+counter for a clock), and the buffer grew by 210 bytes a sample for as long as they came.
+
+The pose at time ``t`` comes from the samples just before and just after ``t``: position linearly
+(lat, height; lon on the circle, as it wraps at the antimeridian), yaw on the circle (it wraps at
++-180 degrees), pitch and roll linearly, and the camera orientation by spherical interpolation
+(slerp) between the two samples' rotations. A time after the newest sample waits for the next one
+(the caller bounds the wait); a time before the oldest sample, or between samples further apart than
+``max_gap``, cannot be placed and is dropped with that reason.
 """
 
 from __future__ import annotations
@@ -21,10 +25,11 @@ from numpy.typing import NDArray
 from common.camera import gimbal_to_cam2world
 from common.messages import Gimbal, Gps
 
-__all__ = ["WAIT", "Pose", "TelemetryBuffer", "slerp_rotation"]
+__all__ = ["MAX_SAMPLES", "WAIT", "Pose", "TelemetryBuffer", "slerp_rotation"]
 
 F64 = NDArray[np.float64]
 WAIT = "wait"
+MAX_SAMPLES = 8192  # per series and drone: keep_s = 60 s at 136 Hz (about 1.7 MB)
 
 
 def _quat(r: F64) -> F64:
@@ -110,7 +115,7 @@ class _Series:
         else:
             self.t.append(stamp)
             self.v.append(msg)
-        cut = bisect.bisect_left(self.t, self.t[-1] - keep_ns)
+        cut = max(bisect.bisect_left(self.t, self.t[-1] - keep_ns), len(self.t) - MAX_SAMPLES)
         if cut > 0:
             del self.t[:cut], self.v[:cut]
 

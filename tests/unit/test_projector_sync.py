@@ -161,3 +161,18 @@ def test_longitude_goes_the_short_way_across_the_antimeridian(lon0: float, lon1:
     # 0.0002 degrees (22 m) apart across 180: halfway is on the antimeridian, not at lon 0
     assert abs(_pose(buf, 0.5).lon) == pytest.approx(180.0, abs=1e-9)
     assert _pose(buf, 0.25).lon == pytest.approx(lon0 + math.copysign(0.00005, lon0), abs=1e-9)
+
+
+def test_a_series_keeps_at_most_8192_samples_when_the_stamps_barely_move() -> None:
+    """Samples 1 us apart (a source stamping in microseconds for nanoseconds): keep_s expires none
+    of them; the buffer keeps the newest 8,192 of each series, and still places a time among them."""
+    buf = TelemetryBuffer(keep_s=60.0)
+    n = 30_000
+    for k in range(n):
+        t = T0 + k * 1000
+        buf.add(Gps(drone="d1", stamp_ns=t, lat=40.0, lon=22.0, alt=100.0, alt_ref="ellipsoid", rel_alt=50.0))
+        buf.add(Gimbal(drone="d1", stamp_ns=t, yaw=0.0, pitch=-75.0, roll=0.0))
+    assert len(buf.gps.t) == len(buf.gimbal.t) == 8192
+    assert buf.gps.t[0] == T0 + (n - 8192) * 1000 and buf.newest_ns == T0 + (n - 1) * 1000
+    assert isinstance(buf.pose_at(T0 + (n - 100) * 1000 + 500), Pose)
+    assert buf.pose_at(T0) == "before_telemetry"
