@@ -202,6 +202,7 @@ class Projector:
     async def _worker(self, ctx: Context) -> None:
         while True:
             p, pose = await self.work.get()
+            self._room.set()
             try:
                 await self._handle(ctx, p, pose)
             finally:
@@ -239,7 +240,11 @@ class Projector:
                                 counters=self.counters, name="heatmaps",
                                 alive_delay_s=self.s.alive_delay_s)  # fmt: skip
         ctx.extra_stats["share"] = self.share.stats
+        # placed heatmaps waiting for the geometry: the heatmap loop takes no more from its intake
+        # while queue_size of them wait, so a projector slower than its input leaves the overflow to
+        # the intake's policy (counted), where this queue took every heatmap and grew without bound
         self.work: asyncio.Queue[tuple[_Pending, Pose]] = asyncio.Queue()
+        self._room = asyncio.Event()  # set when the geometry takes a heatmap from ``work``
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
         heat = Intake("heatmaps", self.s.queue_size, overflow, self.counters, group=lambda d: d.key)
         side = Intake("telemetry", 10_000, Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST,
@@ -260,6 +265,9 @@ class Projector:
         async def heat_loop() -> None:
             async for item in heat:
                 self._on_heatmap(ctx, item)
+                while self.work.qsize() >= self.s.queue_size:
+                    self._room.clear()
+                    await self._room.wait()
 
         tasks = [asyncio.create_task(side_loop()), asyncio.create_task(heat_loop()),
                  asyncio.create_task(self._worker(ctx))]  # fmt: skip
