@@ -13,7 +13,10 @@ A sample for a bounded receiver (an :class:`~common.bus.Intake`) is staged under
 bound and policy, per group: at most ``maxsize`` of a group wait here; beyond that the oldest staged
 one is dropped (``drops_oldest``) or the new one refused, exactly the samples the receiver would
 drop once they reached it. The receiver counts them on the loop, at the next flush, as its own
-overflow (``received`` and ``dropped.*`` keep their meaning). Plain calls (control records,
+overflow (``received`` and ``dropped.*`` keep their meaning). Items of at most ``max_groups``
+groups wait per receiver; one of a further group is dropped and counted by the receiver as such
+(the groups come from the network: a flood of new drone ids staged an item each, however many).
+Plain calls (control records,
 liveliness changes, query replies) are not bounded: they are small and must not be lost.
 
 Once the loop is closed, what Zenoh still hands over (a late reply, a sample, a liveliness change)
@@ -41,6 +44,7 @@ class Receiver(Protocol):
     """A bounded receiver on the loop (an :class:`~common.bus.Intake`)."""
 
     maxsize: int
+    max_groups: int
 
     @property
     def drops_oldest(self) -> bool: ...
@@ -51,6 +55,9 @@ class Receiver(Protocol):
 
     def dropped_before_put(self, group: str, count: int) -> None:
         """``count`` items of ``group`` were dropped before they reached ``put`` (on the loop)."""
+
+    def refused_groups(self, count: int) -> None:
+        """``count`` items of groups beyond ``max_groups`` were dropped before ``put`` (on the loop)."""
 
 
 class _Entry:
@@ -73,6 +80,7 @@ class Bridge:
         # per bounded receiver, per group: its live staged entries, and how many it dropped
         self._groups: dict[Receiver, dict[str, collections.deque[_Entry]]] = {}
         self._dropped: dict[Receiver, dict[str, int]] = {}
+        self._refused: dict[Receiver, int] = {}  # per receiver: items of groups beyond its max_groups
         self._live = 0  # entries in _fifo not dropped
         self._peak = 0
         self._late = 0
@@ -103,6 +111,9 @@ class Bridge:
             groups = self._groups.setdefault(receiver, {})
             staged = groups.get(group)
             if staged is None:
+                if len(groups) >= receiver.max_groups:  # (items are staged: a flush is pending to count it)
+                    self._refused[receiver] = self._refused.get(receiver, 0) + 1
+                    return
                 staged = groups[group] = collections.deque()
             if len(staged) >= receiver.maxsize:
                 dropped = self._dropped.setdefault(receiver, {})
@@ -154,6 +165,7 @@ class Bridge:
         self._fifo.clear()
         self._groups.clear()
         self._dropped.clear()
+        self._refused.clear()
         self._live = 0
 
     def _compact(self) -> None:
@@ -175,9 +187,12 @@ class Bridge:
         with self._lock:
             batch, self._fifo = self._fifo, collections.deque()
             dropped, self._dropped = self._dropped, {}
+            refused, self._refused = self._refused, {}
             self._groups = {}
             self._live = 0
             self._scheduled = False
+        for receiver, count in refused.items():
+            receiver.refused_groups(count)
         for receiver, per_group in dropped.items():
             for group, count in per_group.items():
                 receiver.dropped_before_put(group, count)

@@ -40,6 +40,7 @@ __all__ = ["Bus", "Delivery", "Intake", "Overflow", "Qos", "zenoh_config"]
 log = logging.getLogger(__name__)
 
 HEARTBEAT_S = 1.0  # advanced publishers tell their newest sample number this often (loss detection)
+MAX_GROUPS = 256  # groups (drones, streams) an Intake holds items of at once, by default
 
 
 def zenoh_error(err: BaseException) -> str:
@@ -139,6 +140,13 @@ class Intake:
     loop is busy. Overflow is counted as ``<name>.dropped.overflow`` (``DROP_OLDEST``) or
     ``<name>.dropped.lost`` (``REJECT_NEW``), with one warning per episode (from the first drop
     until the group drains).
+
+    ``max_groups`` bounds how many groups have items queued at once (and staged in the bridge): an
+    item of one more group is dropped, counted ``<name>.dropped.groups``, with one warning per
+    episode (until a group drains). A group's FIFO goes when it drains. Groups come from the keys,
+    that is from the network: before 2026-12-24 every group ever seen kept its FIFO (a drone that
+    went away, a publisher inventing drone ids), and a flood of new ids queued an item each, however
+    many, past every bound.
     """
 
     def __init__(
@@ -148,17 +156,21 @@ class Intake:
         overflow: Overflow,
         counters: Counters,
         group: Callable[[Delivery], str] | None = None,
+        max_groups: int = MAX_GROUPS,
     ) -> None:
-        if maxsize < 1:
-            msg = f"intake {name}: maxsize must be >= 1, got {maxsize}"
+        if maxsize < 1 or max_groups < 1:
+            msg = f"intake {name}: maxsize and max_groups must be >= 1, got {maxsize} and {max_groups}"
             raise ValueError(msg)
         self.name = name
         self.maxsize = maxsize
+        self.max_groups = max_groups
         self.overflow = overflow
         self.counters = counters
         self._group = group or (lambda d: "")
+        # the groups with items queued (never an empty FIFO), in the order they are served
         self._fifos: collections.OrderedDict[str, collections.deque[Delivery]] = collections.OrderedDict()
-        self._warned: set[str] = set()
+        self._warned: set[str] = set()  # groups in an overflow episode (of ``_fifos``)
+        self._too_many = False  # in an episode of too many groups
         self._ready = asyncio.Event()
         self._closed = False
 
@@ -171,6 +183,11 @@ class Intake:
         g = self._group(item)
         fifo = self._fifos.get(g)
         if fifo is None:
+            if len(self._fifos) >= self.max_groups:
+                self._warned.discard(g)  # (its episode, if the bridge dropped some of it, ends here)
+                self._refused(1)
+                return
+            self._too_many = False
             fifo = self._fifos[g] = collections.deque()
         if len(fifo) >= self.maxsize:
             self._overflowed(g, 1)
@@ -197,6 +214,22 @@ class Intake:
         self.counters.inc(f"{self.name}.received", count)
         self._overflowed(group, count)
 
+    def refused_groups(self, count: int) -> None:
+        """``count`` items of groups beyond ``max_groups`` that the bus's bridge dropped before they
+        reached :meth:`put` (on the event loop's thread): counted as received and dropped."""
+        if self._closed:
+            self.counters.inc(f"{self.name}.dropped.closed", count)
+            return
+        self.counters.inc(f"{self.name}.received", count)
+        self._refused(count)
+
+    def _refused(self, count: int) -> None:
+        self.counters.inc(f"{self.name}.dropped.groups", count)
+        if not self._too_many:
+            self._too_many = True
+            log.warning("%s: items of %d groups queued, the most it holds: items of further groups are dropped",
+                        self.name, self.max_groups)  # fmt: skip
+
     def _overflowed(self, group: str, count: int) -> None:
         reason = "overflow" if self.overflow is Overflow.DROP_OLDEST else "lost"
         self.counters.inc(f"{self.name}.dropped.{reason}", count)
@@ -206,15 +239,16 @@ class Intake:
             log.warning("%s: consumer too slow for %r, %s (queue of %d)", self.name, group, what, self.maxsize)
 
     def _pop(self) -> Delivery | None:
-        for g in list(self._fifos):
-            fifo = self._fifos[g]
-            if fifo:
-                item = fifo.popleft()
-                self._fifos.move_to_end(g)  # round-robin: this group goes to the back
-                if not fifo:
-                    self._warned.discard(g)
-                return item
-        return None
+        if not self._fifos:
+            return None
+        g, fifo = next(iter(self._fifos.items()))
+        item = fifo.popleft()
+        if fifo:
+            self._fifos.move_to_end(g)  # round-robin: this group goes to the back
+        else:  # drained: its FIFO goes (a group of a drone that went away is not kept)
+            del self._fifos[g]
+            self._warned.discard(g)
+        return item
 
     def get_nowait(self) -> Delivery | None:
         item = self._pop()
@@ -234,14 +268,12 @@ class Intake:
 
     def drain_group(self, group: str) -> list[Delivery]:
         """Take every queued item of one group (e.g. all frames of one drone)."""
-        fifo = self._fifos.get(group)
-        items = list(fifo) if fifo else []
-        if fifo:
-            fifo.clear()
-        return items
+        fifo = self._fifos.pop(group, None)
+        self._warned.discard(group)
+        return list(fifo) if fifo else []
 
     def pending(self) -> dict[str, int]:
-        return {g: len(f) for g, f in self._fifos.items() if f}
+        return {g: len(f) for g, f in self._fifos.items()}
 
     def __len__(self) -> int:
         return sum(len(f) for f in self._fifos.values())

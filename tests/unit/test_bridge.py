@@ -119,3 +119,45 @@ def test_after_the_loop_closed_calls_are_dropped_and_counted_not_raised(loop: as
     other = Bridge(fresh)  # closed with nothing pending: call_soon_threadsafe's refusal is the signal
     _from_a_thread(lambda: [other.call(print, "late"), other.call(print, "late")])
     assert other.stats()["late"] == 2
+
+
+# -- groups come from the keys, that is from the network (drone ids): their number is bounded too
+
+
+def test_a_drained_group_leaves_the_intake(loop: asyncio.AbstractEventLoop) -> None:
+    """10,000 drones, one frame each, each taken before the next: nothing of them stays queued
+    (until 2026-12-24 every group ever seen kept its FIFO, and every take walked them all)."""
+    c = Counters()
+    frames = Intake("frames", 2, Overflow.DROP_OLDEST, c, group=lambda d: d.key)
+    for i in range(10_000):
+        frames.put(_d(f"d{i}", i % 256))
+        assert frames.get_nowait() is not None
+    assert len(frames._fifos) == 0 and not frames._warned and len(frames) == 0
+
+
+def test_items_of_at_most_256_groups_are_queued_and_the_rest_counted(loop: asyncio.AbstractEventLoop) -> None:
+    """A flood of new drone ids queued an item each, past every bound (each group's own bound is
+    never reached). At most 256 groups have items queued; an item of one more is dropped, counted;
+    once groups drain, new ones are taken again."""
+    c = Counters()
+    frames = Intake("frames", 2, Overflow.DROP_OLDEST, c, group=lambda d: d.key)
+    for i in range(10_000):
+        frames.put(_d(f"d{i}", i % 256))
+    assert len(frames) == 256 and len(frames._fifos) == 256
+    assert c.get("frames.received") == 10_000 and c.get("frames.dropped.groups") == 10_000 - 256
+    frames.put(_d("d0", 1))  # a group already queued takes more, within its own bound
+    assert len(frames) == 257
+    assert frames.get_nowait() is not None and frames.get_nowait() is not None  # d0's two
+    frames.put(_d("new", 1))
+    assert len(frames) == 256 and c.get("frames.dropped.groups") == 10_000 - 256
+
+
+def test_the_bridge_stages_items_of_at_most_256_groups_while_the_loop_is_busy(loop: asyncio.AbstractEventLoop) -> None:
+    bridge = Bridge(loop)
+    c = Counters()
+    frames = Intake("frames", 2, Overflow.DROP_OLDEST, c, group=lambda d: d.key)
+    _from_a_thread(lambda: [bridge.offer(frames, _d(f"d{i}", i % 256)) for i in range(10_000)])
+    assert bridge.stats()["staged"] == 256
+    _run_pending(loop)
+    assert len(frames) == 256
+    assert c.get("frames.received") == 10_000 and c.get("frames.dropped.groups") == 10_000 - 256
