@@ -33,6 +33,7 @@ from common.bus import Delivery, Intake, Overflow, Qos
 from common.camera import camera_for_frame
 from common.counters import Counters
 from common.keys import KeyExprError, Stream
+from common.limits import MAX_DRONES, NameLimit
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, MessageError, Progress, decode
 from common.model.errors import FrameTooSmallError
 from common.runtime import Context
@@ -107,6 +108,8 @@ class Analyzer:
         self.s = settings
         self.counters = Counters()
         self.models: list[tuple[str, Any]] = []
+        # per drone (views, the share's streams, the overlay, publishers): at most MAX_DRONES of them
+        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters)
         self.views: dict[str, DroneView] = collections.defaultdict(DroneView)
         self.overlay: Any = None
         self.clock = ClockOffsets.resolve("analyzer", bundle=settings.bundle, clock_offset_s=settings.clock_offset_s,
@@ -143,6 +146,8 @@ class Analyzer:
     def _on_telemetry(self, ctx: Context, item: Delivery) -> None:
         try:
             pk = ctx.bus.keys.parse(item.key)
+            if not self.drones.admit(pk.drone, "telemetry"):
+                return
             view = self.views[pk.drone]
             if pk.stream is Stream.CAMERA:
                 view.camera = decode(item.payload, CameraInfo)
@@ -163,7 +168,8 @@ class Analyzer:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        self.share.finished(p.drone, p.seq, p.stamp_ns, p.instance)
+        if self.drones.admit(p.drone, "progress"):
+            self.share.finished(p.drone, p.seq, p.stamp_ns, p.instance)
 
     def scale_for(self, drone: str, width: int, height: int, stamp_ns: int) -> float | None:
         """The inference scale of a ``drone``'s frame stamped ``stamp_ns`` (video clock): from telemetry
@@ -298,6 +304,8 @@ class Analyzer:
         """The frame of ``item`` if this instance should process it now; parks or drops it otherwise."""
         try:
             pk = ctx.bus.keys.parse(item.key)
+            if not self.drones.admit(pk.drone, "frames"):  # no record either: its key would be one more
+                return None
             frame = decode(item.payload, Frame)
         except (MessageError, KeyExprError) as err:
             reason = getattr(err, "reason", "key")

@@ -10,9 +10,12 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from common.bus import Bus
+from common.bus import Bus, Delivery
 from common.keys import Keys
-from common.messages import CameraInfo, Gimbal, Gps, Heatmap, Progress
+from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress, encode
+from common.runtime import Context
+from services.analyzer.service import Analyzer
+from services.analyzer.settings import AnalyzerSettings
 from services.projector.service import Projector
 from services.projector.settings import ProjectorSettings
 
@@ -22,6 +25,24 @@ from .helpers import TIMEOUT_S, Collector, running
 KEYS = Keys()
 T0 = 1_000_000_000
 STEP = 100_000_000  # 0.1 s between heatmaps and between telemetry samples
+DRONES = 1000  # drone ids a publisher invents: more than the 256 a service keeps state for
+
+
+def _camera(drone: str) -> CameraInfo:
+    return CameraInfo(drone=drone, stamp_ns=0, width=640, height=480, focal_mm=4.0, sensor_w_mm=6.4, sensor_h_mm=4.8)
+
+
+def _gps(drone: str, t: int) -> Gps:
+    return Gps(drone=drone, stamp_ns=t, lat=40.0, lon=22.0, alt=150.0, alt_ref="ellipsoid", rel_alt=100.0)
+
+
+def _gimbal(drone: str, t: int) -> Gimbal:
+    return Gimbal(drone=drone, stamp_ns=t, yaw=0.0, pitch=-90.0, roll=0.0)
+
+
+def _progress(drone: str, stage: str, label: str = "") -> Progress:
+    return Progress(drone=drone, seq=0, stamp_ns=T0, stage=stage, label=label, status="ok", instance="other",
+                    arrive_ns=1, done_ns=2)  # fmt: skip
 
 
 async def _until(check: Callable[[], bool], what: str) -> None:
@@ -90,3 +111,37 @@ def test_a_projector_behind_its_heatmaps_queues_a_bounded_number_for_the_geometr
     assert counters["heatmaps.dropped.overflow"] >= n - 3 * settings.queue_size, counters
     # every heatmap taken was placed and reported; the others were the intake's to drop
     assert len(prog) == counters["heatmaps.accepted"] and all(p.ok for p in prog), prog
+
+
+def test_an_analyzer_keeps_state_for_at_most_256_drones(endpoint: str) -> None:
+    """Telemetry, a frame and a Progress record of each of 1,000 drone ids, handed in as the bus
+    hands them: the analyzer keeps views and share streams for the first 256, and drops the inputs
+    of the others, counted. Until 2026-12-24 every id got its state, for good."""
+
+    async def main() -> tuple[Analyzer, int]:
+        bus = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            an = Analyzer(AnalyzerSettings(backend="eager", share=False))
+            ctx = Context(bus=bus, service=an.name, instance="analyzer", counters=an.counters)
+            taken = 0
+            for i in range(DRONES):
+                d = f"d{i}"
+                an._on_telemetry(ctx, Delivery(KEYS.camera_info(d), encode(_camera(d)), 0))
+                an._on_telemetry(ctx, Delivery(KEYS.gps(d), encode(_gps(d, T0)), 0))
+                an._on_telemetry(ctx, Delivery(KEYS.gimbal(d), encode(_gimbal(d, T0)), 0))
+                frame = Frame(drone=d, seq=0, stamp_ns=T0, width=2, height=2, encoding="bgr8", data=bytes(12))
+                taken += an._accept(ctx, Delivery(KEYS.frame(d), encode(frame), 0)) is not None
+                an._on_progress(Delivery(KEYS.progress(d, "analyzer"), encode(_progress(d, "analyzer")), 0))
+            an.pool.shutdown()
+            return an, taken
+        finally:
+            await bus.close()
+
+    an, taken = asyncio.run(main())
+    assert len(an.views) == 256 and taken == 256
+    assert len(an.share.drone_of_stream) == 256 and len(an.share.recent) == 256 and len(an.share.done) == 256
+    c = an.counters
+    assert c.get("telemetry.dropped.too_many_drones") == 3 * (DRONES - 256)
+    assert c.get("frames.dropped.too_many_drones") == DRONES - 256
+    assert c.get("progress.dropped.too_many_drones") == DRONES - 256
+    assert an.views["d0"].camera is not None and an.views["d0"].heights  # the first ones are kept, in full

@@ -1,0 +1,61 @@
+"""How many drones and labels a service keeps state for.
+
+Drone ids and labels come from the keys and the messages, that is from the network. A service keeps
+state per drone (a telemetry buffer, a camera, the share's streams, a publisher per key) and per
+label (a fused map and its files, a publisher with a cache): without a bound, a publisher inventing
+ids (or a buggy one, numbering its drones) grew it for as long as new names came. So a service takes
+the first :data:`MAX_DRONES` drones and :data:`MAX_LABELS` labels it sees and keeps them until it
+stops; an input naming one more is dropped, counted ``<stream>.dropped.too_many_drones``
+(``too_many_labels``), with one warning. ``MAX_DRONES * MAX_LABELS`` is
+:data:`~common.messages.MAX_STREAMS`, so a share view can name every stream.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from .counters import Counters
+
+__all__ = ["MAX_DRONES", "MAX_LABELS", "NameLimit"]
+
+log = logging.getLogger(__name__)
+
+MAX_DRONES = 256  # drone ids a service keeps state for
+MAX_LABELS = 16  # labels a service keeps state for (a label is a model: one or two in practice)
+
+
+class NameLimit:
+    """The names of one ``kind`` (``drone``, ``label``) a service keeps state for: the first
+    ``limit`` it sees."""
+
+    def __init__(self, service: str, kind: str, limit: int, counters: Counters) -> None:
+        self.service, self.kind, self.limit, self.counters = service, kind, limit, counters
+        self._names: set[str] = set()
+        self._warned = False
+
+    def admit(self, name: str, stream: str) -> bool:
+        """Whether the service keeps state for ``name``; an input of ``stream`` naming one more than
+        ``limit`` is to be dropped, and is counted ``<stream>.dropped.too_many_<kind>s`` here."""
+        if name in self._names:
+            return True
+        if len(self._names) < self.limit:
+            self._names.add(name)
+            return True
+        self.counters.inc(f"{stream}.dropped.too_many_{self.kind}s")
+        if not self._warned:  # once: the counters keep the rest
+            self._warned = True
+            log.warning("%s: %d %ss seen, the most it keeps state for: the inputs of %s %r and of any further "
+                        "one are dropped (counted *.dropped.too_many_%ss)", self.service, self.limit, self.kind,
+                        self.kind, name, self.kind)  # fmt: skip
+        return False
+
+    def add(self, name: str) -> None:
+        """Keep ``name`` whatever the limit (state the service already holds: recovered from disk,
+        its own configuration)."""
+        self._names.add(name)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names
+
+    def __len__(self) -> int:
+        return len(self._names)
