@@ -23,6 +23,7 @@ from common.camera import camera_for_frame
 from common.config import ConfigError
 from common.counters import Counters
 from common.keys import KeyExprError, Stream
+from common.limits import MAX_DRONES, MAX_LABELS, NameLimit
 from common.messages import CameraInfo, GeoPolygon, Gimbal, Gps, Heatmap, MessageError, Progress, Regions, decode
 from common.runtime import Context
 from common.voxels import VoxelGrid
@@ -55,6 +56,10 @@ class Projector:
         self.counters = Counters()
         self.world: World | None = None
         self._flat: VoxelGrid | None = None  # without terrain: the flat ground's grid, made at start
+        # per drone (telemetry, camera, heatmaps waiting, the share's streams, publishers): at most
+        # MAX_DRONES drones and MAX_LABELS labels
+        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters)
+        self.labels = NameLimit(self.name, "label", MAX_LABELS, self.counters)
         self.buffers: dict[str, TelemetryBuffer] = collections.defaultdict(lambda: TelemetryBuffer(settings.keep_s))
         self.cameras: dict[str, CameraInfo] = {}
         self.pending: dict[str, collections.deque[_Pending]] = collections.defaultdict(collections.deque)
@@ -80,6 +85,8 @@ class Projector:
     def _on_telemetry(self, ctx: Context, item: Delivery) -> None:
         try:
             pk = ctx.bus.keys.parse(item.key)
+            if not self.drones.admit(pk.drone, "telemetry"):
+                return
             if pk.stream is Stream.CAMERA:
                 cam = decode(item.payload, CameraInfo)
                 self._check_drone(pk.drone, cam.drone)
@@ -115,6 +122,8 @@ class Projector:
         t0 = time.perf_counter()
         try:
             pk = ctx.bus.keys.parse(item.key)
+            if not (self.drones.admit(pk.drone, "heatmaps") and self.labels.admit(pk.label, "heatmaps")):
+                return  # no record either: its key would be one more
             hm = decode(item.payload, Heatmap)
             self._check_drone(pk.drone, hm.drone)
             if hm.label != pk.label:
@@ -137,7 +146,8 @@ class Projector:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
+        if self.drones.admit(p.drone, "progress") and self.labels.admit(p.label, "progress"):
+            self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
 
     # -- placing heatmaps in time ----------------------------------------------------------------
     def _kick(self, ctx: Context, drone: str) -> None:

@@ -145,3 +145,51 @@ def test_an_analyzer_keeps_state_for_at_most_256_drones(endpoint: str) -> None:
     assert c.get("frames.dropped.too_many_drones") == DRONES - 256
     assert c.get("progress.dropped.too_many_drones") == DRONES - 256
     assert an.views["d0"].camera is not None and an.views["d0"].heights  # the first ones are kept, in full
+
+
+def test_a_projector_keeps_state_for_at_most_256_drones_and_16_labels(endpoint: str) -> None:
+    """Telemetry, a heatmap and a Progress record of each of 1,000 drone ids, and heatmaps of 100
+    labels of one of them, handed to a running projector as its loops hand them on: it keeps
+    telemetry, cameras, waiting heatmaps and share streams for the first 256 drones and 16 labels
+    only, and drops the inputs of the others, counted."""
+    prob = np.zeros((6, 8), np.uint8)
+
+    def heat(drone: str, label: str) -> Delivery:
+        hm = Heatmap(drone=drone, seq=0, stamp_ns=T0 + 50 * STEP, label=label, frame_w=640, frame_h=480,
+                     map_w=8, map_h=6, data=prob.tobytes(), stride_x=80.0, stride_y=80.0, offset_x=39.5,
+                     offset_y=39.5)  # fmt: skip
+        return Delivery(KEYS.heatmap(drone, label), encode(hm), 0)
+
+    async def main() -> tuple[Projector, dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            projector = Projector(ProjectorSettings(share=False, wait_s=30.0))
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
+                assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                for i in range(DRONES):
+                    d = f"d{i}"
+                    projector._on_telemetry(ctx, Delivery(KEYS.camera_info(d), encode(_camera(d)), 0))
+                    projector._on_telemetry(ctx, Delivery(KEYS.gps(d), encode(_gps(d, T0)), 0))
+                    projector._on_telemetry(ctx, Delivery(KEYS.gimbal(d), encode(_gimbal(d, T0)), 0))
+                    projector._on_heatmap(ctx, heat(d, "crowd"))  # waits for the telemetry after it
+                    projector._on_progress(Delivery(KEYS.progress(d, "projector"),
+                                                    encode(_progress(d, "projector", "crowd")), 0))  # fmt: skip
+                for k in range(100):
+                    projector._on_heatmap(ctx, heat("d0", f"l{k}"))
+                sizes = {"buffers": len(projector.buffers), "cameras": len(projector.cameras),
+                         "pending": len(projector.pending), "timers": len(projector.timers),
+                         "streams": len(projector.share.drone_of_stream), "recent": len(projector.share.recent),
+                         "publishers": len(ctx.bus._publishers)}  # fmt: skip
+            return projector, sizes
+        finally:
+            await client.close()
+
+    projector, sizes = asyncio.run(main())
+    assert sizes["buffers"] == sizes["cameras"] == sizes["pending"] == sizes["timers"] == 256, sizes
+    assert sizes["streams"] == 256 + 15 and sizes["recent"] == 256, sizes  # d0 with crowd and 15 more labels
+    assert sizes["publishers"] <= 256 + 16, sizes
+    c = projector.counters
+    assert c.get("telemetry.dropped.too_many_drones") == 3 * (DRONES - 256)
+    assert c.get("heatmaps.dropped.too_many_drones") == DRONES - 256
+    assert c.get("heatmaps.dropped.too_many_labels") == 100 - 15
+    assert c.get("progress.dropped.too_many_drones") == DRONES - 256
