@@ -31,6 +31,7 @@ from common.counters import Counters
 from common.geodesy import GeoOrigin
 from common.geopolygons import enu_to_lonlat
 from common.keys import KeyExprError, Keys, check_name, intersects
+from common.limits import MAX_DRONES, MAX_LABELS, NameLimit
 from common.mapfiles import areas_m2, geojson_text, kml_text, write_atomic
 from common.messages import GeoPolygon, MapState, MessageError, Progress, Regions, Source, decode, encode
 from common.runtime import Context
@@ -91,6 +92,10 @@ class Mapper:
         self.journal = Journal(self.out / "state", fsync=settings.fsync)
         self._backlog: collections.deque[Delivery] = collections.deque()  # waiting for the journal
         self.seen: dict[tuple[str, str], Applied] = {}  # frames (seq, stamp) applied, per drone and label
+        # a map per label, the frames applied and the sources per drone and label: of at most
+        # MAX_DRONES drones and MAX_LABELS labels (and of every one the recovered state holds)
+        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters)
+        self.labels = NameLimit(self.name, "label", MAX_LABELS, self.counters)
         self.extent: NDArray[np.float64] | None = None  # minx, miny, maxx, maxy of all accepted (ENU m)
         self.keys = Keys()
         self._last_publish = 0.0
@@ -231,6 +236,11 @@ class Mapper:
             return len(records)
 
         n = await asyncio.to_thread(recover)
+        for drone, label in self.seen:  # what the state holds is kept, whatever the limits
+            self.drones.add(drone)
+            self.labels.add(label)
+        for label in self.maps:
+            self.labels.add(label)
         if n or self.maps:
             log.info("recovered %d labels (%d journal records after the snapshot)", len(self.maps), n)
 
@@ -333,7 +343,7 @@ class Mapper:
         """The journal's backlog is full: ``item`` is refused, counted and reported (never silent)."""
         self.counters.inc("regions.dropped.journal_full")
         peek = _peek(item.payload)
-        if peek is not None:
+        if peek is not None and peek[0] in self.drones:  # (a drone the payload names: one with state)
             self._report(ctx, *peek, "journal_full", item.arrive_ns, 0.0)
 
     def _handle(self, ctx: Context, item: Delivery) -> bool:
@@ -342,6 +352,8 @@ class Mapper:
         t0 = time.perf_counter()
         try:
             pk = ctx.bus.keys.parse(item.key)
+            if not (self.drones.admit(pk.drone, "regions") and self.labels.admit(pk.label, "regions")):
+                return True  # dropped, with no record: its key would be one more
             r = decode(item.payload, Regions)
             if (r.drone, r.label) != (pk.drone, pk.label):
                 raise MessageError(f"fields 'drone', 'label': the key says {pk.drone}/{pk.label}, the message "
@@ -351,7 +363,7 @@ class Mapper:
             self.counters.inc(f"regions.dropped.{reason}")
             log.warning("regions on %s dropped: %s", item.key, err)
             peek = _peek(item.payload)
-            if peek is not None:
+            if peek is not None and peek[0] in self.drones:  # the payload's drone, which the key may not be
                 self._report(ctx, *peek, reason, item.arrive_ns, (time.perf_counter() - t0) * 1e3)
             return True
         decode_ms = (time.perf_counter() - t0) * 1e3

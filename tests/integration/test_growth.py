@@ -7,15 +7,19 @@ import asyncio
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
 from common.bus import Bus, Delivery
 from common.keys import Keys
-from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress, encode
+from common.messages import CameraInfo, Frame, GeoPolygon, Gimbal, Gps, Heatmap, Progress, Regions, encode
 from common.runtime import Context
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
+from services.mapper.journal import Journal
+from services.mapper.service import Mapper
+from services.mapper.settings import MapperSettings
 from services.projector.service import Projector
 from services.projector.settings import ProjectorSettings
 
@@ -193,3 +197,74 @@ def test_a_projector_keeps_state_for_at_most_256_drones_and_16_labels(endpoint: 
     assert c.get("heatmaps.dropped.too_many_drones") == DRONES - 256
     assert c.get("heatmaps.dropped.too_many_labels") == 100 - 15
     assert c.get("progress.dropped.too_many_drones") == DRONES - 256
+
+
+SQUARE = np.array([[40.0, 22.0, 0.0], [40.0, 22.0001, 0.0], [40.0001, 22.0001, 0.0], [40.0001, 22.0, 0.0]])
+
+
+def _regions(drone: str, label: str, seq: int = 0) -> Delivery:
+    r = Regions(drone=drone, seq=seq, stamp_ns=T0 + seq, label=label, polygons=(), footprint=(GeoPolygon(SQUARE, ()),),
+                confidence=0.9)  # fmt: skip
+    return Delivery(KEYS.regions(drone, label), encode(r), 0)
+
+
+def test_a_mapper_keeps_maps_and_frames_for_at_most_256_drones_and_16_labels(endpoint: str, tmp_path: Path) -> None:
+    """Regions of each of 1,000 drone ids, and of 100 labels of one of them, handed to a running
+    mapper as its loop hands them on: it fuses those of the first 256 drones and 16 labels, keeps
+    frames, sources and maps of those only, and drops the others, counted, with no record."""
+    regions = _regions
+
+    async def main() -> tuple[Mapper, dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            mapper = Mapper(MapperSettings(out=str(tmp_path), journal=False))
+            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
+                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
+                for i in range(DRONES):
+                    assert mapper._handle(ctx, regions(f"d{i}", "crowd"))
+                for k in range(100):
+                    assert mapper._handle(ctx, regions("d0", f"l{k}"))
+                crowd = mapper.maps["crowd"]
+                sizes = {"seen": len(mapper.seen), "maps": len(mapper.maps), "sources": len(crowd.sources),
+                         "publishers": len(ctx.bus._publishers)}  # fmt: skip
+            return mapper, sizes
+        finally:
+            await client.close()
+
+    mapper, sizes = asyncio.run(main())
+    assert sizes["seen"] == 256 + 15 and sizes["maps"] == 16 and sizes["sources"] == 256, sizes
+    assert sizes["publishers"] <= 256 + 16, sizes  # a Progress key per drone, a map key per label
+    c = mapper.counters
+    assert c.get("regions.accepted") == 256 + 15
+    assert c.get("regions.dropped.too_many_drones") == DRONES - 256
+    assert c.get("regions.dropped.too_many_labels") == 100 - 15
+
+
+def test_a_mapper_goes_on_with_every_drone_and_label_its_journal_holds_beyond_the_limits(
+    endpoint: str, tmp_path: Path
+) -> None:
+    """State written before the limits (20 labels of 300 drones in the journal) is recovered and
+    goes on taking frames of each of them; a new name is refused."""
+    journal = Journal(tmp_path / "state", fsync=False)
+    journal.recover()  # (an empty folder: opens the first journal)
+    for i in range(300):
+        journal.append(_regions(f"d{i}", f"l{i % 20}").payload)
+    journal.close()
+
+    async def main() -> Mapper:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            mapper = Mapper(MapperSettings(out=str(tmp_path), fsync=False))
+            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
+                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
+                for i in range(300):
+                    assert mapper._handle(ctx, _regions(f"d{i}", f"l{i % 20}", seq=1))
+                assert mapper._handle(ctx, _regions("new", "l0", seq=1))
+            return mapper
+        finally:
+            await client.close()
+
+    mapper = asyncio.run(main())
+    assert len(mapper.maps) == 20 and len(mapper.seen) == 300
+    assert mapper.counters.get("regions.accepted") == 300
+    assert mapper.counters.get("regions.dropped.too_many_drones") == 1
