@@ -30,6 +30,7 @@ from shapely.geometry import LineString, Polygon
 from common import files
 from common.bus import Delivery, Intake, Overflow
 from common.counters import Counters
+from common.limits import MAX_LABELS, NameLimit
 from common.mapfiles import areas_m2, geo_to_lonlat, geojson_text, kml_document, kml_text, write_atomic
 from common.messages import MapState, MessageError, decode
 from common.runtime import Context
@@ -69,6 +70,10 @@ class GroundStation:
         self.s = settings
         self.counters = Counters()
         self.out = Path(settings.out)
+        # files and a preview layer per label: of at most MAX_LABELS labels (and every one asked for)
+        self.labels = NameLimit(self.name, "label", MAX_LABELS, self.counters)
+        for label in settings.labels:
+            self.labels.add(label)
         self.states: dict[str, MapState] = {}
         self.background: Background | None = None
         self.truth: list[Polygon] = []
@@ -113,6 +118,8 @@ class GroundStation:
         if st.label in RESERVED_LABELS:  # its files would overwrite the ground station's own
             self.counters.inc("maps.dropped.reserved_label")
             log.warning("map state of label %r dropped: the name is the ground station's own file", st.label)
+            return
+        if not self.labels.admit(st.label, "maps"):
             return
         old = self.states.get(st.label)
         # the mapper stamps every state with its wall clock: a newer stamp is a newer state, also

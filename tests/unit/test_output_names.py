@@ -94,3 +94,22 @@ def test_a_label_asked_for_that_is_the_ground_station_s_own_file_is_refused(labe
 
     with pytest.raises(ConfigError, match=rf"groundstation\.labels: '{label}' is the name of the ground station's own"):
         GroundStationSettings(out=str(tmp_path / "gs"), labels=("crowd", label), preview=False)
+
+
+def test_the_ground_station_keeps_files_of_at_most_16_labels_and_counts_the_others(tmp_path: Path) -> None:
+    """Labels come from the messages: each one got its state, two files and a layer of the preview,
+    for good, however many a publisher invented. The first 16 are followed (and every one asked for)."""
+    out = tmp_path / "gs"
+    out.mkdir()
+    gs = GroundStation(GroundStationSettings(out=str(out), preview=False))
+    for k in range(100):
+        gs._on_state(encode(_state(f"l{k}")))
+    assert len(gs.states) == 16 and len(gs._links) == 16
+    assert len(list(out.glob("*.kml"))) == 16 + 1  # and live-maps.kml
+    assert gs.counters.get("maps.dropped.too_many_labels") == 100 - 16
+    gs._on_state(encode(_state("l3", version=2)))  # the labels it follows go on
+    assert gs.states["l3"].version == 2
+    asked = GroundStation(GroundStationSettings(out=str(out), labels=tuple(f"a{k}" for k in range(20)), preview=False))
+    for k in range(20):
+        asked._on_state(encode(_state(f"a{k}")))
+    assert len(asked.states) == 20 and asked.counters.get("maps.dropped.too_many_labels") == 0
