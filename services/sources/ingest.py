@@ -25,6 +25,7 @@ from collections.abc import Callable
 from common.bus import Qos
 from common.config import ConfigError
 from common.counters import Counters
+from common.limits import MAX_DRONES, NameLimit
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Message, MessageError, encode
 from common.runtime import Context
 
@@ -46,6 +47,10 @@ class Ingest:
         self.counters = Counters()
         self.capture: Capture | None = None
         self.static_camera: tuple[float, float, float] | None = None  # focal, sensor w, h (mm)
+        # a JSON line may name its drone: a camera to repeat and publishers per drone, of at most
+        # MAX_DRONES drones (``--drone`` among them)
+        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters)
+        self.drones.add(settings.drone)
         self.cameras: dict[str, CameraInfo] = {}
         self.ctx: Context | None = None
 
@@ -111,6 +116,9 @@ class Ingest:
         ``<prefix>.dropped.<reason>``; True when it was published."""
 
         def put(msg: Message) -> bool:
+            drone: str = getattr(msg, "drone", self.s.drone)  # (every kind ingest makes names one)
+            if not self.drones.admit(drone, prefix):
+                return False
             try:
                 self.publish(msg)
             except MessageError as err:

@@ -407,3 +407,36 @@ def test_an_ingest_started_again_numbers_its_frames_from_0_with_later_stamps(end
     first, second = asyncio.run(main())
     assert [f.seq for f in first] == [f.seq for f in second] == [0, 1, 2]
     assert first[-1].stamp_ns < second[0].stamp_ns
+
+
+def test_json_lines_naming_1000_drones_are_published_for_the_first_256_and_counted_beyond(endpoint: str) -> None:
+    """A JSON line may name its drone: each one got a camera repeated every camera_every_s and three
+    publishers, for good, however many a sender invented. The first 256 (--drone among them) are
+    published; the lines of the others are dropped, counted."""
+    tcp = free_port()
+    camera = {"type": "camera", "width": 640, "height": 480, "focal_mm": 4.5, "sensor_w_mm": 6.17, "sensor_h_mm": 4.55}
+    gps = {"type": "gps", "lat": 40.6, "lon": 22.9, "alt": 135.5, "alt_ref": "amsl"}
+    n = 1000
+
+    async def main() -> tuple[Ingest, int, int]:
+        async with running(endpoint, json_tcp=f"127.0.0.1:{tcp}") as h:
+            _, writer = await asyncio.open_connection("127.0.0.1", tcp)
+            for i in range(n):
+                writer.write(json.dumps({**camera, "drone": f"x{i}"}).encode() + b"\n")
+                writer.write(json.dumps({**gps, "drone": f"x{i}"}).encode() + b"\n")
+            await writer.drain()
+            writer.close()
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + 30.0
+            while h.ingest.counters.get("json_tcp.lines") < 2 * n and loop.time() < deadline:
+                await asyncio.sleep(0.01)  # (the lines are read as they come; only the count is waited for)
+            got = await h.until(lambda g: len(g) >= 2 * 255)
+            assert h.ingest.ctx is not None
+            return h.ingest, len(got), len(h.ingest.ctx.bus._publishers)
+
+    ingest, got, publishers = asyncio.run(main())
+    c = ingest.counters
+    assert c.get("json_tcp.lines") == 2 * n
+    assert len(ingest.cameras) == 255 and got >= 2 * 255  # d1 (--drone) is the 256th
+    assert c.get("json_tcp.dropped.too_many_drones") == 2 * (n - 255)
+    assert publishers <= 3 * 256, publishers
