@@ -61,6 +61,8 @@ class _View(NamedTuple):
 
 
 MINE_KEPT = 4096  # at least this many of the inputs this instance finished are kept per stream
+# views of instances not live (a token not seen yet, or gone before its view came) kept, the newest
+UNSEEN_VIEWS = 16
 
 
 class _Newest:
@@ -115,7 +117,10 @@ class DroneShare:
         self.drone_of_stream: dict[str, str] = {}
         # newest input of each stream this instance took, the stream taken last at the end
         self.taken: dict[str, Pos] = {}
-        self.views: dict[str, _View] = {}  # the latest view of each other instance
+        # the latest view of each other instance: every live one's, and those of the newest
+        # UNSEEN_VIEWS that are not live (their instance names come from the views themselves: kept
+        # until a token of that name went, a late view, or one of a name with no token, stayed)
+        self.views: dict[str, _View] = {}
         # per stream that became this instance's: the newest input another one may have taken;
         # an input up to it that reaches the service afterwards is not processed again
         self.floor: dict[str, Pos] = {}
@@ -292,7 +297,11 @@ class DroneShare:
                 taken = {s: (t, q) for s, t, q in zip(view.streams, view.taken_ns, view.taken, strict=True)}
             else:  # an instance of before 2026-12-24 (seqs only): during a rolling upgrade
                 taken = {s: self._position_of(s, q) for s, q in zip(view.streams, view.taken, strict=True)}
+            self.views.pop(view.instance, None)  # (re)inserted last: the newest
             self.views[view.instance] = _View(frozenset(view.live), taken)
+            unseen = [i for i in self.views if i not in self.assignment.live]
+            for inst in unseen[: max(len(unseen) - UNSEEN_VIEWS, 0)]:
+                del self.views[inst]
             return True
 
         self._changing(change)

@@ -333,3 +333,19 @@ def test_what_an_instance_finished_is_kept_for_the_newest_inputs_only_and_a_late
     assert share.counters.get("frames.duplicates") == 1
     share.finished("d0", 5, _ns(5), "a")  # long forgotten: not told apart from a frame nobody here took
     assert share.counters.get("frames.duplicates") == 1
+
+
+def test_views_of_instances_that_are_not_live_are_kept_for_the_newest_16_only() -> None:
+    """A view's instance name comes from the view: one whose token went before it came, or a name
+    no token has, was kept for good (each view up to 4,096 streams). The newest 16 such are kept, so
+    one that comes before its token still counts once the token is seen; a live one's always."""
+    share, _, bus = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    share._on_view(_view("a", ["a", "b"], {drone: 1}))
+    share._on_view(_view("c", ["a", "b", "c"]))  # before c's token
+    for i in range(1000):
+        share._on_view(_view(f"x{i}", ["b", f"x{i}"], {drone: i}))
+    assert len(share.views) == 1 + 16 and "a" in share.views and "x999" in share.views and "c" not in share.views
+    share._on_view(_view("c", ["a", "b", "c"]))  # its view again, then its token
+    share._on_alive(bus, KEYS.alive("analyzer", "c"), True)
+    assert share.cleared()
