@@ -49,6 +49,13 @@ class NameLimit:
                         self.kind, name, self.kind)  # fmt: skip
         return False
 
+    def keeps(self, name: str) -> bool:
+        """Whether the service keeps state for ``name``, taking it if there is room, with nothing
+        counted (for an input already dropped and counted for another reason)."""
+        if name not in self._names and len(self._names) < self.limit:
+            self._names.add(name)
+        return name in self._names
+
     def add(self, name: str) -> None:
         """Keep ``name`` whatever the limit (state the service already holds: recovered from disk,
         its own configuration)."""

@@ -343,7 +343,7 @@ class Mapper:
         """The journal's backlog is full: ``item`` is refused, counted and reported (never silent)."""
         self.counters.inc("regions.dropped.journal_full")
         peek = _peek(item.payload)
-        if peek is not None and peek[0] in self.drones:  # (a drone the payload names: one with state)
+        if peek is not None and self.drones.keeps(peek[0]):  # (the drone the payload names: one it keeps)
             self._report(ctx, *peek, "journal_full", item.arrive_ns, 0.0)
 
     def _handle(self, ctx: Context, item: Delivery) -> bool:
@@ -363,7 +363,7 @@ class Mapper:
             self.counters.inc(f"regions.dropped.{reason}")
             log.warning("regions on %s dropped: %s", item.key, err)
             peek = _peek(item.payload)
-            if peek is not None and peek[0] in self.drones:  # the payload's drone, which the key may not be
+            if peek is not None and self.drones.keeps(peek[0]):  # the payload's drone, which the key may not be
                 self._report(ctx, *peek, reason, item.arrive_ns, (time.perf_counter() - t0) * 1e3)
             return True
         decode_ms = (time.perf_counter() - t0) * 1e3

@@ -268,3 +268,38 @@ def test_a_mapper_goes_on_with_every_drone_and_label_its_journal_holds_beyond_th
     assert len(mapper.maps) == 20 and len(mapper.seen) == 300
     assert mapper.counters.get("regions.accepted") == 300
     assert mapper.counters.get("regions.dropped.too_many_drones") == 1
+
+
+def test_a_bad_message_is_answered_for_a_drone_the_mapper_has_room_for_and_only_then(
+    endpoint: str, tmp_path: Path
+) -> None:
+    """The mapper answers a message it drops with why, on the key of the drone its payload names
+    (the key may not say: here its label is too long): a drone's first message, bad, is answered as
+    before the limits; once 256 drones are kept, a bad message naming another one is counted by its
+    reason and not answered (its key would be one more)."""
+
+    def bad(drone: str) -> Delivery:
+        return Delivery(f"{KEYS.root}/{drone}/semantic/{'x' * 65}/regions", _regions(drone, "crowd").payload, 0)
+
+    async def main() -> tuple[Mapper, set[str]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("mapper"), Progress)
+            mapper = Mapper(MapperSettings(out=str(tmp_path), journal=False))
+            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
+                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
+                assert await ctx.bus.wait_matching(KEYS.progress("fresh", "mapper"), timeout=10.0)
+                assert mapper._handle(ctx, bad("fresh"))  # its first message
+                for i in range(255):
+                    assert mapper._handle(ctx, _regions(f"d{i}", "crowd"))
+                assert mapper._handle(ctx, bad("fresh2"))  # a 257th drone
+                assert mapper._handle(ctx, _regions("d0", "crowd", seq=1))  # a sentinel: its record comes last
+                got = await progress.until(lambda ps: any(p.drone == "d0" and p.seq == 1 for p in ps))
+            return mapper, {p.drone for p in got if not p.ok}
+        finally:
+            await client.close()
+
+    mapper, answered = asyncio.run(main())
+    c = mapper.counters
+    assert answered == {"fresh"}
+    assert c.get("regions.dropped.key") == 2 and c.get("regions.dropped.too_many_drones") == 0
