@@ -11,6 +11,14 @@ The pose at time ``t`` comes from the samples just before and just after ``t``: 
 (slerp) between the two samples' rotations. A time after the newest sample waits for the next one
 (the caller bounds the wait); a time before the oldest sample, or between samples further apart than
 ``max_gap``, cannot be placed and is dropped with that reason.
+
+A sample stamped more than ``keep_s`` after the newest is not taken at once: one such stamp (a GPS
+time glitch, a corrupt field) became the newest, every real sample was older than its window and
+was cut, and the projector placed nothing of that drone until it was restarted. It is held until
+:data:`CONFIRM` samples in a row lie that far ahead (the clock really moved on: a source that
+booted at 1970 and then got GPS time, a restart with another clock), and then the series goes on
+from them; a sample of the old clock before that drops the held ones as glitches (counted by the
+caller: ``telemetry.dropped.jump``).
 """
 
 from __future__ import annotations
@@ -25,10 +33,11 @@ from numpy.typing import NDArray
 from common.camera import gimbal_to_cam2world
 from common.messages import Gimbal, Gps
 
-__all__ = ["MAX_SAMPLES", "WAIT", "Pose", "TelemetryBuffer", "slerp_rotation"]
+__all__ = ["CONFIRM", "MAX_SAMPLES", "WAIT", "Pose", "TelemetryBuffer", "slerp_rotation"]
 
 F64 = NDArray[np.float64]
 WAIT = "wait"
+CONFIRM = 3  # samples in a row, each more than keep_s after the newest, that move the series on
 MAX_SAMPLES = 8192  # per series and drone: keep_s = 60 s at 136 Hz (about 1.7 MB)
 
 
@@ -103,8 +112,24 @@ class _Series:
     def __init__(self) -> None:
         self.t: list[int] = []
         self.v: list[Gps | Gimbal] = []
+        self.ahead: list[tuple[int, Gps | Gimbal]] = []  # samples far after the newest, held
 
-    def add(self, stamp: int, msg: Gps | Gimbal, keep_ns: int) -> None:
+    def add(self, stamp: int, msg: Gps | Gimbal, keep_ns: int) -> int:
+        """Take a sample; the number of held samples dropped as glitches (see the module's doc)."""
+        if self.t and stamp > self.t[-1] + keep_ns:
+            self.ahead.append((stamp, msg))
+            if len(self.ahead) < CONFIRM:
+                return 0
+            held, self.ahead = self.ahead, []
+            self.t, self.v = [], []  # the clock moved on: the old samples are all out of the window
+            for t, m in held:
+                self._insert(t, m, keep_ns)
+            return 0
+        dropped, self.ahead = len(self.ahead), []
+        self._insert(stamp, msg, keep_ns)
+        return dropped
+
+    def _insert(self, stamp: int, msg: Gps | Gimbal, keep_ns: int) -> None:
         if self.t and stamp <= self.t[-1]:
             k = bisect.bisect_left(self.t, stamp)
             if k < len(self.t) and self.t[k] == stamp:
@@ -139,8 +164,10 @@ class TelemetryBuffer:
         self.gps = _Series()
         self.gimbal = _Series()
 
-    def add(self, msg: Gps | Gimbal) -> None:
-        (self.gps if isinstance(msg, Gps) else self.gimbal).add(msg.stamp_ns, msg, self.keep_ns)
+    def add(self, msg: Gps | Gimbal) -> int:
+        """Take a sample; the number of samples dropped as glitches of the clock (far ahead of the
+        newest, and not followed by others as far ahead: see the module's doc)."""
+        return (self.gps if isinstance(msg, Gps) else self.gimbal).add(msg.stamp_ns, msg, self.keep_ns)
 
     @property
     def newest_ns(self) -> int:

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from common.camera import gimbal_to_cam2world
 from common.messages import Gimbal, Gps
-from services.projector.sync import WAIT, Pose, TelemetryBuffer, slerp_rotation
+from services.projector.sync import CONFIRM, WAIT, Pose, TelemetryBuffer, slerp_rotation
 
 S = 1_000_000_000  # ns per second
 T0 = 1_700_000_000 * S
@@ -112,6 +112,41 @@ def test_old_samples_are_forgotten_after_keep_s() -> None:
         buf.add(_gimbal(float(t), 0.0))
     assert buf.pose_at(T0 + 7 * S) == "before_telemetry"
     assert isinstance(buf.pose_at(T0 + 8 * S + S // 4), Pose)
+
+
+def _fly(buf: TelemetryBuffer, times: list[float]) -> int:
+    """Samples of both series at ``times`` (seconds after T0), north 1e-5 degrees a second; the
+    number the buffer dropped as glitches."""
+    dropped = 0
+    for t in times:
+        dropped += buf.add(_gps(t, 40.0 + 1e-5 * t, 22.0, 100.0))
+        dropped += buf.add(_gimbal(t, 10.0))
+    return dropped
+
+
+def test_one_sample_stamped_an_hour_ahead_is_a_glitch_and_the_flight_goes_on_being_placed() -> None:
+    """One far-future stamp (a GPS time glitch) became the newest sample: every real one was older
+    than its window and cut, and the drone's heatmaps were dropped 'before_telemetry' for good."""
+    buf = TelemetryBuffer(keep_s=60.0)
+    assert _fly(buf, [0.1 * i for i in range(100)]) == 0
+    assert _fly(buf, [3600.0]) == 0  # held, not taken
+    assert _fly(buf, [10.0 + 0.1 * i for i in range(100)]) == 2  # the next gps and gimbal samples drop it
+    assert _pose(buf, 15.05).lat == pytest.approx(40.0 + 1e-5 * 15.05)
+    assert buf.pose_at(T0 + 3600 * S) == WAIT  # nothing is known there
+
+
+def test_a_clock_that_moved_on_for_good_is_followed_after_a_few_samples_and_none_of_them_is_lost() -> None:
+    """A source that booted on its own clock and then got GPS time (or restarted on another one): its
+    samples are held until CONFIRM of them in a row lie that far ahead, then the series goes on
+    from them, the held ones included."""
+    buf = TelemetryBuffer(keep_s=60.0)
+    _fly(buf, [0.1 * i for i in range(100)])
+    late = [7200.0 + 0.1 * i for i in range(CONFIRM - 1)]
+    assert _fly(buf, late) == 0
+    assert buf.pose_at(T0 + 7200 * S) == WAIT  # held: not yet the drone's clock
+    assert _fly(buf, [7200.0 + 0.1 * i for i in range(CONFIRM - 1, 20)]) == 0
+    assert _pose(buf, 7200.05).lat == pytest.approx(40.0 + 1e-5 * 7200.05)  # the first held ones are there
+    assert buf.pose_at(T0 + 5 * S) == "before_telemetry"  # the old clock's samples went
 
 
 # -- slerp -----------------------------------------------------------------------------------------
