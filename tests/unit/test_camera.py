@@ -8,7 +8,8 @@ import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from common.camera import NOMINAL_SENSOR_ASPECT, Camera, CameraError, gimbal_to_cam2world, sensor_px
+from common.camera import NOMINAL_SENSOR_ASPECT, Camera, CameraError, camera_for_frame, gimbal_to_cam2world, sensor_px
+from common.messages import CameraInfo
 
 CAM = Camera.from_sensor(8.8, 13.2, 8.8, 1920, 1280)  # a 1" sensor (Phantom 4 Pro class), 3:2 crop
 TOP = np.array([[CAM.cx, 0.0]])  # top-centre pixel
@@ -138,3 +139,44 @@ def test_16_9_video_from_a_4_3_sensor_is_a_crop_with_square_pixels() -> None:
     assert vfov == pytest.approx(2 * math.degrees(math.atan(6.17 * 9 / 16 / 2 / 4.5)), rel=1e-3)
     tall = Camera.from_sensor(4.5, 6.17, 4.55, 1080, 1920)  # portrait video: full height, columns cut
     assert tall.fy == pytest.approx(4.5 * 1920 / 4.55) and tall.fx == pytest.approx(tall.fy)
+
+
+def test_roll_turns_a_pitched_camera_about_its_own_optical_axis() -> None:
+    # DESIGN.md: yaw, then pitch about the camera's right axis, then roll about its forward axis. By
+    # hand, pitched by p (yaw 0): forward = (0, cos p, sin p), right = east, image down = (0, sin p,
+    # -cos p); a roll r leaves forward where it is and turns right to cos r * right + sin r * down.
+    p, r = math.radians(-60.0), math.radians(20.0)
+    rot = gimbal_to_cam2world(0.0, -60.0, 20.0)
+    np.testing.assert_allclose(rot @ [0, 0, 1], [0.0, math.cos(p), math.sin(p)], atol=1e-12)
+    right = [math.cos(r), math.sin(r) * math.sin(p), -math.sin(r) * math.cos(p)]
+    np.testing.assert_allclose(rot @ [1, 0, 0], right, atol=1e-12)
+    # at nadir the forward axis is world down, so a roll turns the picture about it clockwise seen
+    # from above (right side down = image right towards image down = south): a yaw of the same angle
+    np.testing.assert_allclose(gimbal_to_cam2world(0.0, -90.0, 20.0), gimbal_to_cam2world(20.0, -90.0, 0.0), atol=1e-12)
+
+
+def test_focal35_intrinsics_put_the_principal_point_at_the_image_centre() -> None:
+    # pixel (0, 0) is the centre of the top-left pixel: a 4000 x 3000 frame's centre is (1999.5, 1499.5)
+    for c in (Camera.from_focal35(24.0, 4000, 3000), Camera.from_focal35(24.0, 3840, 2160, sensor_aspect=4 / 3)):
+        assert (c.cx, c.cy) == ((c.width - 1) / 2, (c.height - 1) / 2)
+    nadir = Camera.from_focal35(24.0, 4000, 3000).pixel_rays(
+        np.array([[1999.5, 1499.5]]), gimbal_to_cam2world(0, -90, 0)
+    )
+    np.testing.assert_allclose(nadir[0], [0.0, 0.0, -1.0], atol=1e-12)
+
+
+def test_frames_resized_from_the_described_size_keep_the_rays_of_their_corners() -> None:
+    # A 1/2.3" 4:3 sensor (6.17 x 4.55 mm, 4.5 mm lens) described at 1920 x 1080 (full width, rows cut
+    # to 6.17 * 9 / 16 mm); frames delivered at 1280 x 960 (not even the same aspect). By hand, the
+    # outer corner of the top-left pixel looks along (-w/2, -h/2, f) of the used sensor area whatever
+    # the frame's pixel count, and the frame's centre along the optical axis.
+    model = CameraInfo(drone="d1", stamp_ns=0, width=1920, height=1080, focal_mm=4.5, sensor_w_mm=6.17,
+                       sensor_h_mm=4.55)  # fmt: skip
+    half_w, half_h = 6.17 / 2, 6.17 * 9 / 16 / 2
+    for w, h in ((1920, 1080), (960, 540), (1280, 960)):
+        cam = camera_for_frame(model, w, h)
+        assert (cam.width, cam.height) == (w, h)
+        uv = np.array([[-0.5, -0.5], [w - 0.5, h - 0.5], [(w - 1) / 2, (h - 1) / 2]])
+        want = np.array([[-half_w, -half_h, 4.5], [half_w, half_h, 4.5], [0.0, 0.0, 1.0]])
+        want /= np.linalg.norm(want, axis=1, keepdims=True)
+        np.testing.assert_allclose(cam.pixel_rays_cam(uv), want, atol=1e-12)
