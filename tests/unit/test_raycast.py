@@ -137,6 +137,37 @@ def test_key_lower_and_resolution_place_voxels_in_metres() -> None:
     np.testing.assert_allclose(pts[0], [-0.74, -0.26, 0.0])
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_max_range_limits_the_entry_distance_along_every_axis(axis: int, sign: float) -> None:
+    # the ray starts half a voxel from one face of the box; the occupied voxel's near face is 7.5 m on
+    g = _grid([tuple(8 if i == axis and sign > 0 else 1 if i == axis else 4 for i in range(3))])
+    origin = np.full((1, 3), 4.5)
+    origin[0, axis] = 0.5 if sign > 0 else 9.5
+    d = np.zeros((1, 3))
+    d[0, axis] = sign
+    for res, short in ((cast_rays(g, origin, d, 7.5), cast_rays(g, origin, d, 7.4)),
+                       (cast_rays_dense(g, g.to_dense_state(), origin, d, 7.5),
+                        cast_rays_dense(g, g.to_dense_state(), origin, d, 7.4))):  # fmt: skip
+        assert res.hit[0] and res.distance[0] == pytest.approx(7.5)
+        assert not short.hit[0]
+
+
+def test_a_ray_through_a_voxel_edge_steps_the_later_axis_first() -> None:
+    # OctoMap's castRay breaks a tie between an x and a y boundary (the ray crosses a voxel edge) by
+    # stepping y first: from (0.5, 0.5) along (1, 1) the ray goes (k, k) -> (k, k + 1) -> (k + 1, k + 1),
+    # so it meets (k, k + 1), entering at the edge (k + 1, k + 1), and passes (k + 1, k) by (pyoctomap
+    # says the same); inside a block of 4 (k = 1) and across blocks (k = 3: the empty block is skipped)
+    o, d = np.array([[0.5, 0.5, 3.5]]), np.array([[1.0, 1.0, 0.0]])
+    for k in (1, 3):
+        for cell, hit in (((k, k + 1, 3), True), ((k + 1, k, 3), False)):
+            g = _grid([cell])
+            for res in (cast_rays(g, o, d), cast_rays_dense(g, g.to_dense_state(), o, d)):
+                assert bool(res.hit[0]) is hit, (cell, res.voxel[0])
+                if hit:
+                    np.testing.assert_allclose(res.entry[0], [k + 1.0, k + 1.0, 3.5], atol=1e-12)
+
+
 @given(
     seed=st.integers(0, 2**32 - 1),
     block=st.sampled_from([1, 2, 4, 8]),
@@ -164,6 +195,7 @@ def test_agrees_with_slow_reference_on_random_grids(seed: int, block: int, densi
     dense = cast_rays_dense(g, g.to_dense_state(), origins, dirs, max_range)
     np.testing.assert_array_equal(got.hit, dense.hit)
     np.testing.assert_array_equal(got.voxel[got.hit], dense.voxel[dense.hit])
+    np.testing.assert_allclose(dense.distance[dense.hit], got.distance[got.hit], atol=1e-9)  # both at the entry
     for i in range(n):
         hit, t, cands = reference_cast(g, origins[i], dirs[i], max_range)
         assert got.hit[i] == hit, f"ray {i}: hit {got.hit[i]} vs reference {hit}"
