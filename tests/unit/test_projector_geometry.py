@@ -174,3 +174,24 @@ def test_a_hole_in_the_heatmap_stays_a_hole_on_the_ground(ground: VoxelGrid) -> 
     assert hole.symmetric_difference(want).area <= RES * want.length
     assert region.area_m2() == pytest.approx(80.0 * 60.0 - 400.0, abs=RES * 400.0)
     assert proj.crowd_cells == 30 * 40 - 10 * 10
+
+
+def test_straight_cell_edges_are_simplified_and_long_edges_densified(ground: VoxelGrid) -> None:
+    # A 20 x 10 cell block is 160 x 80 px: the cell corners along its sides are collinear, so RDP
+    # (2 px) keeps only its 4 corners, and densifying to 40 px puts a vertex every 40 px: 4 + 4 + 2 + 2
+    # = 12 vertices, 10 m apart on the ground (0.25 m a pixel from 100 m up), and no others.
+    cam = (0.0, 0.0, GROUND_Z + 100.0)
+    prob = np.zeros((ROWS, COLS), np.float32)
+    prob[20:30, 30:50] = 1.0
+    proj = project_heatmap(prob, STRIDE, OFFSET, CAMERA, np.array(cam), gimbal_to_cam2world(0.0, -90.0, 0.0), ground)
+    (region,) = proj.regions
+    u0, u1, v0, v1 = _u(30), _u(50), _v(20), _v(30)
+    want = {_nadir_ground_xy(u0 + 40 * k, v, cam, 0.0) for k in range(5) for v in (v0, v1)}
+    want |= {_nadir_ground_xy(u, v0 + 40 * k, cam, 0.0) for k in range(3) for u in (u0, u1)}
+    assert len(want) == 12
+    got = region.exterior[:, :2]
+    assert len(got) == 12
+    dist = np.hypot(*(got[:, None, :] - np.array(sorted(want))[None, :, :]).transpose(2, 0, 1))
+    assert dist.min(axis=1).max() <= RES and dist.min(axis=0).max() <= RES  # the same points, both ways
+    edges = np.hypot(*(np.roll(got, -1, axis=0) - got).T)
+    np.testing.assert_allclose(edges, 10.0, atol=2 * RES)
