@@ -73,6 +73,28 @@ def test_one_frame_against_three_is_outvoted_and_most_frames_win() -> None:
     assert _area(f) == pytest.approx(600.0)
 
 
+def test_each_frame_counts_once_and_the_evidence_is_clamped_at_3_5() -> None:
+    # logit(0.65) = -logit(0.35) = 0.619: one frame that saw crowd and one that saw the place empty
+    # cancel (log-odds 0 is not crowd); a second frame of crowd tips it
+    crowd = box(10, 10, 30, 30)
+    f = EvidenceFusion()
+    f.add([crowd], [VIEW])
+    f.add([], [VIEW])
+    assert f.polygons() == []
+    f.add([crowd], [VIEW])
+    assert _map(f).symmetric_difference(crowd).area == pytest.approx(0.0, abs=1e-6)
+    # crowded for 20 frames, the evidence stops at 3.5 (not 12.4): 5 empty frames leave 0.40, the
+    # 6th takes it below 0 (3.5 / 0.619 = 5.65), so the place is off the map after 6, not after 20
+    g = EvidenceFusion()
+    for _ in range(20):
+        g.add([crowd], [VIEW])
+    for _ in range(5):
+        g.add([], [VIEW])
+    assert _area(g) == pytest.approx(400.0)
+    g.add([], [VIEW])
+    assert g.polygons() == []
+
+
 def test_evidence_covers_exactly_the_hand_computed_squares() -> None:
     f = EvidenceFusion(cell_m=1.0)
     a, b = box(10, 20, 40, 50), box(30, 20, 60, 50)  # 30 m squares overlapping by 10 m x 30 m
