@@ -66,3 +66,25 @@ def test_replay_turns_every_sample_into_gps_and_gimbal_on_the_telemetry_clock(tm
     assert [m.stamp_ns for m in gps] == list(tel.stamp_ns)
     assert gps[2].lat == 40.00002 and gps[2].rel_alt == 100.0 and gps[2].alt_ref == "ellipsoid"
     assert [g.yaw for g in gim[:2]] == [179.0, -179.0] and gim[0].drone == "d9"
+
+
+def test_samples_without_a_clock_are_placed_on_the_video_clock_and_keep_their_angles(tmp_path: Path) -> None:
+    # a file with video times only (an SRT without date lines, a generic CSV without stamp_ns): the
+    # sample at t_video s is sent at video_start_ns + t_video; each angle in its own field, a missing
+    # roll as 0 (level), heights with their reference
+    path = tmp_path / "telemetry.csv"
+    path.write_text(
+        "t_video,lat,lon,alt,alt_ref,rel_alt,gimbal_yaw,gimbal_pitch,gimbal_roll\n"
+        "0.0,40.0,22.0,150.0,amsl,100.0,30.0,-60.0,2.0\n"
+        "0.5,40.0001,22.0,151.0,amsl,101.0,31.0,-61.0,\n"
+    )
+    start = 1_700_000_000_000_000_000
+    msgs = telemetry_messages(read_track(path), "d1", video_start_ns=start)
+    assert [(s, k) for s, k, _ in msgs] == [(start, "gps"), (start, "gimbal"), (start + 500_000_000, "gps"),
+                                            (start + 500_000_000, "gimbal")]  # fmt: skip
+    gps = [m for _, k, m in msgs if k == "gps"]
+    gim = [m for _, k, m in msgs if k == "gimbal"]
+    assert [(g.lat, g.alt, g.alt_ref, g.rel_alt) for g in gps] == [(40.0, 150.0, "amsl", 100.0),
+                                                                   (40.0001, 151.0, "amsl", 101.0)]  # fmt: skip
+    assert [(g.yaw, g.pitch, g.roll) for g in gim] == [(30.0, -60.0, 2.0), (31.0, -61.0, 0.0)]
+    assert all(m.stamp_ns == s for s, _, m in msgs)
