@@ -68,19 +68,38 @@ def test_bundles_with_the_same_truth_count_it_once(tmp_path: Path) -> None:
     assert [t[0].drone for t in read_truths([a, b])] == ["d1"]
 
 
-def test_a_bad_truth_in_the_second_bundle_is_refused_naming_it_before_any_service_starts(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """Only the first bundle's truth was read: a second one that is not GeoJSON went unread, and its
-    crowds were never scored. The services are a stand-in that counts starts."""
-    started: list[str] = []
+@pytest.fixture
+def started(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """The services `semmap process` starts: a stand-in that counts them and fails."""
+    names: list[str] = []
 
     async def start(self: Topology, name: str, service: str, *args: str) -> None:
-        started.append(name)
+        names.append(name)
         msg = "stand-in: no services here"
         raise ProcessError(msg)
 
     monkeypatch.setattr(Topology, "start", start)
+    return names
+
+
+def test_process_refuses_a_bad_truth_before_any_service_starts(
+    tmp_path: Path, started: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A truth that is not GeoJSON/KML of regions failed `semmap process` only after the whole run,
+    when it was scored (minutes on a real flight)."""
+    bundle = _bundle(tmp_path / "b", "d1", "[1, 2]")
+    assert main(["process", str(bundle), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("semmap process: error: ") and "truth.geojson: not a GeoJSON FeatureCollection" in err, err
+    assert started == []
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_bad_truth_in_the_second_bundle_is_refused_naming_it_before_any_service_starts(
+    tmp_path: Path, started: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Only the first bundle's truth was read: a second one that is not GeoJSON went unread, and its
+    crowds were never scored."""
     a = _bundle(tmp_path / "a", "d1", _regions(WEST))
     b = _bundle(tmp_path / "b", "d2", "[1, 2]")
     assert main(["process", str(a), str(b), "--out", str(tmp_path / "out")]) == 2
