@@ -18,6 +18,7 @@ from shapely.geometry import Polygon, box
 
 from common.bus import Bus, Qos
 from common.messages import MapState, Progress, Regions, encode
+from services.groundstation.preview import MAP_COLOURS
 from services.groundstation.service import GroundStation
 from services.groundstation.settings import GroundStationSettings
 from services.mapper.service import Mapper
@@ -129,7 +130,7 @@ def test_the_ground_station_joins_late_follows_the_map_and_ignores_stale_states(
                     assert _links(gs_out / "live-maps.kml") == [("semmap crowd", "crowd.kml", "onInterval", 7.5)]
                     img = cv2.imread(str(gs_out / "preview.png"))
                     assert img is not None and img.shape == (300, 300, 3)
-                    assert _has_colour(img, (0, 220, 0))  # the crowd map's outline
+                    assert _has_colour(img, MAP_COLOURS[0])  # the crowd map's outline
 
                     # it follows the map as the mapper updates it
                     await _feed(client, progress, D2)
@@ -180,7 +181,7 @@ def test_the_ground_station_joins_late_follows_the_map_and_ignores_stale_states(
                         ("semmap smoke", "smoke.kml", "onInterval", 7.5),
                     ]
                     img = cv2.imread(str(gs_out / "preview.png"))
-                    assert img is not None and _has_colour(img, (0, 220, 0)) and _has_colour(img, (255, 160, 0))
+                    assert img is not None and _has_colour(img, MAP_COLOURS[0]) and _has_colour(img, MAP_COLOURS[1])
         finally:
             await client.close()
 
