@@ -203,12 +203,26 @@ class Ingest:
             if s.json_tcp:
                 servers.append(
                     await serve_tcp(
-                        *s.address("json_tcp"), s.drone, self.counters, self._safe("json_tcp"), s.max_line_bytes
+                        *s.address("json_tcp"),
+                        s.drone,
+                        self.counters,
+                        self._safe("json_tcp"),
+                        s.max_line_bytes,
+                        s.max_connections,
+                        s.idle_s,
                     )
                 )
             if s.http:
                 servers.append(
-                    await serve_http(*s.address("http"), s.drone, self.counters, self._safe("http"), s.max_body_bytes)
+                    await serve_http(
+                        *s.address("http"),
+                        s.drone,
+                        self.counters,
+                        self._safe("http"),
+                        s.max_body_bytes,
+                        s.max_connections,
+                        s.idle_s,
+                    )
                 )
             ep = s.mavlink_endpoint()
             if ep is not None:

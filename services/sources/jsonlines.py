@@ -23,7 +23,8 @@ import asyncio
 import json
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
+from typing import TypeVar
 
 import msgpack
 
@@ -33,6 +34,7 @@ from common.messages import SCHEMA_VERSION, CameraInfo, Gimbal, Gps, Message, Me
 
 __all__ = ["LineError", "LineSplitter", "parse_line", "serve_http", "serve_tcp", "serve_udp"]
 
+T = TypeVar("T")
 log = logging.getLogger(__name__)
 
 TYPES: dict[str, type[Message]] = {"gps": Gps, "gimbal": Gimbal, "camera": CameraInfo}
@@ -177,17 +179,57 @@ async def serve_udp(
     return transport
 
 
+class _Connections:
+    """The open connections of one server: at most ``limit`` (one more is closed at once, counted
+    ``<prefix>.connections_refused``); a client silent for ``idle_s`` (0: never) is closed, counted
+    ``<prefix>.connections_idle``. Without them a client that connected and never spoke, or one gone
+    without a word (a cut cable), held its connection for good, and any number of them could."""
+
+    def __init__(self, prefix: str, counters: Counters, limit: int, idle_s: float) -> None:
+        self.prefix, self.counters, self.limit, self.idle_s = prefix, counters, limit, idle_s
+        self.open = 0
+        self._warned = False
+
+    def admit(self) -> bool:
+        if self.open >= self.limit:
+            self.counters.inc(f"{self.prefix}.connections_refused")
+            if not self._warned:
+                self._warned = True
+                log.warning("%s: %d connections open, the most it takes: further ones are closed at once "
+                            "(counted %s.connections_refused)", self.prefix, self.limit, self.prefix)  # fmt: skip
+            return False
+        self.open += 1
+        self.counters.inc(f"{self.prefix}.connections")
+        return True
+
+    async def within_idle(self, read: Awaitable[T]) -> T:
+        """``read``, or :class:`TimeoutError` (counted) when the client says nothing for ``idle_s``."""
+        if self.idle_s <= 0:
+            return await read
+        try:
+            return await asyncio.wait_for(read, self.idle_s)
+        except TimeoutError:
+            self.counters.inc(f"{self.prefix}.connections_idle")
+            log.info("%s: a client silent for %g s is disconnected", self.prefix, self.idle_s)
+            raise
+
+
 async def serve_tcp(
-    host: str, port: int, drone: str, counters: Counters, publish: Publish, max_line: int
-) -> asyncio.Server:
-    """JSON lines over TCP connections to ``host:port`` (any number of clients); the server."""
+    host: str, port: int, drone: str, counters: Counters, publish: Publish, max_line: int,
+    max_connections: int = 64, idle_s: float = 0.0,
+) -> asyncio.Server:  # fmt: skip
+    """JSON lines over TCP connections to ``host:port`` (at most ``max_connections`` at once, each
+    closed after ``idle_s`` of silence: :class:`_Connections`); the server."""
     sink = _Sink("json_tcp", drone, counters, publish)
+    conns = _Connections("json_tcp", counters, max_connections, idle_s)
 
     async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        counters.inc("json_tcp.connections")
+        if not conns.admit():
+            writer.close()
+            return
         split = LineSplitter(max_line)
         try:
-            while data := await reader.read(65536):
+            while data := await conns.within_idle(reader.read(65536)):
                 lines, too_long = split.feed(data)
                 if too_long:
                     sink.drop("too_long", f"a line over {max_line} bytes", too_long)
@@ -195,7 +237,10 @@ async def serve_tcp(
             sink.lines([split.tail()], time.time_ns())
         except ConnectionError as err:
             log.info("json_tcp: a client went away: %s", err)
+        except TimeoutError:
+            sink.lines([split.tail()], time.time_ns())
         finally:
+            conns.open -= 1
             writer.close()
 
     return await asyncio.start_server(client, host, port)
@@ -212,11 +257,15 @@ _HTTP_REASONS = {
 
 
 async def serve_http(
-    host: str, port: int, drone: str, counters: Counters, publish: Publish, max_body: int
-) -> asyncio.Server:
+    host: str, port: int, drone: str, counters: Counters, publish: Publish, max_body: int,
+    max_connections: int = 64, idle_s: float = 0.0,
+) -> asyncio.Server:  # fmt: skip
     """HTTP/1.1 on ``host:port``: ``POST`` (any path) of JSON lines -> ``200 {"accepted": n,
-    "dropped": m}``; ``GET`` -> ``200`` with this input's counters; keep-alive connections."""
+    "dropped": m}``; ``GET`` -> ``200`` with this input's counters; keep-alive connections, at most
+    ``max_connections`` at once, each closed after ``idle_s`` between requests or within one's head
+    or body (:class:`_Connections`)."""
     sink = _Sink("http", drone, counters, publish)
+    conns = _Connections("http", counters, max_connections, idle_s)
 
     async def respond(writer: asyncio.StreamWriter, status: int, body: dict[str, object], close: bool) -> None:
         data = json.dumps(body).encode()
@@ -230,7 +279,7 @@ async def serve_http(
     async def one_request(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> bool:
         """Serve one request; False when the connection is to close."""
         try:
-            head = await reader.readuntil(b"\r\n\r\n")
+            head = await conns.within_idle(reader.readuntil(b"\r\n\r\n"))
         except asyncio.IncompleteReadError:
             return False
         except asyncio.LimitOverrunError:
@@ -269,19 +318,25 @@ async def serve_http(
             sink.drop("bad_request", f"Content-Length {headers['content-length']!r}")
             await respond(writer, 413 if length > max_body else 400, {"error": f"body of 0-{max_body} bytes"}, True)
             return False
-        body = await reader.readexactly(length)
+        body = await conns.within_idle(reader.readexactly(length))
         counters.inc("http.requests")
         ok, bad = sink.lines(body.split(b"\n"), time.time_ns())
         await respond(writer, 200, {"accepted": ok, "dropped": bad}, close)
         return not close
 
     async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if not conns.admit():
+            writer.close()
+            return
         try:
             while await one_request(reader, writer):
                 pass
         except (ConnectionError, asyncio.IncompleteReadError) as err:
             log.info("http: a client went away: %s", err)
+        except TimeoutError:
+            pass  # counted and logged by within_idle
         finally:
+            conns.open -= 1
             writer.close()
 
     return await asyncio.start_server(client, host, port, limit=16384)

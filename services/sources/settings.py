@@ -75,6 +75,13 @@ class IngestSettings:
     http: str = field(default="", metadata={"help": "HOST:PORT: telemetry as JSON lines in HTTP POST bodies"})
     max_line_bytes: int = field(default=65536, metadata={"help": "longest JSON line (TCP), bytes"})
     max_body_bytes: int = field(default=4 << 20, metadata={"help": "largest HTTP POST body, bytes"})
+    max_connections: int = field(
+        default=64, metadata={"help": "open connections per TCP or HTTP input at most; one more is closed at once"}
+    )
+    idle_s: float = field(
+        default=60.0,
+        metadata={"help": "a TCP or HTTP client that sends nothing for this long is disconnected, s (0: never)"},
+    )
     mavlink: str = field(
         default="", metadata={"help": "udpin:HOST:PORT, serial:/dev/ttyX:BAUD or tcp:HOST:PORT (pymavlink)"}
     )
@@ -118,7 +125,8 @@ class IngestSettings:
         self.mavlink_endpoint()
         if not 0 <= self.mavlink_system <= 255:
             raise ConfigError(f"ingest.mavlink_system must be a MAVLink system id 0-255, got {self.mavlink_system}")
-        check_bounds("ingest", self, at_least={"max_line_bytes": 16, "max_body_bytes": 16, "video_max_fps": 0},
+        check_bounds("ingest", self, at_least={"max_line_bytes": 16, "max_body_bytes": 16, "video_max_fps": 0,
+                                               "max_connections": 1, "idle_s": 0},
                      above={"camera_every_s": 0})  # fmt: skip
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"ingest.jpeg_quality must be within 1-100, got {self.jpeg_quality}")

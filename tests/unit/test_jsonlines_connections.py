@@ -1,0 +1,97 @@
+"""The JSON-lines TCP and HTTP inputs' connections (services.sources.jsonlines): how many may be
+open, and that a silent client is let go. Real sockets on 127.0.0.1; the bus is a list."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Callable
+
+from common.counters import Counters
+from common.messages import Gps, Message
+from services.sources.jsonlines import serve_http, serve_tcp
+
+LINE = json.dumps({"type": "gps", "stamp_ns": 1_781_000_000_000_000_000, "lat": 40.6, "lon": 22.9, "alt": 135.5,
+                   "alt_ref": "amsl"}).encode() + b"\n"  # fmt: skip
+
+
+def _port(server: asyncio.Server) -> int:
+    return int(server.sockets[0].getsockname()[1])
+
+
+async def _until(check: Callable[[], bool]) -> None:
+    """Until ``check()`` holds (the server's coroutines run meanwhile); fails after 10 s."""
+    async with asyncio.timeout(10.0):
+        while not check():
+            await asyncio.sleep(0.01)
+
+
+async def _closed_by_server(reader: asyncio.StreamReader) -> bool:
+    """Whether the server closes the connection (within a bound well above what it is given)."""
+    return await asyncio.wait_for(reader.read(), 10.0) == b""
+
+
+def test_tcp_takes_at_most_max_connections_and_closes_one_more_at_once() -> None:
+    """Any number of clients could connect and hold a connection each for good."""
+
+    async def main() -> None:
+        got: list[Message] = []
+        counters = Counters()
+        server = await serve_tcp("127.0.0.1", 0, "d1", counters, lambda m: got.append(m) is None, 1024, 2, 0.0)
+        try:
+            port = _port(server)
+            first = [await asyncio.open_connection("127.0.0.1", port) for _ in range(2)]
+            for _, w in first:  # each is served: its line is taken
+                w.write(LINE)
+                await w.drain()
+            await _until(lambda: len(got) == 2)
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            assert await _closed_by_server(reader)  # the third
+            assert counters.get("json_tcp.connections_refused") == 1
+            first[0][1].close()
+            # its place is free again once the server has seen the close (no event tells the client
+            # when): a client refused meanwhile is closed at once, and tries again
+            for _ in range(100):
+                reader, writer = await asyncio.open_connection("127.0.0.1", port)
+                writer.write(LINE)
+                await writer.drain()
+                eof = asyncio.ensure_future(reader.read())
+                async with asyncio.timeout(10.0):
+                    while not (eof.done() or len(got) == 3):  # refused (closed at once) or served
+                        await asyncio.sleep(0.01)
+                eof.cancel()
+                if len(got) == 3:
+                    break
+            assert counters.get("json_tcp.connections") == 3  # the first two and this one
+            writer.close()
+            first[1][1].close()
+        finally:
+            server.close()
+            await server.wait_closed()
+        assert all(isinstance(m, Gps) for m in got) and len(got) == 3
+
+    asyncio.run(main())
+
+
+def test_a_silent_tcp_or_http_client_is_disconnected_after_idle_s() -> None:
+    """A client that connected and said nothing (or one gone without a word) kept its connection."""
+
+    async def main() -> None:
+        counters = Counters()
+        tcp = await serve_tcp("127.0.0.1", 0, "d1", counters, lambda m: True, 1024, 8, 0.3)
+        web = await serve_http("127.0.0.1", 0, "d1", counters, lambda m: True, 1 << 16, 8, 0.3)
+        try:
+            (r1, w1), (r2, w2) = [await asyncio.open_connection("127.0.0.1", _port(s)) for s in (tcp, web)]
+            w2.write(b"POST /t HTTP/1.1\r\nContent-Length: 500\r\n\r\n" + LINE)  # a body that never comes whole
+            await w2.drain()
+            assert await _closed_by_server(r1)
+            assert await _closed_by_server(r2)
+            assert counters.get("json_tcp.connections_idle") == 1 and counters.get("http.connections_idle") == 1
+            w1.close()
+            w2.close()
+        finally:
+            for s in (tcp, web):
+                s.close()
+                await s.wait_closed()
+
+    asyncio.run(main())
