@@ -248,6 +248,16 @@ class Projector:
         self._report(ctx, p, "ok", work_ms, encode_ms)
 
     # -- the service loop --------------------------------------------------------------------------
+    def heat_intake(self) -> Intake:
+        """The heatmaps' intake: a FIFO per stream (drone/label key), bounded by queue_size, and items
+        of as many streams as the projector keeps state for (MAX_DRONES drones, MAX_LABELS labels)
+        at once. With the intake's default of 256 groups, more than 256 streams with heatmaps waiting
+        (the heat loop waiting for the geometry: 130 drones of two labels) lost some, for good in
+        lossless mode."""
+        overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
+        return Intake("heatmaps", self.s.queue_size, overflow, self.counters, group=lambda d: d.key,
+                      max_groups=MAX_DRONES * MAX_LABELS)  # fmt: skip
+
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
@@ -259,8 +269,7 @@ class Projector:
         # the intake's policy (counted), where this queue took every heatmap and grew without bound
         self.work: asyncio.Queue[tuple[_Pending, Pose]] = asyncio.Queue()
         self._room = asyncio.Event()  # set when the geometry takes a heatmap from ``work``
-        overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
-        heat = Intake("heatmaps", self.s.queue_size, overflow, self.counters, group=lambda d: d.key)
+        heat = self.heat_intake()
         side = Intake("telemetry", 10_000, Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST,
                       self.counters)  # fmt: skip
         bus.subscribe(keys.all_telemetry, side)
