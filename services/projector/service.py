@@ -219,6 +219,12 @@ class Projector:
             self._room.set()
             try:
                 await self._handle(ctx, p, pose)
+            except Exception as err:  # an input nobody foresaw (Regions over a message's limits), or a bug
+                # this heatmap only: an exception ended this task unseen, and the heat loop then
+                # waited for room for good (nothing more placed, no stop)
+                hm = p.heatmap
+                log.exception("%s heatmap %d (%s) dropped: %s", hm.drone, hm.seq, hm.label, err)
+                self._drop(ctx, p, "error")
             finally:
                 self.work.task_done()
 

@@ -11,6 +11,7 @@ import sys
 import cv2
 import msgpack
 import numpy as np
+import pytest
 
 from common.bus import Bus, Qos
 from common.keys import Keys
@@ -90,26 +91,38 @@ def test_the_analyzer_drops_bad_frames_by_reason_and_processes_every_good_one(en
     assert counters["frames.processed"] == 5
 
 
-def test_the_projector_drops_bad_heatmaps_and_telemetry_and_places_every_good_one(endpoint: str) -> None:
-    """Flat ground (no terrain: the first fix's height minus its rel_alt), a nadir camera 100 m up."""
-    cam = CameraInfo(drone="d1", stamp_ns=0, width=640, height=480, focal_mm=4.0, sensor_w_mm=6.4, sensor_h_mm=4.8)
-    t0 = 1_000_000_000
+# a flight for the projector: flat ground (no terrain: the first fix's height minus its rel_alt),
+# a nadir camera 100 m up, heatmaps with one block of crowd
+CAM = CameraInfo(drone="d1", stamp_ns=0, width=640, height=480, focal_mm=4.0, sensor_w_mm=6.4, sensor_h_mm=4.8)
+T0 = 1_000_000_000
 
-    def gps(t: int) -> Gps:
-        return Gps(drone="d1", stamp_ns=t, lat=40.0, lon=22.0, alt=150.0, alt_ref="ellipsoid", rel_alt=100.0)
 
-    def gimbal(t: int) -> Gimbal:
-        return Gimbal(drone="d1", stamp_ns=t, yaw=0.0, pitch=-90.0, roll=0.0)
+def gps(t: int) -> Gps:
+    return Gps(drone="d1", stamp_ns=t, lat=40.0, lon=22.0, alt=150.0, alt_ref="ellipsoid", rel_alt=100.0)
 
+
+def gimbal(t: int) -> Gimbal:
+    return Gimbal(drone="d1", stamp_ns=t, yaw=0.0, pitch=-90.0, roll=0.0)
+
+
+def heat(seq: int, **kw: object) -> Heatmap:
     prob = np.zeros((6, 8), np.uint8)
     prob[2:4, 3:5] = 255
+    base: dict[str, object] = dict(drone="d1", seq=seq, stamp_ns=T0 + seq * 100_000_000, label="crowd",
+                                   frame_w=640, frame_h=480, map_w=8, map_h=6, data=prob.tobytes(), stride_x=80.0,
+                                   stride_y=80.0, offset_x=39.5, offset_y=39.5)  # fmt: skip
+    base.update(kw)
+    return Heatmap(**base)  # type: ignore[arg-type]
 
-    def heat(seq: int, **kw: object) -> Heatmap:
-        base: dict[str, object] = dict(drone="d1", seq=seq, stamp_ns=t0 + seq * 100_000_000, label="crowd",
-                                       frame_w=640, frame_h=480, map_w=8, map_h=6, data=prob.tobytes(), stride_x=80.0,
-                                       stride_y=80.0, offset_x=39.5, offset_y=39.5)  # fmt: skip
-        base.update(kw)
-        return Heatmap(**base)  # type: ignore[arg-type]
+
+def _telemetry(client: Bus) -> None:
+    for t in range(0, 1_500_000_000, 100_000_000):
+        client.put(KEYS.gps("d1"), gps(T0 + t))
+        client.put(KEYS.gimbal("d1"), gimbal(T0 + t))
+
+
+def test_the_projector_drops_bad_heatmaps_and_telemetry_and_places_every_good_one(endpoint: str) -> None:
+    cam, t0 = CAM, T0
 
     async def main() -> tuple[list[Progress], list[Regions], dict[str, int]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
@@ -125,9 +138,7 @@ def test_the_projector_drops_bad_heatmaps_and_telemetry_and_places_every_good_on
                          "alt_ref": "amsl"}  # fmt: skip
                 client.put_bytes(KEYS.gps("d1"), msgpack.packb(north))
                 client.put(KEYS.gimbal("d2"), gimbal(t0))  # key and message disagree
-                for t in range(0, 1_500_000_000, 100_000_000):
-                    client.put(KEYS.gps("d1"), gps(t0 + t))
-                    client.put(KEYS.gimbal("d1"), gimbal(t0 + t))
+                _telemetry(client)
                 for s in range(6):
                     client.put(KEYS.heatmap("d1", "crowd"), heat(s))
                     if s == 2:
@@ -169,3 +180,34 @@ def test_a_flat_ground_the_settings_cannot_make_stops_the_projector_at_start(end
     assert out.returncode == 2, out.stderr
     assert "projector.flat_extent_m 1000000.0 with projector.flat_resolution_m 0.01" in out.stderr, out.stderr
     assert "warm in" not in out.stderr  # it never declared itself warm
+
+
+def test_a_heatmap_the_projector_cannot_publish_is_dropped_and_the_next_ones_are_placed(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Regions over the message's vertex limit (here a limit of 4, so every block's polygon is over
+    it) raised out of the geometry worker: the task ended unseen, the heat loop then waited for room
+    for good and the projector placed nothing more, nor stopped. Now each such heatmap is dropped,
+    counted and reported, and the service goes on."""
+    monkeypatch.setattr("common.messages.MAX_VERTICES", 4)
+
+    async def main() -> tuple[list[Progress], dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            projector = Projector(ProjectorSettings(lossless=True, share=False, wait_s=5.0))
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")):
+                assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                client.put(KEYS.camera_info("d1"), CAM)
+                _telemetry(client)
+                for s in range(6):
+                    client.put(KEYS.heatmap("d1", "crowd"), heat(s))
+                prog = await progress.until(lambda ps: {p.seq for p in ps} >= set(range(6)), timeout=20.0)
+                counters = await _stats(client, "projector")
+            return prog, counters
+        finally:
+            await client.close()
+
+    prog, counters = asyncio.run(main())
+    assert sorted(p.seq for p in prog) == list(range(6)) and {p.status for p in prog} == {"error"}
+    assert counters["heatmaps.dropped.error"] == 6
