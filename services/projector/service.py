@@ -301,7 +301,18 @@ class Projector:
         tasks = [asyncio.create_task(side_loop()), asyncio.create_task(heat_loop()),
                  asyncio.create_task(self._worker(ctx))]  # fmt: skip
         ctx.ready()
-        await ctx.stopping.wait()
+        # until stopped; a loop of this service that ended (an exception nobody caught) ends it, with
+        # that error, rather than leaving a projector that is alive and places nothing
+        stopping = asyncio.create_task(ctx.stopping.wait())
+        done, _ = await asyncio.wait([stopping, *tasks], return_when=asyncio.FIRST_COMPLETED)
+        if stopping not in done:
+            stopping.cancel()
+            for t in tasks:
+                t.cancel()
+            ended = next(t for t in tasks if t in done)
+            err = ended.exception() if not ended.cancelled() else None
+            msg = f"projector: a loop of the service ended: {err!r}"
+            raise RuntimeError(msg) from err
         # drain: what has arrived is placed now; no telemetry comes any more, so what would wait is dropped
         heat.close()
         side.close()

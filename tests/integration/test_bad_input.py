@@ -211,3 +211,35 @@ def test_a_heatmap_the_projector_cannot_publish_is_dropped_and_the_next_ones_are
     prog, counters = asyncio.run(main())
     assert sorted(p.seq for p in prog) == list(range(6)) and {p.status for p in prog} == {"error"}
     assert counters["heatmaps.dropped.error"] == 6
+
+
+def test_a_loop_of_the_projector_that_ends_ends_the_service_with_its_error(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An exception nobody caught in one of the projector's loops (here the telemetry's: a stand-in
+    for a bug) ended that task unseen: the projector stayed alive, ready, and placed nothing. Now
+    the service ends with the error, so its exit status and a supervisor see it."""
+
+    async def main() -> None:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        projector = Projector(ProjectorSettings(share=False))
+        bus = await Bus.open(peer_cfg(endpoint, first=False, instance="projector"))
+        try:
+            ctx = Context(bus=bus, service="projector", instance="projector", counters=projector.counters)
+            await projector.warm_up()
+
+            def boom(ctx: Context, item: object) -> None:
+                raise RuntimeError("a bug in the telemetry's path")
+
+            monkeypatch.setattr(projector, "_on_telemetry", boom)
+            task = asyncio.create_task(projector.run(ctx))
+            assert await client.wait_alive(["projector"], timeout=30.0) == set()
+            client.put(KEYS.gps("d1"), gps(T0))
+            with pytest.raises(RuntimeError, match="a loop of the service ended") as err:
+                await asyncio.wait_for(task, 20.0)
+            assert "a bug in the telemetry's path" in str(err.value)
+        finally:
+            await bus.close()
+            await client.close()
+
+    asyncio.run(main())
