@@ -15,10 +15,10 @@ The pose at time ``t`` comes from the samples just before and just after ``t``: 
 A sample stamped more than ``keep_s`` after the newest is not taken at once: one such stamp (a GPS
 time glitch, a corrupt field) became the newest, every real sample was older than its window and
 was cut, and the projector placed nothing of that drone until it was restarted. It is held until
-:data:`CONFIRM` samples in a row lie that far ahead (the clock really moved on: a source that
-booted at 1970 and then got GPS time, a restart with another clock), and then the series goes on
-from them; a sample of the old clock before that drops the held ones as glitches (counted by the
-caller: ``telemetry.dropped.jump``).
+:data:`CONFIRM` samples in a row lie that far ahead, each within ``keep_s`` of the one before (the
+clock really moved on: a source that booted at 1970 and then got GPS time, a restart with another
+clock), and then the series goes on from them; a sample of the old clock before that, or one far
+from the held ones, drops them as glitches (counted by the caller: ``telemetry.dropped.jump``).
 """
 
 from __future__ import annotations
@@ -117,14 +117,17 @@ class _Series:
     def add(self, stamp: int, msg: Gps | Gimbal, keep_ns: int) -> int:
         """Take a sample; the number of held samples dropped as glitches (see the module's doc)."""
         if self.t and stamp > self.t[-1] + keep_ns:
+            dropped = 0
+            if self.ahead and abs(stamp - self.ahead[-1][0]) > keep_ns:  # not the same new clock either
+                dropped, self.ahead = len(self.ahead), []
             self.ahead.append((stamp, msg))
             if len(self.ahead) < CONFIRM:
-                return 0
+                return dropped
             held, self.ahead = self.ahead, []
             self.t, self.v = [], []  # the clock moved on: the old samples are all out of the window
             for t, m in held:
                 self._insert(t, m, keep_ns)
-            return 0
+            return dropped
         dropped, self.ahead = len(self.ahead), []
         self._insert(stamp, msg, keep_ns)
         return dropped

@@ -211,3 +211,13 @@ def test_a_series_keeps_at_most_8192_samples_when_the_stamps_barely_move() -> No
     assert buf.gps.t[0] == T0 + (n - 8192) * 1000 and buf.newest_ns == T0 + (n - 1) * 1000
     assert isinstance(buf.pose_at(T0 + (n - 100) * 1000 + 500), Pose)
     assert buf.pose_at(T0) == "before_telemetry"
+
+
+def test_wild_stamps_far_from_each_other_are_glitches_not_a_clock_that_moved_on() -> None:
+    """Three wild stamps in a row, an hour, a day and a week ahead, are not one new clock: each
+    drops the one held before it, and the flight goes on being placed."""
+    buf = TelemetryBuffer(keep_s=60.0)
+    _fly(buf, [0.1 * i for i in range(100)])
+    assert _fly(buf, [3600.0, 86400.0, 7 * 86400.0]) == 4  # gps and gimbal: two wild ones dropped each
+    assert _fly(buf, [10.0 + 0.1 * i for i in range(10)]) == 2  # the third, by the old clock going on
+    assert _pose(buf, 10.45).lat == pytest.approx(40.0 + 1e-5 * 10.45)
