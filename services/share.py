@@ -41,6 +41,7 @@ from common.bus import Bus, Delivery, Qos
 from common.counters import Counters
 from common.keys import KeyExprError
 from common.messages import MAX_STREAMS, MessageError, ShareView, decode
+from common.newest import NewestSet
 
 from .analyzer.assign import Assignment
 
@@ -65,29 +66,6 @@ MINE_KEPT = 4096  # at least this many of the inputs this instance finished are 
 UNSEEN_VIEWS = 16
 
 
-class _Newest:
-    """A set of the newest ``maxlen`` positions added (the oldest goes first); membership in O(1)."""
-
-    def __init__(self, maxlen: int) -> None:
-        self.maxlen = maxlen
-        self._order: collections.deque[Pos] = collections.deque()
-        self._members: set[Pos] = set()
-
-    def add(self, pos: Pos) -> None:
-        if pos in self._members:
-            return
-        self._order.append(pos)
-        self._members.add(pos)
-        if len(self._order) > self.maxlen:
-            self._members.discard(self._order.popleft())
-
-    def __contains__(self, pos: object) -> bool:
-        return pos in self._members
-
-    def __len__(self) -> int:
-        return len(self._order)
-
-
 class DroneShare:
     def __init__(self, service: str, me: str, *, enabled: bool, buffer: int, counters: Counters, name: str,
                  alive_delay_s: float = 0.0) -> None:  # fmt: skip
@@ -109,7 +87,7 @@ class DroneShare:
         # a duplicate. Bounded: a set of every input of a flight grew by about 170 bytes a frame,
         # 18 MB an hour of a 30 fps stream.
         kept = max(4 * max(buffer, 1), MINE_KEPT)
-        self.mine_done: dict[str, _Newest] = collections.defaultdict(lambda: _Newest(kept))
+        self.mine_done: dict[str, NewestSet[Pos]] = collections.defaultdict(lambda: NewestSet(kept))
         self.parked: dict[str, collections.deque[tuple[Pos, Delivery]]] = collections.defaultdict(
             lambda: collections.deque(maxlen=max(buffer, 1))
         )

@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from common.counters import Counters, Latencies
 from common.messages import Progress
+from common.newest import NewestSet
 
 __all__ = ["KEEP", "FrameTracker"]
 
@@ -59,8 +60,7 @@ class FrameTracker:
         self.complete_at = complete_at
         self.keep = max(keep, 1)
         self.frames: dict[tuple[str, int], _FrameState] = {}  # the unfinished and the newest finished
-        self.done: set[tuple[str, int]] = set()  # the newest ``keep`` finished frames
-        self._done_order: deque[tuple[str, int]] = deque()  # ``done`` in the order they finished
+        self.done: NewestSet[tuple[str, int]] = NewestSet(self.keep)  # the newest ``keep`` finished frames
         self._open: dict[tuple[str, int], None] = {}  # the unfinished frames, oldest first
         self.published_count = 0
         self.done_count = 0
@@ -151,15 +151,11 @@ class FrameTracker:
         if self.complete_at != "analyzer" and not all(self._label_done(st, lab) for lab in st.labels):
             return
         key = (drone, seq)
-        self.done.add(key)
-        self._done_order.append(key)
+        if (oldest := self.done.add(key)) is not None:
+            self.frames.pop(oldest, None)
         self._open.pop(key, None)
         self.done_count += 1
         self.done_per_drone[drone] += 1
-        if len(self._done_order) > self.keep:
-            oldest = self._done_order.popleft()
-            self.done.discard(oldest)
-            self.frames.pop(oldest, None)
         last = max([st.analyzer.done_ns] + [q.done_ns for q in (*st.projector.values(), *st.mapper.values())])
         st.done_ns = last
         self.latencies.add("end_to_end", (last - st.pub_ns) / 1e6)
