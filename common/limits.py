@@ -16,7 +16,7 @@ import logging
 
 from .counters import Counters
 
-__all__ = ["MAX_DRONES", "MAX_LABELS", "NameLimit"]
+__all__ = ["MAX_DRONES", "MAX_LABELS", "NameLimit", "admit_all"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,10 @@ class NameLimit:
                         self.kind, name, self.kind)  # fmt: skip
         return False
 
+    def fits(self, name: str) -> bool:
+        """Whether :meth:`admit` would keep ``name``, taking nothing and counting nothing."""
+        return name in self._names or len(self._names) < self.limit
+
     def keeps(self, name: str) -> bool:
         """Whether the service keeps state for ``name``, taking it if there is room, with nothing
         counted (for an input already dropped and counted for another reason)."""
@@ -66,3 +70,19 @@ class NameLimit:
 
     def __len__(self) -> int:
         return len(self._names)
+
+
+def admit_all(stream: str, *names: tuple[NameLimit, str]) -> bool:
+    """Whether the service keeps state for every ``(limit, name)``: all are taken, or none is.
+
+    An input naming a drone and a label (a heatmap, a region) that one of its limits refuses takes
+    no place in the other: it is dropped, counted for the first limit that refuses, and the drone's
+    place stays free for a drone whose inputs are kept. Call it once the input is known to be valid,
+    so that a malformed message takes no place either.
+    """
+    for limit, name in names:
+        if not limit.fits(name):
+            return limit.admit(name, stream)  # refused: counted and warned there
+    for limit, name in names:
+        limit.admit(name, stream)
+    return True
