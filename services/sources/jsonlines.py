@@ -181,9 +181,10 @@ async def serve_udp(
 
 class _Connections:
     """The open connections of one server: at most ``limit`` (one more is closed at once, counted
-    ``<prefix>.connections_refused``); a client silent for ``idle_s`` (0: never) is closed, counted
-    ``<prefix>.connections_idle``. Without them a client that connected and never spoke, or one gone
-    without a word (a cut cable), held its connection for good, and any number of them could."""
+    ``<prefix>.connections_refused``); a client that sends no byte for ``idle_s`` (0: never) is
+    closed, counted ``<prefix>.connections_idle``. Without them a client that connected and never
+    spoke, or one gone without a word (a cut cable), held its connection for good, and any number of
+    them could."""
 
     def __init__(self, prefix: str, counters: Counters, limit: int, idle_s: float) -> None:
         self.prefix, self.counters, self.limit, self.idle_s = prefix, counters, limit, idle_s
@@ -203,7 +204,8 @@ class _Connections:
         return True
 
     async def within_idle(self, read: Awaitable[T]) -> T:
-        """``read``, or :class:`TimeoutError` (counted) when the client says nothing for ``idle_s``."""
+        """``read`` (one read, which returns what has come), or :class:`TimeoutError` (counted) when
+        the client sends nothing for ``idle_s``."""
         if self.idle_s <= 0:
             return await read
         try:
@@ -246,6 +248,49 @@ async def serve_tcp(
     return await asyncio.start_server(client, host, port)
 
 
+class _HttpStream:
+    """The bytes of one HTTP connection, read as they come (each read within ``idle_s``:
+    :meth:`_Connections.within_idle`), so that a request sent slowly but steadily is taken however
+    long it takes, bounded by its size (a head of at most ``HEAD_BYTES``, a body of at most
+    ``max_body``). (Until 2026-12-24 ``idle_s`` bounded the whole head and the whole body: a
+    steady upload of a large body over a slow link was cut after ``idle_s``.)"""
+
+    HEAD_BYTES = 16384  # a request's line and headers, at most
+
+    def __init__(self, reader: asyncio.StreamReader, conns: _Connections) -> None:
+        self.reader, self.conns = reader, conns
+        self._buf = bytearray()  # read, not yet taken (the start of a pipelined request too)
+
+    async def _more(self) -> bool:
+        """Read what comes (waiting at most ``idle_s``); False at the end of the stream."""
+        data = await self.conns.within_idle(self.reader.read(65536))
+        self._buf += data
+        return bool(data)
+
+    async def head(self) -> bytes | None:
+        """The next request's head through its blank line; None when the client closes before one;
+        :class:`asyncio.LimitOverrunError` when it is longer than ``HEAD_BYTES``."""
+        start = 0
+        while (cut := self._buf.find(b"\r\n\r\n", start)) < 0 and len(self._buf) <= self.HEAD_BYTES:
+            start = max(0, len(self._buf) - 3)
+            if not await self._more():
+                return None
+        if cut < 0 or cut + 4 > self.HEAD_BYTES:
+            raise asyncio.LimitOverrunError(f"a request head over {self.HEAD_BYTES} bytes", len(self._buf))
+        head = bytes(self._buf[: cut + 4])
+        del self._buf[: cut + 4]
+        return head
+
+    async def exactly(self, n: int) -> bytes:
+        """The next ``n`` bytes; :class:`asyncio.IncompleteReadError` when the stream ends first."""
+        while len(self._buf) < n:
+            if not await self._more():
+                raise asyncio.IncompleteReadError(bytes(self._buf), n)
+        out = bytes(self._buf[:n])
+        del self._buf[:n]
+        return out
+
+
 _HTTP_REASONS = {
     200: "OK",
     400: "Bad Request",
@@ -262,8 +307,8 @@ async def serve_http(
 ) -> asyncio.Server:  # fmt: skip
     """HTTP/1.1 on ``host:port``: ``POST`` (any path) of JSON lines -> ``200 {"accepted": n,
     "dropped": m}``; ``GET`` -> ``200`` with this input's counters; keep-alive connections, at most
-    ``max_connections`` at once, each closed after ``idle_s`` between requests or within one's head
-    or body (:class:`_Connections`)."""
+    ``max_connections`` at once, each closed after ``idle_s`` without a byte, between requests or
+    within one (:class:`_Connections`, :class:`_HttpStream`)."""
     sink = _Sink("http", drone, counters, publish)
     conns = _Connections("http", counters, max_connections, idle_s)
 
@@ -276,15 +321,15 @@ async def serve_http(
         writer.write(head.encode("latin-1") + data)
         await writer.drain()
 
-    async def one_request(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> bool:
+    async def one_request(stream: _HttpStream, writer: asyncio.StreamWriter) -> bool:
         """Serve one request; False when the connection is to close."""
         try:
-            head = await conns.within_idle(reader.readuntil(b"\r\n\r\n"))
-        except asyncio.IncompleteReadError:
-            return False
+            head = await stream.head()
         except asyncio.LimitOverrunError:
             sink.drop("bad_request", "headers over the limit")
             await respond(writer, 431, {"error": "headers too large"}, True)
+            return False
+        if head is None:
             return False
         lines = head.decode("latin-1").split("\r\n")
         parts = lines[0].split(" ")
@@ -318,7 +363,7 @@ async def serve_http(
             sink.drop("bad_request", f"Content-Length {headers['content-length']!r}")
             await respond(writer, 413 if length > max_body else 400, {"error": f"body of 0-{max_body} bytes"}, True)
             return False
-        body = await conns.within_idle(reader.readexactly(length))
+        body = await stream.exactly(length)
         counters.inc("http.requests")
         ok, bad = sink.lines(body.split(b"\n"), time.time_ns())
         await respond(writer, 200, {"accepted": ok, "dropped": bad}, close)
@@ -328,8 +373,9 @@ async def serve_http(
         if not conns.admit():
             writer.close()
             return
+        stream = _HttpStream(reader, conns)
         try:
-            while await one_request(reader, writer):
+            while await one_request(stream, writer):
                 pass
         except (ConnectionError, asyncio.IncompleteReadError) as err:
             log.info("http: a client went away: %s", err)

@@ -95,3 +95,64 @@ def test_a_silent_tcp_or_http_client_is_disconnected_after_idle_s() -> None:
                 await s.wait_closed()
 
     asyncio.run(main())
+
+
+def test_an_http_request_sent_slowly_with_gaps_shorter_than_idle_s_is_served() -> None:
+    """idle_s bounded a request's whole head or body read: a steady upload that took longer than
+    idle_s in all was cut, though no gap between its bytes came near it."""
+
+    async def main() -> None:
+        got: list[Message] = []
+        counters = Counters()
+        web = await serve_http("127.0.0.1", 0, "d1", counters, lambda m: got.append(m) is None, 1 << 16, 8, 0.3)
+        try:
+            reader, writer = await asyncio.open_connection("127.0.0.1", _port(web))
+            body = LINE * 20
+            head = f"POST /t HTTP/1.1\r\nHost: x\r\nContent-Length: {len(body)}\r\n\r\n".encode()
+            pieces = [head[i : i + 8] for i in range(0, len(head), 8)]  # the head alone takes longer than idle_s
+            pieces += [body[i : i + 160] for i in range(0, len(body), 160)]
+            assert len(pieces) * 0.05 > 3 * 0.3
+            for piece in pieces:
+                writer.write(piece)
+                await writer.drain()
+                await asyncio.sleep(0.05)  # the client's pace: a gap of a sixth of idle_s
+            answer = await asyncio.wait_for(reader.readuntil(b"}"), 10.0)
+            assert answer.startswith(b"HTTP/1.1 200 OK\r\n"), answer
+            assert json.loads(answer.partition(b"\r\n\r\n")[2]) == {"accepted": 20, "dropped": 0}
+            assert counters.get("http.connections_idle") == 0
+            writer.close()
+        finally:
+            web.close()
+            await web.wait_closed()
+        assert len(got) == 20
+
+    asyncio.run(main())
+
+
+def test_http_requests_pipelined_in_one_write_are_answered_in_turn_and_a_head_over_16_kib_gets_431() -> None:
+    """The HTTP input reads a connection's bytes as they come: a read may hold the next request's
+    start, which is that request's (as asyncio's reader kept it before)."""
+
+    async def main() -> None:
+        got: list[Message] = []
+        counters = Counters()
+        web = await serve_http("127.0.0.1", 0, "d1", counters, lambda m: got.append(m) is None, 1 << 16, 8, 0.3)
+        try:
+            post = f"POST /t HTTP/1.1\r\nContent-Length: {2 * len(LINE)}\r\n\r\n".encode() + 2 * LINE
+            answers = []
+            for request in (3 * post + b"GET / HTTP/1.1\r\nConnection: close\r\n\r\n",
+                            b"GET / HTTP/1.1\r\n" + 2000 * b"X-Pad: 0123456789\r\n" + b"\r\n"):  # fmt: skip
+                reader, writer = await asyncio.open_connection("127.0.0.1", _port(web))
+                writer.write(request)
+                await writer.drain()
+                answers.append(await asyncio.wait_for(reader.read(), 10.0))  # each ends with a close
+                writer.close()
+        finally:
+            web.close()
+            await web.wait_closed()
+        assert answers[0].count(b"HTTP/1.1 200 OK\r\n") == 4 and answers[0].count(b'{"accepted": 2, "dropped": 0}') == 3
+        assert b'"http.requests": 3' in answers[0]
+        assert answers[1].startswith(b"HTTP/1.1 431 ")
+        assert len(got) == 6
+
+    asyncio.run(main())
