@@ -215,6 +215,21 @@ class _Connections:
             log.info("%s: a client silent for %g s is disconnected", self.prefix, self.idle_s)
             raise
 
+    async def drained(self, writer: asyncio.StreamWriter) -> None:
+        """``writer.drain()``, or :class:`TimeoutError` when the answers piled up for the client
+        (over 64 KiB: it sends requests and reads none) are not taken within ``idle_s``: the
+        connection is cut (``abort``: a close would wait for them to be sent, for good), counted
+        ``<prefix>.connections_unread``. Without it such a client held its connection for good."""
+        if self.idle_s <= 0:
+            return await writer.drain()
+        try:
+            return await asyncio.wait_for(writer.drain(), self.idle_s)
+        except TimeoutError:
+            self.counters.inc(f"{self.prefix}.connections_unread")
+            log.info("%s: a client that took no answer for %g s is disconnected", self.prefix, self.idle_s)
+            writer.transport.abort()
+            raise
+
 
 async def serve_tcp(
     host: str, port: int, drone: str, counters: Counters, publish: Publish, max_line: int,
@@ -319,7 +334,7 @@ async def serve_http(
             f"Content-Length: {len(data)}\r\n{'Connection: close' if close else 'Connection: keep-alive'}\r\n\r\n"
         )
         writer.write(head.encode("latin-1") + data)
-        await writer.drain()
+        await conns.drained(writer)
 
     async def one_request(stream: _HttpStream, writer: asyncio.StreamWriter) -> bool:
         """Serve one request; False when the connection is to close."""
@@ -380,7 +395,7 @@ async def serve_http(
         except (ConnectionError, asyncio.IncompleteReadError) as err:
             log.info("http: a client went away: %s", err)
         except TimeoutError:
-            pass  # counted and logged by within_idle
+            pass  # counted and logged by within_idle or drained
         finally:
             conns.open -= 1
             writer.close()

@@ -80,7 +80,10 @@ class IngestSettings:
     )
     idle_s: float = field(
         default=60.0,
-        metadata={"help": "a TCP or HTTP client that sends nothing for this long is disconnected, s (0: never)"},
+        metadata={
+            "help": "a TCP or HTTP client that sends nothing (HTTP: or leaves its answers unread) for this long "
+            "is disconnected, s (0: never)"
+        },
     )
     mavlink: str = field(
         default="", metadata={"help": "udpin:HOST:PORT, serial:/dev/ttyX:BAUD or tcp:HOST:PORT (pymavlink)"}

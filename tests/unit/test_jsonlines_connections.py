@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 from collections.abc import Callable
 
 from common.counters import Counters
@@ -154,5 +155,43 @@ def test_http_requests_pipelined_in_one_write_are_answered_in_turn_and_a_head_ov
         assert b'"http.requests": 3' in answers[0]
         assert answers[1].startswith(b"HTTP/1.1 431 ")
         assert len(got) == 6
+
+    asyncio.run(main())
+
+
+def test_an_http_client_that_never_reads_its_answers_is_cut_after_idle_s_and_its_place_freed() -> None:
+    """respond() waited for its answers to drain with no bound: a client that sent requests and
+    never read the answers held its connection place (one of max_connections) for good."""
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        counters = Counters()
+        web = await serve_http("127.0.0.1", 0, "d1", counters, lambda m: True, 1 << 16, 1, 0.3)
+        web.sockets[0].setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # (taken by the accepted ones)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # the answers pile up at the server soon
+            sock.setblocking(False)
+            await loop.sock_connect(sock, ("127.0.0.1", _port(web)))
+            await loop.sock_sendall(sock, 2000 * b"GET / HTTP/1.1\r\n\r\n")  # ~300 kB of answers, never read
+            await _until(lambda: counters.get("http.connections_unread") == 1)
+            # the place is free: another client is served
+            reader, writer = await asyncio.open_connection("127.0.0.1", _port(web))
+            writer.write(b"GET / HTTP/1.1\r\nConnection: close\r\n\r\n")
+            assert (await asyncio.wait_for(reader.read(), 10.0)).startswith(b"HTTP/1.1 200 OK\r\n")
+            writer.close()
+            # and the connection is cut, not closed after its answers (which would wait for good)
+            async with asyncio.timeout(10.0):
+                while True:
+                    try:
+                        await loop.sock_sendall(sock, b"GET / HTTP/1.1\r\n\r\n")
+                    except (ConnectionResetError, BrokenPipeError):
+                        break
+                    await asyncio.sleep(0.01)
+            assert counters.get("http.connections_idle") == 0
+        finally:
+            sock.close()
+            web.close()
+            await web.wait_closed()
 
     asyncio.run(main())
