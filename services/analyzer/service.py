@@ -144,23 +144,31 @@ class Analyzer:
 
     # -- telemetry and progress ----------------------------------------------------------------
     def _on_telemetry(self, ctx: Context, item: Delivery) -> None:
-        try:
+        try:  # the message is decoded before its drone takes a place: a malformed one takes none
             pk = ctx.bus.keys.parse(item.key)
-            if not self.drones.admit(pk.drone, "telemetry"):
-                return
-            view = self.views[pk.drone]
+            msg: CameraInfo | Gps | Gimbal
             if pk.stream is Stream.CAMERA:
-                view.camera = decode(item.payload, CameraInfo)
+                msg = decode(item.payload, CameraInfo)
             elif pk.stream is Stream.GPS:
-                gps = decode(item.payload, Gps)
-                if gps.rel_alt is not None:
-                    view.add(view.heights, gps.stamp_ns, gps.rel_alt)
+                msg = decode(item.payload, Gps)
             elif pk.stream is Stream.GIMBAL:
-                gimbal = decode(item.payload, Gimbal)
-                view.add(view.pitches, gimbal.stamp_ns, gimbal.pitch)
+                msg = decode(item.payload, Gimbal)
+            else:
+                return
         except (MessageError, KeyExprError) as err:
             self.counters.inc(f"telemetry.dropped.{getattr(err, 'reason', 'key')}")
             log.debug("telemetry %s dropped: %s", item.key, err)
+            return
+        if not self.drones.admit(pk.drone, "telemetry"):
+            return
+        view = self.views[pk.drone]
+        if isinstance(msg, CameraInfo):
+            view.camera = msg
+        elif isinstance(msg, Gps):
+            if msg.rel_alt is not None:
+                view.add(view.heights, msg.stamp_ns, msg.rel_alt)
+        else:
+            view.add(view.pitches, msg.stamp_ns, msg.pitch)
 
     def _on_progress(self, item: Delivery) -> None:
         try:
@@ -302,10 +310,8 @@ class Analyzer:
 
     def _accept(self, ctx: Context, item: Delivery) -> Frame | None:
         """The frame of ``item`` if this instance should process it now; parks or drops it otherwise."""
-        try:
+        try:  # decoded before its drone takes a place: a malformed frame takes none
             pk = ctx.bus.keys.parse(item.key)
-            if not self.drones.admit(pk.drone, "frames"):  # no record either: its key would be one more
-                return None
             frame = decode(item.payload, Frame)
         except (MessageError, KeyExprError) as err:
             reason = getattr(err, "reason", "key")
@@ -315,7 +321,10 @@ class Analyzer:
         if frame.drone != pk.drone:
             self.counters.inc("frames.dropped.drone_mismatch")
             log.warning("frame on %s says drone %r: dropped", item.key, frame.drone)
-            self._report(ctx, pk.drone, frame.seq, frame.stamp_ns, "drone_mismatch", [], item.arrive_ns)
+            if self.drones.keeps(pk.drone):  # its record (a lossless source waits for it) is the key's drone's
+                self._report(ctx, pk.drone, frame.seq, frame.stamp_ns, "drone_mismatch", [], item.arrive_ns)
+            return None
+        if not self.drones.admit(pk.drone, "frames"):  # no record either: its key would be one more
             return None
         if not self.share.accept(frame.drone, frame.drone, frame.seq, frame.stamp_ns, item):
             return None

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
 from common.bus import Bus, Delivery
@@ -149,6 +150,42 @@ def test_an_analyzer_keeps_state_for_at_most_256_drones(endpoint: str) -> None:
     assert c.get("frames.dropped.too_many_drones") == DRONES - 256
     assert c.get("progress.dropped.too_many_drones") == DRONES - 256
     assert an.views["d0"].camera is not None and an.views["d0"].heights  # the first ones are kept, in full
+
+
+def test_malformed_inputs_of_new_drones_take_no_place_in_the_analyzer(endpoint: str) -> None:
+    """Malformed telemetry and frames of 1,000 new drone ids, then valid inputs of 256 others: the
+    malformed ones are dropped as malformed and take none of the 256 places, so every valid drone is
+    kept. Until 2026-12-24 a drone was admitted before its message was decoded."""
+
+    async def main() -> tuple[Analyzer, int]:
+        bus = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            an = Analyzer(AnalyzerSettings(backend="eager", share=False))
+            ctx = Context(bus=bus, service=an.name, instance="analyzer", counters=an.counters)
+            for i in range(DRONES):
+                d = f"bad{i}"
+                an._on_telemetry(ctx, Delivery(KEYS.gps(d), b"\xc1", 0))
+                an._on_telemetry(ctx, Delivery(KEYS.camera_info(d), encode(_gps(d, T0)), 0))  # the wrong kind
+                frame = Frame(drone=d, seq=0, stamp_ns=T0, width=2, height=2, encoding="bgr8", data=bytes(12))
+                wire = msgpack.unpackb(encode(frame))
+                bad = msgpack.packb({**wire, "data": bytes(11)})  # a byte short of its size
+                assert an._accept(ctx, Delivery(KEYS.frame(d), bad, 0)) is None
+            taken = 0
+            for i in range(256):
+                d = f"d{i}"
+                an._on_telemetry(ctx, Delivery(KEYS.gps(d), encode(_gps(d, T0)), 0))
+                frame = Frame(drone=d, seq=0, stamp_ns=T0, width=2, height=2, encoding="bgr8", data=bytes(12))
+                taken += an._accept(ctx, Delivery(KEYS.frame(d), encode(frame), 0)) is not None
+            an.pool.shutdown()
+            return an, taken
+        finally:
+            await bus.close()
+
+    an, taken = asyncio.run(main())
+    assert taken == 256 and len(an.drones) == 256 and not any(d.startswith("bad") for d in an.views)
+    c = an.counters
+    assert c.total("telemetry.dropped") == 2 * DRONES and c.total("frames.dropped") == DRONES, c.snapshot()
+    assert c.get("telemetry.dropped.too_many_drones") == 0 and c.get("frames.dropped.too_many_drones") == 0
 
 
 def test_a_projector_keeps_state_for_at_most_256_drones_and_16_labels(endpoint: str) -> None:
