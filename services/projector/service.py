@@ -110,9 +110,9 @@ class Projector:
             log.info("flat ground at %.2f m (ellipsoid) about %.6f, %.6f", origin.h, origin.lat, origin.lon)
         if glitches := self.buffers[pk.drone].add(msg):
             self.counters.inc("telemetry.dropped.jump", glitches)
-            log.warning("%s: %d %s sample(s) stamped more than keep_s (%g s) after the others dropped: a glitch "
-                        "of the clock, not followed by others as late", pk.drone, glitches, pk.stream.value,
-                        self.s.keep_s)  # fmt: skip
+            log.warning("%s: %d %s sample(s) stamped more than keep_s (%g s) after or before the others dropped: "
+                        "a glitch of the clock or an old sample sent again, not followed by others as far",
+                        pk.drone, glitches, pk.stream.value, self.s.keep_s)  # fmt: skip
         self.counters.inc(f"telemetry.{pk.stream.value}")
         self._kick(ctx, pk.drone)
 

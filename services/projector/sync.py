@@ -12,13 +12,17 @@ The pose at time ``t`` comes from the samples just before and just after ``t``: 
 (the caller bounds the wait); a time before the oldest sample, or between samples further apart than
 ``max_gap``, cannot be placed and is dropped with that reason.
 
-A sample stamped more than ``keep_s`` after the newest is not taken at once: one such stamp (a GPS
-time glitch, a corrupt field) became the newest, every real sample was older than its window and
-was cut, and the projector placed nothing of that drone until it was restarted. It is held until
-:data:`CONFIRM` samples in a row lie that far ahead, each within ``keep_s`` of the one before (the
-clock really moved on: a source that booted at 1970 and then got GPS time, a restart with another
-clock), and then the series goes on from them; a sample of the old clock before that, or one far
-from the held ones, drops them as glitches (counted by the caller: ``telemetry.dropped.jump``).
+A sample stamped more than ``keep_s`` after the newest, or more than ``keep_s`` before it (before
+the window), is not taken at once: one such stamp ahead (a GPS time glitch, a corrupt field) became
+the newest, every real sample was older than its window and was cut, and the projector placed
+nothing of that drone until it was restarted; a clock that went back (a source rebooted onto 1970,
+a replay restarted) had every sample cut as too old, for as long as the projector ran. It is held
+until :data:`CONFIRM` samples in a row lie that far from the newest, each within ``keep_s`` of the
+one before (the clock really moved: a source that booted at 1970 and then got GPS time, a restart
+with another clock, a source rebooted onto its own clock), and then the series goes on from them,
+the old samples dropped; a sample of the old clock before that (an old sample sent again between
+current ones, a lone glitch), or one far from the held ones, drops them as glitches (counted by the
+caller: ``telemetry.dropped.jump``).
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ __all__ = ["CONFIRM", "MAX_SAMPLES", "WAIT", "Pose", "TelemetryBuffer", "slerp_r
 
 F64 = NDArray[np.float64]
 WAIT = "wait"
-CONFIRM = 3  # samples in a row, each more than keep_s after the newest, that move the series on
+CONFIRM = 3  # samples in a row, each more than keep_s after or before the newest, that move the series
 MAX_SAMPLES = 8192  # per series and drone: keep_s = 60 s at 136 Hz (about 1.7 MB)
 
 
@@ -112,23 +116,23 @@ class _Series:
     def __init__(self) -> None:
         self.t: list[int] = []
         self.v: list[Gps | Gimbal] = []
-        self.ahead: list[tuple[int, Gps | Gimbal]] = []  # samples far after the newest, held
+        self.held: list[tuple[int, Gps | Gimbal]] = []  # samples far after or before the newest
 
     def add(self, stamp: int, msg: Gps | Gimbal, keep_ns: int) -> int:
         """Take a sample; the number of held samples dropped as glitches (see the module's doc)."""
-        if self.t and stamp > self.t[-1] + keep_ns:
+        if self.t and abs(stamp - self.t[-1]) > keep_ns:  # far ahead, or before the window
             dropped = 0
-            if self.ahead and abs(stamp - self.ahead[-1][0]) > keep_ns:  # not the same new clock either
-                dropped, self.ahead = len(self.ahead), []
-            self.ahead.append((stamp, msg))
-            if len(self.ahead) < CONFIRM:
+            if self.held and abs(stamp - self.held[-1][0]) > keep_ns:  # not the same new clock either
+                dropped, self.held = len(self.held), []
+            self.held.append((stamp, msg))
+            if len(self.held) < CONFIRM:
                 return dropped
-            held, self.ahead = self.ahead, []
-            self.t, self.v = [], []  # the clock moved on: the old samples are all out of the window
+            held, self.held = self.held, []
+            self.t, self.v = [], []  # the clock moved: the old samples are all out of its window
             for t, m in held:
                 self._insert(t, m, keep_ns)
             return dropped
-        dropped, self.ahead = len(self.ahead), []
+        dropped, self.held = len(self.held), []
         self._insert(stamp, msg, keep_ns)
         return dropped
 
@@ -168,8 +172,8 @@ class TelemetryBuffer:
         self.gimbal = _Series()
 
     def add(self, msg: Gps | Gimbal) -> int:
-        """Take a sample; the number of samples dropped as glitches of the clock (far ahead of the
-        newest, and not followed by others as far ahead: see the module's doc)."""
+        """Take a sample; the number of samples dropped as glitches of the clock (far after or
+        before the newest, and not followed by others as far: see the module's doc)."""
         return (self.gps if isinstance(msg, Gps) else self.gimbal).add(msg.stamp_ns, msg, self.keep_ns)
 
     @property

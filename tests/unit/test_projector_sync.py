@@ -149,6 +149,40 @@ def test_a_clock_that_moved_on_for_good_is_followed_after_a_few_samples_and_none
     assert buf.pose_at(T0 + 5 * S) == "before_telemetry"  # the old clock's samples went
 
 
+def test_a_clock_that_went_back_is_followed_after_a_few_samples_and_none_of_them_is_lost() -> None:
+    """A replay restarted an hour back (or a source rebooted onto 1970): its samples lie more than
+    keep_s before the newest. Until 2026-12-24 each was cut as too old, and the drone's heatmaps were
+    dropped 'before_telemetry' until the projector restarted; now they are held until CONFIRM of them
+    in a row lie that far back, then the series goes on from them, as for a clock that moved on."""
+    buf = TelemetryBuffer(keep_s=60.0)
+    _fly(buf, [0.1 * i for i in range(100)])
+    back = [-3600.0 + 0.1 * i for i in range(CONFIRM - 1)]
+    assert _fly(buf, back) == 0
+    assert buf.pose_at(T0 - 3600 * S) == "before_telemetry"  # held: not yet the drone's clock
+    assert _pose(buf, 5.05).lat == pytest.approx(40.0 + 1e-5 * 5.05)
+    assert _fly(buf, [-3600.0 + 0.1 * i for i in range(CONFIRM - 1, 20)]) == 0
+    assert _pose(buf, -3599.95).lat == pytest.approx(40.0 + 1e-5 * -3599.95)  # the first held ones are there
+    assert _pose(buf, -3598.15).lat == pytest.approx(40.0 + 1e-5 * -3598.15)
+    assert buf.pose_at(T0 + 5 * S) == WAIT  # the old clock's samples went: it is the future now
+
+
+def test_old_samples_between_current_ones_are_glitches_not_a_clock_that_went_back() -> None:
+    """A lone sample far back, and old samples sent again (a resend, a history) between the current
+    ones, fewer than CONFIRM in a row: each current sample drops the old ones held before it, and
+    the flight goes on being placed."""
+    buf = TelemetryBuffer(keep_s=60.0)
+    _fly(buf, [0.5 * i for i in range(400)])  # 0 .. 199.5 s: the window is 139.5 .. 199.5
+    assert _fly(buf, [-1_700_000_000.0]) == 0  # a lone stamp of 1970: held
+    assert _fly(buf, [200.0]) == 2  # gps and gimbal: dropped by the next current sample
+    dropped, n = 0, CONFIRM - 1
+    for i in range(50):  # the flight's first samples sent again, CONFIRM - 1 at a time between current ones
+        dropped += _fly(buf, [0.5 * (n * i + k) for k in range(n)] + [200.5 + 0.5 * i])
+    assert dropped == 2 * 50 * n
+    assert _pose(buf, 210.25).lat == pytest.approx(40.0 + 1e-5 * 210.25)
+    assert _pose(buf, 170.25).lat == pytest.approx(40.0 + 1e-5 * 170.25)  # the window is whole
+    assert buf.pose_at(T0 + 10 * S) == "before_telemetry"  # the old ones were not taken
+
+
 # -- slerp -----------------------------------------------------------------------------------------
 angles = st.tuples(st.floats(-180.0, 180.0), st.floats(-90.0, 30.0), st.floats(-45.0, 45.0))
 steps = st.tuples(*[st.floats(-1.0, 1.0)] * 3)
