@@ -23,7 +23,7 @@ from common.camera import camera_for_frame
 from common.config import ConfigError
 from common.counters import Counters
 from common.keys import KeyExprError, Stream
-from common.limits import MAX_DRONES, MAX_LABELS, NameLimit
+from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
 from common.messages import CameraInfo, GeoPolygon, Gimbal, Gps, Heatmap, MessageError, Progress, Regions, decode
 from common.runtime import Context
 from common.voxels import VoxelGrid
@@ -85,19 +85,22 @@ class Projector:
     def _on_telemetry(self, ctx: Context, item: Delivery) -> None:
         try:
             pk = ctx.bus.keys.parse(item.key)
-            if not self.drones.admit(pk.drone, "telemetry"):
-                return
+            msg: CameraInfo | Gps | Gimbal
             if pk.stream is Stream.CAMERA:
-                cam = decode(item.payload, CameraInfo)
-                self._check_drone(pk.drone, cam.drone)
-                self.cameras[pk.drone] = cam
-                self._kick(ctx, pk.drone)
-                return
-            msg: Gps | Gimbal = decode(item.payload, Gps) if pk.stream is Stream.GPS else decode(item.payload, Gimbal)
+                msg = decode(item.payload, CameraInfo)
+            else:
+                msg = decode(item.payload, Gps) if pk.stream is Stream.GPS else decode(item.payload, Gimbal)
             self._check_drone(pk.drone, msg.drone)
         except (MessageError, KeyExprError) as err:
             self.counters.inc(f"telemetry.dropped.{getattr(err, 'reason', 'key')}")
             log.warning("telemetry on %s dropped: %s", item.key, err)
+            return
+        # once valid: a malformed message of a new drone takes none of the MAX_DRONES places
+        if not self.drones.admit(pk.drone, "telemetry"):
+            return
+        if isinstance(msg, CameraInfo):
+            self.cameras[pk.drone] = msg
+            self._kick(ctx, pk.drone)
             return
         if isinstance(msg, Gps) and self.world is None and self._flat is not None:
             try:
@@ -126,8 +129,6 @@ class Projector:
         t0 = time.perf_counter()
         try:
             pk = ctx.bus.keys.parse(item.key)
-            if not (self.drones.admit(pk.drone, "heatmaps") and self.labels.admit(pk.label, "heatmaps")):
-                return  # no record either: its key would be one more
             hm = decode(item.payload, Heatmap)
             self._check_drone(pk.drone, hm.drone)
             if hm.label != pk.label:
@@ -137,6 +138,10 @@ class Projector:
             self.counters.inc(f"heatmaps.dropped.{getattr(err, 'reason', 'key')}")
             log.warning("heatmap on %s dropped: %s", item.key, err)
             return
+        # once valid, the drone and the label or neither: a malformed heatmap, or one of a label
+        # refused, takes no drone's place
+        if not admit_all("heatmaps", (self.drones, pk.drone), (self.labels, pk.label)):
+            return  # no record either: its key would be one more
         if not self.share.accept(hm.drone, f"{hm.drone}/{hm.label}", hm.seq, hm.stamp_ns, item):
             return
         self.counters.inc("heatmaps.accepted")
@@ -150,7 +155,7 @@ class Projector:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        if self.drones.admit(p.drone, "progress") and self.labels.admit(p.label, "progress"):
+        if admit_all("progress", (self.drones, p.drone), (self.labels, p.label)):
             self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
 
     # -- placing heatmaps in time ----------------------------------------------------------------

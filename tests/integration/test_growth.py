@@ -14,6 +14,7 @@ import numpy as np
 
 from common.bus import Bus, Delivery
 from common.keys import Keys
+from common.limits import NameLimit
 from common.messages import CameraInfo, Frame, GeoPolygon, Gimbal, Gps, Heatmap, Progress, Regions, encode
 from common.runtime import Context
 from services.analyzer.service import Analyzer
@@ -234,6 +235,54 @@ def test_a_projector_keeps_state_for_at_most_256_drones_and_16_labels(endpoint: 
     assert c.get("heatmaps.dropped.too_many_drones") == DRONES - 256
     assert c.get("heatmaps.dropped.too_many_labels") == 100 - 15
     assert c.get("progress.dropped.too_many_drones") == DRONES - 256
+
+
+def test_a_projector_gives_no_drone_place_to_a_malformed_message_or_a_refused_label(endpoint: str) -> None:
+    """With room for 2 drones and 1 label: malformed telemetry, heatmaps and a heatmap of a refused
+    label, of new drones, are dropped and take no place, and two drones sending valid messages
+    afterwards are both kept. Until 2026-12-24 a drone was admitted before its message was decoded,
+    and a heatmap's drone before its label: the bad ones took both places, the good drones none."""
+    prob = np.zeros((6, 8), np.uint8)
+
+    def heat(drone: str, label: str, *, named: str = "") -> Delivery:
+        hm = Heatmap(drone=named or drone, seq=0, stamp_ns=T0 + 50 * STEP, label=label, frame_w=640, frame_h=480,
+                     map_w=8, map_h=6, data=prob.tobytes(), stride_x=80.0, stride_y=80.0, offset_x=39.5,
+                     offset_y=39.5)  # fmt: skip
+        return Delivery(KEYS.heatmap(drone, label), encode(hm), 0)
+
+    async def main() -> tuple[Projector, dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            projector = Projector(ProjectorSettings(share=False, wait_s=30.0))
+            projector.drones = NameLimit(projector.name, "drone", 2, projector.counters)
+            projector.labels = NameLimit(projector.name, "label", 1, projector.counters)
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
+                assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                projector._on_heatmap(ctx, heat("d0", "crowd"))  # d0 and crowd take their places
+                for i, key in enumerate((KEYS.gps, KEYS.gimbal, KEYS.camera_info)):
+                    projector._on_telemetry(ctx, Delivery(key(f"bad{i}"), b"\x01\x02 not msgpack", 0))
+                projector._on_telemetry(ctx, Delivery(KEYS.gps("bad3"), encode(_gps("other", T0)), 0))
+                projector._on_heatmap(ctx, Delivery(KEYS.heatmap("bad4", "crowd"), b"\x01\x02", 0))
+                projector._on_heatmap(ctx, heat("bad5", "crowd", named="other"))
+                projector._on_heatmap(ctx, heat("bad6", "vehicle"))  # a label refused
+                projector._on_progress(Delivery(KEYS.progress("bad7", "projector"),
+                                                encode(_progress("bad7", "projector", "vehicle")), 0))  # fmt: skip
+                refused = len(projector.drones)
+                projector._on_telemetry(ctx, Delivery(KEYS.gps("d1"), encode(_gps("d1", T0)), 0))
+                projector._on_heatmap(ctx, heat("d1", "crowd"))
+            return projector, {"refused": refused, "kept": len(projector.drones)}
+        finally:
+            await client.close()
+
+    projector, places = asyncio.run(main())
+    assert places == {"refused": 1, "kept": 2}, places
+    assert "d1" in projector.drones and not any(f"bad{i}" in projector.drones for i in range(8))
+    c = projector.counters
+    assert c.get("telemetry.dropped.not_msgpack") == 3 and c.get("telemetry.dropped.drone_mismatch") == 1
+    assert c.get("heatmaps.dropped.not_msgpack") == 1 and c.get("heatmaps.dropped.drone_mismatch") == 1
+    assert c.get("heatmaps.dropped.too_many_labels") == 1 and c.get("progress.dropped.too_many_labels") == 1
+    assert c.get("heatmaps.dropped.too_many_drones") == c.get("telemetry.dropped.too_many_drones") == 0
+    assert c.get("heatmaps.accepted") == 2
 
 
 SQUARE = np.array([[40.0, 22.0, 0.0], [40.0, 22.0001, 0.0], [40.0001, 22.0001, 0.0], [40.0001, 22.0, 0.0]])
