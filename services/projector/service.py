@@ -1,10 +1,11 @@
 """The projector service: heatmaps + telemetry -> Regions (geo polygons and the frame's footprint).
 
-Telemetry of every drone is buffered (``sync.py``). Each heatmap waits, at most ``wait_s``, for a
-telemetry sample after its time (its ``stamp_ns`` on the video clock plus the configured clock
-offset, which gives the telemetry clock); then it is placed (``geometry.py``), converted to WGS84
-and published as Regions, or dropped with the reason counted (``before_telemetry``,
-``telemetry_gap``, ``no_telemetry_after``, ``no_camera``, ...). Every heatmap ends in one Progress
+Telemetry of every drone is buffered (``sync.py``). Each heatmap waits, at most ``wait_s`` (with
+at most :data:`MAX_WAITING` of its drone's), for a telemetry sample after its time (its
+``stamp_ns`` on the video clock plus the configured clock offset, which gives the telemetry clock);
+then it is placed (``geometry.py``), converted to WGS84 and published as Regions, or dropped with
+the reason counted (``before_telemetry``, ``telemetry_gap``, ``no_telemetry_after``,
+``no_camera``, ``too_many_waiting``, ...). Every heatmap ends in one Progress
 record. Heatmaps of one drone are handled in order; the geometry runs off the event loop.
 """
 
@@ -35,9 +36,15 @@ from .settings import ProjectorSettings
 from .sync import WAIT, Pose, TelemetryBuffer
 from .world import World, flat_grid, flat_ground_of, load_world
 
-__all__ = ["Projector", "make"]
+__all__ = ["MAX_WAITING", "Projector", "make"]
 
 log = logging.getLogger(__name__)
+
+# heatmaps of one drone waiting for the telemetry after them: 2 s (the default wait_s) of two labels
+# at 30 frames a second. Until 2026-12-24 only wait_s bounded them, times whatever rate they came
+# at. Past it a live projector drops the oldest (heatmaps.dropped.too_many_waiting); a lossless one
+# takes no more heatmaps until one of them is placed or expires.
+MAX_WAITING = 128
 
 
 @dataclass
@@ -66,6 +73,8 @@ class Projector:
         self.timers: dict[str, asyncio.TimerHandle] = {}
         self.share = DroneShare(self.name, "", enabled=False, buffer=1, counters=self.counters, name="heatmaps")
         self.clock = ClockOffsets()
+        # set when a heatmap leaves ``work`` (the geometry took it) or ``pending`` (placed, dropped)
+        self._room = asyncio.Event()
 
     async def warm_up(self) -> None:
         self.world = await asyncio.to_thread(load_world, self.s)
@@ -125,7 +134,8 @@ class Projector:
             msg = f"field 'drone': the key says {from_key!r}, the message {in_msg!r}"
             raise MessageError(msg, reason="drone_mismatch", field="drone")
 
-    def _on_heatmap(self, ctx: Context, item: Delivery) -> None:
+    def _on_heatmap(self, ctx: Context, item: Delivery) -> str | None:
+        """Take a heatmap; the drone whose heatmaps it waits with, if it was taken."""
         t0 = time.perf_counter()
         try:
             pk = ctx.bus.keys.parse(item.key)
@@ -137,17 +147,21 @@ class Projector:
         except (MessageError, KeyExprError) as err:
             self.counters.inc(f"heatmaps.dropped.{getattr(err, 'reason', 'key')}")
             log.warning("heatmap on %s dropped: %s", item.key, err)
-            return
+            return None
         # once valid, the drone and the label or neither: a malformed heatmap, or one of a label
         # refused, takes no drone's place
         if not admit_all("heatmaps", (self.drones, pk.drone), (self.labels, pk.label)):
-            return  # no record either: its key would be one more
+            return None  # no record either: its key would be one more
         if not self.share.accept(hm.drone, f"{hm.drone}/{hm.label}", hm.seq, hm.stamp_ns, item):
-            return
+            return None
         self.counters.inc("heatmaps.accepted")
         loop = asyncio.get_running_loop()
-        self.pending[hm.drone].append(_Pending(item, hm, (time.perf_counter() - t0) * 1e3, loop.time() + self.s.wait_s))
+        q = self.pending[hm.drone]
+        q.append(_Pending(item, hm, (time.perf_counter() - t0) * 1e3, loop.time() + self.s.wait_s))
         self._kick(ctx, hm.drone)
+        while len(q) > MAX_WAITING and not self.s.lossless:  # live: the oldest makes room
+            self._drop(ctx, q.popleft(), "too_many_waiting")
+        return hm.drone
 
     def _on_progress(self, item: Delivery) -> None:
         try:
@@ -175,6 +189,7 @@ class Projector:
                     return
                 pose = "no_telemetry_after" if drone in self.cameras else "no_camera"
             q.popleft()
+            self._room.set()  # a lossless heat loop may wait for this drone's heatmaps to leave
             if isinstance(pose, str):
                 self._drop(ctx, head, pose)
             else:
@@ -279,7 +294,6 @@ class Projector:
         # while queue_size of them wait, so a projector slower than its input leaves the overflow to
         # the intake's policy (counted), where this queue took every heatmap and grew without bound
         self.work: asyncio.Queue[tuple[_Pending, Pose]] = asyncio.Queue()
-        self._room = asyncio.Event()  # set when the geometry takes a heatmap from ``work``
         heat = self.heat_intake()
         side = Intake("telemetry", 10_000, Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST,
                       self.counters)  # fmt: skip
@@ -298,8 +312,12 @@ class Projector:
 
         async def heat_loop() -> None:
             async for item in heat:
-                self._on_heatmap(ctx, item)
-                while self.work.qsize() >= self.s.queue_size:
+                drone = self._on_heatmap(ctx, item)
+                # lossless, a drone's MAX_WAITING heatmaps waiting for telemetry are not dropped: none
+                # more is taken (the intake refuses, counted) until one is placed or expires (wait_s)
+                while self.work.qsize() >= self.s.queue_size or (
+                    self.s.lossless and drone is not None and len(self.pending[drone]) >= MAX_WAITING
+                ):
                     self._room.clear()
                     await self._room.wait()
 

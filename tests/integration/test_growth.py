@@ -22,7 +22,7 @@ from services.analyzer.settings import AnalyzerSettings
 from services.mapper.journal import Journal
 from services.mapper.service import Mapper
 from services.mapper.settings import MapperSettings
-from services.projector.service import Projector
+from services.projector.service import MAX_WAITING, Projector
 from services.projector.settings import ProjectorSettings
 
 from .conftest import peer_cfg
@@ -117,6 +117,87 @@ def test_a_projector_behind_its_heatmaps_queues_a_bounded_number_for_the_geometr
     assert counters["heatmaps.dropped.overflow"] >= n - 3 * settings.queue_size, counters
     # every heatmap taken was placed and reported; the others were the intake's to drop
     assert len(prog) == counters["heatmaps.accepted"] and all(p.ok for p in prog), prog
+
+
+def _waiting_heatmap(seq: int) -> Heatmap:
+    prob = np.zeros((6, 8), np.uint8)
+    prob[2:4, 3:5] = 255
+    return Heatmap(drone="d1", seq=seq, stamp_ns=T0 + seq * STEP, label="crowd", frame_w=640, frame_h=480, map_w=8,
+                   map_h=6, data=prob.tobytes(), stride_x=80.0, stride_y=80.0, offset_x=39.5,
+                   offset_y=39.5)  # fmt: skip
+
+
+def test_a_live_projector_keeps_at_most_max_waiting_heatmaps_of_a_drone_waiting_for_telemetry(endpoint: str) -> None:
+    """MAX_WAITING + 5 heatmaps of a drone whose telemetry lags behind them: the oldest 5 are dropped
+    (counted heatmaps.dropped.too_many_waiting, each with its Progress record), the newest wait. Until
+    2026-12-24 only wait_s bounded them, times the rate they came at."""
+    n = MAX_WAITING + 5
+
+    async def main() -> tuple[list[int], int, list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            projector = Projector(ProjectorSettings(share=False, wait_s=30.0))
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
+                assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                assert await ctx.bus.wait_matching(KEYS.progress("d1", "projector"), timeout=10.0)
+                projector._on_telemetry(ctx, Delivery(KEYS.camera_info("d1"), encode(_camera("d1")), 0))
+                projector._on_telemetry(ctx, Delivery(KEYS.gps("d1"), encode(_gps("d1", T0 - STEP)), 0))
+                projector._on_telemetry(ctx, Delivery(KEYS.gimbal("d1"), encode(_gimbal("d1", T0 - STEP)), 0))
+                for s in range(n):
+                    projector._on_heatmap(ctx, Delivery(KEYS.heatmap("d1", "crowd"), encode(_waiting_heatmap(s)), 0))
+                waiting = [p.heatmap.seq for p in projector.pending["d1"]]
+                dropped = projector.counters.get("heatmaps.dropped.too_many_waiting")
+                got = await progress.until(lambda ps: len(ps) >= dropped)  # the dropped ones' records
+            return waiting, dropped, got
+        finally:
+            await client.close()
+
+    waiting, dropped, got = asyncio.run(main())
+    assert waiting == list(range(5, n)) and dropped == 5
+    assert [(p.seq, p.status) for p in got[:5]] == [(s, "too_many_waiting") for s in range(5)]
+
+
+def test_a_lossless_projector_takes_no_more_heatmaps_of_a_drone_than_max_waiting_and_drops_none(
+    endpoint: str,
+) -> None:
+    """Lossless, MAX_WAITING + 20 heatmaps of a drone whose telemetry lags: the heat loop takes
+    MAX_WAITING (the others wait in its intake) and drops none; once the telemetry comes every one
+    is placed."""
+    n = MAX_WAITING + 20
+
+    async def main() -> tuple[int, dict[str, int], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            projector = Projector(ProjectorSettings(share=False, wait_s=30.0, lossless=True))
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")):
+                assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                client.put(KEYS.camera_info("d1"), _camera("d1"))
+                client.put(KEYS.gps("d1"), _gps("d1", T0 - STEP))
+                client.put(KEYS.gimbal("d1"), _gimbal("d1", T0 - STEP))
+                c = projector.counters
+                await _until(lambda: c.get("telemetry.gimbal") == 1, "the telemetry")
+                for s in range(n):
+                    client.put(KEYS.heatmap("d1", "crowd"), _waiting_heatmap(s))
+                    await _until(lambda s=s: c.get("heatmaps.received") == s + 1, f"heatmap {s}")
+                await _until(lambda: c.get("heatmaps.accepted") == MAX_WAITING, "the heat loop")
+                waiting = len(projector.pending["d1"])
+                for t in range(T0, T0 + (n + 2) * STEP, STEP):
+                    client.put(KEYS.gps("d1"), _gps("d1", t))
+                    client.put(KEYS.gimbal("d1"), _gimbal("d1", t))
+                got = await progress.until(lambda ps: len(ps) >= n)
+                counters = {k: c.get(k) for k in ("heatmaps.accepted", "heatmaps.dropped.too_many_waiting",
+                                                  "heatmaps.dropped.overflow")}  # fmt: skip
+            return waiting, counters, got
+        finally:
+            await client.close()
+
+    waiting, counters, got = asyncio.run(main())
+    assert waiting == MAX_WAITING, waiting
+    assert counters == {"heatmaps.accepted": n, "heatmaps.dropped.too_many_waiting": 0,
+                        "heatmaps.dropped.overflow": 0}, counters  # fmt: skip
+    assert sorted(p.seq for p in got) == list(range(n)) and all(p.ok for p in got), got
 
 
 def test_an_analyzer_keeps_state_for_at_most_256_drones(endpoint: str) -> None:
