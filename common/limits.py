@@ -8,6 +8,10 @@ the first :data:`MAX_DRONES` drones and :data:`MAX_LABELS` labels it sees and ke
 stops; an input naming one more is dropped, counted ``<stream>.dropped.too_many_drones``
 (``too_many_labels``), with one warning. ``MAX_DRONES * MAX_LABELS`` is
 :data:`~common.messages.MAX_STREAMS`, so a share view can name every stream.
+
+:data:`PARKED_BYTES` is the default bound on the bytes an instance parks for a handover, its
+streams together (:class:`services.share.DroneShare`; ``handover_bytes`` of the analyzer and the
+projector).
 """
 
 from __future__ import annotations
@@ -16,12 +20,15 @@ import logging
 
 from .counters import Counters
 
-__all__ = ["MAX_DRONES", "MAX_LABELS", "NameLimit", "admit_all"]
+__all__ = ["MAX_DRONES", "MAX_LABELS", "PARKED_BYTES", "NameLimit", "admit_all"]
 
 log = logging.getLogger(__name__)
 
 MAX_DRONES = 256  # drone ids a service keeps state for
 MAX_LABELS = 16  # labels a service keeps state for (a label is a model: one or two in practice)
+# payload bytes parked for a handover, all streams together: 16 frames of each of 255 drones not
+# owned were 24 GiB of raw 1080p frames (3 GiB of JPEGs); 256 MiB are 40 raw frames, 300 JPEGs
+PARKED_BYTES = 256 << 20
 
 
 class NameLimit:

@@ -27,6 +27,18 @@ numbering's, and a handover after the restart dropped them as done elsewhere unt
 numbers passed the old ones. Within one numbering stamps grow with the numbers, so the order is
 the same as by number. A stream whose stamps go back (another flight replayed under the same
 drone id, recorded earlier) is still taken as older at a handover.
+
+What is parked is bounded twice: the newest ``buffer`` inputs per stream (``parked_dropped``
+counts what that pushes out), and ``max_bytes`` of payload over every stream together: past it the
+input parked first, over every stream this instance does not own, goes
+(``parked_dropped.budget``). Globally oldest rather than the oldest of the stream holding the most
+bytes: a handover needs of each stream the inputs since the last one its old owner finished, about
+the same span of time for every stream of one owner, and dropping the oldest keeps that span the
+same for every stream, as long as the budget allows; dropping by stream size, a drone sending raw
+frames (6 MB each at 1080p) would keep a fraction of the time a JPEG drone's 0.3-0.8 MB frames do,
+and a stream that stopped its stale inputs while live ones lost theirs. The inputs of streams this
+instance owns (held until the others' views name it) are never dropped for the budget: they are
+to be processed, not a spare copy.
 """
 
 from __future__ import annotations
@@ -40,6 +52,7 @@ from typing import Any, NamedTuple
 from common.bus import Bus, Delivery, Qos
 from common.counters import Counters
 from common.keys import KeyExprError
+from common.limits import PARKED_BYTES
 from common.messages import MAX_STREAMS, MessageError, ShareView, decode
 from common.newest import NewestSet
 
@@ -52,6 +65,14 @@ log = logging.getLogger(__name__)
 
 Pos = tuple[int, int]  # an input's place in its stream: (stamp_ns, seq)
 NONE: Pos = (-1, -1)  # before every input
+
+
+class _Parked(NamedTuple):
+    """An input parked for a handover, ``tick`` the order it was parked in over every stream."""
+
+    pos: Pos
+    item: Delivery
+    tick: int
 
 
 class _View(NamedTuple):
@@ -68,7 +89,7 @@ UNSEEN_VIEWS = 16
 
 class DroneShare:
     def __init__(self, service: str, me: str, *, enabled: bool, buffer: int, counters: Counters, name: str,
-                 alive_delay_s: float = 0.0) -> None:  # fmt: skip
+                 alive_delay_s: float = 0.0, max_bytes: int = PARKED_BYTES) -> None:  # fmt: skip
         self.service = service
         self.alive_delay_s = alive_delay_s
         self.enabled = enabled
@@ -88,9 +109,17 @@ class DroneShare:
         # 18 MB an hour of a 30 fps stream.
         kept = max(4 * max(buffer, 1), MINE_KEPT)
         self.mine_done: dict[str, NewestSet[Pos]] = collections.defaultdict(lambda: NewestSet(kept))
-        self.parked: dict[str, collections.deque[tuple[Pos, Delivery]]] = collections.defaultdict(
-            lambda: collections.deque(maxlen=max(buffer, 1))
-        )
+        # the newest ``buffer`` inputs per stream, ``max_bytes`` of payload over all of them: 16
+        # frames of every drone not owned were bounded by the drones only (256 of them), 24 GiB of
+        # raw 1080p frames
+        self.buffer = max(buffer, 1)
+        self.max_bytes = max_bytes
+        self.parked: dict[str, collections.deque[_Parked]] = collections.defaultdict(collections.deque)
+        self.parked_bytes = 0  # payload bytes parked, every stream
+        # the stream of every parked input by tick, the first parked first
+        self._parked_order: collections.OrderedDict[int, str] = collections.OrderedDict()
+        self._tick = 0
+        self._budget_logged = False
         self.handed: dict[str, set[Pos]] = collections.defaultdict(set)  # handed over, not yet accepted
         self.drone_of_stream: dict[str, str] = {}
         # newest input of each stream this instance took, the stream taken last at the end
@@ -181,10 +210,7 @@ class DroneShare:
                 del self.floor[stream]  # inputs come in order: the handover is behind
             self.taken[stream] = max(pos, self.taken.pop(stream, NONE))  # (re)inserted last
             return True
-        parked = self.parked[stream]
-        if len(parked) == parked.maxlen:
-            self.counters.inc(f"{self.name}.parked_dropped")  # the oldest goes: a handover will miss it
-        parked.append((pos, item))
+        self._park(stream, pos, item)
         if not self.assignment.mine(drone):
             self.counters.inc(f"{self.name}.not_mine")
             return False
@@ -194,6 +220,54 @@ class DroneShare:
             waiting = sorted(i for i in self.assignment.live if i != self.me and not self._names_me(i))
             log.info("%s: holding %s until the views of %s name this instance", self.me, stream, ", ".join(waiting))
         return False
+
+    def _park(self, stream: str, pos: Pos, item: Delivery) -> None:
+        parked = self.parked[stream]
+        if len(parked) >= self.buffer:
+            self._unpark_oldest(stream)
+            self.counters.inc(f"{self.name}.parked_dropped")  # the oldest goes: a handover will miss it
+        self._tick += 1
+        parked.append(_Parked(pos, item, self._tick))
+        self._parked_order[self._tick] = stream
+        self.parked_bytes += len(item.payload)
+        if self.parked_bytes > self.max_bytes:
+            self._trim()
+
+    def _trim(self) -> None:
+        """Drop the inputs parked first of the streams this instance does not own until the parked
+        bytes are within ``max_bytes`` (or only its own streams' are left)."""
+        excess = self.parked_bytes - self.max_bytes
+        owned: dict[str, bool] = {}
+        victims: dict[str, int] = collections.defaultdict(int)  # per stream: its oldest inputs to drop
+        for stream in self._parked_order.values():
+            if excess <= 0:
+                break
+            if stream not in owned:
+                owned[stream] = self.assignment.mine(self.drone_of_stream.get(stream, ""))
+            if owned[stream]:  # held: to be processed once the others' views name this instance
+                continue
+            excess -= len(self.parked[stream][victims[stream]].item.payload)
+            victims[stream] += 1
+        for stream, n in victims.items():
+            for _ in range(n):
+                self._unpark_oldest(stream)
+            self.counters.inc(f"{self.name}.parked_dropped.budget", n)
+        if victims and not self._budget_logged:
+            self._budget_logged = True
+            log.warning("%s: inputs parked for a handover past %d bytes: the oldest go (%s.parked_dropped.budget)",
+                        self.me, self.max_bytes, self.name)  # fmt: skip
+
+    def _unpark_oldest(self, stream: str) -> None:
+        oldest = self.parked[stream].popleft()
+        del self._parked_order[oldest.tick]
+        self.parked_bytes -= len(oldest.item.payload)
+
+    def _unpark_all(self, stream: str) -> list[_Parked]:
+        parked = self.parked.pop(stream, collections.deque())
+        for p in parked:
+            del self._parked_order[p.tick]
+            self.parked_bytes -= len(p.item.payload)
+        return list(parked)
 
     def finished(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
         """A Progress record: ``instance`` finished input ``seq``, stamped ``stamp_ns``, of ``stream``."""
@@ -213,7 +287,7 @@ class DroneShare:
         input it took and had not finished is processed again, counted ``duplicates``, rather than
         none of its drones' inputs being processed while it lives, as when such views were refused)."""
         seen = [p for p in self.recent.get(stream, ()) if p[1] == seq]
-        seen += [p for p, _ in self.parked.get(stream, ()) if p[1] == seq]
+        seen += [p.pos for p in self.parked.get(stream, ()) if p.pos[1] == seq]
         return max(seen) if seen else (0, seq)
 
     def _changing(self, change: Callable[[], bool]) -> bool:
@@ -229,11 +303,9 @@ class DroneShare:
             others = [v.taken.get(stream, NONE) for i, v in self.views.items() if i in self.assignment.live]
             last = max([self.done.get(stream, NONE), *others])
             self.floor[stream] = last
-            parked = self.parked.get(stream)
-            if not parked:
+            if not self.parked.get(stream):
                 continue
-            taken = [(pos, item) for pos, item in parked if pos > last]
-            parked.clear()
+            taken = [(p.pos, p.item) for p in self._unpark_all(stream) if p.pos > last]
             for pos, item in taken:
                 self.handed[stream].add(pos)
                 self._reinject(item)
@@ -297,4 +369,5 @@ class DroneShare:
             log.error("%s: share view not sent: %s", self.me, err)
 
     def stats(self) -> dict[str, Any]:
-        return {"live_instances": sorted(self.assignment.live), "cleared": self.cleared() if self.enabled else True}
+        return {"live_instances": sorted(self.assignment.live), "cleared": self.cleared() if self.enabled else True,
+                "parked_bytes": self.parked_bytes}  # fmt: skip

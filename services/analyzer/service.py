@@ -333,7 +333,8 @@ class Analyzer:
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
-                                counters=self.counters, name="frames", alive_delay_s=self.s.alive_delay_s)  # fmt: skip
+                                counters=self.counters, name="frames", alive_delay_s=self.s.alive_delay_s,
+                                max_bytes=self.s.handover_bytes)  # fmt: skip
         ctx.extra_stats["share"] = self.share.stats
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from common.config import ConfigError, check_bounds
 from common.keys import check_name
+from common.limits import PARKED_BYTES
 from common.model.layers import BACKENDS
 from common.model.views import VIEWS
 from services.clock import check_clock_settings
@@ -51,6 +52,10 @@ class AnalyzerSettings:
     share: bool = field(default=True, metadata={"help": "share drones with the other live analyzers (rendezvous hash)"})
     handover_buffer: int = field(
         default=16, metadata={"help": "frames kept per unassigned drone for a handover (0 is taken as 1)"}
+    )
+    handover_bytes: int = field(
+        default=PARKED_BYTES,
+        metadata={"help": "bytes of frames kept for a handover, all drones together (the oldest go first)"},
     )
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
@@ -97,7 +102,9 @@ class AnalyzerSettings:
         if self.bf16 not in ("auto", "on", "off"):
             raise ConfigError(f"analyzer.bf16 must be auto, on or off, got {self.bf16!r}")
         check_bounds(
-            "analyzer", self, at_least={"max_side": 64, "threads": 0, "queue": 0, "batch": 1, "handover_buffer": 0}
+            "analyzer",
+            self,
+            at_least={"max_side": 64, "threads": 0, "queue": 0, "batch": 1, "handover_buffer": 0, "handover_bytes": 0},
         )
         if not 0 <= self.nice <= 19:
             raise ConfigError(f"analyzer.nice must be within [0, 19], got {self.nice}")

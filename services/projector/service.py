@@ -287,8 +287,8 @@ class Projector:
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
-                                counters=self.counters, name="heatmaps",
-                                alive_delay_s=self.s.alive_delay_s)  # fmt: skip
+                                counters=self.counters, name="heatmaps", alive_delay_s=self.s.alive_delay_s,
+                                max_bytes=self.s.handover_bytes)  # fmt: skip
         ctx.extra_stats["share"] = self.share.stats
         # placed heatmaps waiting for the geometry: the heatmap loop takes no more from its intake
         # while queue_size of them wait, so a projector slower than its input leaves the overflow to

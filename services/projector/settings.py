@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from common.config import ConfigError, check_bounds
+from common.limits import PARKED_BYTES
 from services.clock import check_clock_settings, parse_drone_offsets
 
 
@@ -63,6 +64,10 @@ class ProjectorSettings:
     handover_buffer: int = field(
         default=32, metadata={"help": "heatmaps kept per unassigned stream for a handover (0 is taken as 1)"}
     )
+    handover_bytes: int = field(
+        default=PARKED_BYTES,
+        metadata={"help": "bytes of heatmaps kept for a handover, all streams together (the oldest go first)"},
+    )
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
     )
@@ -78,7 +83,8 @@ class ProjectorSettings:
                 raise ConfigError(f"projector.{name} must be a positive number, got {v!r}")
         check_clock_settings("projector", self.clock_offset_s, self.drone_clock_offsets)
         check_bounds("projector", self, at_least={"simplify_px": 0, "regions_history": 0, "queue": 0,
-                                                  "handover_buffer": 0}, above={"densify_px": 0})  # fmt: skip
+                                                  "handover_buffer": 0, "handover_bytes": 0},
+                     above={"densify_px": 0})  # fmt: skip
         if not 0.0 < self.threshold < 1.0:
             raise ConfigError(f"projector.threshold must be within (0, 1), got {self.threshold!r}")
 

@@ -22,8 +22,8 @@ from services.share import MINE_KEPT, DroneShare
 KEYS = Keys()
 
 
-def _share(me: str, others: list[str]) -> tuple[DroneShare, list[Delivery], Any]:
-    share = DroneShare("analyzer", me, enabled=True, buffer=8, counters=Counters(), name="frames")
+def _share(me: str, others: list[str], **kw: Any) -> tuple[DroneShare, list[Delivery], Any]:
+    share = DroneShare("analyzer", me, enabled=True, buffer=8, counters=Counters(), name="frames", **kw)
     taken: list[Delivery] = []
     share._reinject = taken.append
     bus = SimpleNamespace(keys=KEYS)
@@ -349,3 +349,65 @@ def test_views_of_instances_that_are_not_live_are_kept_for_the_newest_16_only() 
     share._on_view(_view("c", ["a", "b", "c"]))  # its view again, then its token
     share._on_alive(bus, KEYS.alive("analyzer", "c"), True)
     assert share.cleared()
+
+
+# -- the bytes parked over every stream: bounded per stream only, an analyzer parked 16 frames of
+# every drone it did not own, 24 GiB of raw 1080p frames for 255 drones
+
+
+def _sized(drone: str, seq: int, size: int) -> Delivery:
+    """Input ``seq`` of ``drone``, its payload ``size`` bytes (the seq first)."""
+    return Delivery(KEYS.frame(drone), seq.to_bytes(4, "big").ljust(size, b"\0"), 0)
+
+
+def _parked(share: DroneShare) -> dict[str, list[int]]:
+    """The seqs parked per stream."""
+    return {s: [int.from_bytes(p.item.payload[:4], "big") for p in q] for s, q in share.parked.items() if q}
+
+
+def _bytes(share: DroneShare) -> int:
+    """The payload bytes parked, every stream."""
+    return sum(len(p.item.payload) for q in share.parked.values() for p in q)
+
+
+def test_the_bytes_parked_over_every_stream_stay_within_the_budget_the_first_parked_going_first() -> None:
+    share, taken, bus = _share("b", ["a"], max_bytes=1000)
+    stopped, small, big = [d for d in (f"d{i}" for i in range(100)) if owner(d, ["a", "b"]) == "a"][:3]
+    for seq in range(3):  # a drone that stopped sending: its inputs are the oldest
+        share.accept(stopped, stopped, seq, _ns(seq), _sized(stopped, seq, 100))
+    for seq in range(3, 7):  # 100 and 300 bytes an input: 1,900 bytes come in all
+        for d, size in ((small, 100), (big, 300)):
+            share.accept(d, d, seq, _ns(seq), _sized(d, seq, size))
+            assert _bytes(share) <= 1000 and share.parked_bytes == _bytes(share)
+    # the stopped drone's went first, then the oldest of the others: the same span of each is kept
+    assert _parked(share) == {small: [5, 6], big: [5, 6]} and share.stats()["parked_bytes"] == 800
+    assert share.counters.get("frames.parked_dropped.budget") == 7
+    assert share.counters.get("frames.parked_dropped") == 0  # no stream's buffer of 8 was full
+    share.finished(small, 5, _ns(5), "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)  # what is kept is handed over
+    assert [(t.key, int.from_bytes(t.payload[:4], "big")) for t in taken] == [
+        (KEYS.frame(small), 6), (KEYS.frame(big), 5), (KEYS.frame(big), 6)
+    ]  # fmt: skip
+    assert share.parked_bytes == 0 and share.counters.get("frames.handed_over") == 3
+
+
+def test_the_inputs_of_a_stream_this_instance_owns_are_not_dropped_for_the_budget() -> None:
+    """A newcomer holds the drones it won until the others' views name it: those inputs are to be
+    processed, and only the others' go to keep within the budget (their own buffers bound them)."""
+    share, taken, _ = _share("b", ["a"], max_bytes=500)
+    held = _drone_of("b", "a")
+    other = _drone_of("a", "b")
+    for seq in range(3):
+        assert not share.accept(held, held, seq, _ns(seq), _sized(held, seq, 100))
+    for seq in range(5):
+        assert not share.accept(other, other, seq, _ns(seq), _sized(other, seq, 100))
+        assert _bytes(share) <= 500 and share.parked_bytes == _bytes(share)
+    assert _parked(share) == {held: [0, 1, 2], other: [3, 4]}  # the held ones were parked first
+    for seq in range(3, 6):
+        share.accept(held, held, seq, _ns(seq), _sized(held, seq, 100))
+    assert _parked(share) == {held: [0, 1, 2, 3, 4, 5]} and share.parked_bytes == 600  # nothing else to drop
+    assert share.counters.get("frames.parked_dropped.budget") == 5
+    share._on_view(_view("a", ["a", "b"]))  # a names b: b takes its drone, every input it held
+    assert [int.from_bytes(t.payload[:4], "big") for t in taken] == [0, 1, 2, 3, 4, 5]
+    assert share.parked_bytes == 0
+    assert not share.accept(other, other, 5, _ns(5), _sized(other, 5, 100)) and share.parked_bytes == 100
