@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 from .bundle import BundleError
 from .camera import FULL_FRAME_DIAGONAL_MM, NOMINAL_SENSOR_ASPECT, Camera, sensor_px
 from .cameras import find_camera
+from .files import write_atomic
 from .geodesy import GeoOrigin, HeightRef
 from .telemetry import Clock, Track, read_track
 from .telemetry.sync import clock_offset_ns
@@ -575,7 +576,7 @@ def make_bundle(opts: MakeOptions) -> dict[str, Any]:
         "made_by": "semmap bundle make",
         "warnings": notes,
     }
-    (out / "bundle.json").write_text(json.dumps(meta, indent=1))
+    write_atomic(out / "bundle.json", json.dumps(meta, indent=1))
     for n in notes:
         log.warning("%s", n)
     return meta

@@ -17,6 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from common.files import write_atomic
 from common.sim.flight import FlightPlan
 
 from .process import ProcessOptions, process
@@ -50,7 +51,7 @@ def _bundle(root: Path, scene: str, seed: int, i: int) -> Path:
     simulate(out, scene_name=scene, seed=seed, frames=0, plan=plan, drone=drone)  # the whole cover flight
     meta = json.loads(meta_path.read_text())
     meta["demo_key"] = key
-    meta_path.write_text(json.dumps(meta, indent=1))
+    write_atomic(meta_path, json.dumps(meta, indent=1))
     return out
 
 

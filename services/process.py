@@ -47,6 +47,7 @@ import msgpack
 from common.bundle import Bundle, load_bundle
 from common.bus import Bus
 from common.config import BusConfig
+from common.files import write_atomic
 
 __all__ = [
     "ProcessError",
@@ -255,7 +256,11 @@ def _preview(bundle: Bundle, truth: list[Polygon] | None, geojson: Path, out: Pa
     if truth is not None:
         layers.append(Layer(truth, TRUTH, "truth"))
     layers.append(Layer(read_regions(geojson) if geojson.exists() else [], MAP_COLOURS[0], "semmap"))
-    cv2.imwrite(str(out), draw_preview(layers, background=bg, title=f"semmap process {bundle.path.name}"))
+    ok, buf = cv2.imencode(".png", draw_preview(layers, background=bg, title=f"semmap process {bundle.path.name}"))
+    if not ok:
+        msg = f"could not encode {out} as PNG"
+        raise ProcessError(msg)
+    write_atomic(out, buf.tobytes(), fsync=False)  # a picture to look at, cheap to lose: not fsynced
 
 
 def _score(truth: list[Polygon] | None, out: Path) -> dict[str, Any]:
@@ -370,13 +375,21 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
     truths = read_truths(bundles)
     truth = [p for _, polys in truths for p in polys] if truths else None
     report.update(_score(truth, out))
-    if len(truths) == 1 and (only := truths[0][0].truth) is not None:
-        shutil.copyfile(only, out / "truth.geojson")
-    elif truths:
-        (out / "truth.geojson").write_text(_truths_geojson(truths))
-    _preview(first, truth, out / f"{LABEL}.geojson", out / "preview.png")
-    (out / "report.json").write_text(json.dumps(report, indent=1))
+    _write_results(out, report, first, truths)
     return report
+
+
+def _write_results(out: Path, report: dict[str, Any], first: Bundle,
+                  truths: list[tuple[Bundle, list[Polygon]]]) -> None:  # fmt: skip
+    """The truth's copy, ``preview.png`` (over ``first``'s overview) and ``report.json`` into ``out``,
+    each whole or not at all (:mod:`common.files`): a run cut short leaves the last run's file or none."""
+    truth = [p for _, polys in truths for p in polys] if truths else None
+    if len(truths) == 1 and (only := truths[0][0].truth) is not None:
+        write_atomic(out / "truth.geojson", Path(only).read_bytes())
+    elif truths:
+        write_atomic(out / "truth.geojson", _truths_geojson(truths))
+    _preview(first, truth, out / f"{LABEL}.geojson", out / "preview.png")
+    write_atomic(out / "report.json", json.dumps(report, indent=1))
 
 
 def read_truths(bundles: Sequence[Bundle]) -> list[tuple[Bundle, list[Polygon]]]:

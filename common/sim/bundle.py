@@ -23,6 +23,7 @@ from shapely.geometry import mapping
 from tqdm import tqdm
 
 from common.camera import NOMINAL_SENSOR_ASPECT, Camera, gimbal_to_cam2world
+from common.files import atomic_path, write_atomic
 from common.geopolygons import enu_to_lonlat
 from common.voxels import heightmap_ground, save_npz, write_bt
 
@@ -71,12 +72,12 @@ def write_truth(scene: Scene, path: Path) -> None:
                 "geometry": mapping(geo),
             }
         )
-    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}, indent=1))
+    write_atomic(path, json.dumps({"type": "FeatureCollection", "features": features}, indent=1))
 
 
 def write_telemetry_csv(tel: Telemetry, focal35: float, path: Path) -> None:
     """The generic CSV: one row per sample, heights in metres above the WGS84 ellipsoid."""
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
             [
@@ -142,7 +143,7 @@ def write_srt(tel: Telemetry, fps: float, n_frames: int, focal35: float, geoid_n
             f"[gb_yaw: {yaw[i]:.1f} gb_pitch: {vals['pitch'][i]:.1f} gb_roll: {vals['roll'][i]:.1f}] </font>",
             "",
         ]
-    path.write_text("\n".join(lines))
+    write_atomic(path, "\n".join(lines))
 
 
 def simulate(
@@ -242,5 +243,5 @@ def simulate(
         "scene": {"name": scene.name, "seed": seed, "people": scene.people, "isolated_people": len(scene.isolated)},
         "flight": plan.as_dict(),
     }
-    (out / "bundle.json").write_text(json.dumps(meta, indent=1))
+    write_atomic(out / "bundle.json", json.dumps(meta, indent=1))
     return SimResult(out, frames, time.perf_counter() - t0, scene)

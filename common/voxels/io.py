@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from ..files import atomic_path, write_atomic
 from . import _kernels as K
 from .errors import BtFormatError, VoxelError
 from .grid import OccupancyParams, VoxelGrid
@@ -35,20 +36,23 @@ _FREE, _OCC, _INNER = 1, 2, 3
 
 # -- npz ------------------------------------------------------------------------------------------
 def save_npz(grid: VoxelGrid, path: str | Path) -> None:
-    """Write the grid's observed voxels and parameters to ``path`` (numpy .npz, compressed)."""
+    """Write the grid's observed voxels and parameters to ``path`` (numpy .npz, compressed), whole or
+    not at all (:mod:`common.files`)."""
     vox, vals = grid.known_voxels()
     p = grid.params
-    np.savez_compressed(
-        Path(path),
-        version=np.int64(_NPZ_VERSION),
-        resolution=np.float64(grid.resolution),
-        key_lower=grid.key_lower,
-        shape=grid.shape,
-        block=np.int64(grid.block),
-        params=np.array([p.prob_hit, p.prob_miss, p.clamp_min, p.clamp_max, p.occupancy_threshold]),
-        voxels=vox.astype(np.int32),
-        values=vals,
-    )
+    # into an open file: given a path, numpy would add ".npz" to the temporary file's name
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
+        np.savez_compressed(
+            f,
+            version=np.int64(_NPZ_VERSION),
+            resolution=np.float64(grid.resolution),
+            key_lower=grid.key_lower,
+            shape=grid.shape,
+            block=np.int64(grid.block),
+            params=np.array([p.prob_hit, p.prob_miss, p.clamp_min, p.clamp_max, p.occupancy_threshold]),
+            voxels=vox.astype(np.int32),
+            values=vals,
+        )
 
 
 def load_npz(path: str | Path) -> VoxelGrid:
@@ -140,7 +144,8 @@ def _tree_records(codes: NDArray[np.uint64], occ: NDArray[np.bool_]) -> tuple[by
 
 def write_bt(grid: VoxelGrid, path: str | Path) -> None:
     """Write ``grid`` as an OctoMap binary tree: occupied voxels as occupied leaves, observed free
-    voxels as free leaves, unknown voxels absent; pruned like OctoMap's ``writeBinary``."""
+    voxels as free leaves, unknown voxels absent; pruned like OctoMap's ``writeBinary``. Whole or not
+    at all (:mod:`common.files`)."""
     vox, vals = grid.known_voxels()
     keys = vox + grid.key_lower + KEY_OFFSET
     if len(keys) and (keys.min() < 0 or keys.max() >= 2**TREE_DEPTH):
@@ -154,7 +159,7 @@ def write_bt(grid: VoxelGrid, path: str | Path) -> None:
     else:
         data, size = b"", 0
     header = f"{BT_MAGIC}\n# written by semmap\nid OcTree\nsize {size}\nres {grid.resolution!r}\ndata\n"
-    Path(path).write_bytes(header.encode("ascii") + data)
+    write_atomic(path, header.encode("ascii") + data)
 
 
 # -- .bt reading -----------------------------------------------------------------------------------------
