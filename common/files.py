@@ -14,6 +14,10 @@ holds the old or the new content, not an empty file. ``fsync_dir`` also fsyncs t
 rename, so the rename itself survives a power loss: for a file whose loss loses data (the mapper's
 snapshot, after which the older generation is deleted), not for those rewritten every second.
 
+A process killed mid-write (SIGKILL, a power cut) leaves its temporary file, and the next one never
+reuses the name: :func:`remove_stale_temporaries`, called by a long-lived writer when it starts on
+its folder, removes those of this naming that nothing has written for an hour.
+
 Standard library only: every service's runtime imports it.
 """
 
@@ -21,16 +25,27 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import logging
 import os
+import re
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "fsync_dir", "write_atomic"]
+__all__ = ["STALE_S", "atomic_path", "fsync_dir", "remove_stale_temporaries", "write_atomic"]
+
+log = logging.getLogger(__name__)
 
 StrPath = str | os.PathLike[str]
 _calls = itertools.count()
 _DIR = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)
+_TMP_NAME = re.compile(r"\..+\.[0-9]+\.[0-9]+\.[0-9]+\.tmp")  # what _tmp_path names, and nothing else
+# A live temporary file is as old as one write: its writer's last write (or create) set its mtime,
+# seconds ago at most for the files written in these folders (a snapshot of a few MB, a map). An hour
+# leaves any writer, another process's included (two ground stations given one --out), far more than
+# it needs, and a clock a little off between two hosts sharing the folder does not matter.
+STALE_S = 3600.0
 
 
 def _tmp_path(target: Path) -> Path:
@@ -68,6 +83,32 @@ def write_atomic(path: StrPath, data: str | bytes, *, fsync: bool = True, fsync_
         if fsync:
             f.flush()
             os.fsync(f.fileno())
+
+
+def remove_stale_temporaries(folder: StrPath, *, older_than_s: float = STALE_S) -> list[Path]:
+    """Remove from ``folder`` the temporary files :func:`atomic_path` names
+    (``.<name>.<pid>.<thread>.<n>.tmp``) that were last written more than ``older_than_s`` ago: a
+    killed writer's leftovers. Nothing else (another name, a folder, a link, a fresh temporary file)
+    is touched. A folder that is not there has none; a file that cannot be removed is left. What was
+    removed, also logged."""
+    cutoff = time.time() - older_than_s
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except FileNotFoundError:
+        return removed
+    for e in entries:
+        if not _TMP_NAME.fullmatch(e.name):
+            continue
+        try:
+            if e.is_file(follow_symlinks=False) and e.stat(follow_symlinks=False).st_mtime < cutoff:
+                os.unlink(e.path)
+                removed.append(Path(e.path))
+        except OSError:  # gone meanwhile (another writer's cleanup), or not ours to remove
+            continue
+    if removed:
+        log.info("removed %d temporary files an interrupted write left in %s", len(removed), folder)
+    return removed
 
 
 def fsync_dir(folder: StrPath) -> None:

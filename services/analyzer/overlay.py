@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from common.files import write_atomic
+from common.files import remove_stale_temporaries, write_atomic
 
 __all__ = ["Overlay", "compose"]
 
@@ -77,6 +77,8 @@ class Overlay:
         return buf.tobytes() if ok else None
 
     def start(self) -> None:
+        if self.directory is not None:
+            remove_stale_temporaries(self.directory)  # of an analyzer killed mid-write
         if not self.port:
             return
         overlay = self

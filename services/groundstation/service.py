@@ -82,6 +82,7 @@ class GroundStation:
 
     async def warm_up(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
+        files.remove_stale_temporaries(self.out)  # of a ground station killed mid-write
         # what a user opens, there before the first map (the labels' links come in live-maps.kml)
         write_atomic(self.out / LIVE, live_kml(self.s.refresh_s))
         for label in self.s.labels:  # the links of the labels asked for resolve before their maps come

@@ -36,7 +36,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from common.files import fsync_dir, write_atomic
+from common.files import fsync_dir, remove_stale_temporaries, write_atomic
 
 __all__ = ["JOURNAL_VERSION", "Journal", "JournalError", "read_journal"]
 
@@ -122,6 +122,7 @@ class Journal:
         """The newest snapshot's state (or None), the journal records after it, and what was repaired.
         Leaves the journal open for appending after its last good record."""
         self.folder.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(self.folder)  # a snapshot a killed mapper was writing
         notes: list[str] = []
         state = None
         for g in reversed(self._generations("snapshot")):

@@ -28,6 +28,7 @@ from shapely.geometry import Polygon
 
 from common.bus import Delivery, Intake, Overflow, Qos
 from common.counters import Counters
+from common.files import remove_stale_temporaries
 from common.geodesy import GeoOrigin
 from common.geopolygons import enu_to_lonlat
 from common.keys import KeyExprError, Keys, check_name, intersects
@@ -222,6 +223,7 @@ class Mapper:
 
     async def warm_up(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(self.out)  # of a mapper killed mid-write (the journal cleans its own)
         if not self.s.journal:
             return
 
