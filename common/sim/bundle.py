@@ -4,7 +4,8 @@ The bundle: ``bundle.json``; ``video.mp4`` (or ``frames/NNNNNN.jpg``); telemetry
 (``telemetry.csv``) and as a DJI subtitle file of the 2021+ generation (``video.SRT``, one block per
 frame with ``FrameCnt``, the aircraft's local clock, ``focal_len``, ``latitude``/``longitude``,
 ``rel_alt``/``abs_alt`` and ``gb_yaw``/``gb_pitch``/``gb_roll``); the terrain as ``terrain.npz`` and
-OctoMap ``terrain.bt``; ``truth.geojson`` (crowd polygons, WGS84); ``overview.png``.
+OctoMap ``terrain.bt``; ``truth.geojson`` (crowd polygons, WGS84); ``overview.png``. Over an older
+bundle, its ``bundle.json`` goes first and the new one comes last: a run cut short leaves no bundle.
 """
 
 from __future__ import annotations
@@ -169,6 +170,7 @@ def simulate(
         msg = f"frames=0 (as many as the flight takes) needs the cover pattern, got pattern={plan.pattern!r}"
         raise ValueError(msg)
     out.mkdir(parents=True, exist_ok=True)
+    (out / "bundle.json").unlink(missing_ok=True)  # it would name the files rewritten below as whole
     scene = build_scene(scene_name, seed)
     frames = frames or cover_frames(scene, plan)
     cam, spec = default_camera(width, height)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import builtins
 import errno
 import io
+import itertools
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -183,3 +184,27 @@ def test_a_preview_the_file_system_cuts_short_fails_and_keeps_the_old_one(tmp_pa
     assert run.stdout.strip() == "27"  # EFBIG
     assert (out / "preview.png").read_bytes() == OLD
     assert sorted(p.name for p in out.iterdir()) == ["preview.png"]
+
+
+def test_a_simulation_cut_short_over_an_older_bundle_leaves_no_bundle(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The older bundle.json would name a video cut after a frame, and the rest of the new flight."""
+    from common.bundle import BundleError
+    from common.sim.render import Renderer
+
+    out = tmp_path / "sim"
+    simulate(out, frames=2, width=96, height=54, progress=False)
+    load_bundle(out)
+    rendered, calls = Renderer.render, itertools.count()
+
+    def cut(self: Renderer, *args: Any) -> Any:
+        if next(calls) == 1:
+            raise KeyboardInterrupt  # stopped while rendering the second frame
+        return rendered(self, *args)
+
+    monkeypatch.setattr(Renderer, "render", cut)
+    with pytest.raises(KeyboardInterrupt):
+        simulate(out, frames=4, width=96, height=54, progress=False)
+    with pytest.raises(BundleError, match="no bundle.json"):
+        load_bundle(out)
