@@ -32,7 +32,7 @@ from common.files import remove_stale_temporaries
 from common.geodesy import GeoOrigin
 from common.geopolygons import enu_to_lonlat
 from common.keys import KeyExprError, Keys, check_name, intersects
-from common.limits import MAX_DRONES, MAX_LABELS, NameLimit
+from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
 from common.mapfiles import areas_m2, geojson_text, kml_text, write_atomic
 from common.messages import GeoPolygon, MapState, MessageError, Progress, Regions, Source, decode, encode
 from common.runtime import Context
@@ -354,8 +354,6 @@ class Mapper:
         t0 = time.perf_counter()
         try:
             pk = ctx.bus.keys.parse(item.key)
-            if not (self.drones.admit(pk.drone, "regions") and self.labels.admit(pk.label, "regions")):
-                return True  # dropped, with no record: its key would be one more
             r = decode(item.payload, Regions)
             if (r.drone, r.label) != (pk.drone, pk.label):
                 raise MessageError(f"fields 'drone', 'label': the key says {pk.drone}/{pk.label}, the message "
@@ -368,6 +366,11 @@ class Mapper:
             if peek is not None and self.drones.keeps(peek[0]):  # the payload's drone, which the key may not be
                 self._report(ctx, *peek, reason, item.arrive_ns, (time.perf_counter() - t0) * 1e3)
             return True
+        # a valid message takes its drone's and its label's places, both or neither: a message of a
+        # label refused leaves the drone's place to one whose frames are kept, and a malformed one
+        # takes none (only the drone its payload names, above, to be answered)
+        if not admit_all("regions", (self.drones, r.drone), (self.labels, r.label)):
+            return True  # dropped, with no record: its key would be one more
         decode_ms = (time.perf_counter() - t0) * 1e3
         if (applied := self.seen.get((r.drone, r.label))) is not None and (r.seq, r.stamp_ns) in applied:
             # the same frame again (replayed or recovered after a restart or a cut link): applied once;

@@ -14,7 +14,7 @@ import numpy as np
 
 from common.bus import Bus, Delivery
 from common.keys import Keys
-from common.limits import NameLimit
+from common.limits import MAX_DRONES, MAX_LABELS, NameLimit
 from common.messages import CameraInfo, Frame, GeoPolygon, Gimbal, Gps, Heatmap, Progress, Regions, encode
 from common.runtime import Context
 from services.analyzer.service import Analyzer
@@ -470,3 +470,67 @@ def test_a_bad_message_is_answered_for_a_drone_the_mapper_has_room_for_and_only_
     c = mapper.counters
     assert answered == {"fresh"}
     assert c.get("regions.dropped.key") == 2 and c.get("regions.dropped.too_many_drones") == 0
+
+
+def test_a_malformed_region_message_takes_no_drone_or_label_place(endpoint: str, tmp_path: Path) -> None:
+    """256 unreadable payloads on the keys of 256 new drones and 32 new labels, and 16 messages of
+    d0 on new labels with a field of the wrong type: none takes a label's place, and only d0, whom
+    the typed ones are answered for, a drone's; 256 drones' valid frames are then fused. Until
+    2026-12-24 a message took its key's drone and label before it was decoded: these filled every
+    place and the valid frames were refused."""
+
+    def bad_label(k: int) -> Delivery:
+        wire = msgpack.unpackb(_regions("d0", f"bad{k}").payload)
+        return Delivery(KEYS.regions("d0", f"bad{k}"), bytes(msgpack.packb({**wire, "confidence": "high"})), 0)
+
+    async def main() -> Mapper:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            mapper = Mapper(MapperSettings(out=str(tmp_path), journal=False))
+            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
+                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
+                for i in range(MAX_DRONES):
+                    assert mapper._handle(ctx, Delivery(KEYS.regions(f"bad{i}", f"l{i % 32}"), b"\xc1 not msgpack", 0))
+                for k in range(MAX_LABELS):
+                    assert mapper._handle(ctx, bad_label(k))  # answered: d0 (its payload's drone) is kept
+                assert len(mapper.labels) == 0 and len(mapper.drones) == 1 and "d0" in mapper.drones
+                for i in range(MAX_DRONES):
+                    assert mapper._handle(ctx, _regions(f"d{i}", "crowd"))
+            return mapper
+        finally:
+            await client.close()
+
+    mapper = asyncio.run(main())
+    c = mapper.counters
+    assert c.get("regions.dropped.not_msgpack") == MAX_DRONES and c.get("regions.dropped.type") == MAX_LABELS
+    assert c.get("regions.accepted") == MAX_DRONES and c.total("regions.dropped") == MAX_DRONES + MAX_LABELS
+    assert len(mapper.maps["crowd"].sources) == MAX_DRONES and list(mapper.maps) == ["crowd"]
+
+
+def test_a_region_message_of_a_refused_label_takes_no_drone_place(endpoint: str, tmp_path: Path) -> None:
+    """With 16 labels kept (all of d0's), 255 new drones' frames of a 17th label are refused, counted
+    too_many_labels, and take no place: 255 more drones' frames of a kept label are fused. Until
+    2026-12-24 the drone was taken before its label was refused, and those 255 were refused too."""
+
+    async def main() -> Mapper:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            mapper = Mapper(MapperSettings(out=str(tmp_path), journal=False))
+            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
+                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
+                for k in range(MAX_LABELS):
+                    assert mapper._handle(ctx, _regions("d0", f"l{k}"))
+                for i in range(1, MAX_DRONES):
+                    assert mapper._handle(ctx, _regions(f"x{i}", "one_too_many"))
+                for i in range(1, MAX_DRONES):
+                    assert mapper._handle(ctx, _regions(f"d{i}", "l0"))
+            return mapper
+        finally:
+            await client.close()
+
+    mapper = asyncio.run(main())
+    c = mapper.counters
+    assert c.get("regions.dropped.too_many_labels") == MAX_DRONES - 1 and c.get("regions.dropped.too_many_drones") == 0
+    assert c.get("regions.accepted") == MAX_LABELS + MAX_DRONES - 1
+    assert len(mapper.drones) == MAX_DRONES and "x1" not in mapper.drones
+    assert len(mapper.maps["l0"].sources) == MAX_DRONES
