@@ -118,7 +118,6 @@ class EvidenceFusion(Fusion):
         self.clamp = float(clamp)
         self.x0 = self.y0 = 0.0
         self.logodds: F32 = np.zeros((0, 0), np.float32)
-        self.seen: NDArray[np.uint32] = np.zeros((0, 0), np.uint32)
 
     def _ensure(self, bounds: tuple[float, float, float, float]) -> None:
         minx, miny, maxx, maxy = bounds
@@ -143,12 +142,10 @@ class EvidenceFusion(Fusion):
             ny1 = max(self.y0 + h * self.cell, maxy + margin)
         nw, nh = math.ceil((nx1 - nx0) / self.cell), math.ceil((ny1 - ny0) / self.cell)
         lo = np.zeros((nh, nw), np.float32)
-        seen = np.zeros((nh, nw), np.uint32)
         if h:
             di, dj = round((self.y0 - ny0) / self.cell), round((self.x0 - nx0) / self.cell)
             lo[di : di + h, dj : dj + w] = self.logodds
-            seen[di : di + h, dj : dj + w] = self.seen
-        self.x0, self.y0, self.logodds, self.seen = nx0, ny0, lo, seen
+        self.x0, self.y0, self.logodds = nx0, ny0, lo
 
     def _to_cells(self, p: Polygon) -> Polygon:
         """ENU metres -> this raster's cell coordinates (x = column, y = row)."""
@@ -169,7 +166,6 @@ class EvidenceFusion(Fusion):
         self.logodds[seen & ~hit] += self.l_miss
         self.logodds[hit] += self.l_hit
         np.clip(self.logodds, -self.clamp, self.clamp, out=self.logodds)
-        self.seen[seen] += 1
         return bool(np.any((self.logodds > 0) != before))
 
     def _raw(self) -> list[Polygon]:
@@ -186,8 +182,7 @@ class EvidenceFusion(Fusion):
         return out
 
     def state(self) -> dict[str, Any]:
-        return {**super().state(), "x0": self.x0, "y0": self.y0, "cell": self.cell,
-                "logodds": self.logodds, "seen": self.seen}  # fmt: skip
+        return {**super().state(), "x0": self.x0, "y0": self.y0, "cell": self.cell, "logodds": self.logodds}
 
     def load(self, state: dict[str, Any]) -> None:
         cell = float(state["cell"])
@@ -197,7 +192,7 @@ class EvidenceFusion(Fusion):
         super().load(state)
         self.x0, self.y0 = float(state["x0"]), float(state["y0"])
         self.logodds = np.asarray(state["logodds"], np.float32).copy()
-        self.seen = np.asarray(state["seen"], np.uint32).copy()
+        # (the snapshots until 2026-12-24 also hold "seen", frames per cell, that nothing read: ignored)
 
 
 def make_fusion(rule: str, *, cell_m: float, p_hit: float, p_miss: float, clamp: float, simplify_m: float,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import shapely
 from hypothesis import given
@@ -158,6 +159,19 @@ def test_state_round_trips_into_a_new_fusion(rule: str) -> None:
     for h in (f, g):
         h.add([box(70, 70, 90, 90)], [VIEW])
     assert _map(g).symmetric_difference(_map(f)).area == 0.0
+
+
+def test_the_evidence_state_is_its_log_odds_and_one_with_the_old_frame_counts_still_loads() -> None:
+    # until 2026-12-24 the raster also counted the frames over each cell ("seen", uint32, as large
+    # as the log-odds): nothing read it; a snapshot that holds it loads, and it is not read
+    f = EvidenceFusion(cell_m=1.0)
+    f.add([box(10, 10, 40, 40)], [VIEW])
+    st_ = f.state()
+    assert set(st_) == {"rule", "coverage", "x0", "y0", "cell", "logodds"}
+    g = EvidenceFusion(cell_m=1.0)
+    g.load({**st_, "seen": np.ones(f.logodds.shape, np.uint32)})
+    assert _map(g).symmetric_difference(_map(f)).area == 0.0
+    np.testing.assert_array_equal(g.logodds, f.logodds)
 
 
 def test_an_evidence_state_of_another_cell_size_is_refused() -> None:
