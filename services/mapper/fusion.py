@@ -8,7 +8,8 @@
   place seen empty by many frames counts against a few frames that called it crowd.
 
 Both also keep the coverage (the union of the footprints): where the map has looked at all.
-Their state is plain arrays and WKB, for snapshots.
+Their state is plain arrays and WKB, for snapshots; ``load`` raises
+:class:`~services.mapper.journal.SnapshotError`, naming the item, for a state that is not the rule's.
 """
 
 from __future__ import annotations
@@ -20,15 +21,38 @@ from typing import Any
 import numpy as np
 import shapely
 import shapely.affinity
+import shapely.errors
 from numpy.typing import NDArray
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from common.raster import cell_polygons, rasterize
 
+from .journal import SnapshotError
+
 __all__ = ["EvidenceFusion", "Fusion", "UnionFusion", "make_fusion"]
 
 F32 = NDArray[np.float32]
+
+
+def _wkb(state: dict[str, Any], key: str) -> BaseGeometry:
+    """The geometry of ``state[key]``, WKB bytes."""
+    try:
+        geom = shapely.from_wkb(state[key])
+    except (KeyError, TypeError, shapely.errors.GEOSException) as err:
+        msg = f"{key} must be WKB bytes: {err!r}"
+        raise SnapshotError(msg) from err
+    assert isinstance(geom, BaseGeometry)
+    return geom
+
+
+def _number(state: dict[str, Any], key: str) -> float:
+    """``state[key]``, a finite number (a float or a 0-d array of one)."""
+    v = np.asarray(state.get(key))
+    if v.ndim != 0 or v.dtype.kind not in "fiu" or not np.isfinite(v):
+        msg = f"{key} must be a finite number, got {v.dtype} {v.shape}" + (f" {v!r}" if v.ndim == 0 else "")
+        raise SnapshotError(msg)
+    return float(v)
 
 
 def _polys(geom: BaseGeometry) -> list[Polygon]:
@@ -75,7 +99,7 @@ class Fusion(abc.ABC):
         return {"rule": self.rule, "coverage": shapely.to_wkb(self.coverage)}
 
     def load(self, state: dict[str, Any]) -> None:
-        self.coverage = shapely.from_wkb(state["coverage"])
+        self.coverage = _wkb(state, "coverage")
 
 
 class UnionFusion(Fusion):
@@ -99,8 +123,9 @@ class UnionFusion(Fusion):
         return {**super().state(), "union": shapely.to_wkb(self.union)}
 
     def load(self, state: dict[str, Any]) -> None:
+        union = _wkb(state, "union")
         super().load(state)
-        self.union = shapely.from_wkb(state["union"])
+        self.union = union
 
 
 class EvidenceFusion(Fusion):
@@ -185,13 +210,17 @@ class EvidenceFusion(Fusion):
         return {**super().state(), "x0": self.x0, "y0": self.y0, "cell": self.cell, "logodds": self.logodds}
 
     def load(self, state: dict[str, Any]) -> None:
-        cell = float(state["cell"])
-        if cell != self.cell:
+        cell = _number(state, "cell")
+        if cell != self.cell:  # another mapper's: an older snapshot would be too (not a SnapshotError)
             msg = f"the saved evidence raster has cell_m {cell}; this mapper has cell_m {self.cell}"
             raise ValueError(msg)
+        x0, y0, lo = _number(state, "x0"), _number(state, "y0"), state.get("logodds")
+        if not isinstance(lo, np.ndarray) or lo.dtype.kind != "f" or lo.ndim != 2:
+            got = f"{lo.dtype} {lo.shape}" if isinstance(lo, np.ndarray) else type(lo).__name__
+            msg = f"logodds must be a (rows, columns) float array, got {got}"
+            raise SnapshotError(msg)
         super().load(state)
-        self.x0, self.y0 = float(state["x0"]), float(state["y0"])
-        self.logodds = np.asarray(state["logodds"], np.float32).copy()
+        self.x0, self.y0, self.logodds = x0, y0, lo.astype(np.float32)
         # (the snapshots until 2026-12-24 also hold "seen", frames per cell, that nothing read: ignored)
 
 

@@ -16,8 +16,10 @@ last record (short, or a CRC that does not match) ends the journal: it is report
 appending goes on after the last good record. A record further in that fails its CRC while a
 whole, matching record follows it (damage on the medium, not a torn write) is skipped and reported,
 so the acknowledged records after it are not cut off with it. A snapshot that does not load (short,
-or a member failing its CRC) is reported and an older one tried. A journal of another format
-version is refused with a clear message, never misread.
+or a member failing its CRC), or whose members read but cannot be the mapper's state (the mapper's
+``load`` raises :class:`SnapshotError`: an array missing or of the wrong shape or dtype), is
+reported and an older one tried. A journal of another format version is refused with a clear
+message, never misread.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import re
 import struct
 import zipfile
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -38,7 +40,7 @@ import numpy as np
 
 from common.files import fsync_dir, remove_stale_temporaries, write_atomic
 
-__all__ = ["JOURNAL_VERSION", "Journal", "JournalError", "read_journal"]
+__all__ = ["JOURNAL_VERSION", "Journal", "JournalError", "SnapshotError", "read_journal"]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +53,13 @@ MAX_RECORD = 64 * 1024 * 1024
 
 class JournalError(ValueError):
     """A journal or snapshot that cannot be used (names the file and the problem)."""
+
+
+class SnapshotError(JournalError):
+    """A snapshot whose members read (each passes its CRC) but are not a state the mapper can take
+    (names the member and what it should be): an older snapshot is tried, as for one that does not
+    read. (A snapshot of another mapper's settings, which an older one would be too, is refused
+    with a plain ValueError.)"""
 
 
 def read_journal(path: Path) -> tuple[list[bytes], int, str | None]:
@@ -118,9 +127,13 @@ class Journal:
         pat = re.compile(r"journal-(\d+)\.log$" if kind == "journal" else r"snapshot-(\d+)\.npz$")
         return sorted(int(m.group(1)) for p in self.folder.glob("*") if (m := pat.match(p.name)))
 
-    def recover(self) -> tuple[dict[str, Any] | None, list[bytes], list[str]]:
-        """The newest snapshot's state (or None), the journal records after it, and what was repaired.
-        Leaves the journal open for appending after its last good record."""
+    def recover(
+        self, load: Callable[[dict[str, Any]], None] | None = None
+    ) -> tuple[dict[str, Any] | None, list[bytes], list[str]]:
+        """The newest snapshot's state that reads and that ``load`` takes (or None), the journal
+        records after it, and what was repaired. ``load`` raises :class:`SnapshotError` for a state
+        it cannot take (all of it or nothing), and an older snapshot is tried. Leaves the journal
+        open for appending after its last good record."""
         self.folder.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(self.folder)  # a snapshot a killed mapper was writing
         notes: list[str] = []
@@ -128,11 +141,18 @@ class Journal:
         for g in reversed(self._generations("snapshot")):
             try:
                 with np.load(self._path("snapshot", g), allow_pickle=False) as z:
-                    state = {k: z[k] for k in z.files}
-                self.generation = g
-                break
+                    arrays = {k: z[k] for k in z.files}
             except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # a bad member's CRC: BadZipFile
                 notes.append(f"snapshot {g} unreadable ({err}); trying an older one")
+                continue
+            try:
+                if load is not None:
+                    load(arrays)
+            except SnapshotError as err:  # read, with its CRCs, but not a state: as if it did not read
+                notes.append(f"snapshot {g} unusable ({err}); trying an older one")
+                continue
+            state, self.generation = arrays, g
+            break
         journals = [g for g in self._generations("journal") if g >= self.generation]
         if state is None and journals:
             self.generation = journals[0]

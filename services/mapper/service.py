@@ -39,7 +39,7 @@ from common.runtime import Context
 
 from .applied import Applied
 from .fusion import Fusion, make_fusion
-from .journal import Journal
+from .journal import Journal, SnapshotError
 from .settings import MapperSettings
 
 __all__ = ["Mapper", "make"]
@@ -103,13 +103,15 @@ class Mapper:
         self._last_write = 0.0
 
     # -- state ---------------------------------------------------------------------------------
+    def _fusion(self) -> Fusion:
+        s = self.s
+        return make_fusion(s.fusion, cell_m=s.cell_m, p_hit=s.p_hit, p_miss=s.p_miss, clamp=s.clamp,
+                           simplify_m=s.simplify_m, min_area_m2=s.min_area_m2)  # fmt: skip
+
     def _map(self, label: str) -> LabelMap:
         m = self.maps.get(label)
         if m is None:
-            s = self.s
-            fusion = make_fusion(s.fusion, cell_m=s.cell_m, p_hit=s.p_hit, p_miss=s.p_miss, clamp=s.clamp,
-                                 simplify_m=s.simplify_m, min_area_m2=s.min_area_m2)  # fmt: skip
-            m = self.maps[label] = LabelMap(label, fusion)
+            m = self.maps[label] = LabelMap(label, self._fusion())
         return m
 
     def _enu(self, polys: tuple[GeoPolygon, ...]) -> list[Polygon]:
@@ -184,24 +186,48 @@ class Mapper:
         return arrays
 
     def _load_snapshot(self, arrays: dict[str, Any]) -> None:
-        meta = json.loads(str(arrays["meta"]))
-        if meta["origin"] is not None:
-            self.origin = GeoOrigin(*meta["origin"])
-        self.seen = self._load_seen(arrays)
-        self.extent = np.asarray(arrays["extent"], np.float64) if "extent" in arrays else None
-        for label, lm in meta["labels"].items():
-            if lm["rule"] != self.s.fusion:
-                msg = f"the snapshot in {self.journal.folder} holds a {lm['rule']} map; this mapper fuses by "
-                msg += self.s.fusion
+        """Take a snapshot's state, all of it or nothing (the journal's ``load``): SnapshotError,
+        naming the member, for one that is not a mapper's state (an array missing or of the wrong
+        shape or dtype), and the journal tries an older one; ValueError for another mapper's (another
+        fusion rule or cell size), which stops the mapper."""
+        try:
+            meta = json.loads(str(arrays["meta"]))
+            origin = None if meta["origin"] is None else GeoOrigin(*(float(v) for v in meta["origin"]))
+            labels = {str(label): (str(lm["rule"]), int(lm["version"]),
+                                   {str(d): [int(v[0]), int(v[1])] for d, v in lm["sources"].items()})
+                      for label, lm in meta["labels"].items()}  # fmt: skip
+        except (KeyError, IndexError, TypeError, ValueError, AttributeError) as err:  # GeoError is a ValueError
+            msg = f"meta must be the mapper's JSON (origin, labels: rule, version, sources): {err!r}"
+            raise SnapshotError(msg) from err
+        extent = arrays.get("extent")
+        if extent is not None and (extent.dtype.kind != "f" or extent.shape != (4,)):
+            msg = f"extent must be 4 floats (minx, miny, maxx, maxy, ENU m), got {extent.dtype} {extent.shape}"
+            raise SnapshotError(msg)
+        seen = self._load_seen(arrays)
+        maps = {}
+        for label, (rule, version, sources) in labels.items():
+            if rule != self.s.fusion:
+                msg = f"the snapshot in {self.journal.folder} holds a {rule} map; this mapper fuses by {self.s.fusion}"
                 raise ValueError(msg)
-            m = self._map(label)
-            m.version = int(lm["version"])
-            m.sources = {d: [int(v[0]), int(v[1])] for d, v in lm["sources"].items()}
+            m = maps[label] = LabelMap(label, self._fusion(), version=version, sources=sources)
             prefix = f"{label}."
             st = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
-            st = {k: (v.tobytes() if k in ("coverage", "union") else v) for k, v in st.items()}
-            m.fusion.load(st)
+            try:
+                for k in ("coverage", "union"):  # WKB, as uint8
+                    if k not in st:
+                        continue
+                    if st[k].dtype != np.uint8 or st[k].ndim != 1:
+                        msg = f"{k} must be WKB as (N,) uint8, got {st[k].dtype} {st[k].shape}"
+                        raise SnapshotError(msg)
+                    st[k] = st[k].tobytes()
+                m.fusion.load(st)
+            except SnapshotError as err:
+                msg = f"{label}.{err}"
+                raise SnapshotError(msg) from err
             m.changed = m.files_due = True
+        self.origin = self.origin if origin is None else origin
+        self.seen, self.maps = seen, maps
+        self.extent = None if extent is None else np.asarray(extent, np.float64)
 
     def _load_seen(self, arrays: dict[str, Any]) -> dict[tuple[str, str], Applied]:
         """The frames applied: ``frames/<drone>/<label>``, (N, 2) int64 rows of (seq, stamp_ns), and
@@ -216,8 +242,8 @@ class Mapper:
             drone, _, label = stream.partition("/")
             if v.dtype.kind not in "iu" or (v.ndim != 2 or v.shape[1] != 2 if kind == "frames" else v.ndim != 1):
                 shape = "(N, 2) integers (seq, stamp_ns)" if kind == "frames" else "(N,) integers (seqs)"
-                msg = f"the snapshot in {self.journal.folder}: {k} must be {shape}, got {v.dtype} {v.shape}"
-                raise ValueError(msg)
+                msg = f"{k} must be {shape}, got {v.dtype} {v.shape}"
+                raise SnapshotError(msg)
             (frames if kind == "frames" else old)[(drone, label)] = v
         return {s: Applied(frames.get(s), old.get(s)) for s in frames.keys() | old.keys()}
 
@@ -228,11 +254,9 @@ class Mapper:
             return
 
         def recover() -> int:
-            state, records, notes = self.journal.recover()
+            _, records, notes = self.journal.recover(self._load_snapshot)
             for note in notes:
                 log.warning("journal: %s", note)
-            if state is not None:
-                self._load_snapshot(state)
             for payload in records:
                 self._apply(decode(payload, Regions))
             return len(records)

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import os
 import signal
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -27,6 +30,7 @@ from common.geodesy import GeoOrigin
 from common.keys import Keys
 from common.messages import GeoPolygon, MapState, Progress, Regions, decode, encode
 from common.runtime import serve
+from services.mapper.fusion import EvidenceFusion
 from services.mapper.service import Mapper
 from services.mapper.settings import MapperSettings
 
@@ -367,6 +371,69 @@ def test_a_restarted_mapper_recovers_its_map_from_snapshot_and_journal(endpoint:
         assert {s.drone: s.frames for s in after.sources} == {"d1": 4, "d2": 4}
 
     asyncio.run(main())
+
+
+@pytest.mark.parametrize(
+    ("member", "damage"),
+    [("crowd.logodds", lambda a: a.ravel()),  # the evidence raster, flattened
+     ("crowd.coverage", lambda a: a.astype(np.float64)),  # WKB of another dtype
+     ("extent", lambda a: a[:3]),
+     ("frames/d1/crowd", lambda a: a[:, :1])],
+)  # fmt: skip
+def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_passed_over_for_an_older_one(
+    endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture, member: str, damage: Callable[[Any], Any]
+) -> None:
+    """A snapshot whose members pass their CRCs but hold an array of the wrong shape or dtype (a
+    writer's bug) is reported and an older one taken, as one failing its
+    CRC is: here the mapper stopped after writing snapshot 2, before removing snapshot 1 and its
+    journal, and the map recovered from those is the map it had. Until 2026-12-24 such a snapshot
+    stopped the mapper at warm-up (frames, coverage), or was taken and broke it later (the raster)
+    or held a wrong extent."""
+    msgs = _frames()
+    state, keep = tmp_path / "state", tmp_path / "keep"
+    older = ("snapshot-000001.npz", "journal-000001.log")
+
+    async def run_once(instance: str, feed: list[Regions]) -> Mapper:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of(), Progress)
+            mapper = Mapper(_settings(tmp_path, snapshot_every=3))
+            async with running(mapper, peer_cfg(endpoint, first=False, instance=instance)):
+                assert await client.wait_alive(["mapper"], timeout=10.0) == set()
+                await _publish(client, feed)
+                await progress.until(_all_done(feed))
+            return mapper
+        finally:
+            await client.close()
+
+    asyncio.run(run_once("m1", msgs[:3]))  # snapshot 1, and its journal, empty
+    keep.mkdir()
+    for name in older:  # the same files: what m2 appends to journal 1 is in keep/ too
+        os.link(state / name, keep / name)
+    first = asyncio.run(run_once("m2", msgs[3:]))  # 3 records in journal 1, then snapshot 2
+    assert sorted(p.name for p in state.iterdir()) == ["journal-000002.log", "snapshot-000002.npz"]
+    for name in older:  # as if m2 had stopped before removing them
+        os.rename(keep / name, state / name)
+    path = state / "snapshot-000002.npz"
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays[member] = damage(arrays[member])
+    np.savez(path, **arrays)  # with the CRCs of what it holds now
+    with caplog.at_level(logging.WARNING, logger="services.mapper.service"):
+        second = asyncio.run(run_once("m3", []))
+    assert f"snapshot 2 unusable ({member} must be " in caplog.text
+    before, after = first.maps["crowd"], second.maps["crowd"]
+    assert before.published is not None and after.published is not None
+    assert (after.version, after.sources) == (before.version, before.sources) and after.version >= 1
+    assert after.published.area_m2 == pytest.approx(AREA, abs=1.0)
+    assert after.published.area_m2 == pytest.approx(before.published.area_m2, abs=1e-6)
+    assert isinstance(after.fusion, EvidenceFusion) and isinstance(before.fusion, EvidenceFusion)
+    np.testing.assert_array_equal(after.fusion.logodds, before.fusion.logodds)
+    assert second.extent is not None and first.extent is not None
+    np.testing.assert_array_equal(second.extent, first.extent)
+    assert {k: a.frames().tolist() for k, a in second.seen.items()} == {
+        k: a.frames().tolist() for k, a in first.seen.items()
+    }
 
 
 def test_every_accepted_frame_counts_in_the_sources_even_one_that_saw_no_ground(endpoint: str, tmp_path: Path) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -58,13 +60,16 @@ def test_seqs_of_an_old_snapshot_match_any_stamp_and_are_kept() -> None:
      ("seen/d1/crowd", np.array([[1.0, 2.0]]), r"\(N,\) integers \(seqs\), got float64 \(1, 2\)")],
 )  # fmt: skip
 def test_a_snapshot_whose_frames_are_not_seqs_and_stamps_is_refused_never_misread(
-    tmp_path: Path, key: str, value: np.ndarray, want: str
+    tmp_path: Path, key: str, value: np.ndarray, want: str, caplog: pytest.LogCaptureFixture
 ) -> None:
+    # refused as a snapshot failing its CRC is: reported, and an older one (here none) tried
     j = Journal(tmp_path / "state", fsync=False)
     j.recover()
     j.snapshot({"meta": np.array(json.dumps({"origin": None, "labels": {}})), key: value})
     j.close()
     mapper = Mapper(MapperSettings(out=str(tmp_path), fsync=False))
-    with pytest.raises(ValueError, match=f"snapshot in .*state: {key} must be {want}"):
+    with caplog.at_level(logging.WARNING, logger="services.mapper.service"):
         asyncio.run(mapper.warm_up())
     mapper.journal.close()
+    assert mapper.seen == {} and mapper.maps == {}
+    assert re.search(f"snapshot 1 unusable \\({key} must be {want}\\); trying an older one", caplog.text)

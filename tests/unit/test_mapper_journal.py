@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.mapper.journal import HEADER, MAGIC, Journal, JournalError, read_journal
+from services.mapper.journal import HEADER, MAGIC, Journal, JournalError, SnapshotError, read_journal
 
 from .filelimit import run_with_file_limit
 
@@ -196,6 +196,40 @@ def test_a_snapshot_with_a_member_failing_its_crc_is_reported_and_an_older_one_t
     assert state is not None
     np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
     assert any("snapshot 2 unreadable" in n and "CRC" in n for n in notes)
+
+
+def test_a_snapshot_its_loader_refuses_is_reported_and_an_older_one_tried(tmp_path: Path) -> None:
+    """The members read (their CRCs pass) but are not a state the loader takes: SnapshotError takes
+    the path of a snapshot that does not read; any other error of the loader (another mapper's
+    settings, which the older snapshot would have too) ends the recovery."""
+    j = Journal(tmp_path, fsync=False)
+    j.recover()
+    j.snapshot(_state(1))
+    older = (tmp_path / "snapshot-000001.npz").read_bytes()
+    j.snapshot({**_state(2), "grid": np.arange(12, dtype=np.float32)})  # the wrong shape
+    j.close()
+    (tmp_path / "snapshot-000001.npz").write_bytes(older)  # as if the mapper died before removing it
+    taken: list[str] = []
+
+    def load(state: dict[str, np.ndarray]) -> None:
+        if state["grid"].shape != (3, 4):
+            msg = f"grid must be (3, 4), got {state['grid'].shape}"
+            raise SnapshotError(msg)
+        taken.append(str(state["meta"]))
+
+    r = Journal(tmp_path, fsync=False)
+    state, _, notes = r.recover(load)
+    r.close()
+    assert state is not None and taken == ['{"n": 1}'] and r.generation == 1
+    np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
+    assert notes == ["snapshot 2 unusable (grid must be (3, 4), got (12,)); trying an older one"]
+
+    def other_mapper(state: dict[str, np.ndarray]) -> None:
+        msg = "this mapper fuses by union"
+        raise ValueError(msg)
+
+    with pytest.raises(ValueError, match="fuses by union"):
+        Journal(tmp_path, fsync=False).recover(other_mapper)
 
 
 _SNAPSHOT_ON_A_FULL_DISK = """
