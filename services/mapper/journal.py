@@ -11,15 +11,16 @@ Files in ``<out>/state/``:
   the rename is on disk too. Once it is there, journal ``g`` starts (a new journal's folder entry
   is fsynced with its header, unless fsync is disabled) and the older files go.
 
-Recovery reads the newest snapshot that loads, then its generation's journal; a torn or corrupt
-last record (short, or a CRC that does not match) ends the journal: it is reported, cut off, and
-appending goes on after the last good record. A record further in that fails its CRC while a
-whole, matching record follows it (damage on the medium, not a torn write) is skipped and reported,
-so the acknowledged records after it are not cut off with it. A snapshot that does not load (short,
-or a member failing its CRC), or whose members read but cannot be the mapper's state (the mapper's
-``load`` raises :class:`SnapshotError`: an array missing or of the wrong shape or dtype), is
-reported and an older one tried. A journal of another format version is refused with a clear
-message, never misread.
+Recovery reads the newest snapshot that loads, then its generation's journal and those of newer
+generations (there after a newer snapshot that did not load: their records came after it); a torn
+or corrupt last record (short, or a CRC that does not match) ends a journal: it is reported, cut
+off, and appending goes on after the last good record of the newest. A record further in that
+fails its CRC while a whole, matching record follows it (damage on the medium, not a torn write)
+is skipped and reported, so the acknowledged records after it are not cut off with it. A snapshot
+that does not load (short, or a member failing its CRC), or whose members read but cannot be the
+mapper's state (the mapper's ``load`` raises :class:`SnapshotError`: an array missing or of the
+wrong shape or dtype), is reported and an older one tried. A journal of another format version is
+refused with a clear message, never misread.
 """
 
 from __future__ import annotations
@@ -153,20 +154,27 @@ class Journal:
                 continue
             state, self.generation = arrays, g
             break
+        # the journals from the snapshot's generation on: more than one where newer snapshots were
+        # passed over (each of those is an older one with the journals before it, so the records of
+        # the newer journals, acknowledged, come after them)
         journals = [g for g in self._generations("journal") if g >= self.generation]
         if state is None and journals:
             self.generation = journals[0]
-        path = self._path("journal", self.generation)
         records: list[bytes] = []
-        if path.exists():
-            records, good, problem = read_journal(path)
+        for g in journals or [self.generation]:
+            path = self._path("journal", g)
+            if not path.exists():
+                continue
+            got, good, problem = read_journal(path)
             if problem and good < path.stat().st_size:
-                notes.append(f"{problem}: cut off after {len(records)} good records")
+                notes.append(f"{problem}: cut off after {len(got)} good records")
                 with path.open("r+b") as f:
                     f.truncate(good)
             elif problem:
                 notes.append(problem)
-        self._open(path)
+            records += got
+        self.generation = max([self.generation, *journals])
+        self._open(self._path("journal", self.generation))
         self.records = len(records)
         return state, records, notes
 

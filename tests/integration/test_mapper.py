@@ -386,7 +386,8 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
     """A snapshot whose members pass their CRCs but hold an array of the wrong shape or dtype (a
     writer's bug) is reported and an older one taken, as one failing its
     CRC is: here the mapper stopped after writing snapshot 2, before removing snapshot 1 and its
-    journal, and the map recovered from those is the map it had. Until 2026-12-24 such a snapshot
+    journal, and was started again and took one more frame (in journal 2); the map recovered from
+    snapshot 1 and both journals is the map it had. Until 2026-12-24 such a snapshot
     stopped the mapper at warm-up (frames, coverage), or was taken and broke it later (the raster)
     or held a wrong extent."""
     msgs = _frames()
@@ -410,9 +411,10 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
     keep.mkdir()
     for name in older:  # the same files: what m2 appends to journal 1 is in keep/ too
         os.link(state / name, keep / name)
-    first = asyncio.run(run_once("m2", msgs[3:]))  # 3 records in journal 1, then snapshot 2
+    more = _regions("d1", 3, [box(-100, 0, -80, 10)], box(-150, -50, -50, 50))  # 200 m2 more
+    first = asyncio.run(run_once("m2", [*msgs[3:], more]))  # 3 records in journal 1, snapshot 2, 1 record
     assert sorted(p.name for p in state.iterdir()) == ["journal-000002.log", "snapshot-000002.npz"]
-    for name in older:  # as if m2 had stopped before removing them
+    for name in older:  # as if m2 had stopped before removing them, and been started again
         os.rename(keep / name, state / name)
     path = state / "snapshot-000002.npz"
     with np.load(path, allow_pickle=False) as z:
@@ -425,7 +427,7 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
     before, after = first.maps["crowd"], second.maps["crowd"]
     assert before.published is not None and after.published is not None
     assert (after.version, after.sources) == (before.version, before.sources) and after.version >= 1
-    assert after.published.area_m2 == pytest.approx(AREA, abs=1.0)
+    assert after.published.area_m2 == pytest.approx(AREA + 200.0, abs=1.0)
     assert after.published.area_m2 == pytest.approx(before.published.area_m2, abs=1e-6)
     assert isinstance(after.fusion, EvidenceFusion) and isinstance(before.fusion, EvidenceFusion)
     np.testing.assert_array_equal(after.fusion.logodds, before.fusion.logodds)

@@ -220,7 +220,7 @@ def test_a_snapshot_its_loader_refuses_is_reported_and_an_older_one_tried(tmp_pa
     r = Journal(tmp_path, fsync=False)
     state, _, notes = r.recover(load)
     r.close()
-    assert state is not None and taken == ['{"n": 1}'] and r.generation == 1
+    assert state is not None and taken == ['{"n": 1}'] and r.generation == 2  # appending in journal 2
     np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
     assert notes == ["snapshot 2 unusable (grid must be (3, 4), got (12,)); trying an older one"]
 
@@ -230,6 +230,41 @@ def test_a_snapshot_its_loader_refuses_is_reported_and_an_older_one_tried(tmp_pa
 
     with pytest.raises(ValueError, match="fuses by union"):
         Journal(tmp_path, fsync=False).recover(other_mapper)
+
+
+def test_passing_over_a_snapshot_replays_every_journal_after_the_older_one(tmp_path: Path) -> None:
+    """Snapshot 2 is snapshot 1 with journal 1's records: passed over, snapshot 1 is taken with
+    journal 1 and journal 2, whose records came after snapshot 2 and were acknowledged, in order;
+    appending goes on in journal 2 and the next snapshot starts generation 3. Until 2026-12-24 only
+    journal 1 was replayed: journal 2's records were lost, and came back after the next snapshot 2
+    was written over the first (its journal, appended to, still held them)."""
+    j = Journal(tmp_path, fsync=False)
+    j.recover()
+    j.append(b"0")
+    j.snapshot(_state(1))
+    j.append(b"a")
+    j.append(b"b")
+    kept = {name: (tmp_path / name).read_bytes() for name in ("snapshot-000001.npz", "journal-000001.log")}
+    j.snapshot(_state(2))
+    j.append(b"c")
+    j.close()
+    for name, data in kept.items():  # as if the mapper died before removing them
+        (tmp_path / name).write_bytes(data)
+    newest = tmp_path / "snapshot-000002.npz"
+    data = bytearray(newest.read_bytes())
+    data[data.index(_state(2)["grid"].tobytes()) + 5] ^= 0x01  # a member fails its CRC
+    newest.write_bytes(bytes(data))
+    r = Journal(tmp_path, fsync=False)
+    state, records, notes = r.recover()
+    assert state is not None and str(state["meta"]) == '{"n": 1}'
+    assert records == [b"a", b"b", b"c"] and r.records == 3
+    assert len(notes) == 1 and "snapshot 2 unreadable" in notes[0]
+    r.append(b"d")
+    r.snapshot(_state(3))
+    r.append(b"e")
+    r.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000003.log", "snapshot-000003.npz"]
+    assert Journal(tmp_path).recover()[1] == [b"e"]
 
 
 _SNAPSHOT_ON_A_FULL_DISK = """
