@@ -144,13 +144,13 @@ class Journal:
                 with np.load(self._path("snapshot", g), allow_pickle=False) as z:
                     arrays = {k: z[k] for k in z.files}
             except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # a bad member's CRC: BadZipFile
-                notes.append(f"snapshot {g} unreadable ({err}); trying an older one")
+                notes.append(f"snapshot {g} unreadable ({err}); {self._set_aside(g)}trying an older one")
                 continue
             try:
                 if load is not None:
                     load(arrays)
             except SnapshotError as err:  # read, with its CRCs, but not a state: as if it did not read
-                notes.append(f"snapshot {g} unusable ({err}); trying an older one")
+                notes.append(f"snapshot {g} unusable ({err}); {self._set_aside(g)}trying an older one")
                 continue
             state, self.generation = arrays, g
             break
@@ -177,6 +177,18 @@ class Journal:
         self._open(self._path("journal", self.generation))
         self.records = len(records)
         return state, records, notes
+
+    def _set_aside(self, g: int) -> str:
+        """Rename snapshot ``g``, passed over, to ``<name>.unusable``: neither read again nor deleted
+        with the older generations at the next snapshot (it may be the only copy of the map before
+        its journal, for someone to look at). What was done, for the notes."""
+        path = self._path("snapshot", g)
+        aside = path.with_name(path.name + ".unusable")
+        try:
+            os.replace(path, aside)
+        except OSError as err:
+            return f"not set aside ({err}); "
+        return f"kept as {aside.name}; "
 
     def _open(self, path: Path) -> None:
         new = not path.exists() or path.stat().st_size == 0

@@ -72,4 +72,5 @@ def test_a_snapshot_whose_frames_are_not_seqs_and_stamps_is_refused_never_misrea
         asyncio.run(mapper.warm_up())
     mapper.journal.close()
     assert mapper.seen == {} and mapper.maps == {}
-    assert re.search(f"snapshot 1 unusable \\({key} must be {want}\\); trying an older one", caplog.text)
+    assert re.search(f"snapshot 1 unusable \\({key} must be {want}\\); kept as snapshot-000001.npz.unusable; "
+                     "trying an older one", caplog.text)  # fmt: skip

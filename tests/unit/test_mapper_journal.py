@@ -157,9 +157,17 @@ def test_an_unreadable_snapshot_is_reported(tmp_path: Path) -> None:
     j.append(b"r")
     j.close()
     (tmp_path / "snapshot-000001.npz").write_bytes(b"garbage")
-    state, _, notes = Journal(tmp_path).recover()
+    r = Journal(tmp_path, fsync=False)
+    state, _, notes = r.recover()
     assert state is None
-    assert any("snapshot 1 unreadable" in n for n in notes)
+    assert any("snapshot 1 unreadable" in n and "kept as snapshot-000001.npz.unusable" in n for n in notes)
+    # set aside, not deleted with the older generations by the next snapshot: it may be the only
+    # copy of the map before its journal
+    r.snapshot(_state(2))
+    r.close()
+    assert (tmp_path / "snapshot-000001.npz.unusable").read_bytes() == b"garbage"
+    assert not (tmp_path / "snapshot-000001.npz").exists()
+    assert Journal(tmp_path).recover()[2] == []  # not read again
 
 
 def test_a_corrupt_record_inside_the_journal_is_skipped_and_the_good_ones_after_it_are_kept(tmp_path: Path) -> None:
@@ -222,7 +230,8 @@ def test_a_snapshot_its_loader_refuses_is_reported_and_an_older_one_tried(tmp_pa
     r.close()
     assert state is not None and taken == ['{"n": 1}'] and r.generation == 2  # appending in journal 2
     np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
-    assert notes == ["snapshot 2 unusable (grid must be (3, 4), got (12,)); trying an older one"]
+    assert notes == ["snapshot 2 unusable (grid must be (3, 4), got (12,)); kept as snapshot-000002.npz.unusable; "
+                     "trying an older one"]  # fmt: skip
 
     def other_mapper(state: dict[str, np.ndarray]) -> None:
         msg = "this mapper fuses by union"
@@ -263,7 +272,9 @@ def test_passing_over_a_snapshot_replays_every_journal_after_the_older_one(tmp_p
     r.snapshot(_state(3))
     r.append(b"e")
     r.close()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000003.log", "snapshot-000003.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "journal-000003.log", "snapshot-000002.npz.unusable", "snapshot-000003.npz"
+    ]  # fmt: skip
     assert Journal(tmp_path).recover()[1] == [b"e"]
 
 
