@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import socket
-
 import pytest
 
 from common.config import BusConfig
+from tests.ports import free_port
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+__all__ = ["endpoint", "free_port", "peer_cfg"]
 
 
 @pytest.fixture

@@ -38,9 +38,7 @@ KINDS: dict[str, type[Message]] = {"gps": Gps, "gimbal": Gimbal, "camera": Camer
 
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port(socket.SOCK_DGRAM)
 
 
 class Harness:

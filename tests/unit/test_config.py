@@ -279,11 +279,9 @@ def test_two_names_of_one_bus_field_that_disagree_are_refused() -> None:
 
 
 def _free_port() -> int:
-    import socket
+    from tests.ports import free_port
 
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port()
 
 
 def test_no_router_names_the_endpoint_tried_without_zenohs_source_path(capsys: pytest.CaptureFixture[str]) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import urllib.request
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from common.sim.flight import Telemetry
 from common.telemetry import read_track
 from services.analyzer.overlay import Overlay, compose
 from services.sources.replay import telemetry_messages
+from tests.ports import free_port
 
 
 def _heatmap() -> Heatmap:
@@ -33,9 +33,7 @@ def test_the_overlay_colours_exactly_the_cells_called_crowd() -> None:
 
 
 def test_the_overlay_serves_the_newest_frame_over_http_and_writes_pngs(tmp_path: Path) -> None:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     ov = Overlay(port=port, directory=str(tmp_path))
     ov.start()
     try:
