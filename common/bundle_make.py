@@ -215,11 +215,32 @@ def _camera(track: Track, video: VideoInfo, opts: MakeOptions, notes: list[str])
             "--sensor W H --focal F, or --focal35 F"
         )
         raise BundleError(msg)
+    if h > w:
+        notes.append(_portrait_note(w, h, sensor))
     pinhole = Camera.from_sensor(spec["focal_mm"], spec["sensor_w_mm"], spec["sensor_h_mm"], w, h)
     out: dict[str, Any] = {"width": w, "height": h, **spec, "focal_mm35": pinhole.focal35()}
     out["model"] = model
     out["source"] = source
     return out
+
+
+def _portrait_note(w: int, h: int, sensor: tuple[float, float] | None) -> str:
+    """What a portrait frame was taken as. Two cameras make one: a camera turned on its gimbal (DJI
+    Mini 3 Pro and Mini 4 Pro, "True Vertical Shooting": the whole sensor, its long side vertical)
+    and a centred crop of a landscape sensor, whose field of view across is about a third narrower
+    (for a 4:3 sensor). The sensor is taken as given (``--sensor W H`` in the frame's orientation;
+    the table's cameras, which cannot turn, are landscape), and a 35 mm equivalent alone as the
+    turned camera, the drones that shoot portrait video natively; the note names the other choice."""
+    if sensor is None:
+        return (f"portrait frames ({w}x{h}) from a 35 mm-equivalent focal length: taken as a 4:3 sensor turned "
+                "for portrait video (True Vertical Shooting, DJI Mini 3/4 Pro); for a crop of a landscape "
+                "sensor give --sensor W H (or --camera)")  # fmt: skip
+    sw, sh = sensor
+    if sw > sh:
+        return (f"portrait frames ({w}x{h}) from a landscape sensor ({sw:g} x {sh:g} mm): taken as a centred crop "
+                f"of its full height; for a camera turned for portrait video (True Vertical Shooting, DJI Mini "
+                f"3/4 Pro) give the sensor turned, --sensor {sh:g} {sw:g}")  # fmt: skip
+    return f"portrait frames ({w}x{h}) from a sensor given turned ({sw:g} x {sh:g} mm): a camera turned for portrait"
 
 
 @dataclass(frozen=True)

@@ -284,6 +284,33 @@ def test_the_srt_focal_len_gives_the_same_camera_with_or_without_the_camera_tabl
     assert plain.fov_deg()[0] == pytest.approx(2 * math.degrees(math.atan(80 / (24.0 * 200 / 43.2666))), rel=1e-4)
 
 
+def test_portrait_video_says_which_camera_it_was_taken_as_and_a_turned_sensor_agrees_with_the_srt_alone(
+    tmp_path: Path,
+) -> None:
+    """A portrait frame comes from a camera turned on its gimbal (True Vertical Shooting) or from a
+    crop of a landscape sensor, about a third narrower across: the SRT's focal_len alone is taken as
+    the turned camera, a landscape sensor given as the crop, and the note says so and how to give the
+    other; the sensor given turned is the same camera as the SRT alone."""
+    video, srt = _flight(tmp_path, frames=4, size=(90, 160))
+    runs = {"plain": {}, "landscape": {"sensor_mm": (6.4, 4.8)}, "turned": {"sensor_mm": (4.8, 6.4)}}
+    cams, notes = {}, {}
+    for name, kw in runs.items():
+        make_bundle(_opts(tmp_path / name, video, srt, **kw))
+        meta = json.loads((tmp_path / name / "bundle" / "bundle.json").read_text())
+        notes[name] = [n for n in meta["warnings"] if n.startswith("portrait frames")]
+        cams[name] = camera_for_frame(load_bundle(tmp_path / name / "bundle").camera, 90, 160)
+    assert cams["turned"].fx == pytest.approx(cams["plain"].fx, rel=1e-9)
+    assert cams["landscape"].fx == pytest.approx(cams["plain"].fx * 4 / 3, rel=1e-9)  # the crop: narrower
+    (plain,), (landscape,), (turned,) = notes["plain"], notes["landscape"], notes["turned"]
+    assert "turned" in plain and "give --sensor W H" in plain
+    assert "crop" in landscape and "--sensor 4.8 6.4" in landscape
+    assert "turned" in turned
+    (tmp_path / "wide").mkdir()
+    make_bundle(_opts(tmp_path / "wide", *_flight(tmp_path / "wide", frames=4), sensor_mm=(6.4, 4.8)))
+    wide = json.loads((tmp_path / "wide" / "bundle" / "bundle.json").read_text())["warnings"]
+    assert not [n for n in wide if n.startswith("portrait frames")]  # a landscape frame has none
+
+
 def test_bundle_check_reads_the_truth_as_process_scores_it(tmp_path: Path) -> None:
     """A truth that is JSON but no GeoJSON (here a list) was an AttributeError traceback in `bundle
     check`, and `semmap process` failed on it only after the whole run."""
