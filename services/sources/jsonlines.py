@@ -230,6 +230,26 @@ class _Connections:
             writer.transport.abort()
             raise
 
+    async def closed(self, writer: asyncio.StreamWriter) -> None:
+        """Close the connection once its answers are sent, waiting at most ``idle_s`` for them (0:
+        for good); then it is cut (``abort``), counted ``<prefix>.connections_unread``. Its place is
+        free only once the socket is gone. ``close()`` alone waits for the answers still unsent to
+        be sent, for good: a client that read none of them (fewer than the 64 KiB that make
+        :meth:`drained` wait) kept its socket and their bytes after its place was counted free, so
+        any number of them could."""
+        writer.close()
+        try:
+            if self.idle_s <= 0:
+                await writer.wait_closed()
+            else:
+                await asyncio.wait_for(writer.wait_closed(), self.idle_s)
+        except TimeoutError:
+            self.counters.inc(f"{self.prefix}.connections_unread")
+            log.info("%s: a client that took no answer for %g s is disconnected", self.prefix, self.idle_s)
+            writer.transport.abort()
+        except OSError:  # gone meanwhile (a reset): closed
+            pass
+
 
 async def serve_tcp(
     host: str, port: int, drone: str, counters: Counters, publish: Publish, max_line: int,
@@ -397,7 +417,9 @@ async def serve_http(
         except TimeoutError:
             pass  # counted and logged by within_idle or drained
         finally:
-            conns.open -= 1
-            writer.close()
+            try:
+                await conns.closed(writer)  # the answers still unsent go first, within idle_s
+            finally:
+                conns.open -= 1
 
     return await asyncio.start_server(client, host, port, limit=16384)

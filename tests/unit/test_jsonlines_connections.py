@@ -195,3 +195,52 @@ def test_an_http_client_that_never_reads_its_answers_is_cut_after_idle_s_and_its
             await web.wait_closed()
 
     asyncio.run(main())
+
+
+def test_an_http_connection_closed_with_answers_unread_is_cut_after_idle_s_not_kept_unseen() -> None:
+    """A client that sends requests, reads no answer and stays connected, its unread answers fewer
+    than the 64 KiB that make the server wait for them: once its connection ends (cut after idle_s
+    of silence, or after a ``Connection: close`` request) the socket is cut within idle_s. close()
+    alone waited for those answers to be sent, for good: the socket and their bytes stayed, unseen,
+    while its place was counted free, so such clients held any number of sockets past
+    max_connections."""
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        counters = Counters()
+        web = await serve_http("127.0.0.1", 0, "d1", counters, lambda m: True, 1 << 16, 1, 0.3)
+        web.sockets[0].setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # (taken by the accepted ones)
+        socks: list[socket.socket] = []
+        try:
+            for i, last in enumerate([b"", b"GET / HTTP/1.1\r\nConnection: close\r\n\r\n"] * 2):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                socks.append(sock)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+                sock.setblocking(False)
+                await loop.sock_connect(sock, ("127.0.0.1", _port(web)))
+                # ~35 kB of answers: past both sockets' buffers, under the 64 KiB drained() waits on
+                await loop.sock_sendall(sock, 250 * b"GET / HTTP/1.1\r\n\r\n" + last)
+                if not last:  # the silent one: cut for its silence first
+                    await _until(lambda i=i: counters.get("http.connections_idle") == i // 2 + 1)
+                # the server's socket goes: what the client sends gets a reset
+                async with asyncio.timeout(10.0):
+                    while True:
+                        try:
+                            await loop.sock_sendall(sock, b"GET / HTTP/1.1\r\n\r\n")
+                        except (ConnectionResetError, BrokenPipeError):
+                            break
+                        await asyncio.sleep(0.01)
+                assert counters.get("http.connections_unread") == i + 1
+            # every place was freed once its socket had gone, and is free now
+            reader, writer = await asyncio.open_connection("127.0.0.1", _port(web))
+            writer.write(b"GET / HTTP/1.1\r\nConnection: close\r\n\r\n")
+            assert (await asyncio.wait_for(reader.read(), 10.0)).startswith(b"HTTP/1.1 200 OK\r\n")
+            writer.close()
+            assert counters.get("http.connections_refused") == 0
+        finally:
+            for sock in socks:
+                sock.close()
+            web.close()
+            await web.wait_closed()
+
+    asyncio.run(main())
