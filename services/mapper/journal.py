@@ -140,10 +140,17 @@ class Journal:
         notes: list[str] = []
         state = None
         for g in reversed(self._generations("snapshot")):
+            path = self._path("snapshot", g)
             try:
-                with np.load(self._path("snapshot", g), allow_pickle=False) as z:
+                with np.load(path, allow_pickle=False) as z:
                     arrays = {k: z[k] for k in z.files}
-            except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # a bad member's CRC: BadZipFile
+            except OSError as err:
+                # the file could not be read (EIO, EACCES, EMFILE: maybe for a moment), which says
+                # nothing of what it holds: passed over, the mapper would go on from an older state
+                # and its next snapshots would keep that one. The mapper stops, naming it.
+                msg = f"snapshot {path} could not be read ({err}); move it aside to start without it"
+                raise JournalError(msg) from err
+            except (ValueError, EOFError, zipfile.BadZipFile) as err:  # a bad member's CRC: BadZipFile
                 notes.append(f"snapshot {g} unreadable ({err}); {self._set_aside(g)}trying an older one")
                 continue
             try:
@@ -158,6 +165,11 @@ class Journal:
         # passed over (each of those is an older one with the journals before it, so the records of
         # the newer journals, acknowledged, come after them)
         journals = [g for g in self._generations("journal") if g >= self.generation]
+        if state is not None and journals and journals[0] != self.generation:
+            # a snapshot passed over after a crash between snapshot()'s deletions: the journal of
+            # the one taken went, the records between it and the next snapshot with it
+            notes.append(f"journal {self.generation} missing: the records after snapshot {self.generation}, "
+                         f"before snapshot {journals[0]}, are lost, if it had any")  # fmt: skip
         if state is None and journals:
             self.generation = journals[0]
         records: list[bytes] = []

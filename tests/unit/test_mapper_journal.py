@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 from pathlib import Path
@@ -170,6 +171,47 @@ def test_an_unreadable_snapshot_is_reported(tmp_path: Path) -> None:
     assert Journal(tmp_path).recover()[2] == []  # not read again
 
 
+def test_a_snapshot_that_cannot_be_read_for_an_io_error_stops_the_recovery_and_stays_where_it_is(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An I/O error (EIO, EACCES, too many open files) says nothing of what the snapshot holds:
+    passed over, the mapper went on from an older state (or the journal alone) and set the good
+    snapshot aside. It stops instead, naming the file."""
+    j = Journal(tmp_path, fsync=False)
+    j.recover()
+    j.snapshot(_state(1))
+    j.close()
+    real_load = np.load
+
+    def load(path: object, *args: object, **kw: object) -> object:
+        if str(path).endswith("snapshot-000001.npz"):
+            raise OSError(errno.EIO, "Input/output error")
+        return real_load(path, *args, **kw)  # type: ignore[call-overload]
+
+    monkeypatch.setattr("services.mapper.journal.np.load", load)
+    with pytest.raises(JournalError, match=r"snapshot-000001\.npz could not be read .*Input/output error"):
+        Journal(tmp_path, fsync=False).recover()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000001.log", "snapshot-000001.npz"]
+
+
+def test_an_older_snapshot_taken_without_its_journal_says_its_records_are_lost(tmp_path: Path) -> None:
+    """A crash between snapshot()'s deletions (the journals go first) and then an unusable newest
+    snapshot: snapshot 1 is taken without journal 1, whose records are lost; it was not said."""
+    j = Journal(tmp_path, fsync=False)
+    j.recover()
+    j.snapshot(_state(1))
+    older = (tmp_path / "snapshot-000001.npz").read_bytes()
+    j.append(b"a")
+    j.snapshot(_state(2))
+    j.append(b"b")
+    j.close()
+    (tmp_path / "snapshot-000001.npz").write_bytes(older)  # its journal deleted, the snapshot not yet
+    (tmp_path / "snapshot-000002.npz").write_bytes(b"garbage")
+    state, records, notes = Journal(tmp_path, fsync=False).recover()
+    assert state is not None and str(state["meta"]) == '{"n": 1}' and records == [b"b"]
+    assert "journal 1 missing: the records after snapshot 1, before snapshot 2, are lost, if it had any" in notes
+
+
 def test_a_corrupt_record_inside_the_journal_is_skipped_and_the_good_ones_after_it_are_kept(tmp_path: Path) -> None:
     payloads = _payloads(5)
     path = _write(tmp_path, payloads)
@@ -230,8 +272,11 @@ def test_a_snapshot_its_loader_refuses_is_reported_and_an_older_one_tried(tmp_pa
     r.close()
     assert state is not None and taken == ['{"n": 1}'] and r.generation == 2  # appending in journal 2
     np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
-    assert notes == ["snapshot 2 unusable (grid must be (3, 4), got (12,)); kept as snapshot-000002.npz.unusable; "
-                     "trying an older one"]  # fmt: skip
+    assert notes == [
+        "snapshot 2 unusable (grid must be (3, 4), got (12,)); kept as snapshot-000002.npz.unusable; "
+        "trying an older one",
+        "journal 1 missing: the records after snapshot 1, before snapshot 2, are lost, if it had any",  # it was deleted
+    ]
 
     def other_mapper(state: dict[str, np.ndarray]) -> None:
         msg = "this mapper fuses by union"
