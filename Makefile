@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 # pytest-xdist workers for `make test`: the suite waits on sockets and child processes about half
-# its time, so two workers on 2 cores take about 0.65 of one's time (docs/benchmarks.md)
+# its time, so two workers on 2 cores take about 0.55 of one's time (docs/design.md, make test)
 TEST_WORKERS ?= 2
 
 .PHONY: demo test lint bench clean

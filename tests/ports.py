@@ -18,7 +18,9 @@ __all__ = ["free_port"]
 _FIRST, _SPAN, _WORKERS = 20000, 1500, 8  # ports 20000-31999
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
 _base = _FIRST + _SPAN * (int(_worker[2:]) % _WORKERS if _worker[2:].isdigit() else 0)
-_turn = itertools.count()
+# from a place of this process's own: two test sessions at once (two checkouts) do not walk the
+# range in step, each handed the port the other is about to bind
+_turn = itertools.count(os.getpid() % _SPAN)
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:

@@ -55,7 +55,7 @@ class AnalyzerSettings:
     )
     handover_bytes: int = field(
         default=PARKED_BYTES,
-        metadata={"help": "bytes of frames kept for a handover, all drones together (the oldest go first)"},
+        metadata={"help": "bytes of frames kept for a handover, all drones together (the first kept goes first)"},
     )
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}

@@ -66,7 +66,7 @@ class ProjectorSettings:
     )
     handover_bytes: int = field(
         default=PARKED_BYTES,
-        metadata={"help": "bytes of heatmaps kept for a handover, all streams together (the oldest go first)"},
+        metadata={"help": "bytes of heatmaps kept for a handover, all streams together (the first kept goes first)"},
     )
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
