@@ -16,8 +16,14 @@ drop once they reached it. The receiver counts them on the loop, at the next flu
 overflow (``received`` and ``dropped.*`` keep their meaning). Items of at most ``max_groups``
 groups wait per receiver; one of a further group is dropped and counted by the receiver as such
 (the groups come from the network: a flood of new drone ids staged an item each, however many).
-Plain calls (control records,
-liveliness changes, query replies) are not bounded: they are small and must not be lost.
+And at most ``max_bytes`` of payload wait per receiver, its groups together: beyond that the
+oldest staged item of the group staging the most bytes is dropped until the new one fits
+(``drops_oldest``), or the new one refused, as the receiver does with what it holds; an item is
+staged whatever its size where nothing of its receiver is staged, as the receiver takes one into
+an empty queue; counted by the receiver on the loop as its own overflow too. Until 2026-12-24 the
+bounds were in items only: 32 raw 1080p frames (6.2 MB each) of each of 256 drones, 50 GB, could
+wait here on top of what the receiver held. Plain calls (control records, liveliness changes, query
+replies) are not bounded: they are small and must not be lost.
 
 Once the loop is closed, what Zenoh still hands over (a late reply, a sample, a liveliness change)
 is dropped and counted (:meth:`Bridge.stats` ``late``): ``call_soon_threadsafe`` would raise on
@@ -28,12 +34,13 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import heapq
 import logging
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
-__all__ = ["Bridge", "Receiver"]
+__all__ = ["Bridge", "GroupBytes", "Receiver"]
 
 log = logging.getLogger(__name__)
 
@@ -45,11 +52,15 @@ class Receiver(Protocol):
 
     maxsize: int
     max_groups: int
+    max_bytes: int
 
     @property
     def drops_oldest(self) -> bool: ...
 
     def group_of(self, item: Any) -> str: ...
+
+    def size_of(self, item: Any) -> int:
+        """The payload bytes of ``item`` (any thread)."""
 
     def put(self, item: Any) -> None: ...
 
@@ -59,15 +70,74 @@ class Receiver(Protocol):
     def refused_groups(self, count: int) -> None:
         """``count`` items of groups beyond ``max_groups`` were dropped before ``put`` (on the loop)."""
 
+    def dropped_for_bytes(self, count: int) -> None:
+        """``count`` items were dropped (or refused) under ``max_bytes`` before ``put`` (on the loop)."""
+
+
+class GroupBytes:
+    """Payload bytes held per group, their total, and the group holding the most.
+
+    The most is found in a heap, O(log n) a change, where a scan of 4,096 groups (the projector's
+    streams) took 160 us an item. A group's entries go stale as its bytes change (each change
+    pushes a new one, the heap is rebuilt when stale entries outnumber the live ones); of groups
+    holding as much, the one whose bytes changed longest ago comes first. A group holding no bytes
+    is not kept. Not thread-safe: the owner's lock or thread.
+    """
+
+    def __init__(self) -> None:
+        self.total = 0
+        self._of: dict[str, tuple[int, int]] = {}  # group -> (bytes, tick of its live heap entry)
+        self._heap: list[tuple[int, int, str]] = []  # (-bytes, tick, group), stale ones included
+        self._tick = 0
+
+    def add(self, group: str, n: int) -> None:
+        self.total += n
+        self._set(group, self.get(group) + n)
+
+    def remove(self, group: str, n: int) -> None:
+        self.total -= n
+        self._set(group, self.get(group) - n)
+
+    def discard(self, group: str) -> None:
+        """Forget ``group`` and its bytes (all its items went)."""
+        n, _ = self._of.pop(group, (0, 0))
+        self.total -= n
+
+    def get(self, group: str) -> int:
+        return self._of.get(group, (0, 0))[0]
+
+    def largest(self) -> str | None:
+        """The group holding the most bytes; None when none holds any."""
+        heap = self._heap
+        while heap:
+            _, tick, group = heap[0]
+            if self._of.get(group, (0, 0))[1] == tick:
+                return group
+            heapq.heappop(heap)  # stale
+        return None
+
+    def _set(self, group: str, n: int) -> None:
+        if n <= 0:
+            self._of.pop(group, None)
+            return
+        self._tick += 1
+        self._of[group] = (n, self._tick)
+        heapq.heappush(self._heap, (-n, self._tick, group))
+        if len(self._heap) > 2 * len(self._of) + 64:
+            self._heap = [(-b, t, g) for g, (b, t) in self._of.items()]
+            heapq.heapify(self._heap)
+
 
 class _Entry:
-    """One staged call; ``fn`` is None once dropped (its payload released)."""
+    """One staged call; ``fn`` is None once dropped (its payload released); ``size`` the payload
+    bytes of a bounded receiver's item (0 for a plain call)."""
 
-    __slots__ = ("args", "fn")
+    __slots__ = ("args", "fn", "size")
 
-    def __init__(self, fn: Callable[..., object], args: tuple[Any, ...]) -> None:
+    def __init__(self, fn: Callable[..., object], args: tuple[Any, ...], size: int = 0) -> None:
         self.fn: Callable[..., object] | None = fn
         self.args = args
+        self.size = size
 
 
 class Bridge:
@@ -81,8 +151,13 @@ class Bridge:
         self._groups: dict[Receiver, dict[str, collections.deque[_Entry]]] = {}
         self._dropped: dict[Receiver, dict[str, int]] = {}
         self._refused: dict[Receiver, int] = {}  # per receiver: items of groups beyond its max_groups
+        # per bounded receiver: the payload bytes staged per group, and the items dropped for its max_bytes
+        self._bytes: dict[Receiver, GroupBytes] = {}
+        self._over_bytes: dict[Receiver, int] = {}
         self._live = 0  # entries in _fifo not dropped
         self._peak = 0
+        self._staged_bytes = 0  # payload bytes of the live entries of bounded receivers
+        self._bytes_peak = 0
         self._late = 0
         self._scheduled = False
         self._loop_closed = False
@@ -99,9 +174,11 @@ class Bridge:
 
     def offer(self, receiver: Receiver, item: Any) -> None:
         """``receiver.put(item)`` on the loop, like :meth:`call`, but with at most
-        ``receiver.maxsize`` items of the item's group staged (any thread)."""
+        ``receiver.maxsize`` items of the item's group, items of at most ``receiver.max_groups``
+        groups and at most ``receiver.max_bytes`` of payload staged (any thread)."""
         try:
             group = receiver.group_of(item)
+            size = receiver.size_of(item)
         except Exception:  # its error is for the loop, where put raises it, as before
             self.call(receiver.put, item)
             return
@@ -110,37 +187,63 @@ class Bridge:
                 return
             groups = self._groups.setdefault(receiver, {})
             staged = groups.get(group)
-            if staged is None:
-                if len(groups) >= receiver.max_groups:  # (items are staged: a flush is pending to count it)
-                    self._refused[receiver] = self._refused.get(receiver, 0) + 1
-                    return
-                staged = groups[group] = collections.deque()
-            if len(staged) >= receiver.maxsize:
+            if staged is None and len(groups) >= receiver.max_groups:
+                # (items are staged: a flush is pending to count it)
+                self._refused[receiver] = self._refused.get(receiver, 0) + 1
+                return
+            held = self._bytes.setdefault(receiver, GroupBytes())
+            if staged is not None and len(staged) >= receiver.maxsize:
                 dropped = self._dropped.setdefault(receiver, {})
                 dropped[group] = dropped.get(group, 0) + 1
                 if not receiver.drops_oldest:
                     return  # refused; a flush is pending (items are staged): it counts this one
-                oldest = staged.popleft()
-                oldest.fn, oldest.args = None, ()
-                self._live -= 1
-                self._compact()
-            entry = _Entry(receiver.put, (item,))
+                self._drop_staged(held, staged, group)
+            if held.total > 0 and held.total + size > receiver.max_bytes:
+                # (items of the receiver are staged: a flush is pending to count what goes here)
+                if not receiver.drops_oldest:
+                    self._over_bytes[receiver] = self._over_bytes.get(receiver, 0) + 1
+                    return
+                while held.total > 0 and held.total + size > receiver.max_bytes:
+                    victim = held.largest()
+                    assert victim is not None  # (some group holds the bytes)
+                    oldest = groups[victim]
+                    self._drop_staged(held, oldest, victim)
+                    if not oldest and victim != group:  # (the item's own group keeps its place)
+                        del groups[victim]
+                    self._over_bytes[receiver] = self._over_bytes.get(receiver, 0) + 1
+            if staged is None:
+                staged = groups[group] = collections.deque()
+            entry = _Entry(receiver.put, (item,), size)
             staged.append(entry)
+            held.add(group, size)
+            self._staged_bytes += size
+            self._bytes_peak = max(self._bytes_peak, self._staged_bytes)
             self._append(entry)
             schedule = self._take_schedule()
         if schedule:
             self._schedule()
 
     def stats(self) -> dict[str, int]:
-        """Calls staged now, the most ever staged at once, and calls dropped after the loop closed."""
+        """Calls staged now, the most ever staged at once, the payload bytes of the samples staged
+        for bounded receivers now and at most, and calls dropped after the loop closed."""
         with self._lock:
-            return {"staged": self._live, "staged_peak": self._peak, "late": self._late}
+            return {"staged": self._live, "staged_peak": self._peak, "staged_bytes": self._staged_bytes,
+                    "staged_bytes_peak": self._bytes_peak, "late": self._late}  # fmt: skip
 
     # -- under the lock ------------------------------------------------------------------------
     def _append(self, entry: _Entry) -> None:
         self._fifo.append(entry)
         self._live += 1
         self._peak = max(self._peak, self._live)
+
+    def _drop_staged(self, held: GroupBytes, staged: collections.deque[_Entry], group: str) -> None:
+        """Drop the oldest of ``staged``, the entries of ``group`` (its payload released)."""
+        oldest = staged.popleft()
+        oldest.fn, oldest.args = None, ()
+        held.remove(group, oldest.size)
+        self._staged_bytes -= oldest.size
+        self._live -= 1
+        self._compact()
 
     def _take_schedule(self) -> bool:
         """Whether this caller must schedule the flush (none pending yet)."""
@@ -166,7 +269,10 @@ class Bridge:
         self._groups.clear()
         self._dropped.clear()
         self._refused.clear()
+        self._bytes.clear()
+        self._over_bytes.clear()
         self._live = 0
+        self._staged_bytes = 0
 
     def _compact(self) -> None:
         holes = len(self._fifo) - self._live
@@ -188,11 +294,16 @@ class Bridge:
             batch, self._fifo = self._fifo, collections.deque()
             dropped, self._dropped = self._dropped, {}
             refused, self._refused = self._refused, {}
+            over_bytes, self._over_bytes = self._over_bytes, {}
             self._groups = {}
+            self._bytes = {}
             self._live = 0
+            self._staged_bytes = 0
             self._scheduled = False
         for receiver, count in refused.items():
             receiver.refused_groups(count)
+        for receiver, count in over_bytes.items():
+            receiver.dropped_for_bytes(count)
         for receiver, per_group in dropped.items():
             for group, count in per_group.items():
                 receiver.dropped_before_put(group, count)

@@ -29,18 +29,24 @@ from typing import Any
 import zenoh
 from zenoh import ext as zenoh_ext
 
-from .bridge import Bridge
+from .bridge import Bridge, GroupBytes
 from .config import DEFAULT_ENDPOINT, BusConfig, ConfigError
 from .counters import Counters
 from .keys import Keys
 from .messages import Message, encode
 
-__all__ = ["Bus", "Delivery", "Intake", "Overflow", "Qos", "zenoh_config"]
+__all__ = ["MAX_BYTES", "MAX_GROUPS", "Bus", "Delivery", "Intake", "Overflow", "Qos", "zenoh_config"]
 
 log = logging.getLogger(__name__)
 
 HEARTBEAT_S = 1.0  # advanced publishers tell their newest sample number this often (loss detection)
 MAX_GROUPS = 256  # groups (drones, streams) an Intake holds items of at once, by default
+# payload bytes an Intake holds at once, its groups together, by default (and as much again staged
+# in the bridge while the loop is busy): 32 raw 1080p frames of each of 256 drones were 50 GB
+# (JPEGs 6.5 GB); 512 MiB hold the live analyzer's 2 JPEG frames (0.8 MB) of every one of 256
+# drones, the lossless replay's window (6 frames) of 111 JPEG drones or 14 raw ones, and are far
+# above what the intakes of small messages (telemetry, regions, maps, progress) hold by count
+MAX_BYTES = 512 << 20
 
 
 def zenoh_error(err: BaseException) -> str:
@@ -147,6 +153,18 @@ class Intake:
     that is from the network: before 2026-12-24 every group ever seen kept its FIFO (a drone that
     went away, a publisher inventing drone ids), and a flood of new ids queued an item each, however
     many, past every bound.
+
+    ``max_bytes`` bounds the payload bytes queued, every group together (and, apart, what the
+    bridge stages): an item that would take them past it is refused (``REJECT_NEW``, counted
+    ``.dropped.lost``), or the oldest item of the group holding the most bytes is dropped until it
+    fits (``DROP_OLDEST``, counted ``.dropped.overflow``), with one warning per episode (until the
+    intake drains). Of the group holding the most, not the oldest overall: the groups are served
+    round-robin so that one drone cannot starve the others, and by age a drone sending more, or
+    bigger, frames pushed the others' out (theirs are the older ones); so each keeps its newest, a
+    fair share of the bytes. An item is taken whatever its size into an intake that holds no
+    bytes, so one frame bigger than the bound cannot wedge a lossless stream. Until 2026-12-24 the
+    bounds were in items only: the analyzer's lossless 32 frames of each of 256 drones, 50 GB of
+    raw 1080p frames.
     """
 
     def __init__(
@@ -157,13 +175,16 @@ class Intake:
         counters: Counters,
         group: Callable[[Delivery], str] | None = None,
         max_groups: int = MAX_GROUPS,
+        max_bytes: int = MAX_BYTES,
     ) -> None:
-        if maxsize < 1 or max_groups < 1:
-            msg = f"intake {name}: maxsize and max_groups must be >= 1, got {maxsize} and {max_groups}"
+        if maxsize < 1 or max_groups < 1 or max_bytes < 1:
+            msg = (f"intake {name}: maxsize, max_groups and max_bytes must be >= 1, got {maxsize}, {max_groups}"
+                   f" and {max_bytes}")  # fmt: skip
             raise ValueError(msg)
         self.name = name
         self.maxsize = maxsize
         self.max_groups = max_groups
+        self.max_bytes = max_bytes
         self.overflow = overflow
         self.counters = counters
         self._group = group or (lambda d: "")
@@ -171,6 +192,8 @@ class Intake:
         self._fifos: collections.OrderedDict[str, collections.deque[Delivery]] = collections.OrderedDict()
         self._warned: set[str] = set()  # groups in an overflow episode (of ``_fifos``)
         self._too_many = False  # in an episode of too many groups
+        self._held = GroupBytes()  # payload bytes queued, per group
+        self._too_big = False  # in an episode of too many bytes
         self._ready = asyncio.Event()
         self._closed = False
 
@@ -182,20 +205,46 @@ class Intake:
         self.counters.inc(f"{self.name}.received")
         g = self._group(item)
         fifo = self._fifos.get(g)
-        if fifo is None:
-            if len(self._fifos) >= self.max_groups:
-                self._warned.discard(g)  # (its episode, if the bridge dropped some of it, ends here)
-                self._refused(1)
-                return
-            self._too_many = False
-            fifo = self._fifos[g] = collections.deque()
-        if len(fifo) >= self.maxsize:
+        if fifo is None and len(self._fifos) >= self.max_groups:
+            self._warned.discard(g)  # (its episode, if the bridge dropped some of it, ends here)
+            self._refused(1)
+            return
+        if fifo is not None and len(fifo) >= self.maxsize:
             self._overflowed(g, 1)
             if self.overflow is Overflow.REJECT_NEW:
                 return
-            fifo.popleft()
+            self._held.remove(g, len(fifo.popleft().payload))  # (its place in the round stays)
+        size = len(item.payload)
+        if self._held.total > 0 and self._held.total + size > self.max_bytes:
+            if self.overflow is Overflow.REJECT_NEW:
+                self._bytes_overflowed(1)
+                return
+            while self._held.total > 0 and self._held.total + size > self.max_bytes:
+                self._drop_largest(g)
+                self._bytes_overflowed(1)
+            fifo = self._fifos.get(g)
+        if fifo is None:
+            self._too_many = False
+            fifo = self._fifos[g] = collections.deque()
         fifo.append(item)
+        self._held.add(g, size)
         self._ready.set()
+
+    def _drop_largest(self, keep: str) -> None:
+        """Drop the oldest item of the group holding the most bytes; an emptied group goes, but for
+        ``keep`` (the new item's: it keeps its place in the round)."""
+        g = self._held.largest()
+        assert g is not None  # (called while some group holds bytes)
+        fifo = self._fifos[g]
+        self._held.remove(g, len(fifo.popleft().payload))
+        if not fifo and g != keep:
+            del self._fifos[g]
+            self._warned.discard(g)
+
+    @property
+    def held_bytes(self) -> int:
+        """The payload bytes queued now, every group."""
+        return self._held.total
 
     @property
     def drops_oldest(self) -> bool:
@@ -203,6 +252,9 @@ class Intake:
 
     def group_of(self, item: Delivery) -> str:
         return self._group(item)
+
+    def size_of(self, item: Delivery) -> int:
+        return len(item.payload)
 
     def dropped_before_put(self, group: str, count: int) -> None:
         """``count`` items of ``group`` that the bus's bridge dropped under this intake's bound and
@@ -222,6 +274,26 @@ class Intake:
             return
         self.counters.inc(f"{self.name}.received", count)
         self._refused(count)
+
+    def dropped_for_bytes(self, count: int) -> None:
+        """``count`` items that the bus's bridge dropped (or refused) under ``max_bytes`` before
+        they reached :meth:`put` (on the event loop's thread): counted as received and dropped, as
+        :meth:`put` counts its own."""
+        if self._closed:
+            self.counters.inc(f"{self.name}.dropped.closed", count)
+            return
+        self.counters.inc(f"{self.name}.received", count)
+        self._bytes_overflowed(count)
+
+    def _bytes_overflowed(self, count: int) -> None:
+        reason = "overflow" if self.overflow is Overflow.DROP_OLDEST else "lost"
+        self.counters.inc(f"{self.name}.dropped.{reason}", count)
+        if not self._too_big:
+            self._too_big = True
+            what = "dropping the oldest of the group holding the most" if reason == "overflow" else "refusing new items"
+            log.warning(
+                "%s: consumer too slow, %d bytes queued, the most it holds: %s", self.name, self.max_bytes, what
+            )
 
     def _refused(self, count: int) -> None:
         self.counters.inc(f"{self.name}.dropped.groups", count)
@@ -243,11 +315,14 @@ class Intake:
             return None
         g, fifo = next(iter(self._fifos.items()))
         item = fifo.popleft()
+        self._held.remove(g, len(item.payload))
         if fifo:
             self._fifos.move_to_end(g)  # round-robin: this group goes to the back
         else:  # drained: its FIFO goes (a group of a drone that went away is not kept)
             del self._fifos[g]
             self._warned.discard(g)
+            if not self._fifos:
+                self._too_big = False
         return item
 
     def get_nowait(self) -> Delivery | None:
@@ -270,6 +345,9 @@ class Intake:
         """Take every queued item of one group (e.g. all frames of one drone)."""
         fifo = self._fifos.pop(group, None)
         self._warned.discard(group)
+        self._held.discard(group)
+        if not self._fifos:
+            self._too_big = False
         return list(fifo) if fifo else []
 
     def pending(self) -> dict[str, int]:
@@ -383,8 +461,9 @@ class Bus:
         ``history`` samples per key from the advanced publishers' caches, and it detects samples it
         missed (the publishers' heartbeats) and fetches them: after a restart or a cut link it
         catches up on what was published meanwhile. Samples may then come twice: the consumer
-        deduplicates. While the event loop is busy, at most ``intake.maxsize`` samples per group wait
-        in the bridge (its policy applies there, counted by the intake when the loop comes back)."""
+        deduplicates. While the event loop is busy, at most ``intake.maxsize`` samples per group, and
+        ``intake.max_bytes`` of payload, wait in the bridge (its policy applies there, counted by the
+        intake when the loop comes back)."""
         bridge = self.bridge
         return self._declare(key_expr, lambda item: bridge.offer(intake, item), history)
 

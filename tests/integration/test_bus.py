@@ -198,6 +198,79 @@ def test_a_blocked_loop_holds_no_more_samples_than_the_intake_bound(endpoint: st
     asyncio.run(main())
 
 
+@pytest.mark.parametrize("overflow", [Overflow.DROP_OLDEST, Overflow.REJECT_NEW])
+def test_a_blocked_loop_holds_no_more_payload_bytes_than_the_intake_bound(endpoint: str, overflow: Overflow) -> None:
+    """As above, with 8 drones of 20 kB frames, 32 queued per drone (the lossless analyzer's queue),
+    and ``max_bytes`` for 10 of them: the bridge stages at most ``max_bytes`` however many drones
+    send (until 2026-12-24, 32 per drone: 5 MB here, 50 GB of raw 1080p frames of 256 drones), and
+    the intake then holds at most as much; every sample is counted."""
+    drones, per_drone, maxsize, size = 8, 100, 32, 20_000
+    n = drones * per_drone
+    max_bytes = 10 * size + 3  # ten frames, and the end marker
+
+    async def main() -> None:
+        a, b = await _pair(endpoint)
+        ping = None
+        try:
+            counters = Counters()
+            intake = Intake("frames", maxsize, overflow, counters, group=lambda d: d.key, max_bytes=max_bytes)
+            b.subscribe(b.keys.all_frames, intake)
+            keys, end = [b.keys.frame(f"d{j}") for j in range(drones)], b.keys.frame("end")
+            ping_key = b.keys.map("ping")
+            ping = b.session.declare_queryable(ping_key, lambda q: q.reply(ping_key, b"pong"))
+            for key in [*keys, end]:
+                assert await a.wait_matching(key, timeout=10.0)
+            pubs, end_pub = [a.publisher(k) for k in keys], a.publisher(end)
+            sent = threading.Event()
+
+            def publish() -> None:
+                for i in range(n):
+                    pubs[i % drones].put(i.to_bytes(4, "big") * (size // 4))
+                end_pub.put(b"end")
+                assert list(a.session.get(ping_key, timeout=10.0))
+                sent.set()
+
+            thread = threading.Thread(target=publish)
+            thread.start()
+            assert sent.wait(30.0)  # the loop blocked meanwhile
+            thread.join()
+            got: dict[str, list[int]] = {}
+
+            def take(item: Delivery) -> None:  # what was queued with it stays within the bound
+                assert intake.held_bytes + len(item.payload) <= max_bytes
+                got.setdefault(item.key, []).append(int.from_bytes(item.payload[:4], "big"))
+
+            while True:
+                item = await asyncio.wait_for(intake.get(), 10.0)
+                assert item is not None
+                if item.key == end:
+                    break
+                take(item)
+            while (item := intake.get_nowait()) is not None:
+                take(item)
+            staged = b.bridge.stats()
+            # ten frames and the end marker at most (and a plain call), where 32 of each drone waited
+            assert staged["staged_peak"] <= 10 + 2, f"{staged['staged_peak']} samples of {size} bytes staged"
+            assert staged["staged_bytes_peak"] <= max_bytes and staged["staged_bytes"] == 0
+            delivered = sum(len(v) for v in got.values())
+            assert counters.get("frames.received") == n + 1
+            reason = "overflow" if overflow is Overflow.DROP_OLDEST else "lost"
+            assert delivered + counters.get(f"frames.dropped.{reason}") == n
+            assert all(v == sorted(v) for v in got.values())
+            if overflow is Overflow.DROP_OLDEST:  # the group staging the most paid: every drone's newest kept
+                assert sorted(got) == sorted(keys)
+                assert all(v[-1] == n - drones + j for j, k in enumerate(keys) for v in [got[k]])
+            else:  # the first ten sent kept (the rest refused while they were queued)
+                assert sorted(i for v in got.values() for i in v)[:10] == list(range(10))
+        finally:
+            if ping is not None:
+                ping.undeclare()
+            await a.close()
+            await b.close()
+
+    asyncio.run(main())
+
+
 def test_a_reply_after_the_event_loop_closed_is_dropped_not_raised_on_a_zenoh_thread(
     endpoint: str, caplog: pytest.LogCaptureFixture
 ) -> None:

@@ -4,13 +4,14 @@ a callback's error, a closed loop."""
 from __future__ import annotations
 
 import asyncio
+import random
 import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
 
-from common.bridge import Bridge
+from common.bridge import Bridge, GroupBytes
 from common.bus import Delivery, Intake, Overflow
 from common.counters import Counters
 
@@ -66,7 +67,7 @@ def test_calls_and_bounded_samples_run_in_the_order_handed_over_with_one_loop_ca
     assert seen == ["t0", "a3", "a4", "t1", "b9"]
     assert c.get("frames.received") == 6 and c.get("frames.dropped.overflow") == 3
     assert [(d.key, d.payload[0]) for d in iter(frames.get_nowait, None)] == [("a", 3), ("b", 9), ("a", 4)]
-    assert bridge.stats() == {"staged": 0, "staged_peak": 5, "late": 0}
+    assert bridge.stats() == {"staged": 0, "staged_peak": 5, "staged_bytes": 0, "staged_bytes_peak": 3, "late": 0}
 
 
 def test_reject_new_refuses_beyond_the_bound_and_the_intake_counts_it_as_lost(loop: asyncio.AbstractEventLoop) -> None:
@@ -112,7 +113,7 @@ def test_after_the_loop_closed_calls_are_dropped_and_counted_not_raised(loop: as
     _from_a_thread(lambda: bridge.call(print, "never"))  # a flush pending when the loop closes
     loop.close()
     _from_a_thread(lambda: [bridge.offer(intake, _d("a", 1)), bridge.call(print, "late")])
-    assert bridge.stats() == {"staged": 0, "staged_peak": 1, "late": 3}
+    assert bridge.stats() == {"staged": 0, "staged_peak": 1, "staged_bytes": 0, "staged_bytes_peak": 0, "late": 3}
 
     fresh = asyncio.new_event_loop()
     fresh.close()
@@ -161,3 +162,187 @@ def test_the_bridge_stages_items_of_at_most_256_groups_while_the_loop_is_busy(lo
     _run_pending(loop)
     assert len(frames) == 256
     assert c.get("frames.received") == 10_000 and c.get("frames.dropped.groups") == 10_000 - 256
+
+
+# -- payload bytes: the bounds in items let 32 raw 1080p frames (6.2 MB) of each of 256 drones wait
+
+
+def _f(drone: str, i: int, size: int) -> Delivery:
+    """Frame ``i`` of ``drone``, ``size`` payload bytes (its number in the first byte)."""
+    return Delivery(drone, bytes([i]) * size, i)
+
+
+def _held(intake: Intake) -> list[tuple[str, int]]:
+    return [(d.key, d.payload[0]) for d in iter(intake.get_nowait, None)]
+
+
+def test_drop_oldest_keeps_the_bytes_queued_within_max_bytes_the_group_holding_the_most_paying(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A drone sending bigger frames loses its own oldest, not the other drones' (older) frames;
+    the newest item always goes in; one warning for the episode, which ends when the intake drains."""
+    c = Counters()
+    frames = Intake("frames", 32, Overflow.DROP_OLDEST, c, group=lambda d: d.key, max_bytes=1_000)
+    for i in range(3):
+        frames.put(_f("a", i, 100))
+        frames.put(_f("b", i, 100))
+    frames.put(_f("big", 0, 400))
+    assert frames.held_bytes == 1_000 and c.get("frames.dropped.overflow") == 0  # exactly full: kept
+    frames.put(_f("big", 1, 400))  # "big" holds the most: its oldest goes, a's and b's older ones stay
+    assert frames.held_bytes == 1_000 and c.get("frames.dropped.overflow") == 1
+    frames.put(_f("a", 3, 100))  # "big" (400) still holds the most: its only frame goes, and its turn
+    assert frames.held_bytes == 700 and frames.pending() == {"a": 4, "b": 3}
+    frames.put(_f("b", 3, 300))  # fits
+    assert frames.held_bytes == 1_000 and c.get("frames.received") == 10 and c.get("frames.dropped.overflow") == 2
+    frames.put(_f("a", 4, 200))  # now b (600) holds the most: its oldest go until 200 more fit
+    assert frames.pending() == {"a": 5, "b": 2} and frames.held_bytes == 1_000
+    assert c.get("frames.dropped.overflow") == 4
+    warned = [r for r in caplog.records if "bytes queued" in r.getMessage()]
+    assert len(warned) == 1 and "1000 bytes" in warned[0].getMessage()
+    assert _held(frames) == [("a", 0), ("b", 2), ("a", 1), ("b", 3), ("a", 2), ("a", 3), ("a", 4)]
+    assert frames.held_bytes == 0
+    frames.put(_f("a", 5, 900))
+    frames.put(_f("a", 6, 900))  # a new episode: warned again
+    assert len([r for r in caplog.records if "bytes queued" in r.getMessage()]) == 2
+    assert _held(frames) == [("a", 6)] and c.get("frames.dropped.overflow") == 5
+
+
+def test_reject_new_refuses_what_would_pass_max_bytes_but_takes_any_item_into_an_empty_intake() -> None:
+    """Lossless: nothing queued is dropped for the bound, the new item is refused (lost, the sender
+    sends it again); a frame bigger than the bound is taken when the intake is empty, so it cannot
+    wedge the stream, and the next ones wait for it to be taken."""
+    c = Counters()
+    held = Intake("held", 32, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_bytes=1_000)
+    for i in range(4):
+        held.put(_f("a", i, 300))  # the fourth would make 1,200
+    assert held.held_bytes == 900 and c.get("held.dropped.lost") == 1
+    held.put(_f("b", 0, 100))  # exactly full
+    held.put(_f("b", 1, 1))
+    assert held.pending() == {"a": 3, "b": 1} and c.get("held.dropped.lost") == 2
+    assert _held(held) == [("a", 0), ("b", 0), ("a", 1), ("a", 2)]
+    held.put(_f("a", 9, 5_000))  # bigger than the bound, into an empty intake: taken
+    held.put(_f("a", 10, 1))  # refused while it is queued
+    assert held.pending() == {"a": 1} and held.held_bytes == 5_000 and c.get("held.dropped.lost") == 3
+    assert _held(held) == [("a", 9)]
+    held.put(_f("a", 10, 300))  # sent again: taken
+    assert held.pending() == {"a": 1} and c.get("held.received") == 9 and c.get("held.dropped.lost") == 3
+
+
+def test_drop_oldest_takes_an_item_bigger_than_max_bytes_dropping_everything_else() -> None:
+    c = Counters()
+    frames = Intake("frames", 2, Overflow.DROP_OLDEST, c, group=lambda d: d.key, max_bytes=1_000)
+    frames.put(_f("a", 0, 500))
+    frames.put(_f("b", 0, 500))
+    frames.put(_f("a", 1, 2_000))
+    assert _held(frames) == [("a", 1)] and c.get("frames.dropped.overflow") == 2
+
+
+def test_a_group_that_lost_its_items_to_the_bytes_bound_keeps_no_fifo_nor_its_turn() -> None:
+    c = Counters()
+    frames = Intake("frames", 4, Overflow.DROP_OLDEST, c, group=lambda d: d.key, max_bytes=300)
+    frames.put(_f("a", 0, 200))
+    frames.put(_f("b", 0, 100))
+    frames.put(_f("c", 0, 100))  # a holds the most: its only frame goes, with its FIFO
+    assert list(frames._fifos) == ["b", "c"] and frames.held_bytes == 200
+    frames.put(_f("a", 1, 100))  # back, at the end of the round
+    assert _held(frames) == [("b", 0), ("c", 0), ("a", 1)] and not frames._fifos
+
+
+def test_drain_group_releases_its_bytes() -> None:
+    c = Counters()
+    frames = Intake("frames", 4, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_bytes=1_000)
+    frames.put(_f("a", 0, 600))
+    frames.put(_f("b", 0, 400))
+    assert [d.payload[0] for d in frames.drain_group("a")] == [0]
+    assert frames.held_bytes == 400
+    frames.put(_f("b", 1, 600))  # fits in what a's frame left
+    frames.put(_f("b", 2, 1))  # does not
+    assert frames.pending() == {"b": 2} and c.get("frames.dropped.lost") == 1
+
+
+def test_max_bytes_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="max_bytes must be >= 1, got 2, 256 and 0"):
+        Intake("frames", 2, Overflow.DROP_OLDEST, Counters(), max_bytes=0)
+
+
+def test_the_bridge_stages_at_most_max_bytes_for_an_intake_the_group_staging_the_most_paying(
+    loop: asyncio.AbstractEventLoop,
+) -> None:
+    """While the loop is busy, 64 drones send 32 frames each (maxsize 32, as the lossless analyzer's):
+    what waits in the bridge is bounded in bytes too; each drone keeps its newest; the intake counts
+    every one once the loop is back."""
+    bridge = Bridge(loop)
+    c = Counters()
+    max_bytes, size = 100_000, 1_000
+    frames = Intake("frames", 32, Overflow.DROP_OLDEST, c, group=lambda d: d.key, max_bytes=max_bytes)
+    seen_peak = 0
+
+    def zenoh_side() -> None:
+        nonlocal seen_peak
+        for i in range(32):
+            for d in range(64):
+                bridge.offer(frames, _f(f"d{d}", i, size))
+                seen_peak = max(seen_peak, bridge.stats()["staged_bytes"])
+
+    _from_a_thread(zenoh_side)
+    stats = bridge.stats()
+    assert stats["staged_bytes"] == max_bytes and stats["staged_bytes_peak"] == max_bytes == seen_peak
+    assert stats["staged"] == 100
+    _run_pending(loop)
+    assert frames.held_bytes == max_bytes and len(frames) == 100
+    assert c.get("frames.received") == 64 * 32 and c.get("frames.dropped.overflow") == 64 * 32 - 100
+    # the newest of every drone: the last one or two of each (100 over 64 drones)
+    newest = {}
+    for d in iter(frames.get_nowait, None):
+        newest.setdefault(d.key, []).append(d.payload[0])
+    assert len(newest) == 64 and all(v[-1] == 31 and v == sorted(v) and len(v) <= 2 for v in newest.values())
+    assert bridge.stats()["staged_bytes"] == 0
+
+
+def test_the_bridge_refuses_beyond_max_bytes_for_a_lossless_intake_and_stages_a_big_item_alone(
+    loop: asyncio.AbstractEventLoop,
+) -> None:
+    bridge = Bridge(loop)
+    c = Counters()
+    held = Intake("held", 32, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_bytes=1_000)
+
+    def zenoh_side() -> None:
+        bridge.offer(held, _f("a", 0, 5_000))  # nothing staged for it: staged, whatever its size
+        bridge.offer(held, _f("a", 1, 1))  # refused
+        bridge.offer(held, _f("b", 0, 1))
+
+    _from_a_thread(zenoh_side)
+    assert bridge.stats()["staged_bytes"] == 5_000 and bridge.stats()["staged"] == 1
+    _run_pending(loop)
+    assert c.get("held.received") == 3 and c.get("held.dropped.lost") == 2
+    _from_a_thread(lambda: [bridge.offer(held, _f("a", i, 300)) for i in range(2, 8)])
+    assert bridge.stats()["staged_bytes"] == 900  # three of 300; the intake, then, refuses them all
+    _run_pending(loop)
+    assert _held(held) == [("a", 0)] and c.get("held.received") == 9 and c.get("held.dropped.lost") == 8
+
+
+def test_group_bytes_finds_the_group_holding_the_most_as_a_scan_does() -> None:
+    """The heap's answer after every change equals a scan's (of equals, the group whose bytes
+    changed longest ago), through stale entries and rebuilds."""
+    rng = random.Random(7)
+    gb = GroupBytes()
+    held: dict[str, int] = {}
+    changed: dict[str, int] = {}
+    for t in range(20_000):
+        g = f"g{rng.randrange(40)}"
+        n = rng.choice([1, 2, 3, 100])
+        if g in held and rng.random() < 0.5:
+            n = min(n, held[g])
+            gb.remove(g, n)
+            held[g] -= n
+        elif g in held and rng.random() < 0.05:
+            gb.discard(g)
+            held[g] = 0
+        else:
+            gb.add(g, n)
+            held[g] = held.get(g, 0) + n
+        changed[g] = t
+        held = {k: v for k, v in held.items() if v > 0}
+        want = min(held, key=lambda k: (-held[k], changed[k])) if held else None
+        assert gb.largest() == want and gb.total == sum(held.values()) and gb.get(g) == held.get(g, 0)
+    assert len(gb._heap) <= 2 * len(gb._of) + 64
