@@ -308,6 +308,18 @@ class Analyzer:
         ctx.bus.put(ctx.bus.keys.progress(drone, "analyzer"), p, Qos.CONTROL)
         self.share.finished(drone, seq, stamp_ns, ctx.instance)
 
+    def frames_intake(self) -> Intake:
+        """The frames' intake: a FIFO per drone of ``queue_size`` frames, ``queue_bytes`` of payload
+        over all of them (bounded in items only, 32 lossless raw 1080p frames of each of 256 drones
+        were 50 GB)."""
+        overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
+
+        def drone_of(d: Delivery) -> str:
+            return d.key.rsplit("/", 3)[-3]
+
+        return Intake("frames", self.s.queue_size, overflow, self.counters, group=drone_of,
+                      max_bytes=self.s.queue_bytes)  # fmt: skip
+
     def _accept(self, ctx: Context, item: Delivery) -> Frame | None:
         """The frame of ``item`` if this instance should process it now; parks or drops it otherwise."""
         try:  # decoded before its drone takes a place: a malformed frame takes none
@@ -336,12 +348,7 @@ class Analyzer:
                                 counters=self.counters, name="frames", alive_delay_s=self.s.alive_delay_s,
                                 max_bytes=self.s.handover_bytes)  # fmt: skip
         ctx.extra_stats["share"] = self.share.stats
-        overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
-
-        def drone_of(d: Delivery) -> str:
-            return d.key.rsplit("/", 3)[-3]
-
-        frames = Intake("frames", self.s.queue_size, overflow, self.counters, group=drone_of)
+        frames = self.frames_intake()
         # telemetry (small) applied on arrival: a frame is taken from its queue only after every
         # camera, GPS and gimbal sample that came before it, so its scale does not depend on timing
         bus.listen(keys.all_telemetry, lambda item: self._on_telemetry(ctx, item))

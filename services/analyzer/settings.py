@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from common.bus import MAX_BYTES
 from common.config import ConfigError, check_bounds
 from common.keys import check_name
 from common.limits import PARKED_BYTES
@@ -20,6 +21,7 @@ class AnalyzerSettings:
     )
     lossless: bool = field(default=False, metadata={"help": "refuse (and count) rather than drop frames when full"})
     queue: int = field(default=0, metadata={"help": "frames queued per drone (0: 2 live, 32 lossless)"})
+    queue_bytes: int = field(default=MAX_BYTES, metadata={"help": "bytes of frames queued, all drones together"})
     batch: int = field(default=1, metadata={"help": "frames of different drones run in one pass, at most"})
     bundle: str = field(default="", metadata={"help": "take the telemetry clock offset from this bundle (empty: none)"})
     clock_offset_s: float | None = field(
@@ -101,11 +103,8 @@ class AnalyzerSettings:
             raise ConfigError(f"analyzer.backend must be auto, eager, compile, onnx or int8, got {self.backend!r}")
         if self.bf16 not in ("auto", "on", "off"):
             raise ConfigError(f"analyzer.bf16 must be auto, on or off, got {self.bf16!r}")
-        check_bounds(
-            "analyzer",
-            self,
-            at_least={"max_side": 64, "threads": 0, "queue": 0, "batch": 1, "handover_buffer": 0, "handover_bytes": 0},
-        )
+        check_bounds("analyzer", self, at_least={"max_side": 64, "threads": 0, "queue": 0, "queue_bytes": 1, "batch": 1,
+                                                 "handover_buffer": 0, "handover_bytes": 0})  # fmt: skip
         if not 0 <= self.nice <= 19:
             raise ConfigError(f"analyzer.nice must be within [0, 19], got {self.nice}")
         if self.views not in VIEWS:

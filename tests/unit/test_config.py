@@ -121,6 +121,7 @@ def test_the_zenoh_file_keeps_its_mode_unless_the_bus_names_one(tmp_path: Path) 
         ("analyzer", "batch = 0", r"analyzer.batch must be >= 1, got 0"),
         ("analyzer", "handover_buffer = -1", r"analyzer.handover_buffer must be >= 0, got -1"),
         ("analyzer", "handover_bytes = -1", r"analyzer.handover_bytes must be >= 0, got -1"),
+        ("analyzer", "queue_bytes = 0", r"analyzer.queue_bytes must be >= 1, got 0"),
         ("projector", "handover_bytes = -1", r"projector.handover_bytes must be >= 0, got -1"),
         ("replay", "bundle = 'b'\nrate = 0", r"replay.rate must be > 0, got 0"),
         ("replay", "bundle = 'b'\nwindow = 0", r"replay.window must be >= 1, got 0"),
