@@ -200,6 +200,14 @@ def test_a_lossless_projector_takes_no_more_heatmaps_of_a_drone_than_max_waiting
     assert sorted(p.seq for p in got) == list(range(n)) and all(p.ok for p in got), got
 
 
+def _heat(drone: str, label: str, *, named: str = "") -> Delivery:
+    """A blank heatmap of ``drone`` (its payload naming ``named`` if given) as the bus hands it."""
+    hm = Heatmap(drone=named or drone, seq=0, stamp_ns=T0 + 50 * STEP, label=label, frame_w=640, frame_h=480,
+                 map_w=8, map_h=6, data=bytes(48), stride_x=80.0, stride_y=80.0, offset_x=39.5,
+                 offset_y=39.5)  # fmt: skip
+    return Delivery(KEYS.heatmap(drone, label), encode(hm), 0)
+
+
 def test_an_analyzer_keeps_state_for_at_most_256_drones(endpoint: str) -> None:
     """Telemetry, a frame and a Progress record of each of 1,000 drone ids, handed in as the bus
     hands them: the analyzer keeps views and share streams for the first 256, and drops the inputs
@@ -275,13 +283,6 @@ def test_a_projector_keeps_state_for_at_most_256_drones_and_16_labels(endpoint: 
     labels of one of them, handed to a running projector as its loops hand them on: it keeps
     telemetry, cameras, waiting heatmaps and share streams for the first 256 drones and 16 labels
     only, and drops the inputs of the others, counted."""
-    prob = np.zeros((6, 8), np.uint8)
-
-    def heat(drone: str, label: str) -> Delivery:
-        hm = Heatmap(drone=drone, seq=0, stamp_ns=T0 + 50 * STEP, label=label, frame_w=640, frame_h=480,
-                     map_w=8, map_h=6, data=prob.tobytes(), stride_x=80.0, stride_y=80.0, offset_x=39.5,
-                     offset_y=39.5)  # fmt: skip
-        return Delivery(KEYS.heatmap(drone, label), encode(hm), 0)
 
     async def main() -> tuple[Projector, dict[str, int]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
@@ -294,11 +295,11 @@ def test_a_projector_keeps_state_for_at_most_256_drones_and_16_labels(endpoint: 
                     projector._on_telemetry(ctx, Delivery(KEYS.camera_info(d), encode(_camera(d)), 0))
                     projector._on_telemetry(ctx, Delivery(KEYS.gps(d), encode(_gps(d, T0)), 0))
                     projector._on_telemetry(ctx, Delivery(KEYS.gimbal(d), encode(_gimbal(d, T0)), 0))
-                    projector._on_heatmap(ctx, heat(d, "crowd"))  # waits for the telemetry after it
+                    projector._on_heatmap(ctx, _heat(d, "crowd"))  # waits for the telemetry after it
                     projector._on_progress(Delivery(KEYS.progress(d, "projector"),
                                                     encode(_progress(d, "projector", "crowd")), 0))  # fmt: skip
                 for k in range(100):
-                    projector._on_heatmap(ctx, heat("d0", f"l{k}"))
+                    projector._on_heatmap(ctx, _heat("d0", f"l{k}"))
                 sizes = {"buffers": len(projector.buffers), "cameras": len(projector.cameras),
                          "pending": len(projector.pending), "timers": len(projector.timers),
                          "streams": len(projector.share.drone_of_stream), "recent": len(projector.share.recent),
@@ -323,13 +324,6 @@ def test_a_projector_gives_no_drone_place_to_a_malformed_message_or_a_refused_la
     label, of new drones, are dropped and take no place, and two drones sending valid messages
     afterwards are both kept. Until 2026-12-24 a drone was admitted before its message was decoded,
     and a heatmap's drone before its label: the bad ones took both places, the good drones none."""
-    prob = np.zeros((6, 8), np.uint8)
-
-    def heat(drone: str, label: str, *, named: str = "") -> Delivery:
-        hm = Heatmap(drone=named or drone, seq=0, stamp_ns=T0 + 50 * STEP, label=label, frame_w=640, frame_h=480,
-                     map_w=8, map_h=6, data=prob.tobytes(), stride_x=80.0, stride_y=80.0, offset_x=39.5,
-                     offset_y=39.5)  # fmt: skip
-        return Delivery(KEYS.heatmap(drone, label), encode(hm), 0)
 
     async def main() -> tuple[Projector, dict[str, int]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
@@ -339,18 +333,18 @@ def test_a_projector_gives_no_drone_place_to_a_malformed_message_or_a_refused_la
             projector.labels = NameLimit(projector.name, "label", 1, projector.counters)
             async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
                 assert await client.wait_alive(["projector"], timeout=30.0) == set()
-                projector._on_heatmap(ctx, heat("d0", "crowd"))  # d0 and crowd take their places
+                projector._on_heatmap(ctx, _heat("d0", "crowd"))  # d0 and crowd take their places
                 for i, key in enumerate((KEYS.gps, KEYS.gimbal, KEYS.camera_info)):
                     projector._on_telemetry(ctx, Delivery(key(f"bad{i}"), b"\x01\x02 not msgpack", 0))
                 projector._on_telemetry(ctx, Delivery(KEYS.gps("bad3"), encode(_gps("other", T0)), 0))
                 projector._on_heatmap(ctx, Delivery(KEYS.heatmap("bad4", "crowd"), b"\x01\x02", 0))
-                projector._on_heatmap(ctx, heat("bad5", "crowd", named="other"))
-                projector._on_heatmap(ctx, heat("bad6", "vehicle"))  # a label refused
+                projector._on_heatmap(ctx, _heat("bad5", "crowd", named="other"))
+                projector._on_heatmap(ctx, _heat("bad6", "vehicle"))  # a label refused
                 projector._on_progress(Delivery(KEYS.progress("bad7", "projector"),
                                                 encode(_progress("bad7", "projector", "vehicle")), 0))  # fmt: skip
                 refused = len(projector.drones)
                 projector._on_telemetry(ctx, Delivery(KEYS.gps("d1"), encode(_gps("d1", T0)), 0))
-                projector._on_heatmap(ctx, heat("d1", "crowd"))
+                projector._on_heatmap(ctx, _heat("d1", "crowd"))
             return projector, {"refused": refused, "kept": len(projector.drones)}
         finally:
             await client.close()
