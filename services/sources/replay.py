@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.bundle import Bundle, load_bundle, read_frames
-from common.bus import Delivery, Intake, Overflow, Qos
+from common.bus import Bus, Delivery, Intake, Overflow, Qos
 from common.counters import Counters
 from common.files import write_atomic
 from common.keys import check_name
@@ -209,8 +209,7 @@ class Replay:
         try:
             if self.s.lossless:
                 missing = await bus.wait_alive(self.s.wait_for, timeout=self.s.idle_timeout_s)
-                for service in self.s.wait_for:
-                    bus.watch_alive(bus.keys.alive_of(service), self._on_alive)
+                await self._watch_services(bus)
                 if missing:
                     log.error("lossless replay: no %s came up in %.0f s", ", ".join(sorted(missing)),
                               self.s.idle_timeout_s)  # fmt: skip
@@ -297,10 +296,21 @@ class Replay:
             self._resend.set()
         self._seen_tokens.add(key)
 
+    async def _watch_services(self, bus: Bus) -> None:
+        """Follow the pipeline's tokens: one that comes up after the tokens live now makes the
+        unfinished frames go again. The tokens live now are asked for (a liveliness query) once the
+        subscriber is declared: its own report of them comes on another thread, at any time, and one
+        that came after the first frames were published sent them again for nothing (seen with the
+        machine loaded: 34 frame arrivals for 32 frames)."""
+        for service in self.s.wait_for:
+            bus.watch_alive(bus.keys.alive_of(service), self._on_alive)
+        for service in self.s.wait_for:
+            self._seen_tokens.update(await bus.alive_now(bus.keys.alive_of(service)))
+        self._seen_tokens_ready = True
+
     async def _resender(self, ctx: Context) -> None:
         """Lossless: frames that never finished, with their telemetry, to a service that (re)started
         (their first copies may have died with its predecessor, or never reached it)."""
-        self._seen_tokens_ready = True
         while True:
             await self._resend.wait()
             self._resend.clear()

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -253,3 +254,55 @@ def test_a_long_lossless_replay_keeps_only_the_frames_still_in_flight(flight: Pa
     assert published == total and len(kept) == total
     assert max(kept) <= WINDOW, kept
     assert left == 0
+
+
+def test_the_tokens_live_at_the_start_send_nothing_again_however_late_their_report_comes(
+    flight: Path, endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A token subscriber reports the tokens already there on a thread of its own, at any time: one
+    that came after the first frames were published was taken for a service that came up, and they
+    were sent again for nothing (the long replay test above saw 34 arrivals of 32 frames on a loaded
+    machine). Here the replay's token subscriber reports 0.5 s late, and the stand-in finishes no
+    frame until that report is in."""
+    real_watch = Bus.watch_alive
+
+    def late_watch(self: Bus, key_expr: str, on_change: Callable[[str, bool], None]) -> object:
+        loop = asyncio.get_running_loop()
+        return real_watch(self, key_expr, lambda key, up: loop.call_later(0.5, on_change, key, up))
+
+    async def scenario() -> tuple[int, int]:
+        first = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            life = _StandIn(first, 0)
+            replay = Replay(ReplaySettings(bundle=str(flight), lossless=True, encoding="bgr8", window=WINDOW,
+                                           wait_for=("projector",), complete_at="projector"))  # fmt: skip
+            arrivals = 0
+            on_frame, on_alive = life._on_frame, replay._on_alive
+            reported = asyncio.Event()
+
+            def seen(item: Delivery) -> None:
+                nonlocal arrivals
+                arrivals += 1
+                on_frame(item)
+
+            def alive(key: str, up: bool) -> None:
+                on_alive(key, up)
+                reported.set()
+
+            life._on_frame = seen  # type: ignore[method-assign]
+            replay._on_alive = alive  # type: ignore[method-assign]
+            monkeypatch.setattr(Bus, "watch_alive", late_watch)
+            async with running(replay, peer_cfg(endpoint, first=False, instance="replay")):
+                await life.until_frames(WINDOW)  # the window is full: its frames unfinished
+                await asyncio.wait_for(reported.wait(), TIMEOUT_S)
+                life.finishing = True
+                for f in list(life.frames.values()):
+                    life.finish(f)
+                done = await replay.tracker.wait(lambda: replay.tracker.report()["frames_done"] == FRAMES, TIMEOUT_S)
+                assert done, replay.tracker.missing()
+            return arrivals, replay.counters.get("frames.resent")
+        finally:
+            await first.close()
+
+    arrivals, resent = asyncio.run(scenario())
+    assert resent == 0 and arrivals == FRAMES, (arrivals, resent)
