@@ -208,9 +208,14 @@ class Bridge:
                     assert victim is not None  # (some group holds the bytes)
                     oldest = groups[victim]
                     self._drop_staged(held, oldest, victim)
+                    over = 1
                     if not oldest and victim != group:  # (the item's own group keeps its place)
                         del groups[victim]
-                    self._over_bytes[receiver] = self._over_bytes.get(receiver, 0) + 1
+                        # nothing of it reaches the receiver: what it dropped under maxsize is
+                        # counted with these (the same counter), not as an episode of a group it
+                        # does not hold (kept there for good)
+                        over += self._dropped.get(receiver, {}).pop(victim, 0)
+                    self._over_bytes[receiver] = self._over_bytes.get(receiver, 0) + over
             if staged is None:
                 staged = groups[group] = collections.deque()
             entry = _Entry(receiver.put, (item,), size)

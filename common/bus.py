@@ -217,6 +217,8 @@ class Intake:
         size = len(item.payload)
         if self._held.total > 0 and self._held.total + size > self.max_bytes:
             if self.overflow is Overflow.REJECT_NEW:
+                if fifo is None:  # nothing of it queued: its episode, if the bridge dropped some, ends here
+                    self._warned.discard(g)
                 self._bytes_overflowed(1)
                 return
             while self._held.total > 0 and self._held.total + size > self.max_bytes:

@@ -4,6 +4,7 @@ a callback's error, a closed loop."""
 from __future__ import annotations
 
 import asyncio
+import functools
 import random
 import threading
 from collections.abc import Callable, Iterator
@@ -319,6 +320,42 @@ def test_the_bridge_refuses_beyond_max_bytes_for_a_lossless_intake_and_stages_a_
     assert bridge.stats()["staged_bytes"] == 900  # three of 300; the intake, then, refuses them all
     _run_pending(loop)
     assert _held(held) == [("a", 0)] and c.get("held.received") == 9 and c.get("held.dropped.lost") == 8
+
+
+def test_a_drone_the_bridge_dropped_frames_of_ends_its_episode_once_none_of_it_is_queued(
+    loop: asyncio.AbstractEventLoop, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The bridge drops a frame of a drone under its own bound (the intake counts it on the loop, in
+    that drone's episode); then the rest of its frames go under the bytes bound, dropped in the
+    bridge (live) or refused by the full intake (lossless): nothing of the drone is queued, so its
+    episode is over, as for a drained one. Before, every such drone id (from the network) stayed in
+    the intake's episodes for good, 100 of them here, and its next overflow went unwarned."""
+    bridge = Bridge(loop)
+    c = Counters()
+    live = Intake("frames", 2, Overflow.DROP_OLDEST, c, group=lambda d: d.key, max_bytes=1_000)
+    lossless = Intake("held", 2, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_bytes=1_000)
+    lossless.put(_f("a", 0, 1_000))  # full: what the bridge stages for it is refused
+
+    def zenoh_side(drone: str) -> None:
+        for i in range(3):  # one more than its bound: the oldest dropped, the newest refused
+            bridge.offer(live, _f(drone, i, 10))
+            bridge.offer(lossless, _f(drone, i, 10))
+        bridge.offer(live, _f("big", 0, 1_000))  # the drone's two staged frames go for it
+
+    for d in range(100):
+        _from_a_thread(functools.partial(zenoh_side, f"v{d}"))
+        _run_pending(loop)
+        assert _held(live) == [("big", 0)]
+    assert c.get("frames.received") == 400 and c.get("frames.dropped.overflow") == 300
+    assert c.get("held.received") == 301 and c.get("held.dropped.lost") == 300
+    assert not live._warned and not lossless._warned
+    assert _held(lossless) == [("a", 0)]
+    caplog.clear()
+    for intake in (live, lossless):
+        for i in range(3):
+            intake.put(_f("v0", i, 1))  # a new episode of v0: warned
+    warned = [r.getMessage() for r in caplog.records if "too slow for 'v0'" in r.getMessage()]
+    assert len(warned) == 2 and warned[0].startswith("frames:") and warned[1].startswith("held:")
 
 
 def test_group_bytes_finds_the_group_holding_the_most_as_a_scan_does() -> None:
