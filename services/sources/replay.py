@@ -50,7 +50,11 @@ __all__ = ["Replay", "make", "telemetry_messages"]
 
 log = logging.getLogger(__name__)
 # why frames of a lossless replay most often never finish: a stage that keeps only the newest
-LOSSLESS_HINT = "are the analyzer and the projector running with --lossless? without it they drop frames"
+LOSSLESS_HINT = (
+    "are the analyzer and the projector running with --lossless? without it they drop frames; with it, a "
+    "*.dropped.lost count in their @stats is a frame their full intake refused (queue, queue_bytes), "
+    "sent again only when a service restarts"
+)
 
 
 def telemetry_messages(track: Track, drone: str, video_start_ns: int) -> list[tuple[int, str, Message]]:
