@@ -255,8 +255,9 @@ class Mapper:
 
         def recover() -> int:
             _, records, notes = self.journal.recover(self._load_snapshot)
-            for note in notes:
+            for note in notes:  # counted too: @stats shows a recovery that lost or passed over something
                 log.warning("journal: %s", note)
+                self.counters.inc("journal.repairs")
             for payload in records:
                 self._apply(decode(payload, Regions))
             return len(records)
