@@ -25,7 +25,7 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
-from .keys import check_name
+from .keys import Stream, check_name
 
 __all__ = [
     "ENCODINGS",
@@ -46,6 +46,7 @@ __all__ = [
     "ShareView",
     "Source",
     "decode",
+    "decode_telemetry",
     "encode",
 ]
 
@@ -632,3 +633,17 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M]) -> M:
     if kind != expected.KIND:
         raise MessageError(f"expected a {expected.KIND} message, got kind {kind!r}", reason="kind", field="kind")
     return _build(expected, wire)
+
+
+_TELEMETRY: dict[Stream, type[CameraInfo] | type[Gps] | type[Gimbal]] = {
+    Stream.GPS: Gps, Stream.GIMBAL: Gimbal, Stream.CAMERA: CameraInfo,
+}  # fmt: skip
+
+
+def decode_telemetry(stream: Stream, payload: bytes | bytearray | memoryview) -> CameraInfo | Gps | Gimbal:
+    """The message on a telemetry key (``Keys.all_telemetry``) of ``stream``: gps, gimbal or camera;
+    :class:`MessageError` as :func:`decode` raises it, or for a stream that carries no telemetry."""
+    cls = _TELEMETRY.get(stream)
+    if cls is None:
+        raise MessageError(f"stream {stream.value!r} carries no telemetry", reason="key")
+    return decode(payload, cls)

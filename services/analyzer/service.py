@@ -32,9 +32,9 @@ from numpy.typing import NDArray
 from common.bus import Delivery, Intake, Overflow, Qos
 from common.camera import camera_for_frame
 from common.counters import Counters
-from common.keys import KeyExprError, Stream
+from common.keys import KeyExprError
 from common.limits import MAX_DRONES, NameLimit
-from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, MessageError, Progress, decode
+from common.messages import CameraInfo, Frame, Gps, Heatmap, MessageError, Progress, decode, decode_telemetry
 from common.model.errors import FrameTooSmallError
 from common.runtime import Context
 from services.clock import ClockOffsets
@@ -146,15 +146,7 @@ class Analyzer:
     def _on_telemetry(self, ctx: Context, item: Delivery) -> None:
         try:  # the message is decoded before its drone takes a place: a malformed one takes none
             pk = ctx.bus.keys.parse(item.key)
-            msg: CameraInfo | Gps | Gimbal
-            if pk.stream is Stream.CAMERA:
-                msg = decode(item.payload, CameraInfo)
-            elif pk.stream is Stream.GPS:
-                msg = decode(item.payload, Gps)
-            elif pk.stream is Stream.GIMBAL:
-                msg = decode(item.payload, Gimbal)
-            else:
-                return
+            msg = decode_telemetry(pk.stream, item.payload)
         except (MessageError, KeyExprError) as err:
             self.counters.inc(f"telemetry.dropped.{getattr(err, 'reason', 'key')}")
             log.debug("telemetry %s dropped: %s", item.key, err)

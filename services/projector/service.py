@@ -23,9 +23,19 @@ from common.bus import Delivery, Intake, Overflow, Qos
 from common.camera import camera_for_frame
 from common.config import ConfigError
 from common.counters import Counters
-from common.keys import KeyExprError, Stream
+from common.keys import KeyExprError
 from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
-from common.messages import CameraInfo, GeoPolygon, Gimbal, Gps, Heatmap, MessageError, Progress, Regions, decode
+from common.messages import (
+    CameraInfo,
+    GeoPolygon,
+    Gps,
+    Heatmap,
+    MessageError,
+    Progress,
+    Regions,
+    decode,
+    decode_telemetry,
+)
 from common.runtime import Context
 from common.voxels import VoxelGrid
 from services.clock import ClockOffsets
@@ -94,11 +104,7 @@ class Projector:
     def _on_telemetry(self, ctx: Context, item: Delivery) -> None:
         try:
             pk = ctx.bus.keys.parse(item.key)
-            msg: CameraInfo | Gps | Gimbal
-            if pk.stream is Stream.CAMERA:
-                msg = decode(item.payload, CameraInfo)
-            else:
-                msg = decode(item.payload, Gps) if pk.stream is Stream.GPS else decode(item.payload, Gimbal)
+            msg = decode_telemetry(pk.stream, item.payload)
             self._check_drone(pk.drone, msg.drone)
         except (MessageError, KeyExprError) as err:
             self.counters.inc(f"telemetry.dropped.{getattr(err, 'reason', 'key')}")

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from common.keys import Stream
 from common.messages import (
     SCHEMA_VERSION,
     CameraInfo,
@@ -24,6 +25,7 @@ from common.messages import (
     Regions,
     Source,
     decode,
+    decode_telemetry,
     encode,
 )
 
@@ -198,3 +200,18 @@ def test_progress_and_gimbal_round_trip() -> None:
     assert decode(encode(p), Progress) == p and p.ok
     g = Gimbal(drone="d", stamp_ns=2, yaw=-179.5, pitch=-90.0, roll=0.3)
     assert decode(encode(g), Gimbal) == g
+
+
+def test_decode_telemetry_takes_the_message_its_key_stream_carries_and_no_other() -> None:
+    gps = Gps(drone="d", stamp_ns=1, lat=45.0, lon=7.0, alt=300.0, alt_ref="amsl", rel_alt=80.0)
+    gimbal = Gimbal(drone="d", stamp_ns=2, yaw=10.0, pitch=-90.0, roll=0.0)
+    camera = CameraInfo(drone="d", stamp_ns=0, width=1280, height=720, focal_mm=6.7, sensor_w_mm=9.6, sensor_h_mm=5.4)
+    assert decode_telemetry(Stream.GPS, encode(gps)) == gps
+    assert decode_telemetry(Stream.GIMBAL, encode(gimbal)) == gimbal
+    assert decode_telemetry(Stream.CAMERA, encode(camera)) == camera
+    with pytest.raises(MessageError) as err:
+        decode_telemetry(Stream.GIMBAL, encode(gps))  # a gps message on the gimbal key
+    assert err.value.reason == "kind"
+    with pytest.raises(MessageError, match="carries no telemetry") as err:
+        decode_telemetry(Stream.FRAME, encode(gps))
+    assert err.value.reason == "key"
