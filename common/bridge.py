@@ -191,7 +191,9 @@ class Bridge:
                 # (items are staged: a flush is pending to count it)
                 self._refused[receiver] = self._refused.get(receiver, 0) + 1
                 return
-            held = self._bytes.setdefault(receiver, GroupBytes())
+            held = self._bytes.get(receiver)
+            if held is None:  # (not setdefault: it built a GroupBytes for every sample, on a Zenoh thread)
+                held = self._bytes[receiver] = GroupBytes()
             if staged is not None and len(staged) >= receiver.maxsize:
                 dropped = self._dropped.setdefault(receiver, {})
                 dropped[group] = dropped.get(group, 0) + 1

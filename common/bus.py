@@ -199,10 +199,8 @@ class Intake:
 
     def put(self, item: Delivery) -> None:
         """Add ``item`` (on the event loop's thread)."""
-        if self._closed:
-            self.counters.inc(f"{self.name}.dropped.closed")
+        if not self._arrived(1):
             return
-        self.counters.inc(f"{self.name}.received")
         g = self._group(item)
         fifo = self._fifos.get(g)
         if fifo is None and len(self._fifos) >= self.max_groups:
@@ -262,33 +260,38 @@ class Intake:
         """``count`` items of ``group`` that the bus's bridge dropped under this intake's bound and
         policy before they reached :meth:`put` (on the event loop's thread): counted as received and
         dropped, as :meth:`put` counts its own overflow."""
-        if self._closed:
-            self.counters.inc(f"{self.name}.dropped.closed", count)
-            return
-        self.counters.inc(f"{self.name}.received", count)
-        self._overflowed(group, count)
+        if self._arrived(count):
+            self._overflowed(group, count)
 
     def refused_groups(self, count: int) -> None:
         """``count`` items of groups beyond ``max_groups`` that the bus's bridge dropped before they
         reached :meth:`put` (on the event loop's thread): counted as received and dropped."""
-        if self._closed:
-            self.counters.inc(f"{self.name}.dropped.closed", count)
-            return
-        self.counters.inc(f"{self.name}.received", count)
-        self._refused(count)
+        if self._arrived(count):
+            self._refused(count)
 
     def dropped_for_bytes(self, count: int) -> None:
         """``count`` items that the bus's bridge dropped (or refused) under ``max_bytes`` before
         they reached :meth:`put` (on the event loop's thread): counted as received and dropped, as
         :meth:`put` counts its own."""
+        if self._arrived(count):
+            self._bytes_overflowed(count)
+
+    def _arrived(self, count: int) -> bool:
+        """Count ``count`` items (one put, or those the bridge dropped before :meth:`put`) as
+        received; False (counted ``dropped.closed`` instead) once the intake is closed."""
         if self._closed:
             self.counters.inc(f"{self.name}.dropped.closed", count)
-            return
+            return False
         self.counters.inc(f"{self.name}.received", count)
-        self._bytes_overflowed(count)
+        return True
+
+    @property
+    def _drop_reason(self) -> str:
+        """What an item this intake has no room for is counted as: dropped (live) or lost."""
+        return "overflow" if self.overflow is Overflow.DROP_OLDEST else "lost"
 
     def _bytes_overflowed(self, count: int) -> None:
-        reason = "overflow" if self.overflow is Overflow.DROP_OLDEST else "lost"
+        reason = self._drop_reason
         self.counters.inc(f"{self.name}.dropped.{reason}", count)
         if not self._too_big:
             self._too_big = True
@@ -305,7 +308,7 @@ class Intake:
                         self.name, self.max_groups)  # fmt: skip
 
     def _overflowed(self, group: str, count: int) -> None:
-        reason = "overflow" if self.overflow is Overflow.DROP_OLDEST else "lost"
+        reason = self._drop_reason
         self.counters.inc(f"{self.name}.dropped.{reason}", count)
         if group not in self._warned:
             self._warned.add(group)
