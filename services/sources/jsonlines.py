@@ -20,6 +20,7 @@ validation's reason: ``missing``, ``type``, ``range``, ...); the rest of the inp
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import time
@@ -218,37 +219,36 @@ class _Connections:
     async def drained(self, writer: asyncio.StreamWriter) -> None:
         """``writer.drain()``, or :class:`TimeoutError` when the answers piled up for the client
         (over 64 KiB: it sends requests and reads none) are not taken within ``idle_s``: the
-        connection is cut (``abort``: a close would wait for them to be sent, for good), counted
-        ``<prefix>.connections_unread``. Without it such a client held its connection for good."""
-        if self.idle_s <= 0:
-            return await writer.drain()
-        try:
-            return await asyncio.wait_for(writer.drain(), self.idle_s)
-        except TimeoutError:
-            self.counters.inc(f"{self.prefix}.connections_unread")
-            log.info("%s: a client that took no answer for %g s is disconnected", self.prefix, self.idle_s)
-            writer.transport.abort()
-            raise
+        connection is cut (:meth:`_answers_taken`). Without it such a client held its connection
+        for good."""
+        if not await self._answers_taken(writer.drain(), writer):
+            raise TimeoutError
 
     async def closed(self, writer: asyncio.StreamWriter) -> None:
         """Close the connection once its answers are sent, waiting at most ``idle_s`` for them (0:
-        for good); then it is cut (``abort``), counted ``<prefix>.connections_unread``. Its place is
-        free only once the socket is gone. ``close()`` alone waits for the answers still unsent to
-        be sent, for good: a client that read none of them (fewer than the 64 KiB that make
-        :meth:`drained` wait) kept its socket and their bytes after its place was counted free, so
-        any number of them could."""
+        for good); then it is cut (:meth:`_answers_taken`). Its place is free only once the socket
+        is gone. ``close()`` alone waits for the answers still unsent to be sent, for good: a client
+        that read none of them (fewer than the 64 KiB that make :meth:`drained` wait) kept its
+        socket and their bytes after its place was counted free, so any number of them could."""
         writer.close()
+        with contextlib.suppress(OSError):  # gone meanwhile (a reset): closed
+            await self._answers_taken(writer.wait_closed(), writer)
+
+    async def _answers_taken(self, sent: Awaitable[None], writer: asyncio.StreamWriter) -> bool:
+        """Wait for ``sent`` (the answers going out) at most ``idle_s`` (0: for good); past it the
+        connection is cut (``abort``: a close would wait for them to be sent, for good), counted
+        ``<prefix>.connections_unread``, and False."""
+        if self.idle_s <= 0:
+            await sent
+            return True
         try:
-            if self.idle_s <= 0:
-                await writer.wait_closed()
-            else:
-                await asyncio.wait_for(writer.wait_closed(), self.idle_s)
+            await asyncio.wait_for(sent, self.idle_s)
         except TimeoutError:
             self.counters.inc(f"{self.prefix}.connections_unread")
             log.info("%s: a client that took no answer for %g s is disconnected", self.prefix, self.idle_s)
             writer.transport.abort()
-        except OSError:  # gone meanwhile (a reset): closed
-            pass
+            return False
+        return True
 
 
 async def serve_tcp(
