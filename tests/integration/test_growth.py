@@ -4,8 +4,9 @@ bounds however many messages come (sizes asserted, not times)."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import threading
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -369,6 +370,19 @@ def _regions(drone: str, label: str, seq: int = 0) -> Delivery:
     return Delivery(KEYS.regions(drone, label), encode(r), 0)
 
 
+@contextlib.asynccontextmanager
+async def _mapper_running(endpoint: str, settings: MapperSettings) -> AsyncIterator[tuple[Mapper, Context]]:
+    """A mapper running on a Zenoh peer, seen alive by a client peer (which goes when it stops)."""
+    client = await Bus.open(peer_cfg(endpoint, first=True))
+    try:
+        mapper = Mapper(settings)
+        async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
+            assert await client.wait_alive(["mapper"], timeout=30.0) == set()
+            yield mapper, ctx
+    finally:
+        await client.close()
+
+
 def test_a_mapper_keeps_maps_and_frames_for_at_most_256_drones_and_16_labels(endpoint: str, tmp_path: Path) -> None:
     """Regions of each of 1,000 drone ids, and of 100 labels of one of them, handed to a running
     mapper as its loop hands them on: it fuses those of the first 256 drones and 16 labels, keeps
@@ -376,21 +390,15 @@ def test_a_mapper_keeps_maps_and_frames_for_at_most_256_drones_and_16_labels(end
     regions = _regions
 
     async def main() -> tuple[Mapper, dict[str, int]]:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            mapper = Mapper(MapperSettings(out=str(tmp_path), journal=False))
-            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
-                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
-                for i in range(DRONES):
-                    assert mapper._handle(ctx, regions(f"d{i}", "crowd"))
-                for k in range(100):
-                    assert mapper._handle(ctx, regions("d0", f"l{k}"))
-                crowd = mapper.maps["crowd"]
-                sizes = {"seen": len(mapper.seen), "maps": len(mapper.maps), "sources": len(crowd.sources),
-                         "publishers": len(ctx.bus._publishers)}  # fmt: skip
-            return mapper, sizes
-        finally:
-            await client.close()
+        async with _mapper_running(endpoint, MapperSettings(out=str(tmp_path), journal=False)) as (mapper, ctx):
+            for i in range(DRONES):
+                assert mapper._handle(ctx, regions(f"d{i}", "crowd"))
+            for k in range(100):
+                assert mapper._handle(ctx, regions("d0", f"l{k}"))
+            crowd = mapper.maps["crowd"]
+            sizes = {"seen": len(mapper.seen), "maps": len(mapper.maps), "sources": len(crowd.sources),
+                     "publishers": len(ctx.bus._publishers)}  # fmt: skip
+        return mapper, sizes
 
     mapper, sizes = asyncio.run(main())
     assert sizes["seen"] == 256 + 15 and sizes["maps"] == 16 and sizes["sources"] == 256, sizes
@@ -413,17 +421,11 @@ def test_a_mapper_goes_on_with_every_drone_and_label_its_journal_holds_beyond_th
     journal.close()
 
     async def main() -> Mapper:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            mapper = Mapper(MapperSettings(out=str(tmp_path), fsync=False))
-            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
-                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
-                for i in range(300):
-                    assert mapper._handle(ctx, _regions(f"d{i}", f"l{i % 20}", seq=1))
-                assert mapper._handle(ctx, _regions("new", "l0", seq=1))
-            return mapper
-        finally:
-            await client.close()
+        async with _mapper_running(endpoint, MapperSettings(out=str(tmp_path), fsync=False)) as (mapper, ctx):
+            for i in range(300):
+                assert mapper._handle(ctx, _regions(f"d{i}", f"l{i % 20}", seq=1))
+            assert mapper._handle(ctx, _regions("new", "l0", seq=1))
+        return mapper
 
     mapper = asyncio.run(main())
     assert len(mapper.maps) == 20 and len(mapper.seen) == 300
@@ -478,21 +480,15 @@ def test_a_malformed_region_message_takes_no_drone_or_label_place(endpoint: str,
         return Delivery(KEYS.regions("d0", f"bad{k}"), bytes(msgpack.packb({**wire, "confidence": "high"})), 0)
 
     async def main() -> Mapper:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            mapper = Mapper(MapperSettings(out=str(tmp_path), journal=False))
-            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
-                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
-                for i in range(MAX_DRONES):
-                    assert mapper._handle(ctx, Delivery(KEYS.regions(f"bad{i}", f"l{i % 32}"), b"\xc1 not msgpack", 0))
-                for k in range(MAX_LABELS):
-                    assert mapper._handle(ctx, bad_label(k))  # answered: d0 (its payload's drone) is kept
-                assert len(mapper.labels) == 0 and len(mapper.drones) == 1 and "d0" in mapper.drones
-                for i in range(MAX_DRONES):
-                    assert mapper._handle(ctx, _regions(f"d{i}", "crowd"))
-            return mapper
-        finally:
-            await client.close()
+        async with _mapper_running(endpoint, MapperSettings(out=str(tmp_path), journal=False)) as (mapper, ctx):
+            for i in range(MAX_DRONES):
+                assert mapper._handle(ctx, Delivery(KEYS.regions(f"bad{i}", f"l{i % 32}"), b"\xc1 not msgpack", 0))
+            for k in range(MAX_LABELS):
+                assert mapper._handle(ctx, bad_label(k))  # answered: d0 (its payload's drone) is kept
+            assert len(mapper.labels) == 0 and len(mapper.drones) == 1 and "d0" in mapper.drones
+            for i in range(MAX_DRONES):
+                assert mapper._handle(ctx, _regions(f"d{i}", "crowd"))
+        return mapper
 
     mapper = asyncio.run(main())
     c = mapper.counters
@@ -507,20 +503,14 @@ def test_a_region_message_of_a_refused_label_takes_no_drone_place(endpoint: str,
     2026-12-24 the drone was taken before its label was refused, and those 255 were refused too."""
 
     async def main() -> Mapper:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            mapper = Mapper(MapperSettings(out=str(tmp_path), journal=False))
-            async with running(mapper, peer_cfg(endpoint, first=False, instance="mapper")) as ctx:
-                assert await client.wait_alive(["mapper"], timeout=30.0) == set()
-                for k in range(MAX_LABELS):
-                    assert mapper._handle(ctx, _regions("d0", f"l{k}"))
-                for i in range(1, MAX_DRONES):
-                    assert mapper._handle(ctx, _regions(f"x{i}", "one_too_many"))
-                for i in range(1, MAX_DRONES):
-                    assert mapper._handle(ctx, _regions(f"d{i}", "l0"))
-            return mapper
-        finally:
-            await client.close()
+        async with _mapper_running(endpoint, MapperSettings(out=str(tmp_path), journal=False)) as (mapper, ctx):
+            for k in range(MAX_LABELS):
+                assert mapper._handle(ctx, _regions("d0", f"l{k}"))
+            for i in range(1, MAX_DRONES):
+                assert mapper._handle(ctx, _regions(f"x{i}", "one_too_many"))
+            for i in range(1, MAX_DRONES):
+                assert mapper._handle(ctx, _regions(f"d{i}", "l0"))
+        return mapper
 
     mapper = asyncio.run(main())
     c = mapper.counters
