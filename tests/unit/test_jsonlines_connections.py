@@ -32,6 +32,18 @@ async def _closed_by_server(reader: asyncio.StreamReader) -> bool:
     return await asyncio.wait_for(reader.read(), 10.0) == b""
 
 
+async def _until_reset(sock: socket.socket) -> None:
+    """Until the server's end of ``sock`` is gone (a request sent gets a reset); fails after 10 s."""
+    loop = asyncio.get_running_loop()
+    async with asyncio.timeout(10.0):
+        while True:
+            try:
+                await loop.sock_sendall(sock, b"GET / HTTP/1.1\r\n\r\n")
+            except (ConnectionResetError, BrokenPipeError):
+                return
+            await asyncio.sleep(0.01)
+
+
 def test_tcp_takes_at_most_max_connections_and_closes_one_more_at_once() -> None:
     """Any number of clients could connect and hold a connection each for good."""
 
@@ -181,13 +193,7 @@ def test_an_http_client_that_never_reads_its_answers_is_cut_after_idle_s_and_its
             assert (await asyncio.wait_for(reader.read(), 10.0)).startswith(b"HTTP/1.1 200 OK\r\n")
             writer.close()
             # and the connection is cut, not closed after its answers (which would wait for good)
-            async with asyncio.timeout(10.0):
-                while True:
-                    try:
-                        await loop.sock_sendall(sock, b"GET / HTTP/1.1\r\n\r\n")
-                    except (ConnectionResetError, BrokenPipeError):
-                        break
-                    await asyncio.sleep(0.01)
+            await _until_reset(sock)
             assert counters.get("http.connections_idle") == 0
         finally:
             sock.close()
@@ -223,13 +229,7 @@ def test_an_http_connection_closed_with_answers_unread_is_cut_after_idle_s_not_k
                 if not last:  # the silent one: cut for its silence first
                     await _until(lambda i=i: counters.get("http.connections_idle") == i // 2 + 1)
                 # the server's socket goes: what the client sends gets a reset
-                async with asyncio.timeout(10.0):
-                    while True:
-                        try:
-                            await loop.sock_sendall(sock, b"GET / HTTP/1.1\r\n\r\n")
-                        except (ConnectionResetError, BrokenPipeError):
-                            break
-                        await asyncio.sleep(0.01)
+                await _until_reset(sock)
                 assert counters.get("http.connections_unread") == i + 1
             # every place was freed once its socket had gone, and is free now
             reader, writer = await asyncio.open_connection("127.0.0.1", _port(web))
