@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
+from collections.abc import Callable
+from typing import Any
 
 import msgpack
 import pytest
@@ -26,6 +28,37 @@ async def _pair(endpoint: str) -> tuple[Bus, Bus]:
     a = await Bus.open(peer_cfg(endpoint, first=True))
     b = await Bus.open(peer_cfg(endpoint, first=False))
     return a, b
+
+
+async def _burst(
+    a: Bus, b: Bus, keys: list[str], end: str, n: int, size: int
+) -> tuple[Any, Callable[[], threading.Thread]]:
+    """Ready to send, from ``a``, ``n`` samples of ``size`` bytes (each its number, repeated) round
+    ``keys``, then ``end``, while the caller's loop is blocked: the ping queryable (to undeclare),
+    and ``send``, which returns its thread once all is sent and a ping answered on ``b``'s Zenoh
+    thread came back: its round trip says b's session has received all that was sent before it
+    (same link, same priority)."""
+    ping_key = b.keys.map("ping")
+    ping = b.session.declare_queryable(ping_key, lambda q: q.reply(ping_key, b"pong"))
+    for key in [*keys, end]:
+        assert await a.wait_matching(key, timeout=10.0)
+    pubs, end_pub = [a.publisher(k) for k in keys], a.publisher(end)
+    sent = threading.Event()
+
+    def publish() -> None:
+        for i in range(n):
+            pubs[i % len(pubs)].put(i.to_bytes(4, "big") * (size // 4))
+        end_pub.put(b"end")
+        assert list(a.session.get(ping_key, timeout=10.0))
+        sent.set()
+
+    def send() -> threading.Thread:
+        thread = threading.Thread(target=publish)
+        thread.start()
+        assert sent.wait(30.0)
+        return thread
+
+    return ping, send
 
 
 def test_messages_cross_between_two_peers_in_order_through_an_intake(endpoint: str) -> None:
@@ -145,26 +178,9 @@ def test_a_blocked_loop_holds_no_more_samples_than_the_intake_bound(endpoint: st
             intake = Intake("frames", maxsize, overflow, counters, group=lambda d: d.key)
             b.subscribe(b.keys.all_frames, intake)  # one subscriber, so one order for both keys
             data, end = b.keys.frame("d1"), b.keys.frame("end")
-            # answered on the zenoh thread: its round trip tells the publisher that b's session has
-            # received all it sent before (same link, same priority)
-            ping_key = b.keys.map("ping")
-            ping = b.session.declare_queryable(ping_key, lambda q: q.reply(ping_key, b"pong"))
-            assert await a.wait_matching(data, timeout=10.0) and await a.wait_matching(end, timeout=10.0)
-            data_pub, end_pub = a.publisher(data), a.publisher(end)
-            sent = threading.Event()
-
-            def publish() -> None:
-                for i in range(n):
-                    data_pub.put(i.to_bytes(4, "big") * (size // 4))
-                end_pub.put(b"end")
-                assert list(a.session.get(ping_key, timeout=10.0))
-                sent.set()
-
+            ping, send = await _burst(a, b, [data], end, n, size)
             before = len(loop._ready)  # type: ignore[attr-defined]
-            thread = threading.Thread(target=publish)
-            thread.start()
-            # the loop blocked: no callback runs until the publisher is done and its ping came back
-            assert sent.wait(30.0)
+            thread = send()  # the loop blocked: no callback runs until it is done
             # CPython's asyncio keeps the callbacks due to run in loop._ready (a detail, read here
             # on the loop's own thread to measure what a blocked loop holds)
             pending = len(loop._ready) - before  # type: ignore[attr-defined]
@@ -230,24 +246,8 @@ def test_a_blocked_loop_holds_no_more_payload_bytes_than_the_intake_bound(endpoi
             intake.put = put_and_measure  # type: ignore[method-assign]
             b.subscribe(b.keys.all_frames, intake)
             keys, end = [b.keys.frame(f"d{j}") for j in range(drones)], b.keys.frame("end")
-            ping_key = b.keys.map("ping")
-            ping = b.session.declare_queryable(ping_key, lambda q: q.reply(ping_key, b"pong"))
-            for key in [*keys, end]:
-                assert await a.wait_matching(key, timeout=10.0)
-            pubs, end_pub = [a.publisher(k) for k in keys], a.publisher(end)
-            sent = threading.Event()
-
-            def publish() -> None:
-                for i in range(n):
-                    pubs[i % drones].put(i.to_bytes(4, "big") * (size // 4))
-                end_pub.put(b"end")
-                assert list(a.session.get(ping_key, timeout=10.0))
-                sent.set()
-
-            thread = threading.Thread(target=publish)
-            thread.start()
-            assert sent.wait(30.0)  # the loop blocked meanwhile
-            thread.join()
+            ping, send = await _burst(a, b, keys, end, n, size)
+            send().join()  # the loop blocked meanwhile
             got: dict[str, list[int]] = {}
 
             def take(item: Delivery) -> None:
