@@ -37,10 +37,6 @@ from .conftest import free_port, peer_cfg
 KINDS: dict[str, type[Message]] = {"gps": Gps, "gimbal": Gimbal, "camera": CameraInfo, "frame": Frame}
 
 
-def free_udp_port() -> int:
-    return free_port(socket.SOCK_DGRAM)
-
-
 class Harness:
     def __init__(self, bus: Bus, intake: Intake, ingest: Ingest) -> None:
         self.bus, self.intake, self.ingest = bus, intake, ingest
@@ -104,7 +100,7 @@ def _gimbal_q(yaw: float, pitch: float, roll: float) -> list[float]:
 
 
 def test_mavlink_over_udp_reaches_the_bus_in_our_units_and_bad_datagrams_are_counted(endpoint: str) -> None:
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
 
     async def main() -> None:
         async with running(endpoint, mavlink=f"udpin:127.0.0.1:{port}") as h:
@@ -232,7 +228,7 @@ def test_mavlink_over_a_serial_port_reaches_the_bus(endpoint: str) -> None:
 
 
 def test_json_lines_over_udp_tcp_and_http_reach_the_bus_and_bad_lines_are_counted(endpoint: str) -> None:
-    udp, tcp, web = free_udp_port(), free_port(), free_port()
+    udp, tcp, web = free_port(socket.SOCK_DGRAM), free_port(), free_port()
     gps = {
         "type": "gps",
         "stamp_ns": 1_781_000_000_000_000_000,

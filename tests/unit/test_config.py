@@ -10,6 +10,7 @@ import pytest
 from common.config import BusConfig, ConfigError, load_settings
 from services.projector.settings import ProjectorSettings
 from services.runner import SERVICES, settings_from_args
+from tests.ports import free_port
 
 
 def test_layers_override_field_by_field(tmp_path: Path) -> None:
@@ -279,18 +280,12 @@ def test_two_names_of_one_bus_field_that_disagree_are_refused() -> None:
     assert load_settings({"bus": BusConfig}, env=same)["bus"].connect == ("tcp/a:1",)
 
 
-def _free_port() -> int:
-    from tests.ports import free_port
-
-    return free_port()
-
-
 def test_no_router_names_the_endpoint_tried_without_zenohs_source_path(capsys: pytest.CaptureFixture[str]) -> None:
     """`semmap health analyzer` said "(client, connect [], listen []): ... Timeout! at
     /root/.cargo/git/checkouts/.../orchestrator.rs:388" although it had tried the default endpoint."""
     from services.cli import main
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"  # nobody listens there
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nobody listens there
     assert main(["health", "analyzer", "--connect", endpoint, "--timeout", "1"]) == 1
     err = capsys.readouterr().err
     assert f"could not open a Zenoh session (client mode; connect to {endpoint}; listen on none): " in err, err
