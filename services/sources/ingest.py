@@ -222,6 +222,7 @@ class Ingest:
                         s.max_body_bytes,
                         s.max_connections,
                         s.idle_s,
+                        s.request_s,
                     )
                 )
             ep = s.mavlink_endpoint()

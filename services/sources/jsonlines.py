@@ -285,31 +285,56 @@ async def serve_tcp(
 
 class _HttpStream:
     """The bytes of one HTTP connection, read as they come (each read within ``idle_s``:
-    :meth:`_Connections.within_idle`), so that a request sent slowly but steadily is taken however
-    long it takes, bounded by its size (a head of at most ``HEAD_BYTES``, a body of at most
-    ``max_body``). (Until 2026-12-24 ``idle_s`` bounded the whole head and the whole body: a
-    steady upload of a large body over a slow link was cut after ``idle_s``.)"""
+    :meth:`_Connections.within_idle`), so that a request sent slowly but steadily is taken at any
+    pace, bounded by its size (a head of at most ``HEAD_BYTES``, a body of at most ``max_body``) and
+    by ``request_s`` (0: no bound) from its first byte to its last: past it a read raises
+    :class:`TimeoutError` with :attr:`late` set. (Until 2026-12-24 ``idle_s`` bounded the whole
+    head and the whole body: a steady upload of a large body over a slow link was cut after
+    ``idle_s``; and then, the same day, nothing bounded a request's time: a client sending a byte
+    within every ``idle_s`` held its connection for good, a slowloris.)"""
 
     HEAD_BYTES = 16384  # a request's line and headers, at most
 
-    def __init__(self, reader: asyncio.StreamReader, conns: _Connections) -> None:
-        self.reader, self.conns = reader, conns
+    def __init__(self, reader: asyncio.StreamReader, conns: _Connections, request_s: float) -> None:
+        self.reader, self.conns, self.request_s = reader, conns, request_s
         self._buf = bytearray()  # read, not yet taken (the start of a pipelined request too)
+        self._deadline: float | None = None  # loop time by which the request read must be whole
+        self.late = False  # the last read was cut by request_s
+
+    def _started(self) -> None:
+        """A request's first byte is here: its ``request_s`` runs from now."""
+        if self._deadline is None and self.request_s > 0:
+            self._deadline = asyncio.get_running_loop().time() + self.request_s
 
     async def _more(self) -> bool:
-        """Read what comes (waiting at most ``idle_s``); False at the end of the stream."""
-        data = await self.conns.within_idle(self.reader.read(65536))
+        """Read what comes (waiting at most ``idle_s``, and not past the request's deadline); False
+        at the end of the stream."""
+        read = self.conns.within_idle(self.reader.read(65536))
+        if self._deadline is None:
+            data = await read
+        else:
+            deadline = asyncio.timeout_at(self._deadline)
+            try:
+                async with deadline:
+                    data = await read
+            except TimeoutError:
+                self.late = deadline.expired()  # else within_idle's: the client fell silent
+                raise
         self._buf += data
         return bool(data)
 
     async def head(self) -> bytes | None:
         """The next request's head through its blank line; None when the client closes before one;
         :class:`asyncio.LimitOverrunError` when it is longer than ``HEAD_BYTES``."""
+        self._deadline = None
         start = 0
         while (cut := self._buf.find(b"\r\n\r\n", start)) < 0 and len(self._buf) <= self.HEAD_BYTES:
+            if self._buf:
+                self._started()
             start = max(0, len(self._buf) - 3)
             if not await self._more():
                 return None
+        self._started()
         if cut < 0 or cut + 4 > self.HEAD_BYTES:
             raise asyncio.LimitOverrunError(f"a request head over {self.HEAD_BYTES} bytes", len(self._buf))
         head = bytes(self._buf[: cut + 4])
@@ -317,7 +342,8 @@ class _HttpStream:
         return head
 
     async def exactly(self, n: int) -> bytes:
-        """The next ``n`` bytes; :class:`asyncio.IncompleteReadError` when the stream ends first."""
+        """The next ``n`` bytes (the body of the request whose head came last: within its
+        deadline); :class:`asyncio.IncompleteReadError` when the stream ends first."""
         while len(self._buf) < n:
             if not await self._more():
                 raise asyncio.IncompleteReadError(bytes(self._buf), n)
@@ -330,6 +356,7 @@ _HTTP_REASONS = {
     200: "OK",
     400: "Bad Request",
     405: "Method Not Allowed",
+    408: "Request Timeout",
     411: "Length Required",
     413: "Content Too Large",
     431: "Request Header Fields Too Large",
@@ -338,12 +365,14 @@ _HTTP_REASONS = {
 
 async def serve_http(
     host: str, port: int, drone: str, counters: Counters, publish: Publish, max_body: int,
-    max_connections: int = 64, idle_s: float = 0.0,
+    max_connections: int = 64, idle_s: float = 0.0, request_s: float = 0.0,
 ) -> asyncio.Server:  # fmt: skip
     """HTTP/1.1 on ``host:port``: ``POST`` (any path) of JSON lines -> ``200 {"accepted": n,
     "dropped": m}``; ``GET`` -> ``200`` with this input's counters; keep-alive connections, at most
     ``max_connections`` at once, each closed after ``idle_s`` without a byte, between requests or
-    within one (:class:`_Connections`, :class:`_HttpStream`)."""
+    within one, and after a request not whole ``request_s`` (0: no bound) after its first byte:
+    answered ``408``, counted ``http.requests_timed_out`` (:class:`_Connections`,
+    :class:`_HttpStream`)."""
     sink = _Sink("http", drone, counters, publish)
     conns = _Connections("http", counters, max_connections, idle_s)
 
@@ -404,18 +433,27 @@ async def serve_http(
         await respond(writer, 200, {"accepted": ok, "dropped": bad}, close)
         return not close
 
+    async def late(writer: asyncio.StreamWriter) -> None:
+        """A request not whole within ``request_s`` (nothing of its answer written yet): counted and
+        answered 408, if the client can still take it (within ``idle_s``); the connection closes."""
+        counters.inc("http.requests_timed_out")
+        log.info("http: a request not whole %g s after its first byte is cut (408)", request_s)
+        with contextlib.suppress(ConnectionError, TimeoutError):
+            await respond(writer, 408, {"error": f"request not whole within {request_s:g} s"}, True)
+
     async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         if not conns.admit():
             writer.close()
             return
-        stream = _HttpStream(reader, conns)
+        stream = _HttpStream(reader, conns, request_s)
         try:
             while await one_request(stream, writer):
                 pass
         except (ConnectionError, asyncio.IncompleteReadError) as err:
             log.info("http: a client went away: %s", err)
         except TimeoutError:
-            pass  # counted and logged by within_idle or drained
+            if stream.late:  # else counted and logged by within_idle or drained
+                await late(writer)
         finally:
             try:
                 await conns.closed(writer)  # the answers still unsent go first, within idle_s

@@ -85,6 +85,13 @@ class IngestSettings:
             "is disconnected, s (0: never)"
         },
     )
+    request_s: float = field(
+        default=120.0,
+        metadata={
+            "help": "an HTTP request not whole this long after its first byte is answered 408 and its "
+            "connection closed, s (0: never); ample for a --max-body-bytes body over a slow uplink"
+        },
+    )
     mavlink: str = field(
         default="", metadata={"help": "udpin:HOST:PORT, serial:/dev/ttyX:BAUD or tcp:HOST:PORT (pymavlink)"}
     )
@@ -129,7 +136,8 @@ class IngestSettings:
         if not 0 <= self.mavlink_system <= 255:
             raise ConfigError(f"ingest.mavlink_system must be a MAVLink system id 0-255, got {self.mavlink_system}")
         check_bounds("ingest", self, at_least={"max_line_bytes": 16, "max_body_bytes": 16, "video_max_fps": 0,
-                                               "max_connections": 1, "idle_s": 0},
+                                               "max_connections": 1, "idle_s": 0,
+                                               "request_s": 0},
                      above={"camera_every_s": 0})  # fmt: skip
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"ingest.jpeg_quality must be within 1-100, got {self.jpeg_quality}")

@@ -244,3 +244,58 @@ def test_an_http_connection_closed_with_answers_unread_is_cut_after_idle_s_not_k
             await web.wait_closed()
 
     asyncio.run(main())
+
+
+def test_an_http_request_trickled_under_idle_s_is_cut_at_request_s_with_408_and_one_in_time_is_served() -> None:
+    """A client sending a byte within every idle_s held its connection for good (a slowloris):
+    nothing bounded a request's time. Now a request (head or body) not whole request_s after its
+    first byte is answered 408 and its connection closed; requests whole in time are served as
+    before, however long their connection lasts."""
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        got: list[Message] = []
+        counters = Counters()
+        web = await serve_http("127.0.0.1", 0, "d1", counters, lambda m: got.append(m) is None, 1 << 16, 8, 0.5, 1.5)
+        try:
+            port = _port(web)
+            # in time: four POSTs on one connection, each sent in four pieces 0.1 s apart (each whole
+            # well within request_s, all four together longer than it)
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            post = f"POST /t HTTP/1.1\r\nContent-Length: {len(LINE)}\r\n\r\n".encode() + LINE
+            start = loop.time()
+            for _ in range(4):
+                for i in range(0, len(post), len(post) // 4 + 1):
+                    writer.write(post[i : i + len(post) // 4 + 1])
+                    await writer.drain()
+                    await asyncio.sleep(0.1)  # the client's pace
+                answer = await asyncio.wait_for(reader.readuntil(b"}"), 10.0)
+                assert answer.startswith(b"HTTP/1.1 200 OK\r\n"), answer
+            assert loop.time() - start > 1.5
+            writer.close()
+            # a trickle, a byte every 0.1 s (a fifth of idle_s): of a head that never ends, of a body
+            for n, opening in enumerate([b"POST /t HTTP/1.1\r\n",
+                                         b"POST /t HTTP/1.1\r\nContent-Length: 60000\r\n\r\n"], 1):  # fmt: skip
+                reader, writer = await asyncio.open_connection("127.0.0.1", port)
+                start = loop.time()
+                cut = asyncio.ensure_future(reader.read())  # the server's answer, through its close
+                writer.write(opening)
+                while not cut.done():
+                    writer.write(b"X")
+                    await writer.drain()
+                    await asyncio.wait({cut}, timeout=0.1)  # the client's pace (or the cut)
+                    assert loop.time() - start < 10.0
+                answer, took = cut.result(), loop.time() - start
+                assert answer.startswith(b"HTTP/1.1 408 Request Timeout\r\n"), answer
+                assert b"Connection: close" in answer
+                assert 1.5 <= took < 6.0, took
+                writer.close()
+                assert counters.get("http.requests_timed_out") == n
+            assert counters.get("http.connections_idle") == 0
+            assert counters.get("http.requests") == 4
+        finally:
+            web.close()
+            await web.wait_closed()
+        assert len(got) == 4
+
+    asyncio.run(main())
