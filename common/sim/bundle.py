@@ -57,6 +57,21 @@ def default_camera(width: int = 1280, height: int = 720) -> tuple[Camera, dict[s
     return cam, spec
 
 
+def _write_image(path: Path, img: NDArray[np.uint8], params: tuple[int, ...] = ()) -> None:
+    """``img`` encoded as ``path``'s suffix says, written whole to ``path`` (:func:`write_atomic`,
+    not fsynced: a run cut short leaves no ``bundle.json`` in any case); an error naming ``path``
+    when it cannot be. (Until 2026-12-24 ``cv2.imwrite``, whose False on a full disk or a bad path
+    nobody read: the run went on to a bundle naming frames that were not there.)"""
+    ok, buf = cv2.imencode(path.suffix, img, list(params))
+    if not ok:
+        msg = f"could not encode {path} as {path.suffix}"
+        raise RuntimeError(msg)
+    try:
+        write_atomic(path, buf.tobytes(), fsync=False)
+    except OSError as err:
+        raise OSError(err.errno, err.strerror or str(err), str(path)) from err  # the path, not the temporary
+
+
 def write_truth(scene: Scene, path: Path) -> None:
     features = []
     for c in scene.crowds:
@@ -195,7 +210,7 @@ def simulate(
         if writer is not None:
             writer.write(img)
         else:
-            cv2.imwrite(str(out / "frames" / f"{i:06d}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
+            _write_image(out / "frames" / f"{i:06d}.jpg", img, (cv2.IMWRITE_JPEG_QUALITY, 92))
         if i % max(frames // 12, 1) == 0:
             fp = camera_footprint(scene, cam, poses.pos[i], rot)
             if fp is not None:
@@ -218,7 +233,7 @@ def simulate(
         footprints=footprints,
         layers=[([c.polygon for c in scene.crowds], (0, 0, 255), "truth")],
     )
-    cv2.imwrite(str(out / "overview.png"), overview)
+    _write_image(out / "overview.png", overview)
     takeoff_h = float(scene.height_at(np.array([0.0]), np.array([0.0]))[0])
     meta = {
         "format": "semmap-bundle",

@@ -9,6 +9,7 @@ import errno
 import io
 import itertools
 import json
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,17 @@ def _simulated_bundle(tmp: Path, _: pytest.MonkeyPatch) -> Setup:
     return out / "bundle.json", None, lambda: simulate(out, frames=2, width=96, height=54, progress=False)
 
 
+def _simulated_image(name: str) -> Case:
+    """A frame (``frames/``) or the overview of a simulated flight: cv2.imwrite's False on a full
+    disk was not read, and the run went on to a bundle naming the missing picture."""
+
+    def case(tmp: Path, _: pytest.MonkeyPatch) -> Setup:
+        out = tmp / "sim"
+        return out / name, None, lambda: simulate(out, frames=2, width=96, height=54, frames_dir=True, progress=False)
+
+    return case
+
+
 def _demo_bundle(tmp: Path, monkeypatch: pytest.MonkeyPatch) -> Setup:
     """The demo's key added to a simulated flight's ``bundle.json`` (the flight simulated before)."""
     meta = tmp / "bundles" / "sim1" / "bundle.json"
@@ -133,6 +145,8 @@ def _run_result(name: str, truths: int) -> Case:
 CASES: dict[str, Case] = {
     "bundle make bundle.json": _made_bundle,
     "simulate bundle.json": _simulated_bundle,
+    "simulate frames/000001.jpg": _simulated_image("frames/000001.jpg"),
+    "simulate overview.png": _simulated_image("overview.png"),
     "demo bundle.json": _demo_bundle,
     "terrain.bt": _terrain("terrain.bt"),
     "terrain.npz": _terrain("terrain.npz"),
@@ -208,3 +222,15 @@ def test_a_simulation_cut_short_over_an_older_bundle_leaves_no_bundle(
         simulate(out, frames=4, width=96, height=54, progress=False)
     with pytest.raises(BundleError, match="no bundle.json"):
         load_bundle(out)
+
+
+@pytest.mark.parametrize("name", ["frames/000001.jpg", "overview.png"])
+def test_a_simulated_picture_that_cannot_be_written_fails_the_run_naming_its_path(tmp_path: Path, name: str) -> None:
+    """A folder in the way of a frame or of the overview (a bad path: a real failure, for root too):
+    cv2.imwrite returned False, unread, and the run wrote a bundle.json naming the missing picture."""
+    out = tmp_path / "sim"
+    (out / name).mkdir(parents=True)
+    with pytest.raises(OSError, match=re.escape(str(out / name))):
+        simulate(out, frames=2, width=96, height=54, frames_dir=True, progress=False)
+    assert not (out / "bundle.json").exists()
+    assert [p.name for p in (out / name).parent.iterdir() if p.name.endswith(".tmp")] == []
