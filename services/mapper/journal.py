@@ -19,8 +19,10 @@ fails its CRC while a whole, matching record follows it (damage on the medium, n
 is skipped and reported, so the acknowledged records after it are not cut off with it. A snapshot
 that does not load (short, or a member failing its CRC), or whose members read but cannot be the
 mapper's state (the mapper's ``load`` raises :class:`SnapshotError`: an array missing or of the
-wrong shape or dtype), is reported and an older one tried. A journal of another format version is
-refused with a clear message, never misread.
+wrong shape or dtype), is reported, set aside as ``<name>.unusable`` (the newest
+``KEEP_UNUSABLE`` of one name kept: :meth:`Journal._set_aside`), listed in ``passed_over``, and an
+older one tried. A journal of another format version is refused with a clear message, never
+misread.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ MAGIC = b"SEMMAPJ"
 HEADER = MAGIC + bytes([JOURNAL_VERSION])
 _REC = struct.Struct("<II")
 MAX_RECORD = 64 * 1024 * 1024
+KEEP_UNUSABLE = 4  # snapshots of one generation set aside (<name>.unusable, .1, .2, .3), at most
 
 
 class JournalError(ValueError):
@@ -119,6 +122,7 @@ class Journal:
         self.fsync = fsync
         self.generation = 0
         self.records = 0  # in the current journal
+        self.passed_over: list[int] = []  # the snapshots the last recover() passed over, newest first
         self._f: BinaryIO | None = None
 
     def _path(self, kind: str, g: int) -> Path:
@@ -138,6 +142,7 @@ class Journal:
         self.folder.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(self.folder)  # a snapshot a killed mapper was writing
         notes: list[str] = []
+        self.passed_over = []
         state = None
         for g in reversed(self._generations("snapshot")):
             path = self._path("snapshot", g)
@@ -152,12 +157,14 @@ class Journal:
                 raise JournalError(msg) from err
             except (ValueError, EOFError, zipfile.BadZipFile) as err:  # a bad member's CRC: BadZipFile
                 notes.append(f"snapshot {g} unreadable ({err}); {self._set_aside(g)}trying an older one")
+                self.passed_over.append(g)
                 continue
             try:
                 if load is not None:
                     load(arrays)
             except SnapshotError as err:  # read, with its CRCs, but not a state: as if it did not read
                 notes.append(f"snapshot {g} unusable ({err}); {self._set_aside(g)}trying an older one")
+                self.passed_over.append(g)
                 continue
             state, self.generation = arrays, g
             break
@@ -193,14 +200,22 @@ class Journal:
     def _set_aside(self, g: int) -> str:
         """Rename snapshot ``g``, passed over, to ``<name>.unusable``: neither read again nor deleted
         with the older generations at the next snapshot (it may be the only copy of the map before
-        its journal, for someone to look at). What was done, for the notes."""
+        its journal, for someone to look at). The ones set aside of that name before move on, as
+        logs rotate, to ``<name>.unusable.1`` (the one before), ``.2``, up to ``KEEP_UNUSABLE - 1``;
+        the oldest beyond goes. (Until 2026-12-24 a second snapshot of one generation passed over, a
+        generation written again after the first was, replaced the first's ``.unusable``.) What was
+        done, for the notes."""
         path = self._path("snapshot", g)
-        aside = path.with_name(path.name + ".unusable")
+        names = [path.with_name(path.name + ".unusable" + (f".{k}" if k else "")) for k in range(KEEP_UNUSABLE)]
+        dropped = f" (the oldest of {KEEP_UNUSABLE} kept before removed)" if names[-1].exists() else ""
         try:
-            os.replace(path, aside)
+            for k in range(KEEP_UNUSABLE - 1, 0, -1):  # .2 -> .3 (over the oldest), .1 -> .2, .unusable -> .1
+                if names[k - 1].exists():
+                    os.replace(names[k - 1], names[k])
+            os.replace(path, names[0])
         except OSError as err:
             return f"not set aside ({err}); "
-        return f"kept as {aside.name}; "
+        return f"kept as {names[0].name}{dropped}; "
 
     def _open(self, path: Path) -> None:
         new = not path.exists() or path.stat().st_size == 0

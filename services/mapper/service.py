@@ -258,6 +258,8 @@ class Mapper:
             for note in notes:  # counted too: @stats shows a recovery that lost or passed over something
                 log.warning("journal: %s", note)
                 self.counters.inc("journal.repairs")
+            for _ in self.journal.passed_over:  # each passed over, set aside as <name>.unusable
+                self.counters.inc("journal.snapshots_unusable")
             for payload in records:
                 self._apply(decode(payload, Regions))
             return len(records)

@@ -425,6 +425,8 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
         second = asyncio.run(run_once("m3", []))
     assert f"snapshot 2 unusable ({member} must be " in caplog.text
     assert second.counters.get("journal.repairs") == 1 and first.counters.get("journal.repairs") == 0
+    assert second.counters.get("journal.snapshots_unusable") == 1  # until 2026-12-24 logged, not counted apart
+    assert first.counters.get("journal.snapshots_unusable") == 0
     before, after = first.maps["crowd"], second.maps["crowd"]
     assert before.published is not None and after.published is not None
     assert (after.version, after.sources) == (before.version, before.sources) and after.version >= 1

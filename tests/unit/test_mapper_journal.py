@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.mapper.journal import HEADER, MAGIC, Journal, JournalError, SnapshotError, read_journal
+from services.mapper.journal import HEADER, KEEP_UNUSABLE, MAGIC, Journal, JournalError, SnapshotError, read_journal
 
 from .filelimit import run_with_file_limit
 
@@ -169,6 +169,31 @@ def test_an_unreadable_snapshot_is_reported(tmp_path: Path) -> None:
     assert (tmp_path / "snapshot-000001.npz.unusable").read_bytes() == b"garbage"
     assert not (tmp_path / "snapshot-000001.npz").exists()
     assert Journal(tmp_path).recover()[2] == []  # not read again
+
+
+def test_snapshots_of_one_generation_passed_over_again_are_all_kept_aside_the_newest_four(tmp_path: Path) -> None:
+    """A generation written again after its snapshot was passed over (no journal of it yet: the
+    mapper stopped before opening it) and passed over again: its second ``.unusable`` replaced the
+    first, the copy kept for someone to look at. The ones before move on, as logs rotate, to
+    ``.unusable.1`` .. ``.3``; a fifth removes the oldest. Each pass is counted
+    (``passed_over``, the mapper's ``journal.snapshots_unusable``)."""
+    names = [f"snapshot-000001.npz.unusable{f'.{k}' if k else ''}" for k in range(KEEP_UNUSABLE)]
+    for i in range(KEEP_UNUSABLE + 1):
+        (tmp_path / "snapshot-000001.npz").write_bytes(f"garbage {i}".encode())
+        j = Journal(tmp_path, fsync=False)
+        state, _, notes = j.recover()
+        j.close()
+        kept = sorted(p.name for p in tmp_path.iterdir() if ".unusable" in p.name)
+        assert state is None and kept == sorted(names[: i + 1]), kept  # at most KEEP_UNUSABLE
+        dropped = f" (the oldest of {KEEP_UNUSABLE} kept before removed)" if i == KEEP_UNUSABLE else ""
+        assert any(f"kept as snapshot-000001.npz.unusable{dropped}; " in n for n in notes), notes
+    assert j.passed_over == [1]  # counted (the last recover's)
+    # newest first: the first one set aside (garbage 0) is the one removed
+    newest_first = [f"garbage {i}".encode() for i in range(KEEP_UNUSABLE, 0, -1)]
+    assert [(tmp_path / n).read_bytes() for n in names] == newest_first
+    j = Journal(tmp_path, fsync=False)
+    assert j.recover()[2] == [] and j.passed_over == []  # none read again
+    j.close()
 
 
 def test_a_snapshot_that_cannot_be_read_for_an_io_error_stops_the_recovery_and_stays_where_it_is(
