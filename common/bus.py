@@ -165,6 +165,17 @@ class Intake:
     bytes, so one frame bigger than the bound cannot wedge a lossless stream. Until 2026-12-24 the
     bounds were in items only: the analyzer's lossless 32 frames of each of 256 drones, 50 GB of
     raw 1080p frames.
+
+    A consumer can hold back a group (:meth:`hold`, :meth:`release`): its items stay queued, in
+    order, under every bound above (a held group that fills its FIFO, or the bytes, has new items
+    refused or dropped, counted, as ever), and the round-robin serves the other groups meanwhile;
+    ``get`` on an intake holding only held items waits, and wakes when a group is released or an
+    item of a group not held comes. ``hold_by`` names what a hold names: by default the group
+    itself, or a coarser unit of it (the projector's groups are drone/label streams, its holds
+    drones: one hold covers every label of the drone). Holds end when the intake closes: what is
+    queued, held or not, is then served (so a consumer draining at stop sees every item). The
+    projector holds a lossless drone whose heatmaps wait for its telemetry: until 2026-12-24 it
+    took nothing more from the intake until they left, and every other drone's heatmaps waited too.
     """
 
     def __init__(
@@ -176,6 +187,7 @@ class Intake:
         group: Callable[[Delivery], str] | None = None,
         max_groups: int = MAX_GROUPS,
         max_bytes: int = MAX_BYTES,
+        hold_by: Callable[[str], str] | None = None,
     ) -> None:
         if maxsize < 1 or max_groups < 1 or max_bytes < 1:
             msg = (f"intake {name}: maxsize, max_groups and max_bytes must be >= 1, got {maxsize}, {max_groups}"
@@ -196,6 +208,9 @@ class Intake:
         self._too_big = False  # in an episode of too many bytes
         self._ready = asyncio.Event()
         self._closed = False
+        self._hold_by = hold_by or (lambda g: g)
+        self._holds: set[str] = set()  # the units held (see :meth:`hold`)
+        self._units: dict[str, str] = {}  # the unit of groups with items queued, once asked (of ``_fifos``)
 
     def put(self, item: Delivery) -> None:
         """Add ``item`` (on the event loop's thread)."""
@@ -228,7 +243,8 @@ class Intake:
             fifo = self._fifos[g] = collections.deque()
         fifo.append(item)
         self._held.add(g, size)
-        self._ready.set()
+        if not self._is_held(g):
+            self._ready.set()
 
     def _drop_largest(self, keep: str) -> None:
         """Drop the oldest item of the group holding the most bytes; an emptied group goes, but for
@@ -238,8 +254,7 @@ class Intake:
         fifo = self._fifos[g]
         self._held.remove(g, len(fifo.popleft().payload))
         if not fifo and g != keep:
-            del self._fifos[g]
-            self._warned.discard(g)
+            self._forget(g)
 
     @property
     def held_bytes(self) -> int:
@@ -315,17 +330,52 @@ class Intake:
             what = "dropping the oldest" if reason == "overflow" else "refusing new items"
             log.warning("%s: consumer too slow for %r, %s (queue of %d)", self.name, group, what, self.maxsize)
 
+    def hold(self, unit: str) -> None:
+        """Serve no item of the groups of ``unit`` (see ``hold_by``) until :meth:`release` (or
+        :meth:`close`); they stay queued, in order, under the intake's bounds."""
+        self._holds.add(unit)
+
+    def release(self, unit: str) -> None:
+        """Serve the groups of ``unit`` again, at their places in the round (nothing if not held)."""
+        if unit in self._holds:
+            self._holds.discard(unit)
+            self._ready.set()
+
+    def holding(self, unit: str) -> bool:
+        return unit in self._holds
+
+    def _is_held(self, g: str) -> bool:
+        """Whether group ``g`` (with items queued) is held back now."""
+        if not self._holds or self._closed:
+            return False
+        unit = self._units.get(g)
+        if unit is None:
+            unit = self._units[g] = self._hold_by(g)
+        return unit in self._holds
+
+    def _forget(self, g: str) -> None:
+        """Group ``g``'s FIFO, drained, goes (a group of a drone that went away is not kept)."""
+        del self._fifos[g]
+        self._warned.discard(g)
+        self._units.pop(g, None)
+
     def _pop(self) -> Delivery | None:
-        if not self._fifos:
+        if self._holds and not self._closed:
+            # the first group in the round not held (the held ones keep their places)
+            g = next((g for g in self._fifos if not self._is_held(g)), None)
+            if g is None:
+                return None
+            fifo = self._fifos[g]
+        elif self._fifos:
+            g, fifo = next(iter(self._fifos.items()))
+        else:
             return None
-        g, fifo = next(iter(self._fifos.items()))
         item = fifo.popleft()
         self._held.remove(g, len(item.payload))
         if fifo:
             self._fifos.move_to_end(g)  # round-robin: this group goes to the back
-        else:  # drained: its FIFO goes (a group of a drone that went away is not kept)
-            del self._fifos[g]
-            self._warned.discard(g)
+        else:  # drained: its FIFO goes
+            self._forget(g)
             if not self._fifos:
                 self._too_big = False
         return item
@@ -337,7 +387,7 @@ class Intake:
         return item
 
     async def get(self) -> Delivery | None:
-        """The next item; ``None`` once the intake is closed and empty."""
+        """The next item (of a group not held); ``None`` once the intake is closed and empty."""
         while True:
             item = self.get_nowait()
             if item is not None:
@@ -347,9 +397,11 @@ class Intake:
             await self._ready.wait()
 
     def drain_group(self, group: str) -> list[Delivery]:
-        """Take every queued item of one group (e.g. all frames of one drone)."""
+        """Take every queued item of one group (e.g. all frames of one drone), held or not (a hold
+        names a unit, which stays held)."""
         fifo = self._fifos.pop(group, None)
         self._warned.discard(group)
+        self._units.pop(group, None)
         self._held.discard(group)
         if not self._fifos:
             self._too_big = False
@@ -362,7 +414,7 @@ class Intake:
         return sum(len(f) for f in self._fifos.values())
 
     def close(self) -> None:
-        """No more items are accepted; ``get`` returns what is queued, then ``None``."""
+        """No more items are accepted; ``get`` returns what is queued (held or not), then ``None``."""
         self._closed = True
         self._ready.set()
 
