@@ -23,7 +23,7 @@ from common.bus import Delivery, Intake, Overflow, Qos
 from common.camera import camera_for_frame
 from common.config import ConfigError
 from common.counters import Counters
-from common.keys import KeyExprError
+from common.keys import KeyExprError, Keys
 from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
 from common.messages import (
     CameraInfo,
@@ -53,7 +53,8 @@ log = logging.getLogger(__name__)
 # heatmaps of one drone waiting for the telemetry after them: 2 s (the default wait_s) of two labels
 # at 30 frames a second. Until 2026-12-24 only wait_s bounded them, times whatever rate they came
 # at. Past it a live projector drops the oldest (heatmaps.dropped.too_many_waiting); a lossless one
-# takes no more heatmaps until one of them is placed or expires.
+# takes no more heatmaps of that drone (its streams held in the intake, the others' served) until one
+# of them is placed or expires.
 MAX_WAITING = 128
 
 
@@ -83,8 +84,9 @@ class Projector:
         self.timers: dict[str, asyncio.TimerHandle] = {}
         self.share = DroneShare(self.name, "", enabled=False, buffer=1, counters=self.counters, name="heatmaps")
         self.clock = ClockOffsets()
-        # set when a heatmap leaves ``work`` (the geometry took it) or ``pending`` (placed, dropped)
+        # set when a heatmap leaves ``work`` (the geometry took it)
         self._room = asyncio.Event()
+        self.heat: Intake | None = None  # the heatmaps' intake, while running
 
     async def warm_up(self) -> None:
         self.world = await asyncio.to_thread(load_world, self.s)
@@ -195,7 +197,8 @@ class Projector:
                     return
                 pose = "no_telemetry_after" if drone in self.cameras else "no_camera"
             q.popleft()
-            self._room.set()  # a lossless heat loop may wait for this drone's heatmaps to leave
+            if self.heat is not None and len(q) < MAX_WAITING:  # lossless: room for one more of this drone
+                self.heat.release(drone)
             if isinstance(pose, str):
                 self._drop(ctx, head, pose)
             else:
@@ -280,15 +283,24 @@ class Projector:
         self._report(ctx, p, "ok", work_ms, encode_ms)
 
     # -- the service loop --------------------------------------------------------------------------
-    def heat_intake(self) -> Intake:
+    def heat_intake(self, keys: Keys | None = None) -> Intake:
         """The heatmaps' intake: a FIFO per stream (drone/label key), bounded by queue_size, and items
         of as many streams as the projector keeps state for (MAX_DRONES drones, MAX_LABELS labels)
         at once. With the intake's default of 256 groups, more than 256 streams with heatmaps waiting
         (the heat loop waiting for the geometry: 130 drones of two labels) lost some, for good in
-        lossless mode."""
+        lossless mode. Its holds name drones (of the keys under ``keys``' root): a lossless drone
+        with MAX_WAITING heatmaps waiting for telemetry has every stream of it held."""
+        keys = keys or Keys()
+
+        def drone_of(stream: str) -> str:
+            try:
+                return keys.parse(stream).drone
+            except KeyExprError:
+                return stream  # no drone's (a drone's name has no '/'): never held
+
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
         return Intake("heatmaps", self.s.queue_size, overflow, self.counters, group=lambda d: d.key,
-                      max_groups=MAX_DRONES * MAX_LABELS)  # fmt: skip
+                      max_groups=MAX_DRONES * MAX_LABELS, hold_by=drone_of)  # fmt: skip
 
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
@@ -300,7 +312,7 @@ class Projector:
         # while queue_size of them wait, so a projector slower than its input leaves the overflow to
         # the intake's policy (counted), where this queue took every heatmap and grew without bound
         self.work: asyncio.Queue[tuple[_Pending, Pose]] = asyncio.Queue()
-        heat = self.heat_intake()
+        heat = self.heat = self.heat_intake(keys)
         side = Intake("telemetry", 10_000, Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST,
                       self.counters)  # fmt: skip
         bus.subscribe(keys.all_telemetry, side)
@@ -320,10 +332,13 @@ class Projector:
             async for item in heat:
                 drone = self._on_heatmap(ctx, item)
                 # lossless, a drone's MAX_WAITING heatmaps waiting for telemetry are not dropped: none
-                # more is taken (the intake refuses, counted) until one is placed or expires (wait_s)
-                while self.work.qsize() >= self.s.queue_size or (
-                    self.s.lossless and drone is not None and len(self.pending[drone]) >= MAX_WAITING
-                ):
+                # more of that drone is taken (held in the intake, which refuses past its bounds,
+                # counted) until one is placed or expires (wait_s; ``_kick`` releases it); the other
+                # drones' are taken meanwhile (until 2026-12-24 none was: one drone's telemetry
+                # stalled them all)
+                if self.s.lossless and drone is not None and len(self.pending[drone]) >= MAX_WAITING:
+                    heat.hold(drone)
+                while self.work.qsize() >= self.s.queue_size:
                     self._room.clear()
                     await self._room.wait()
 
@@ -342,7 +357,8 @@ class Projector:
             err = ended.exception() if not ended.cancelled() else None
             msg = f"projector: a loop of the service ended: {err!r}"
             raise RuntimeError(msg) from err
-        # drain: what has arrived is placed now; no telemetry comes any more, so what would wait is dropped
+        # drain: what has arrived is placed now; no telemetry comes any more, so what would wait is
+        # dropped (closed, the intake serves the held drones' heatmaps too: into ``pending``, dropped below)
         heat.close()
         side.close()
         await asyncio.gather(tasks[0], tasks[1])
