@@ -32,7 +32,7 @@ from zenoh import ext as zenoh_ext
 from .bridge import Bridge, GroupBytes
 from .config import DEFAULT_ENDPOINT, BusConfig, ConfigError
 from .counters import Counters
-from .keys import Keys
+from .keys import KeyExprError, Keys
 from .messages import Message, encode
 
 __all__ = ["MAX_BYTES", "MAX_GROUPS", "Bus", "Delivery", "Intake", "Overflow", "Qos", "zenoh_config"]
@@ -450,6 +450,7 @@ class Bus:
         self.loop = loop
         self.bridge = Bridge(loop)  # every Zenoh callback hands over through it
         self._publishers: dict[str, Any] = {}
+        self._keys_of_drone: dict[str, set[str]] = collections.defaultdict(set)  # the publishers' keys, per drone
         self._declared: list[Any] = []
         self._query_tasks: set[asyncio.Task[None]] = set()
         self._closed = False
@@ -482,7 +483,28 @@ class Bus:
             else:
                 pub = self.session.declare_publisher(key, congestion_control=cc, priority=prio)
             self._publishers[key] = pub
+            if drone := self._drone_of(key):
+                self._keys_of_drone[drone].add(key)
         return pub
+
+    def _drone_of(self, key: str) -> str:
+        try:
+            return self.keys.parse(key).drone
+        except KeyExprError:  # a key of no drone (another root's, a test's)
+            return ""
+
+    def forget_drone(self, drone: str) -> int:
+        """Undeclare the publishers of ``drone``'s keys (a drone the service no longer keeps state
+        for: :class:`common.limits.NameLimit`), with their caches; a later put declares them again.
+        The number undeclared."""
+        keys = self._keys_of_drone.pop(drone, set())
+        for key in keys:
+            pub = self._publishers.pop(key)
+            try:
+                pub.undeclare()
+            except Exception as err:  # already gone with a closed session
+                log.debug("undeclare publisher: %s", err)
+        return len(keys)
 
     def put(self, key: str, msg: Message, qos: Qos = Qos.DATA, history: int = 0) -> int:
         """Publish ``msg`` on ``key`` (see :meth:`publisher` for ``history``); the encoded size in bytes."""

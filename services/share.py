@@ -39,6 +39,11 @@ frames (6 MB each at 1080p) would keep a fraction of the time a JPEG drone's 0.3
 and a stream that stopped its stale inputs while live ones lost theirs. The inputs of streams this
 instance owns (held until the others' views name it) are never dropped for the budget: they are
 to be processed, not a spare copy.
+
+A stream is named by its drone, or ``<drone>/<more>`` (the projector's ``<drone>/<label>``):
+:meth:`DroneShare.forget` drops every stream of a drone the service no longer keeps state for
+(:class:`common.limits.NameLimit`, a drone idle for ``drone_idle_s``), so that it leaves nothing
+behind, and starts afresh (a stream never seen) if it comes back.
 """
 
 from __future__ import annotations
@@ -122,6 +127,7 @@ class DroneShare:
         self._budget_logged = False
         self.handed: dict[str, set[Pos]] = collections.defaultdict(set)  # handed over, not yet accepted
         self.drone_of_stream: dict[str, str] = {}
+        self._streams_of: dict[str, set[str]] = collections.defaultdict(set)  # every stream held, per drone
         # newest input of each stream this instance took, the stream taken last at the end
         self.taken: dict[str, Pos] = {}
         # the latest view of each other instance: every live one's, and those of the newest
@@ -193,6 +199,7 @@ class DroneShare:
         """Whether this instance processes ``item`` (input ``seq`` stamped ``stamp_ns``) now;
         otherwise it is parked (not ours, or not yet: another live instance may not know this one yet)."""
         self.drone_of_stream[stream] = drone
+        self._streams_of[drone].add(stream)
         if not self.enabled:
             return True
         pos = (stamp_ns, seq)
@@ -272,6 +279,7 @@ class DroneShare:
     def finished(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
         """A Progress record: ``instance`` finished input ``seq``, stamped ``stamp_ns``, of ``stream``."""
         pos = (stamp_ns, seq)
+        self._streams_of[stream.partition("/")[0]].add(stream)
         if instance == self.me:
             self.mine_done[stream].add(pos)
         elif pos in self.mine_done.get(stream, ()):
@@ -279,6 +287,20 @@ class DroneShare:
         if pos > self.done.get(stream, NONE):
             self.done[stream] = pos
         self.recent[stream].append(pos)
+
+    def forget(self, drone: str) -> None:
+        """Drop every stream of ``drone``: what any instance finished of it, what this one took,
+        and what it parked (counted ``<name>.parked_dropped.evicted``)."""
+        for stream in self._streams_of.pop(drone, set()):
+            if parked := self._unpark_all(stream):
+                self.counters.inc(f"{self.name}.parked_dropped.evicted", len(parked))
+            self.done.pop(stream, None)
+            self.recent.pop(stream, None)
+            self.mine_done.pop(stream, None)
+            self.handed.pop(stream, None)
+            self.drone_of_stream.pop(stream, None)
+            self.taken.pop(stream, None)
+            self.floor.pop(stream, None)
 
     def _position_of(self, stream: str, seq: int) -> Pos:
         """The place of input ``seq`` of ``stream`` named by a view without stamps (an instance of an

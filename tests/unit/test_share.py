@@ -411,3 +411,27 @@ def test_the_inputs_of_a_stream_this_instance_owns_are_not_dropped_for_the_budge
     assert [int.from_bytes(t.payload[:4], "big") for t in taken] == [0, 1, 2, 3, 4, 5]
     assert share.parked_bytes == 0
     assert not share.accept(other, other, 5, _ns(5), _sized(other, 5, 100)) and share.parked_bytes == 100
+
+
+def test_a_drone_forgotten_leaves_no_stream_and_its_parked_inputs_are_counted() -> None:
+    """A drone given up (idle for drone_idle_s: ``NameLimit``) leaves nothing: its parked inputs go,
+    counted ``parked_dropped.evicted``, with what any instance finished or took of it; the projector's
+    ``drone/label`` streams go with it, another drone's stay. Back later, it is a stream never seen:
+    its old owner's leaving hands over nothing of before."""
+    share, taken, bus = _share("b", ["a"])
+    gone, kept = [d for d in (f"d{i}" for i in range(100)) if owner(d, ["a", "b"]) == "a"][:2]
+    for seq in range(3):
+        for d in (gone, kept):
+            assert not share.accept(d, d, seq, _ns(seq), _sized(d, seq, 100))
+    share.finished(gone, 0, _ns(0), "a")
+    share.finished(f"{gone}/crowd", 0, _ns(0), "a")  # (a projector's stream of that drone)
+    share.forget(gone)
+    streams = [*share.drone_of_stream, *share.done, *share.recent, *share.mine_done, *share.parked, *share.taken]
+    assert not [s for s in streams if s.partition("/")[0] == gone], streams
+    assert _parked(share) == {kept: [0, 1, 2]} and share.parked_bytes == 300
+    assert share.counters.get("frames.parked_dropped.evicted") == 3
+    assert not share.accept(gone, gone, 3, _ns(3), _sized(gone, 3, 100))  # back: parked afresh
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert sorted((t.key, int.from_bytes(t.payload[:4], "big")) for t in taken) == sorted(
+        [(KEYS.frame(gone), 3)] + [(KEYS.frame(kept), s) for s in range(3)]
+    )
