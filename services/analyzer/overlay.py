@@ -66,6 +66,10 @@ class Overlay:
                 if ok:  # a picture to look at, rewritten twice a second: not fsynced
                     write_atomic(self.directory / f"{drone}.png", buf.tobytes(), fsync=False)
 
+    def forget(self, drone: str) -> None:
+        """Forget when ``drone``'s picture was last written (a drone the analyzer keeps no state for)."""
+        self._written.pop(drone, None)
+
     def _jpeg(self, wait: bool, timeout: float = 5.0) -> bytes | None:
         with self._changed:
             if wait:

@@ -9,6 +9,10 @@ Several analyzers share the drones: each takes the drones that rendezvous hashin
 instances (liveliness tokens) gives it. The frames of other drones are kept in a short buffer; when
 an instance leaves, its drones move and the new owner processes the buffered frames that no
 analyzer has reported (Progress), so a handover loses nothing the buffer holds.
+
+A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
+one when they are all taken: its view, share streams (its parked frames, counted), overlay entry
+and publishers go.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -104,12 +109,15 @@ def lower_priority(nice: int) -> None:
 class Analyzer:
     name = "analyzer"
 
-    def __init__(self, settings: AnalyzerSettings) -> None:
+    def __init__(self, settings: AnalyzerSettings, *, clock: Callable[[], float] = time.monotonic) -> None:
         self.s = settings
         self.counters = Counters()
+        self.ctx: Context | None = None  # while running
         self.models: list[tuple[str, Any]] = []
-        # per drone (views, the share's streams, the overlay, publishers): at most MAX_DRONES of them
-        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters)
+        # per drone (views, the share's streams, the overlay, publishers): at most MAX_DRONES of them;
+        # one idle for drone_idle_s (``clock``, seconds) gives its place to a new one
+        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters, idle_s=settings.drone_idle_s,
+                                on_evict=self._forget, clock=clock)  # fmt: skip
         self.views: dict[str, DroneView] = collections.defaultdict(DroneView)
         self.overlay: Any = None
         self.clock = ClockOffsets.resolve("analyzer", bundle=settings.bundle, clock_offset_s=settings.clock_offset_s,
@@ -168,8 +176,21 @@ class Analyzer:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        if self.drones.admit(p.drone, "progress"):
+        # a record of this instance takes no place: the input it answers took one (an evicted
+        # drone's late record took it back)
+        kept = p.drone in self.drones if p.instance == self.share.me else self.drones.admit(p.drone, "progress")
+        if kept:
             self.share.finished(p.drone, p.seq, p.stamp_ns, p.instance)
+
+    def _forget(self, drone: str) -> None:
+        """Drop what the analyzer holds of ``drone``, a drone it keeps no state for (idle for
+        ``drone_idle_s``: its place went to a new drone)."""
+        self.views.pop(drone, None)
+        self.share.forget(drone)
+        if self.overlay is not None:
+            self.overlay.forget(drone)
+        if self.ctx is not None:
+            self.ctx.bus.forget_drone(drone)
 
     def scale_for(self, drone: str, width: int, height: int, stamp_ns: int) -> float | None:
         """The inference scale of a ``drone``'s frame stamped ``stamp_ns`` (video clock): from telemetry
@@ -287,6 +308,8 @@ class Analyzer:
                 ctx.latencies.add("infer", work_ms)
             self._report(ctx, frame.drone, frame.seq, frame.stamp_ns, status, labels, item.arrive_ns,
                          decode_ms, work_ms, encode_ms)  # fmt: skip
+            if frame.drone not in self.drones:  # evicted while its batch ran: what it published made
+                self._forget(frame.drone)  # its state again
 
     def _report(
         self, ctx: Context, drone: str, seq: int, stamp_ns: int, status: str, labels: list[str], arrive_ns: int,
@@ -336,6 +359,7 @@ class Analyzer:
 
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
+        self.ctx = ctx
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
                                 counters=self.counters, name="frames", alive_delay_s=self.s.alive_delay_s,
                                 max_bytes=self.s.handover_bytes)  # fmt: skip

@@ -62,6 +62,10 @@ class AnalyzerSettings:
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
     )
+    drone_idle_s: float = field(
+        default=600.0,
+        metadata={"help": "a drone that sent nothing for this long gives its place (one of 256) to a new one, s"},
+    )
     overlay_port: int = field(
         default=0, metadata={"help": "serve the newest frame + heatmap as MJPEG on this TCP port (0: no server)"}
     )
@@ -104,7 +108,8 @@ class AnalyzerSettings:
         if self.bf16 not in ("auto", "on", "off"):
             raise ConfigError(f"analyzer.bf16 must be auto, on or off, got {self.bf16!r}")
         check_bounds("analyzer", self, at_least={"max_side": 64, "threads": 0, "queue": 0, "queue_bytes": 1, "batch": 1,
-                                                 "handover_buffer": 0, "handover_bytes": 0})  # fmt: skip
+                                                 "handover_buffer": 0, "handover_bytes": 0},
+                     above={"drone_idle_s": 0})  # fmt: skip
         if not 0 <= self.nice <= 19:
             raise ConfigError(f"analyzer.nice must be within [0, 19], got {self.nice}")
         if self.views not in VIEWS:

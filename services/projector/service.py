@@ -7,6 +7,10 @@ then it is placed (``geometry.py``), converted to WGS84 and published as Regions
 the reason counted (``before_telemetry``, ``telemetry_gap``, ``no_telemetry_after``,
 ``no_camera``, ``too_many_waiting``, ...). Every heatmap ends in one Progress
 record. Heatmaps of one drone are handled in order; the geometry runs off the event loop.
+
+A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
+one when they are all taken: its telemetry, camera, share streams and publishers go, and its
+heatmaps still waiting are dropped (``evicted``, each with its Progress record).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import asyncio
 import collections
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,14 +74,17 @@ class _Pending:
 class Projector:
     name = "projector"
 
-    def __init__(self, settings: ProjectorSettings) -> None:
+    def __init__(self, settings: ProjectorSettings, *, clock: Callable[[], float] = time.monotonic) -> None:
         self.s = settings
         self.counters = Counters()
+        self.ctx: Context | None = None  # while running
         self.world: World | None = None
         self._flat: VoxelGrid | None = None  # without terrain: the flat ground's grid, made at start
         # per drone (telemetry, camera, heatmaps waiting, the share's streams, publishers): at most
-        # MAX_DRONES drones and MAX_LABELS labels
-        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters)
+        # MAX_DRONES drones (one idle for drone_idle_s gives its place to a new one: ``clock``, in
+        # seconds) and MAX_LABELS labels
+        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters, idle_s=settings.drone_idle_s,
+                                on_evict=self._evict, clock=clock)  # fmt: skip
         self.labels = NameLimit(self.name, "label", MAX_LABELS, self.counters)
         self.buffers: dict[str, TelemetryBuffer] = collections.defaultdict(lambda: TelemetryBuffer(settings.keep_s))
         self.cameras: dict[str, CameraInfo] = {}
@@ -177,8 +185,46 @@ class Projector:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        if admit_all("progress", (self.drones, p.drone), (self.labels, p.label)):
+        # a record of this instance, or of a drone evicted, takes no place: the input it answers took
+        # one, or the drone went quiet (an evicted drone's dropped heatmaps' records took it back,
+        # evicting another idle one, whose records took it back, ...)
+        if p.instance == self.share.me or p.status == "evicted":
+            kept = p.drone in self.drones and p.label in self.labels
+        else:
+            kept = admit_all("progress", (self.drones, p.drone), (self.labels, p.label))
+        if kept:
             self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
+
+    def _evict(self, drone: str) -> None:
+        """Forget ``drone`` (idle for ``drone_idle_s``: its place goes to a new drone): its heatmaps
+        waiting, for telemetry or for the geometry, are dropped and reported, then its state goes."""
+        timer = self.timers.pop(drone, None)
+        if timer is not None:
+            timer.cancel()
+        waiting = list(self.pending.pop(drone, ()))
+        if self.ctx is not None:  # running (run made ``work``): those placed, waiting for the geometry
+            for p, pose in [self.work.get_nowait() for _ in range(self.work.qsize())]:
+                if p.heatmap.drone == drone:
+                    waiting.append(p)
+                else:
+                    self.work.put_nowait((p, pose))
+                self.work.task_done()  # (put_nowait counted one more)
+        for p in waiting:
+            if self.ctx is not None:
+                self._drop(self.ctx, p, "evicted")
+            else:
+                self.counters.inc("heatmaps.dropped.evicted")
+        if waiting:
+            self._room.set()
+        self._forget(drone)
+
+    def _forget(self, drone: str) -> None:
+        """Drop what the projector holds of ``drone``, a drone it keeps no state for."""
+        self.buffers.pop(drone, None)
+        self.cameras.pop(drone, None)
+        self.share.forget(drone)
+        if self.ctx is not None:
+            self.ctx.bus.forget_drone(drone)
 
     # -- placing heatmaps in time ----------------------------------------------------------------
     def _kick(self, ctx: Context, drone: str) -> None:
@@ -256,6 +302,8 @@ class Projector:
                 self._drop(ctx, p, "error")
             finally:
                 self.work.task_done()
+                if p.heatmap.drone not in self.drones:  # evicted while its geometry ran: what it
+                    self._forget(p.heatmap.drone)  # published made its state again
 
     async def _handle(self, ctx: Context, p: _Pending, pose: Pose) -> None:
         hm = p.heatmap
@@ -304,6 +352,7 @@ class Projector:
 
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
+        self.ctx = ctx
         self.share = DroneShare(self.name, ctx.instance, enabled=self.s.share, buffer=self.s.handover_buffer,
                                 counters=self.counters, name="heatmaps", alive_delay_s=self.s.alive_delay_s,
                                 max_bytes=self.s.handover_bytes)  # fmt: skip

@@ -71,6 +71,10 @@ class ProjectorSettings:
     alive_delay_s: float = field(
         default=0.0, metadata={"help": "apply the others' liveliness changes this late, s (rehearses a slow network)"}
     )
+    drone_idle_s: float = field(
+        default=600.0,
+        metadata={"help": "a drone that sent nothing for this long gives its place (one of 256) to a new one, s"},
+    )
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.alive_delay_s) and self.alive_delay_s >= 0):
@@ -84,7 +88,7 @@ class ProjectorSettings:
         check_clock_settings("projector", self.clock_offset_s, self.drone_clock_offsets)
         check_bounds("projector", self, at_least={"simplify_px": 0, "regions_history": 0, "queue": 0,
                                                   "handover_buffer": 0, "handover_bytes": 0},
-                     above={"densify_px": 0})  # fmt: skip
+                     above={"densify_px": 0, "drone_idle_s": 0})  # fmt: skip
         if not 0.0 < self.threshold < 1.0:
             raise ConfigError(f"projector.threshold must be within (0, 1), got {self.threshold!r}")
 

@@ -10,6 +10,10 @@ Gimbal (``Qos.DATA``), CameraInfo (``DATA``, and the latest of each drone again 
 live video) on the DESIGN.md keys. Bad input is counted per input and reason
 (``<input>.dropped.<reason>``) and dropped; the service keeps going. The liveliness token is
 declared once every input is listening.
+
+A drone (but ``--drone``) that sent nothing for ``drone_idle_s`` gives its place (one of
+:data:`MAX_DRONES`) to a new one when they are all taken: its camera (no longer repeated) and its
+publishers go.
 """
 
 from __future__ import annotations
@@ -42,14 +46,16 @@ log = logging.getLogger(__name__)
 class Ingest:
     name = "ingest"
 
-    def __init__(self, settings: IngestSettings) -> None:
+    def __init__(self, settings: IngestSettings, *, clock: Callable[[], float] = time.monotonic) -> None:
         self.s = settings
         self.counters = Counters()
         self.capture: Capture | None = None
         self.static_camera: tuple[float, float, float] | None = None  # focal, sensor w, h (mm)
         # a JSON line may name its drone: a camera to repeat and publishers per drone, of at most
-        # MAX_DRONES drones (``--drone`` among them)
-        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters)
+        # MAX_DRONES drones (``--drone`` among them, always); one idle for drone_idle_s (``clock``,
+        # seconds) gives its place to a new one
+        self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters, idle_s=settings.drone_idle_s,
+                                on_evict=self._forget, clock=clock)  # fmt: skip
         self.drones.add(settings.drone)
         self.cameras: dict[str, CameraInfo] = {}
         self.ctx: Context | None = None
@@ -93,6 +99,12 @@ class Ingest:
             raise ConfigError("ingest: the camera needs camera_focal_mm or camera_focal35_mm")
         return focal, sensor[0], sensor[1]
 
+    def _forget(self, drone: str) -> None:
+        """Drop what the ingest holds of ``drone``, a drone it keeps no state for."""
+        self.cameras.pop(drone, None)
+        if self.ctx is not None:
+            self.ctx.bus.forget_drone(drone)
+
     # -- publishing (on the event loop) --------------------------------------------------------
     def publish(self, msg: Message) -> None:
         """Put ``msg`` on its key; MessageError (a value out of range) goes back to the input."""
@@ -111,13 +123,14 @@ class Ingest:
         else:  # pragma: no cover - inputs make only the four kinds
             raise MessageError(f"ingest does not publish {msg.KIND} messages", reason="kind")
 
-    def _safe(self, prefix: str) -> Callable[[Message], bool]:
+    def _safe(self, prefix: str, *, admit: bool = True) -> Callable[[Message], bool]:
         """``publish`` for one input: a message refused by the validation is counted as
-        ``<prefix>.dropped.<reason>``; True when it was published."""
+        ``<prefix>.dropped.<reason>``; True when it was published. Without ``admit``, for a drone
+        already kept, whose message it is not (a camera repeated): it keeps the drone no longer."""
 
         def put(msg: Message) -> bool:
             drone: str = getattr(msg, "drone", self.s.drone)  # (every kind ingest makes names one)
-            if not self.drones.admit(drone, prefix):
+            if not (self.drones.admit(drone, prefix) if admit else drone in self.drones):
                 return False
             try:
                 self.publish(msg)
@@ -174,8 +187,8 @@ class Ingest:
         while not ctx.stopping.is_set():
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(ctx.stopping.wait(), self.s.camera_every_s)
-            for cam in list(self.cameras.values()):
-                self._safe("camera")(dataclasses.replace(cam, stamp_ns=time.time_ns()))
+            for cam in list(self.cameras.values()):  # (of drones kept: an evicted one's goes)
+                self._safe("camera", admit=False)(dataclasses.replace(cam, stamp_ns=time.time_ns()))
 
     # -- the service ---------------------------------------------------------------------------
     async def _until_frames_wanted(self, ctx: Context) -> None:

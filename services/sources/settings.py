@@ -119,6 +119,12 @@ class IngestSettings:
         default=None, metadata={"help": "the video's camera: 35 mm-equivalent focal length, mm"}
     )
     camera_every_s: float = field(default=5.0, metadata={"help": "republish the last CameraInfo this often, s"})
+    drone_idle_s: float = field(
+        default=600.0,
+        metadata={
+            "help": "a drone (but --drone) that sent nothing for this long gives its place (one of 256) to a new one, s"
+        },
+    )
 
     def __post_init__(self) -> None:
         from common.keys import KeyExprError, check_name
@@ -138,7 +144,7 @@ class IngestSettings:
         check_bounds("ingest", self, at_least={"max_line_bytes": 16, "max_body_bytes": 16, "video_max_fps": 0,
                                                "max_connections": 1, "idle_s": 0,
                                                "request_s": 0},
-                     above={"camera_every_s": 0})  # fmt: skip
+                     above={"camera_every_s": 0, "drone_idle_s": 0})  # fmt: skip
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"ingest.jpeg_quality must be within 1-100, got {self.jpeg_quality}")
         self.sensor_mm()

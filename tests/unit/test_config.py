@@ -130,6 +130,10 @@ def test_the_zenoh_file_keeps_its_mode_unless_the_bus_names_one(tmp_path: Path) 
         ("ingest", "http = '127.0.0.1:1'\ncamera_every_s = 0", r"ingest.camera_every_s must be > 0, got 0"),
         ("groundstation", "preview_size = 50", r"groundstation.preview_size must be >= 100, got 50"),
         ("groundstation", "query_timeout_s = 0", r"groundstation.query_timeout_s must be > 0, got 0"),
+        # how long a drone may stay quiet before its place goes: 0 or less would evict drones at work
+        ("analyzer", "drone_idle_s = 0", r"analyzer.drone_idle_s must be > 0, got 0.0"),
+        ("projector", "drone_idle_s = -1", r"projector.drone_idle_s must be > 0, got -1.0"),
+        ("ingest", "http = '127.0.0.1:1'\ndrone_idle_s = 0", r"ingest.drone_idle_s must be > 0, got 0.0"),
         ("mapper", "p_hit = 0.4", r"mapper.p_miss and mapper.p_hit must be 0 < p_miss < 0.5 < p_hit < 1, got .*, 0.4"),
     ],
 )
