@@ -216,6 +216,8 @@ class Projector:
                 self.counters.inc("heatmaps.dropped.evicted")
         if waiting:
             self._room.set()
+        if self.heat is not None:  # lossless, held at MAX_WAITING: its heatmaps still queued are taken
+            self.heat.release(drone)  # (and refused or admitted afresh) rather than held until the stop
         self._forget(drone)
 
     def _forget(self, drone: str) -> None:
@@ -385,7 +387,7 @@ class Projector:
                 # counted) until one is placed or expires (wait_s; ``_kick`` releases it); the other
                 # drones' are taken meanwhile (until 2026-12-24 none was: one drone's telemetry
                 # stalled them all)
-                if self.s.lossless and drone is not None and len(self.pending[drone]) >= MAX_WAITING:
+                if self.s.lossless and drone is not None and len(self.pending.get(drone, ())) >= MAX_WAITING:
                     heat.hold(drone)
                 while self.work.qsize() >= self.s.queue_size:
                     self._room.clear()

@@ -12,7 +12,7 @@ import pytest
 
 from common.bus import Bus, Delivery
 from common.keys import Keys
-from common.messages import CameraInfo, Gimbal, Gps, Heatmap, Progress
+from common.messages import CameraInfo, Gimbal, Gps, Heatmap, Progress, encode
 from common.runtime import Context
 from services.projector import service
 from services.projector.service import Projector
@@ -131,3 +131,60 @@ def test_a_projector_stopping_drops_and_reports_the_held_drones_heatmaps(
     assert seen["a_waiting"] == WAITING and seen["a_held"] is True
     assert [(p.seq, p.status) for p in a_progress] == [(s, "stopping") for s in range(HELD)]
     assert stopping == HELD
+
+
+def test_a_held_drone_evicted_for_idleness_leaves_no_heatmap_held_in_the_intake(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Room for 2 drones. a is held (WAITING waiting, the rest in the intake), b is served; b sends
+    again at 50 s; at 70 s c comes and a, quiet for 70 s, gives its place (drone_idle_s 60): its
+    waiting heatmaps are dropped ``evicted`` and the hold goes with it, so the intake hands over a's
+    heatmaps still queued (each refused now: the limit is b's and c's), where they stayed held
+    until the projector stopped."""
+    monkeypatch.setattr(service, "MAX_WAITING", WAITING)
+    monkeypatch.setattr(service, "MAX_DRONES", 2)
+    now = [0.0]
+
+    async def main() -> tuple[dict[str, object], list[Progress], dict[str, object]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            settings = ProjectorSettings(share=False, wait_s=30.0, lossless=True, drone_idle_s=60.0)
+            projector = Projector(settings, clock=lambda: now[0])
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
+                assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                seen = await _hold_a_then_place_b(client, projector, progress)
+                taken_after = asyncio.Event()
+                taken: list[str | None] = []
+                take = projector._on_heatmap
+
+                def taking(ctx: Context, item: Delivery) -> str | None:
+                    taken.append(KEYS.parse(item.key).drone)
+                    if taken.count("a") >= HELD - WAITING:
+                        taken_after.set()
+                    return take(ctx, item)
+
+                projector._on_heatmap = taking  # type: ignore[method-assign]
+                now[0] = 50.0
+                projector._on_telemetry(ctx, Delivery(KEYS.gps("b"), encode(Gps(
+                    drone="b", stamp_ns=T0 + (OTHER + 2) * STEP, lat=40.0, lon=22.0, alt=150.0, alt_ref="ellipsoid",
+                    rel_alt=100.0)), 0))  # fmt: skip
+                now[0] = 70.0
+                projector._on_telemetry(ctx, Delivery(KEYS.camera_info("c"), encode(CameraInfo(
+                    drone="c", stamp_ns=0, width=640, height=480, focal_mm=4.0, sensor_w_mm=6.4,
+                    sensor_h_mm=4.8)), 0))  # fmt: skip
+                evicted = await progress.until(lambda ps: len([p for p in ps if p.drone == "a"]) >= WAITING)
+                await asyncio.wait_for(taken_after.wait(), 10.0)
+                c = projector.counters
+                after = {"kept": sorted(d for d in ("a", "b", "c") if d in projector.drones),
+                         "held": projector.heat is not None and projector.heat.holding("a"),
+                         "queued": len(projector.heat) if projector.heat is not None else -1,
+                         "too_many": c.get("heatmaps.dropped.too_many_drones")}  # fmt: skip
+            return seen, [p for p in evicted if p.drone == "a"], after
+        finally:
+            await client.close()
+
+    seen, a_progress, after = asyncio.run(main())
+    assert seen["a_waiting"] == WAITING and seen["a_held"] is True
+    assert [(p.seq, p.status) for p in a_progress] == [(s, "evicted") for s in range(WAITING)]
+    assert after == {"kept": ["b", "c"], "held": False, "queued": 0, "too_many": HELD - WAITING}, after
