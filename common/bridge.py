@@ -25,6 +25,12 @@ bounds were in items only: 32 raw 1080p frames (6.2 MB each) of each of 256 dron
 wait here on top of what the receiver held. Plain calls (control records, liveliness changes, query
 replies) are not bounded: they are small and must not be lost.
 
+A receiver that is told of what it refuses (a lossless stage's intake, ``on_refused``) gets, for an
+item refused here, a small stand-in (``notice_of``: its key and first payload bytes, not its
+payload) handed to its ``refused`` on the loop, in order with the rest; at most
+:data:`MAX_NOTICES` of them wait per receiver, a refusal beyond that goes without one, counted by
+the receiver (``unnoticed``) at the next flush.
+
 Once the loop is closed, what Zenoh still hands over (a late reply, a sample, a liveliness change)
 is dropped and counted (:meth:`Bridge.stats` ``late``): ``call_soon_threadsafe`` would raise on
 Zenoh's thread.
@@ -40,11 +46,14 @@ import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
-__all__ = ["Bridge", "GroupBytes", "Receiver"]
+__all__ = ["MAX_NOTICES", "Bridge", "GroupBytes", "Receiver"]
 
 log = logging.getLogger(__name__)
 
 _COMPACT_MIN = 1024  # dropped entries tolerated in the FIFO before it is rebuilt without them
+# refusal notices staged per receiver at most (each a key and HEADER_BYTES of payload: 0.4 MB), the
+# refusals of a loop busy through more than a thousand items; further ones go without a notice
+MAX_NOTICES = 1024
 
 
 class Receiver(Protocol):
@@ -72,6 +81,15 @@ class Receiver(Protocol):
 
     def dropped_for_bytes(self, count: int) -> None:
         """``count`` items were dropped (or refused) under ``max_bytes`` before ``put`` (on the loop)."""
+
+    def notice_of(self, item: Any) -> Any | None:
+        """A small stand-in of ``item``, refused, for :meth:`refused`; None: no notice (any thread)."""
+
+    def refused(self, notice: Any) -> None:
+        """An item was refused before ``put``; ``notice`` stands for it (on the loop)."""
+
+    def unnoticed(self, count: int) -> None:
+        """``count`` items were refused before ``put`` with no room left for their notices (on the loop)."""
 
 
 class GroupBytes:
@@ -154,6 +172,9 @@ class Bridge:
         # per bounded receiver: the payload bytes staged per group, and the items dropped for its max_bytes
         self._bytes: dict[Receiver, GroupBytes] = {}
         self._over_bytes: dict[Receiver, int] = {}
+        # per receiver: refusal notices staged, and refusals past MAX_NOTICES that went without one
+        self._notices: dict[Receiver, int] = {}
+        self._unnoticed: dict[Receiver, int] = {}
         self._live = 0  # entries in _fifo not dropped
         self._peak = 0
         self._staged_bytes = 0  # payload bytes of the live entries of bounded receivers
@@ -190,6 +211,7 @@ class Bridge:
             if staged is None and len(groups) >= receiver.max_groups:
                 # (items are staged: a flush is pending to count it)
                 self._refused[receiver] = self._refused.get(receiver, 0) + 1
+                self._notice(receiver, item)
                 return
             held = self._bytes.get(receiver)
             if held is None:  # (not setdefault: it built a GroupBytes for every sample, on a Zenoh thread)
@@ -198,12 +220,14 @@ class Bridge:
                 dropped = self._dropped.setdefault(receiver, {})
                 dropped[group] = dropped.get(group, 0) + 1
                 if not receiver.drops_oldest:
+                    self._notice(receiver, item)
                     return  # refused; a flush is pending (items are staged): it counts this one
                 self._drop_staged(held, staged, group)
             if held.total > 0 and held.total + size > receiver.max_bytes:
                 # (items of the receiver are staged: a flush is pending to count what goes here)
                 if not receiver.drops_oldest:
                     self._over_bytes[receiver] = self._over_bytes.get(receiver, 0) + 1
+                    self._notice(receiver, item)
                     return
                 while held.total > 0 and held.total + size > receiver.max_bytes:
                     victim = held.largest()
@@ -243,6 +267,19 @@ class Bridge:
         self._live += 1
         self._peak = max(self._peak, self._live)
 
+    def _notice(self, receiver: Receiver, item: Any) -> None:
+        """``item`` was refused: its notice, if ``receiver`` wants one, goes to the loop after what is
+        staged (a flush is pending: items of the receiver are staged), while fewer than
+        :data:`MAX_NOTICES` of the receiver's wait; beyond, it is counted for the receiver."""
+        staged = self._notices.get(receiver, 0)
+        if staged >= MAX_NOTICES:
+            self._unnoticed[receiver] = self._unnoticed.get(receiver, 0) + 1
+            return
+        notice = receiver.notice_of(item)  # (a copy of a few hundred bytes)
+        if notice is not None:
+            self._notices[receiver] = staged + 1
+            self._append(_Entry(receiver.refused, (notice,)))
+
     def _drop_staged(self, held: GroupBytes, staged: collections.deque[_Entry], group: str) -> None:
         """Drop the oldest of ``staged``, the entries of ``group`` (its payload released)."""
         oldest = staged.popleft()
@@ -278,6 +315,8 @@ class Bridge:
         self._refused.clear()
         self._bytes.clear()
         self._over_bytes.clear()
+        self._notices.clear()
+        self._unnoticed.clear()
         self._live = 0
         self._staged_bytes = 0
 
@@ -302,6 +341,8 @@ class Bridge:
             dropped, self._dropped = self._dropped, {}
             refused, self._refused = self._refused, {}
             over_bytes, self._over_bytes = self._over_bytes, {}
+            unnoticed, self._unnoticed = self._unnoticed, {}
+            self._notices = {}
             self._groups = {}
             self._bytes = {}
             self._live = 0
@@ -314,6 +355,8 @@ class Bridge:
         for receiver, per_group in dropped.items():
             for group, count in per_group.items():
                 receiver.dropped_before_put(group, count)
+        for receiver, count in unnoticed.items():
+            receiver.unnoticed(count)
         for entry in batch:
             fn = entry.fn
             if fn is None:

@@ -33,7 +33,7 @@ from .bridge import Bridge, GroupBytes
 from .config import DEFAULT_ENDPOINT, BusConfig, ConfigError
 from .counters import Counters
 from .keys import KeyExprError, Keys
-from .messages import Message, encode
+from .messages import HEADER_BYTES, Message, encode
 
 __all__ = ["MAX_BYTES", "MAX_GROUPS", "Bus", "Delivery", "Intake", "Overflow", "Qos", "zenoh_config"]
 
@@ -176,6 +176,16 @@ class Intake:
     queued, held or not, is then served (so a consumer draining at stop sees every item). The
     projector holds a lossless drone whose heatmaps wait for its telemetry: until 2026-12-24 it
     took nothing more from the intake until they left, and every other drone's heatmaps waited too.
+
+    ``on_refused`` (``REJECT_NEW`` only) is told, on the event loop, of every item refused (for its
+    group's ``maxsize``, ``max_bytes`` or ``max_groups``, here or in the bridge): with the item's
+    key, arrival and the first :data:`~common.messages.HEADER_BYTES` of its payload (its seq and
+    stamp, for :func:`~common.messages.peek_seq`), so that a lossless stage can tell the sender
+    that nothing was done with it (a Progress record ``refused``) and it must come again. It
+    returns whether it told (counted ``<name>.refusals.noticed``, else ``.refusals.unnoticed``,
+    as are refusals the bridge had no room to hand over: :data:`~common.bridge.MAX_NOTICES`).
+    Without a notice the sender, which waits for the item's record, learnt nothing: a lossless
+    replay waited ``idle_timeout_s`` and failed (until 2026-12-24).
     """
 
     def __init__(
@@ -188,10 +198,14 @@ class Intake:
         max_groups: int = MAX_GROUPS,
         max_bytes: int = MAX_BYTES,
         hold_by: Callable[[str], str] | None = None,
+        on_refused: Callable[[Delivery], bool] | None = None,
     ) -> None:
         if maxsize < 1 or max_groups < 1 or max_bytes < 1:
             msg = (f"intake {name}: maxsize, max_groups and max_bytes must be >= 1, got {maxsize}, {max_groups}"
                    f" and {max_bytes}")  # fmt: skip
+            raise ValueError(msg)
+        if on_refused is not None and overflow is not Overflow.REJECT_NEW:
+            msg = f"intake {name}: on_refused needs Overflow.REJECT_NEW (nothing is refused), got {overflow.name}"
             raise ValueError(msg)
         self.name = name
         self.maxsize = maxsize
@@ -211,6 +225,7 @@ class Intake:
         self._hold_by = hold_by or (lambda g: g)
         self._holds: set[str] = set()  # the units held (see :meth:`hold`)
         self._units: dict[str, str] = {}  # the unit of groups with items queued, once asked (of ``_fifos``)
+        self._on_refused = on_refused
 
     def put(self, item: Delivery) -> None:
         """Add ``item`` (on the event loop's thread)."""
@@ -221,10 +236,12 @@ class Intake:
         if fifo is None and len(self._fifos) >= self.max_groups:
             self._warned.discard(g)  # (its episode, if the bridge dropped some of it, ends here)
             self._refused(1)
+            self._notice(item)
             return
         if fifo is not None and len(fifo) >= self.maxsize:
             self._overflowed(g, 1)
             if self.overflow is Overflow.REJECT_NEW:
+                self._notice(item)
                 return
             self._held.remove(g, len(fifo.popleft().payload))  # (its place in the round stays)
         size = len(item.payload)
@@ -233,6 +250,7 @@ class Intake:
                 if fifo is None:  # nothing of it queued: its episode, if the bridge dropped some, ends here
                     self._warned.discard(g)
                 self._bytes_overflowed(1)
+                self._notice(item)
                 return
             while self._held.total > 0 and self._held.total + size > self.max_bytes:
                 self._drop_largest(g)
@@ -270,6 +288,38 @@ class Intake:
 
     def size_of(self, item: Delivery) -> int:
         return len(item.payload)
+
+    def notice_of(self, item: Delivery) -> Delivery | None:
+        """What :meth:`refused` is to be told of ``item``, refused (any thread: the bridge calls it
+        on Zenoh's): its key, arrival and first payload bytes (a copy of at most
+        :data:`~common.messages.HEADER_BYTES`, not the payload it refused); None without
+        ``on_refused``."""
+        if self._on_refused is None:
+            return None
+        return Delivery(item.key, item.payload[:HEADER_BYTES], item.arrive_ns)
+
+    def refused(self, notice: Delivery) -> None:
+        """An item was refused, ``notice`` (:meth:`notice_of`) standing for it (on the event loop's
+        thread): ``on_refused`` is told, counted ``refusals.noticed`` or ``.unnoticed``. Its error
+        is logged and counted, not raised: the item is refused whatever the notice does."""
+        told = False
+        if self._on_refused is not None:
+            try:
+                told = self._on_refused(notice)
+            except Exception:  # a notice is a courtesy: the intake goes on
+                log.exception("%s: the notice of a refused item on %s failed", self.name, notice.key)
+        self.counters.inc(f"{self.name}.refusals.{'noticed' if told else 'unnoticed'}")
+
+    def unnoticed(self, count: int) -> None:
+        """``count`` items refused in the bus's bridge that it had no room to hand a notice of over
+        (on the event loop's thread): counted ``refusals.unnoticed``."""
+        if self._on_refused is not None:
+            self.counters.inc(f"{self.name}.refusals.unnoticed", count)
+
+    def _notice(self, item: Delivery) -> None:
+        notice = self.notice_of(item)
+        if notice is not None:
+            self.refused(notice)
 
     def dropped_before_put(self, group: str, count: int) -> None:
         """``count`` items of ``group`` that the bus's bridge dropped under this intake's bound and

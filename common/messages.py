@@ -29,7 +29,9 @@ from .keys import Stream, check_name
 
 __all__ = [
     "ENCODINGS",
+    "HEADER_BYTES",
     "KINDS",
+    "REFUSED",
     "SCHEMA_VERSION",
     "STAGES",
     "CameraInfo",
@@ -48,6 +50,7 @@ __all__ = [
     "decode",
     "decode_telemetry",
     "encode",
+    "peek_seq",
 ]
 
 SCHEMA_VERSION = 1
@@ -472,14 +475,21 @@ class MapState(Message):
 
 
 STAGES = ("analyzer", "projector", "mapper")
+# the status of a stage's notice that its full intake refused an input (lossless): not finished, to
+# be sent again (the lossless replay resends the frame once the stage reports another input finished)
+REFUSED = "refused"
 
 
 @dataclass(frozen=True, kw_only=True)
 class Progress(Message):
     """A stage has finished with one input of frame ``seq`` (for ``label``; empty at the analyzer,
     which lists the labels it published in ``labels``): ``status`` is ``ok`` or why it was dropped.
-    Wall-clock times (ns) of the input's arrival and the output's publication, and the time spent
-    decoding, working and encoding (ms), for flow control, completion and latency figures."""
+    Or, with status :data:`REFUSED` (``refused``), a lossless stage's full intake refused the input
+    (its ``queue`` or its bytes bound): nothing was done with it, it is not finished (:attr:`final`
+    is False) and its sender is to send it again; ``done_ns`` is then the refusal's time and the
+    stage's own times are 0. Wall-clock times (ns) of the input's arrival and the output's
+    publication, and the time spent decoding, working and encoding (ms), for flow control,
+    completion and latency figures."""
 
     KIND: ClassVar[str] = "progress"
     SPEC: ClassVar[dict[str, Checker]] = {
@@ -505,6 +515,11 @@ class Progress(Message):
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    @property
+    def final(self) -> bool:
+        """Whether the stage is done with the input (``ok`` or dropped), not a refusal notice."""
+        return self.status != REFUSED
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -647,3 +662,35 @@ def decode_telemetry(stream: Stream, payload: bytes | bytearray | memoryview) ->
     if cls is None:
         raise MessageError(f"stream {stream.value!r} carries no telemetry", reason="key")
     return decode(payload, cls)
+
+
+# the first bytes of a message in which :func:`peek_seq` looks for its seq and stamp: this encoder
+# writes ``v``, ``kind``, ``stamp_ns``, ``drone``, ``seq`` (and ``label``) first, in about 150 bytes
+# (a drone name is at most 64 characters), a frame's or a heatmap's data after them
+HEADER_BYTES = 256
+_PEEKED = ("seq", "stamp_ns")
+
+
+def peek_seq(head: bytes | bytearray | memoryview) -> tuple[int, int] | None:
+    """``(seq, stamp_ns)`` of a message from the first bytes of its payload (``head``, at most
+    :data:`HEADER_BYTES` are read), without decoding the rest (a frame's data): for a refusal notice,
+    of a message that is not otherwise decoded. ``None`` where they are not there: not a msgpack
+    map, a field in the way that does not fit in ``head``, not integers within ``[0, 2**63 - 1]``."""
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=HEADER_BYTES, **_UNPACK_LIMITS)
+    found: dict[str, int] = {}
+    try:
+        unpacker.feed(bytes(head[:HEADER_BYTES]))
+        for _ in range(unpacker.read_map_header()):
+            key = unpacker.unpack()
+            if key not in _PEEKED:
+                unpacker.skip()
+                continue
+            value = unpacker.unpack()
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**63:
+                return None
+            found[key] = value
+            if len(found) == len(_PEEKED):
+                return found["seq"], found["stamp_ns"]
+    except (msgpack.OutOfData, ValueError, TypeError, msgpack.FormatError, msgpack.StackError):
+        return None  # (ValueError: msgpack's limits, or ExtraData; read_map_header of a non-map)
+    return None

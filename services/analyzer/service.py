@@ -43,6 +43,7 @@ from common.messages import CameraInfo, Frame, Gps, Heatmap, MessageError, Progr
 from common.model.errors import FrameTooSmallError
 from common.runtime import Context
 from services.clock import ClockOffsets
+from services.refused import notify_refused
 from services.share import DroneShare
 
 from .settings import AnalyzerSettings
@@ -175,6 +176,8 @@ class Analyzer:
             p = decode(item.payload, Progress)
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
+            return
+        if not p.final:  # an instance's intake refused the frame: nobody finished it
             return
         # a record of this instance takes no place: the input it answers took one (an evicted
         # drone's late record took it back)
@@ -323,17 +326,17 @@ class Analyzer:
         ctx.bus.put(ctx.bus.keys.progress(drone, "analyzer"), p, Qos.CONTROL)
         self.share.finished(drone, seq, stamp_ns, ctx.instance)
 
-    def frames_intake(self) -> Intake:
+    def frames_intake(self, on_refused: Callable[[Delivery], bool] | None = None) -> Intake:
         """The frames' intake: a FIFO per drone of ``queue_size`` frames, ``queue_bytes`` of payload
         over all of them (bounded in items only, 32 lossless raw 1080p frames of each of 256 drones
-        were 50 GB)."""
+        were 50 GB); lossless, ``on_refused`` is told of each frame it refuses."""
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
 
         def drone_of(d: Delivery) -> str:
             return d.key.rsplit("/", 3)[-3]
 
         return Intake("frames", self.s.queue_size, overflow, self.counters, group=drone_of,
-                      max_bytes=self.s.queue_bytes)  # fmt: skip
+                      max_bytes=self.s.queue_bytes, on_refused=on_refused if self.s.lossless else None)  # fmt: skip
 
     def _accept(self, ctx: Context, item: Delivery) -> Frame | None:
         """The frame of ``item`` if this instance should process it now; parks or drops it otherwise."""
@@ -364,7 +367,8 @@ class Analyzer:
                                 counters=self.counters, name="frames", alive_delay_s=self.s.alive_delay_s,
                                 max_bytes=self.s.handover_bytes)  # fmt: skip
         ctx.extra_stats["share"] = self.share.stats
-        frames = self.frames_intake()
+        # lossless, a frame the full intake refuses gets a record "refused": its sender sends it again
+        frames = self.frames_intake(lambda notice: notify_refused(ctx, "analyzer", self.drones, notice))
         # telemetry (small) applied on arrival: a frame is taken from its queue only after every
         # camera, GPS and gimbal sample that came before it, so its scale does not depend on timing
         bus.listen(keys.all_telemetry, lambda item: self._on_telemetry(ctx, item))

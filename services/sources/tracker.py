@@ -12,6 +12,9 @@ seqs but not stamps; its records are counted ``progress.other_run`` and ignored.
 the seq alone decided, so such a record finished a frame that was lost (never sent again) or that
 was still in the pipeline.
 
+A record ``refused`` (a lossless stage's full intake refused the frame, or its heatmap or regions
+of a label) finishes nothing: nothing was done with it (counted ``progress.refused``).
+
 What it holds is bounded (:data:`KEEP`): the newest ``keep`` finished frames (a late duplicate
 record of one of them is still counted) and the newest ``keep`` unfinished ones; an older
 unfinished frame (a live pipeline drops frames without a record: a full queue) is forgotten,
@@ -29,7 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from common.counters import Counters, Latencies
-from common.messages import Progress
+from common.messages import REFUSED, Progress
 from common.newest import NewestSet
 
 __all__ = ["KEEP", "FrameTracker"]
@@ -97,6 +100,9 @@ class FrameTracker:
             self.counters.inc("progress.other_run")
             log.debug("%s progress of %s frame %d stamped %d, not %d: another run's, ignored", p.stage, p.drone,
                       p.seq, p.stamp_ns, st.stamp_ns)  # fmt: skip
+            return
+        if not p.final:  # a stage's full intake refused it: nothing was done with it
+            self.counters.inc(f"progress.{REFUSED}")
             return
         if p.stage == "analyzer":
             if st.analyzer is not None:

@@ -12,9 +12,10 @@ from typing import Any
 
 import pytest
 
-from common.bridge import Bridge, GroupBytes
+from common.bridge import MAX_NOTICES, Bridge, GroupBytes
 from common.bus import Delivery, Intake, Overflow
 from common.counters import Counters
+from common.messages import HEADER_BYTES
 
 
 @pytest.fixture
@@ -383,3 +384,99 @@ def test_group_bytes_finds_the_group_holding_the_most_as_a_scan_does() -> None:
         want = min(held, key=lambda k: (-held[k], changed[k])) if held else None
         assert gb.largest() == want and gb.total == sum(held.values()) and gb.get(g) == held.get(g, 0)
     assert len(gb._heap) <= 2 * len(gb._of) + 64
+
+
+# -- a lossless intake tells of what it refuses (on_refused): the refusal notices
+
+
+def _told(intake: Intake, order: list[str] | None = None) -> list[Delivery]:
+    """What ``intake``'s ``on_refused`` is told, in order (also written into ``order``); it says it told."""
+    told: list[Delivery] = []
+
+    def on_refused(notice: Delivery) -> bool:
+        told.append(notice)
+        if order is not None:
+            order.append(f"told {notice.key}{notice.payload[0]}")
+        return True
+
+    intake._on_refused = on_refused
+    return told
+
+
+def test_a_lossless_intake_tells_of_every_item_it_refuses_with_its_key_and_first_bytes_only() -> None:
+    """For its group's maxsize, its max_bytes and its max_groups; a live intake cannot be told."""
+    c = Counters()
+    held = Intake("held", 1, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_bytes=10_000, max_groups=2)
+    told = _told(held)
+    held.put(_f("a", 0, 9_000))
+    held.put(_f("a", 1, 5_000))  # its group full
+    held.put(_f("b", 2, 5_000))  # the bytes
+    held.put(_f("b", 3, 10))
+    held.put(_f("c", 4, 10))  # one group more
+    assert [(n.key, n.payload, n.arrive_ns) for n in told] == [
+        ("a", bytes([1]) * HEADER_BYTES, 1), ("b", bytes([2]) * HEADER_BYTES, 2), ("c", bytes([4]) * 10, 4),
+    ]  # fmt: skip
+    assert c.get("held.dropped.lost") == 2 and c.get("held.dropped.groups") == 1
+    assert c.get("held.refusals.noticed") == 3 and c.get("held.refusals.unnoticed") == 0
+    assert _held(held) == [("a", 0), ("b", 3)]
+    with pytest.raises(ValueError, match="on_refused needs Overflow.REJECT_NEW"):
+        Intake("live", 1, Overflow.DROP_OLDEST, c, on_refused=lambda n: True)
+
+
+def test_a_notice_not_told_or_failing_is_counted_and_the_intake_goes_on(caplog: pytest.LogCaptureFixture) -> None:
+    c = Counters()
+    answers: list[bool | Exception] = [False, ValueError("no bus")]
+
+    def on_refused(notice: Delivery) -> bool:
+        answer = answers.pop(0)
+        if isinstance(answer, Exception):
+            raise answer
+        return answer
+
+    held = Intake("held", 1, Overflow.REJECT_NEW, c, on_refused=on_refused)
+    for i in range(3):
+        held.put(_d("a", i))
+    assert c.get("held.refusals.unnoticed") == 2 and c.get("held.dropped.lost") == 2
+    assert "the notice of a refused item on a failed" in caplog.text
+    assert _held(held) == [("a", 0)]
+
+
+def test_the_bridge_hands_over_a_notice_of_each_item_it_refuses_after_what_it_staged_and_bounded(
+    loop: asyncio.AbstractEventLoop,
+) -> None:
+    """While the loop is busy the bridge refuses for a lossless intake (its bounds): each refused item
+    is handed to the loop as a notice (its first bytes, not its payload) in the order it came, after
+    what was staged before it; beyond MAX_NOTICES waiting, a refusal goes without one, counted."""
+    bridge = Bridge(loop)
+    c = Counters()
+    held = Intake("held", 2, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_bytes=100_000)
+    order: list[str] = []
+    told = _told(held, order)
+    put = held.put
+
+    def seen_put(item: Delivery) -> None:
+        order.append(f"put {item.key}{item.payload[0]}")
+        put(item)
+
+    held.put = seen_put  # type: ignore[method-assign]
+
+    def zenoh_side() -> None:
+        bridge.offer(held, _f("a", 0, 50_000))
+        bridge.offer(held, _f("a", 1, 10))
+        bridge.offer(held, _f("a", 2, 10))  # its group: refused
+        bridge.offer(held, _f("b", 3, 60_000))  # the bytes: refused
+        bridge.call(order.append, "call")
+
+    _from_a_thread(zenoh_side)
+    assert bridge.stats()["staged_bytes"] == 50_010  # the notices hold no payload
+    _run_pending(loop)
+    assert order == ["put a0", "put a1", "told a2", "told b3", "call"]
+    assert [len(n.payload) for n in told] == [10, HEADER_BYTES]
+    assert c.get("held.refusals.noticed") == 2 and c.get("held.dropped.lost") == 2
+
+    many = MAX_NOTICES + 5
+    _from_a_thread(lambda: [bridge.offer(held, _f("c", i % 256, 1)) for i in range(2 + many)])
+    assert bridge.stats()["staged"] == 2 + MAX_NOTICES
+    _run_pending(loop)
+    assert c.get("held.refusals.noticed") == 2 + MAX_NOTICES and c.get("held.refusals.unnoticed") == 5
+    assert c.get("held.dropped.lost") == 2 + many

@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 
 from common.keys import Stream
 from common.messages import (
+    HEADER_BYTES,
+    REFUSED,
     SCHEMA_VERSION,
     CameraInfo,
     Frame,
@@ -27,6 +29,7 @@ from common.messages import (
     decode,
     decode_telemetry,
     encode,
+    peek_seq,
 )
 
 FINITE = st.floats(allow_nan=False, allow_infinity=False, width=64)
@@ -215,3 +218,38 @@ def test_decode_telemetry_takes_the_message_its_key_stream_carries_and_no_other(
     with pytest.raises(MessageError, match="carries no telemetry") as err:
         decode_telemetry(Stream.FRAME, encode(gps))
     assert err.value.reason == "key"
+
+
+@given(seq=st.integers(0, 2**63 - 1), stamp=st.integers(0, 2**63 - 1),
+       drone=st.text("abc_-9", min_size=1, max_size=64))  # fmt: skip
+def test_the_seq_and_stamp_of_a_frame_or_heatmap_are_read_from_its_first_bytes(seq: int, stamp: int,
+                                                                              drone: str) -> None:  # fmt: skip
+    """A refusal notice of a lossless stage carries the seq and stamp of what it refused, read from the
+    first HEADER_BYTES of the payload (a frame's pixels are neither decoded nor handed over), the
+    longest drone name and the largest numbers included."""
+    frame = Frame(drone=drone, seq=seq, stamp_ns=stamp, width=64, height=48, encoding="bgr8",
+                  data=bytes(64 * 48 * 3))  # fmt: skip
+    heat = Heatmap(drone=drone, seq=seq, stamp_ns=stamp, label="l" * 64, frame_w=8, frame_h=8, map_w=2, map_h=2,
+                   data=bytes(4), stride_x=4.0, stride_y=4.0, offset_x=1.5, offset_y=1.5)  # fmt: skip
+    for msg in (frame, heat):
+        payload = encode(msg)
+        assert peek_seq(payload[:HEADER_BYTES]) == (seq, stamp) == peek_seq(payload)
+
+
+def test_peeking_says_none_where_the_seq_and_stamp_are_not_in_the_first_bytes_or_not_valid() -> None:
+    first = {"v": 1, "kind": "frame", "seq": 3, "stamp_ns": 5}
+    assert peek_seq(msgpack.packb(first)) == (3, 5)
+    assert peek_seq(msgpack.packb({"data": bytes(HEADER_BYTES), **first})) is None  # the pixels in the way
+    assert peek_seq(msgpack.packb({"seq": 3})) is None
+    for bad in (True, -1, 2**63, 1.0, "3"):
+        assert peek_seq(msgpack.packb({"seq": bad, "stamp_ns": 5})) is None, bad
+    for junk in (b"", b"\xc1", b"\x93\x01\x02\x03", b"garbage", msgpack.packb([1, 2])):
+        assert peek_seq(junk) is None
+
+
+def test_a_refusal_notice_is_a_progress_record_that_finishes_nothing() -> None:
+    p = Progress(drone="d1", seq=1, stamp_ns=2, stage="analyzer", label="", status=REFUSED, arrive_ns=3, done_ns=4)
+    back = decode(encode(p), Progress)
+    assert back == p and not back.ok and not back.final
+    assert decode(encode(Progress(drone="d1", seq=1, stamp_ns=2, stage="projector", label="crowd",
+                                  status="telemetry_gap", arrive_ns=3, done_ns=4)), Progress).final  # fmt: skip

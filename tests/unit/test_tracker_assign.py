@@ -8,7 +8,7 @@ from dataclasses import replace
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.messages import Progress
+from common.messages import REFUSED, Progress
 from services.analyzer.assign import Assignment, owner
 from services.sources.tracker import FrameTracker
 
@@ -41,6 +41,20 @@ def test_a_frame_is_done_when_every_label_reached_the_mapper_or_was_dropped() ->
     tr2.on_progress(_p("analyzer", 2, labels=("crowd",)))
     tr2.on_progress(_p("projector", 2, label="crowd"))
     assert tr2.in_flight == 0
+
+
+def test_a_refused_record_finishes_nothing() -> None:
+    """Not the analyzer's drop, nor the projector's (which finishes its label): nothing was done."""
+    tr = FrameTracker()
+    for s in range(2):
+        tr.published("d1", s, 0, stamp_ns=1)
+    tr.on_progress(_p("analyzer", 0, status=REFUSED))
+    tr.on_progress(_p("analyzer", 1, labels=("crowd",)))
+    tr.on_progress(_p("projector", 1, status=REFUSED, label="crowd"))
+    assert tr.in_flight == 2 and not tr.done and tr.report()["drops"] == {} and tr.duplicates == 0
+    tr.on_progress(_p("analyzer", 0, status="image"))
+    tr.on_progress(_p("projector", 1, status="telemetry_gap", label="crowd"))
+    assert tr.in_flight == 0 and tr.counters.get("progress.refused") == 2
 
 
 def test_wait_returns_on_progress_and_times_out_without() -> None:

@@ -1,0 +1,153 @@
+"""A lossless stage whose full intake refuses an input tells its sender: a Progress record
+``refused`` (seq, stamp, label) on its normal progress key, published from its event loop. Real
+Zenoh peers on 127.0.0.1, the real services with a queue of one input, their work held back (a hook
+waiting for an event the test sets) until their intake has refused some. Until 2026-12-24 nobody was
+told: a lossless replay waited ``idle_timeout_s`` for the refused frames' records and failed, its
+hint naming ``*.dropped.lost``."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+
+from common.bus import Bus, Qos
+from common.keys import Keys
+from common.messages import REFUSED, CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress
+from services.analyzer.service import Analyzer
+from services.analyzer.settings import AnalyzerSettings
+from services.projector.service import Projector
+from services.projector.settings import ProjectorSettings
+from tests.integration.conftest import peer_cfg
+from tests.integration.helpers import TIMEOUT_S, Collector, running
+
+KEYS = Keys()
+T0 = 1_000_000_000
+STEP = 100_000_000  # inputs and telemetry every 0.1 s
+SENT = 5  # inputs sent at once to a stage: one in its work, one waiting for it, one queued (or fewer)
+
+
+class _HeldBack:
+    """``service``'s ``method`` waits for :attr:`gate`, which the test opens; :attr:`counted` is set
+    once its counter ``name`` reaches ``count`` (the intakes count on the event loop)."""
+
+    def __init__(self, service: Any, method: str, name: str, count: int) -> None:
+        self.gate = asyncio.Event()
+        self.counted = asyncio.Event()
+        real, inc, counters = getattr(service, method), service.counters.inc, service.counters
+
+        async def held(*args: Any) -> Any:
+            await self.gate.wait()
+            return await real(*args)
+
+        def counting(counter: str, n: int = 1) -> None:
+            inc(counter, n)
+            if counter == name and counters.get(name) >= count:
+                self.counted.set()
+
+        setattr(service, method, held)
+        counters.inc = counting
+
+    async def until_counted(self) -> None:
+        await asyncio.wait_for(self.counted.wait(), TIMEOUT_S)
+
+
+def _told(lost: int, inputs: int) -> Callable[[list[Progress]], bool]:
+    """Until ``lost`` refusal notices and a final record of each other input have come."""
+    return lambda got: sum(not p.final for p in got) == lost and sum(p.final for p in got) == inputs - lost
+
+
+def _check_told(records: list[Progress], sent: list[tuple[int, int]], counters: dict[str, int], stream: str,
+                label: str) -> None:  # fmt: skip
+    """Every refused input told once, with its seq, stamp and label, and only those; the others done."""
+    refused = [p for p in records if p.status == REFUSED]
+    done = [p for p in records if p.final]
+    lost = counters[f"{stream}.dropped.lost"]
+    assert lost >= 1 and len(refused) == lost == counters[f"{stream}.refusals.noticed"], (counters, records)
+    assert f"{stream}.refusals.unnoticed" not in counters, counters
+    assert sorted((p.seq, p.stamp_ns) for p in refused + done) == sent, records
+    assert all(p.ok for p in done) and {p.label for p in records} == {label}, records
+    assert all(p.drone == "d1" and p.done_ns >= p.arrive_ns > 0 for p in refused), refused
+
+
+def test_a_full_lossless_analyzer_tells_of_each_frame_it_refuses(endpoint: str) -> None:
+    ok, buf = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (192, 256, 3), dtype=np.uint8))
+    assert ok
+    sent = [(s, T0 + s * STEP) for s in range(SENT)]
+
+    async def main() -> tuple[list[Progress], dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, share=False, backend="eager",
+                                                 threads=1, queue=1))  # fmt: skip
+            held = _HeldBack(analyzer, "_work", "frames.received", SENT)
+            async with running(analyzer, peer_cfg(endpoint, first=False)):
+                assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                for seq, stamp in sent:
+                    frame = Frame(drone="d1", seq=seq, stamp_ns=stamp, width=256, height=192, encoding="jpeg",
+                                  data=buf.tobytes())  # fmt: skip
+                    client.put(KEYS.frame("d1"), frame, Qos.DATA)
+                await held.until_counted()  # every frame in: taken, queued or refused
+                held.gate.set()
+                lost = analyzer.counters.get("frames.dropped.lost")
+                await records.until(_told(lost, SENT))
+                return records.messages, analyzer.counters.snapshot()
+        finally:
+            await client.close()
+
+    records, counters = asyncio.run(main())
+    _check_told(records, sent, counters, "frames", "")
+
+
+def test_a_full_lossless_projector_tells_of_each_heatmap_it_refuses(endpoint: str) -> None:
+    """The heatmaps come from the analyzer: the record is for the lossless replay, which sends the
+    frame again (the analyzer computes its heatmaps again)."""
+    cam = CameraInfo(drone="d1", stamp_ns=0, width=640, height=480, focal_mm=4.0, sensor_w_mm=6.4, sensor_h_mm=4.8)
+    data = bytes(20) + b"\xff" * 4 + bytes(24)  # a small crowd in the middle of an 8 x 6 map
+    sent = [(s, T0 + s * STEP) for s in range(SENT)]
+    telemetry = range(T0 - STEP, T0 + (SENT + 1) * STEP, STEP // 2)
+
+    async def main() -> tuple[list[Progress], dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            projector = Projector(ProjectorSettings(lossless=True, wait_s=60.0, queue=1))
+            # its camera and every sample applied before the first heatmap comes: each is placed at once
+            placed = _HeldBack(projector, "_handle", "heatmaps.received", SENT)
+            applied = asyncio.Event()
+            on_telemetry, seen = projector._on_telemetry, []
+
+            def apply(*args: Any) -> None:
+                on_telemetry(*args)
+                seen.append(1)
+                if len(seen) == 1 + 2 * len(telemetry):
+                    applied.set()
+
+            projector._on_telemetry = apply  # type: ignore[method-assign]
+            async with running(projector, peer_cfg(endpoint, first=False)):
+                assert await client.wait_alive(["projector"], timeout=60.0) == set()
+                client.put(KEYS.camera_info("d1"), cam)
+                for t in telemetry:
+                    client.put(KEYS.gps("d1"), Gps(drone="d1", stamp_ns=t, lat=40.0, lon=22.0, alt=150.0,
+                                                   alt_ref="ellipsoid", rel_alt=100.0))  # fmt: skip
+                    client.put(KEYS.gimbal("d1"), Gimbal(drone="d1", stamp_ns=t, yaw=0.0, pitch=-90.0, roll=0.0))
+                await asyncio.wait_for(applied.wait(), TIMEOUT_S)
+                for seq, stamp in sent:
+                    hm = Heatmap(drone="d1", seq=seq, stamp_ns=stamp, label="crowd", frame_w=640, frame_h=480,
+                                 map_w=8, map_h=6, data=data, stride_x=80.0, stride_y=80.0, offset_x=39.5,
+                                 offset_y=39.5)  # fmt: skip
+                    client.put(KEYS.heatmap("d1", "crowd"), hm)
+                await placed.until_counted()  # every heatmap in: placed, queued or refused
+                placed.gate.set()
+                lost = projector.counters.get("heatmaps.dropped.lost")
+                await records.until(_told(lost, SENT))
+                return records.messages, projector.counters.snapshot()
+        finally:
+            await client.close()
+
+    records, counters = asyncio.run(main())
+    _check_told(records, sent, counters, "heatmaps", "crowd")
