@@ -12,8 +12,10 @@ video's clock, which is the clock both modes pace and look ahead by.
 - ``--lossless``: first waits for the liveliness tokens of the services in ``wait_for``, then
   publishes as fast as the pipeline finishes frames: at most ``window`` frames are unfinished at
   any time (the stages' Progress records say which are finished; see ``tracker.py``), telemetry runs
-  ``lookahead_s`` ahead of the frames so the projector always has the sample after a frame. It ends
-  when every frame is finished, or fails if nothing progresses for ``idle_timeout_s``.
+  ``lookahead_s`` ahead of the frames so the projector always has the sample after a frame. A frame
+  a stage's full intake refused (its record ``refused``) goes again once that stage reports another
+  input of the drone finished (``tracker.py``), and every unfinished frame when a service restarts.
+  It ends when every frame is finished, or fails if nothing progresses for ``idle_timeout_s``.
 
 The telemetry is read through :func:`common.telemetry.read_track`, so every supported format works.
 """
@@ -52,8 +54,8 @@ log = logging.getLogger(__name__)
 # why frames of a lossless replay most often never finish: a stage that keeps only the newest
 LOSSLESS_HINT = (
     "are the analyzer and the projector running with --lossless? without it they drop frames; with it, a "
-    "*.dropped.lost count in their @stats is a frame their full intake refused (queue, queue_bytes), "
-    "sent again only when a service restarts"
+    "*.refusals.unnoticed count in their @stats is a frame their full intake refused (queue, queue_bytes) "
+    "without telling (the others are sent again), sent again only when a service restarts"
 )
 
 
@@ -107,7 +109,8 @@ class Replay:
         # a finished frame leaves ``_unfinished`` at once: kept until a resend, every frame of the
         # flight stayed there with its pixels
         self.tracker = FrameTracker(settings.complete_at, self.counters, on_done=self._finished,
-                                    keep=max(KEEP, settings.window))  # fmt: skip
+                                    keep=max(KEEP, settings.window), on_resend=self._resend_refused)  # fmt: skip
+        self._bus: Bus | None = None
         self._next_index = 0.0
         self._tel_i = 0
         self._tel: list[tuple[int, str, Message]] = []  # (due on the video clock, stream, message)
@@ -188,6 +191,18 @@ class Replay:
         """The tracker finished frame ``seq``: it is not sent again, nor kept."""
         self._unfinished.pop(seq, None)
 
+    def _resend_refused(self, drone: str, seqs: list[int]) -> None:
+        """Lossless: frames a stage refused (its intake full), due again now that it has taken an
+        input of the drone since (the tracker says when); not finished, so still kept."""
+        frames = [self._unfinished[s] for s in seqs if s in self._unfinished]
+        if self._bus is None or not frames:
+            return
+        for f in frames:
+            self._bus.put(self._bus.keys.frame(self.drone), f, Qos.DATA)
+        self.counters.inc("frames.resent", len(frames))
+        self.counters.inc("frames.resent_refused", len(frames))  # (of frames.resent)
+        log.debug("sent %d refused frames again (seq %s)", len(frames), [f.seq for f in frames])
+
     def _on_progress(self, item: Delivery) -> None:
         try:
             self.tracker.on_progress(decode(item.payload, Progress))
@@ -197,6 +212,7 @@ class Replay:
     async def run(self, ctx: Context) -> None:
         assert self.bundle is not None
         bus = ctx.bus
+        self._bus = bus
         self._tel_i = 0
         self._next_index = 0.0
         progress = Intake("progress", 100_000, Overflow.REJECT_NEW, self.counters)
@@ -334,6 +350,7 @@ class Replay:
                     bus.put(bus.keys.gps(self.drone) if stream == "gps" else bus.keys.gimbal(self.drone), msg, Qos.DATA)
             for f in frames:
                 bus.put(bus.keys.frame(self.drone), f, Qos.DATA)
+                self.tracker.sent_again(self.drone, f.seq)  # (a refusal of it is answered too)
             self.counters.inc("frames.resent", len(frames))
             log.info("sent %d unfinished frames again (from seq %d)", len(frames), frames[0].seq)
 

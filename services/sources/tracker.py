@@ -13,7 +13,15 @@ the seq alone decided, so such a record finished a frame that was lost (never se
 was still in the pipeline.
 
 A record ``refused`` (a lossless stage's full intake refused the frame, or its heatmap or regions
-of a label) finishes nothing: nothing was done with it (counted ``progress.refused``).
+of a label) finishes nothing: the frame waits to be sent again, and is due (``on_resend``, with
+every frame of the drone then due) when that stage next reports an input of that drone finished
+(``ok`` or dropped: it has taken something since, so there is room again), which may be the frame's
+own record from another instance. It is sent again, not the heatmap: the analyzer computes it again
+and a stage that had finished it reports it again (a duplicate: the mapper acknowledges regions it
+applied, ``regions.duplicates``); a frame refused again is due again by the same rule. Not on a
+timer: a stage slower than the timer got every unfinished frame again each time. A refusal of a
+frame already finished (another instance's, late) changes nothing; of a frame one of whose stages
+reported it already, it does: the analyzer may refuse the copy sent again for the projector.
 
 What it holds is bounded (:data:`KEEP`): the newest ``keep`` finished frames (a late duplicate
 record of one of them is still counted) and the newest ``keep`` unfinished ones; an older
@@ -52,11 +60,13 @@ class _FrameState:
     projector: dict[str, Progress] = field(default_factory=dict)
     mapper: dict[str, Progress] = field(default_factory=dict)
     done_ns: int = 0
+    refused: set[tuple[str, str]] = field(default_factory=set)  # (stage, label) refused, not yet sent again
 
 
 class FrameTracker:
     def __init__(self, complete_at: str = "mapper", counters: Counters | None = None,
-                 on_done: Callable[[str, int], None] | None = None, keep: int = KEEP) -> None:  # fmt: skip
+                 on_done: Callable[[str, int], None] | None = None, keep: int = KEEP,
+                 on_resend: Callable[[str, list[int]], None] | None = None) -> None:  # fmt: skip
         if complete_at not in ("analyzer", "projector", "mapper"):
             msg = f"complete_at must be analyzer, projector or mapper, got {complete_at!r}"
             raise ValueError(msg)
@@ -74,6 +84,9 @@ class FrameTracker:
         self.latencies = Latencies()
         self.changed = asyncio.Event()
         self.on_done = on_done  # called with (drone, seq) when a frame is finished
+        self.on_resend = on_resend  # called with (drone, seqs) when refused frames are to be sent again
+        # per (drone, stage): the frames it refused, waiting for its next record of the drone
+        self._refused: dict[tuple[str, str], dict[int, None]] = {}
 
     def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0, *, stamp_ns: int) -> None:
         """Frame ``seq`` of ``drone``, captured at ``stamp_ns``, went out at ``pub_ns`` (wall clock)."""
@@ -93,6 +106,11 @@ class FrameTracker:
         return len(self._open)
 
     def on_progress(self, p: Progress) -> None:
+        self._apply(p)
+        if p.final:  # the stage took an input of the drone: what it refused of it may come again
+            self._due(p.drone, p.stage)
+
+    def _apply(self, p: Progress) -> None:
         st = self.frames.get((p.drone, p.seq))
         if st is None:
             return  # a frame of another replay, or from before we started
@@ -101,9 +119,10 @@ class FrameTracker:
             log.debug("%s progress of %s frame %d stamped %d, not %d: another run's, ignored", p.stage, p.drone,
                       p.seq, p.stamp_ns, st.stamp_ns)  # fmt: skip
             return
-        if not p.final:  # a stage's full intake refused it: nothing was done with it
-            self.counters.inc(f"progress.{REFUSED}")
+        if not p.final:
+            self._on_refused(p, st)
             return
+        st.refused.discard((p.stage, p.label))
         if p.stage == "analyzer":
             if st.analyzer is not None:
                 self.duplicates += 1
@@ -144,6 +163,38 @@ class FrameTracker:
             self.latencies.add("codec", p.decode_ms)
             self.latencies.add("codec.mapper", p.decode_ms)
         self._check(p.drone, p.seq, st)
+
+    def _on_refused(self, p: Progress, st: _FrameState) -> None:
+        """Stage ``p.stage`` refused frame ``p.seq`` (or its input of ``p.label``): due again at its next record."""
+        self.counters.inc(f"progress.{REFUSED}")
+        if (p.drone, p.seq) in self.done:  # another instance's, late
+            self.counters.inc(f"progress.{REFUSED}_late")
+            return
+        st.refused.add((p.stage, p.label))
+        self._refused.setdefault((p.drone, p.stage), {})[p.seq] = None
+
+    def _due(self, drone: str, stage: str) -> None:
+        """``stage`` finished an input of ``drone``: the frames it refused go again (those still refused)."""
+        waiting = self._refused.pop((drone, stage), None)
+        if not waiting:
+            return
+        due: list[int] = []
+        for seq in waiting:
+            st = self.frames.get((drone, seq))
+            if st is None or (drone, seq) in self.done:
+                continue
+            left = {r for r in st.refused if r[0] == stage}
+            if left:
+                st.refused -= left
+                due.append(seq)
+        if due and self.on_resend is not None:
+            self.on_resend(drone, due)
+
+    def sent_again(self, drone: str, seq: int) -> None:
+        """Frame ``seq`` went again (to a service that restarted): what refused it is answered too."""
+        st = self.frames.get((drone, seq))
+        if st is not None:
+            st.refused.clear()
 
     def _label_done(self, st: _FrameState, label: str) -> bool:
         prj = st.projector.get(label)

@@ -1,26 +1,33 @@
 """A lossless stage whose full intake refuses an input tells its sender: a Progress record
-``refused`` (seq, stamp, label) on its normal progress key, published from its event loop. Real
-Zenoh peers on 127.0.0.1, the real services with a queue of one input, their work held back (a hook
-waiting for an event the test sets) until their intake has refused some. Until 2026-12-24 nobody was
-told: a lossless replay waited ``idle_timeout_s`` for the refused frames' records and failed, its
-hint naming ``*.dropped.lost``."""
+``refused`` (seq, stamp, label) on its normal progress key, published from its event loop. And the
+lossless replay sends a frame the analyzer refused again once the analyzer has taken one since: the
+flight ends with every frame finished. Real Zenoh peers on 127.0.0.1, the real services with a queue
+of one input, their work held back (a hook waiting for an event the test sets) until their intake
+has refused some. Until 2026-12-24 nobody told the replay: it waited ``idle_timeout_s`` for the
+refused frames' records and failed, its hint naming ``*.dropped.lost``."""
 
 from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+import pytest
 
 from common.bus import Bus, Qos
 from common.keys import Keys
 from common.messages import REFUSED, CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress
+from common.sim.bundle import simulate
+from common.sim.flight import FlightPlan
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
 from services.projector.service import Projector
 from services.projector.settings import ProjectorSettings
+from services.sources.replay import Replay
+from services.sources.settings import ReplaySettings
 from tests.integration.conftest import peer_cfg
 from tests.integration.helpers import TIMEOUT_S, Collector, running
 
@@ -28,6 +35,17 @@ KEYS = Keys()
 T0 = 1_000_000_000
 STEP = 100_000_000  # inputs and telemetry every 0.1 s
 SENT = 5  # inputs sent at once to a stage: one in its work, one waiting for it, one queued (or fewer)
+WINDOW = 6
+FRAMES = 10
+IDLE_S = 20.0  # what the replay waits for a record before it fails (without the notices: the refused frames)
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
+    out = tmp_path_factory.mktemp("refused") / "bundle"
+    simulate(out, plan=plan, frames=FRAMES, width=320, height=180, progress=False)
+    return out
 
 
 class _HeldBack:
@@ -151,3 +169,44 @@ def test_a_full_lossless_projector_tells_of_each_heatmap_it_refuses(endpoint: st
 
     records, counters = asyncio.run(main())
     _check_told(records, sent, counters, "heatmaps", "crowd")
+
+
+def test_frames_a_full_lossless_analyzer_refused_are_sent_again_until_every_frame_is_done(
+    flight: Path, endpoint: str
+) -> None:
+    async def scenario() -> tuple[bool, int, dict[str, int], dict[str, int], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, share=False, backend="eager",
+                                                 threads=1, queue=1))  # fmt: skip
+            # one frame in the work, one queued (or none): of the window's six, four or five are refused
+            held = _HeldBack(analyzer, "_work", "frames.dropped.lost", WINDOW - 2)
+            replay = Replay(ReplaySettings(bundle=str(flight), lossless=True, encoding="jpeg", window=WINDOW,
+                                           wait_for=("analyzer",), complete_at="analyzer",
+                                           idle_timeout_s=IDLE_S))  # fmt: skip
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as actx:
+                assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                async with running(replay, peer_cfg(endpoint, first=False, instance="replay")) as rctx:
+                    await held.until_counted()
+                    held.gate.set()
+                    done = await replay.tracker.wait(lambda: len(replay.tracker.done) == FRAMES, IDLE_S)
+                    if done:  # the records of the last frames may still be on their way to the test
+                        await records.until(lambda got: sum(p.final for p in got) >= FRAMES)
+                return (done, rctx.exit_code, replay.counters.snapshot(), actx.counters.snapshot(),
+                        records.messages)  # fmt: skip
+        finally:
+            await client.close()
+
+    done, exit_code, counters, analyzer, records = asyncio.run(scenario())
+    assert done and exit_code == 0, (counters, analyzer)
+    refused = [p for p in records if p.status == REFUSED]
+    assert counters["frames.published"] == FRAMES
+    assert analyzer["frames.dropped.lost"] >= WINDOW - 2, analyzer
+    # every refusal told and its frame sent again once: on the analyzer's next record, not on a timer
+    assert len(refused) == analyzer["frames.dropped.lost"] == analyzer["frames.refusals.noticed"], analyzer
+    assert counters["frames.resent"] == counters["frames.resent_refused"] == len(refused), (counters, refused)
+    assert counters["progress.refused"] == len(refused), counters
+    # each frame analyzed once: a refused copy was nowhere in the analyzer
+    assert sorted(p.seq for p in records if p.final) == list(range(FRAMES)), records
+    assert all(p.ok for p in records if p.final), records

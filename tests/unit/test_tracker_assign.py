@@ -57,6 +57,67 @@ def test_a_refused_record_finishes_nothing() -> None:
     assert tr.in_flight == 0 and tr.counters.get("progress.refused") == 2
 
 
+def _resends(tr: FrameTracker) -> list[tuple[str, list[int]]]:
+    sent: list[tuple[str, list[int]]] = []
+    tr.on_resend = lambda drone, seqs: sent.append((drone, seqs))
+    return sent
+
+
+def test_a_frame_the_analyzer_refused_is_due_again_at_its_next_record_of_the_drone_not_finished() -> None:
+    tr = FrameTracker(complete_at="analyzer")
+    sent = _resends(tr)
+    for s in range(5):
+        tr.published("d1", s, 0, stamp_ns=1)
+    tr.on_progress(_p("analyzer", 2, status=REFUSED))
+    tr.on_progress(_p("analyzer", 3, status=REFUSED))
+    tr.on_progress(_p("projector", 0, label="crowd"))  # another stage's record: nothing due
+    assert tr.in_flight == 5 and not tr.done and sent == [] and tr.report()["drops"] == {}
+    tr.on_progress(_p("analyzer", 0, labels=("crowd",)))  # it took a frame since: both go again
+    assert sent == [("d1", [2, 3])] and tr.in_flight == 4
+    tr.on_progress(_p("analyzer", 2, status=REFUSED))  # refused again: due again by the same rule
+    tr.on_progress(_p("analyzer", 3, labels=("crowd",)))  # (its own record: not due any more)
+    assert sent == [("d1", [2, 3]), ("d1", [2])]
+    tr.on_progress(_p("analyzer", 2, labels=("crowd",)))
+    tr.on_progress(_p("analyzer", 1, labels=("crowd",)))
+    assert sent == [("d1", [2, 3]), ("d1", [2])] and tr.in_flight == 1  # frame 4 is on its way
+    tr.on_progress(_p("analyzer", 2, status=REFUSED))  # late, of a frame finished: changes nothing
+    tr.on_progress(_p("analyzer", 4, status=REFUSED))
+    tr.sent_again("d1", 4)  # a service restarted: every unfinished frame went, the refused one too
+    tr.on_progress(_p("analyzer", 4, labels=("crowd",)))
+    assert len(sent) == 2 and tr.in_flight == 0
+    assert tr.counters.get("progress.refused") == 5 and tr.counters.get("progress.refused_late") == 1
+
+
+def test_a_frame_whose_heatmap_or_regions_a_stage_refused_is_not_finished_and_is_due_again() -> None:
+    """A refused heatmap (regions) is not a projector's (mapper's) drop, which finishes its label: the
+    frame goes again when that stage next reports one of the drone's; the analyzer computes it
+    again, the labels done already are reported twice (duplicates), the refused one finishes it."""
+    tr = FrameTracker()
+    sent = _resends(tr)
+    for s in range(3):
+        tr.published("d1", s, 0, stamp_ns=1)
+    both = ("crowd", "vehicle")
+    tr.on_progress(_p("analyzer", 0, labels=both))
+    tr.on_progress(_p("projector", 0, label="crowd"))
+    tr.on_progress(_p("projector", 0, status=REFUSED, label="vehicle"))
+    tr.on_progress(_p("mapper", 0, label="crowd"))
+    tr.on_progress(_p("mapper", 1, label="crowd"))  # the mapper's records make nothing of the projector's due
+    assert tr.in_flight == 3 and sent == []
+    tr.on_progress(_p("projector", 1, status="telemetry_gap", label="crowd"))  # a drop: it took one
+    assert sent == [("d1", [0])] and tr.in_flight == 3
+    tr.on_progress(_p("analyzer", 0, labels=both))  # the frame again: computed again
+    tr.on_progress(_p("projector", 0, label="crowd"))
+    tr.on_progress(_p("projector", 0, label="vehicle"))
+    tr.on_progress(_p("mapper", 0, label="crowd"))  # acknowledged as a duplicate by the mapper
+    tr.on_progress(_p("mapper", 0, status=REFUSED, label="vehicle"))
+    assert tr.in_flight == 3 and tr.duplicates == 3
+    tr.on_progress(_p("mapper", 2, label="crowd"))  # (of a frame still waiting for its analyzer record)
+    assert sent == [("d1", [0]), ("d1", [0])]
+    tr.on_progress(_p("mapper", 0, label="vehicle"))
+    assert ("d1", 0) in tr.done and tr.in_flight == 2
+    assert tr.report()["drops"] == {"projector.telemetry_gap": 1}
+
+
 def test_wait_returns_on_progress_and_times_out_without() -> None:
     async def main() -> tuple[bool, bool]:
         tr = FrameTracker(complete_at="analyzer")
