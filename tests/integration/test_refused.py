@@ -17,19 +17,26 @@ import cv2
 import numpy as np
 import pytest
 
-from common.bus import Bus, Qos
+from common.bus import Bus, Delivery, Intake, Qos
 from common.keys import Keys
 from common.messages import REFUSED, CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress
 from common.sim.bundle import simulate
 from common.sim.flight import FlightPlan
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
+from services.mapper import service as mapper_service
+from services.mapper.service import Mapper
 from services.projector.service import Projector
 from services.projector.settings import ProjectorSettings
 from services.sources.replay import Replay
 from services.sources.settings import ReplaySettings
 from tests.integration.conftest import peer_cfg
 from tests.integration.helpers import TIMEOUT_S, Collector, running
+from tests.integration.test_mapper import CROWD_D1, VIEW_D1
+from tests.integration.test_mapper import T0 as T0_REGIONS
+from tests.integration.test_mapper import _publish as publish_regions
+from tests.integration.test_mapper import _regions as regions
+from tests.integration.test_mapper import _settings as mapper_settings
 
 KEYS = Keys()
 T0 = 1_000_000_000
@@ -48,26 +55,34 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def _counted(service: Any, name: str, count: int) -> asyncio.Event:
+    """Set once ``service``'s counter ``name`` reaches ``count`` (the intakes count on the event loop)."""
+    counted = asyncio.Event()
+    inc, counters = service.counters.inc, service.counters
+
+    def counting(counter: str, n: int = 1) -> None:
+        inc(counter, n)
+        if counter == name and counters.get(name) >= count:
+            counted.set()
+
+    counters.inc = counting
+    return counted
+
+
 class _HeldBack:
     """``service``'s ``method`` waits for :attr:`gate`, which the test opens; :attr:`counted` is set
-    once its counter ``name`` reaches ``count`` (the intakes count on the event loop)."""
+    once its counter ``name`` reaches ``count``."""
 
     def __init__(self, service: Any, method: str, name: str, count: int) -> None:
         self.gate = asyncio.Event()
-        self.counted = asyncio.Event()
-        real, inc, counters = getattr(service, method), service.counters.inc, service.counters
+        self.counted = _counted(service, name, count)
+        real = getattr(service, method)
 
         async def held(*args: Any) -> Any:
             await self.gate.wait()
             return await real(*args)
 
-        def counting(counter: str, n: int = 1) -> None:
-            inc(counter, n)
-            if counter == name and counters.get(name) >= count:
-                self.counted.set()
-
         setattr(service, method, held)
-        counters.inc = counting
 
     async def until_counted(self) -> None:
         await asyncio.wait_for(self.counted.wait(), TIMEOUT_S)
@@ -169,6 +184,44 @@ def test_a_full_lossless_projector_tells_of_each_heatmap_it_refuses(endpoint: st
 
     records, counters = asyncio.run(main())
     _check_told(records, sent, counters, "heatmaps", "crowd")
+
+
+def test_a_mapper_tells_of_each_region_its_full_intake_refuses(
+    endpoint: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The regions come from the projector: the record is for the lossless replay, which sends the
+    frame again (the mapper acknowledges the regions of its other labels as duplicates)."""
+    sent = [(s, T0_REGIONS + s * STEP) for s in range(SENT)]
+    gate = asyncio.Event()
+
+    class Held(Intake):
+        """The mapper's intake, from which nothing is taken until the test opens the gate."""
+
+        async def get(self) -> Delivery | None:
+            await gate.wait()
+            return await super().get()
+
+    monkeypatch.setattr(mapper_service, "Intake", Held)
+
+    async def main() -> tuple[list[Progress], dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of_stage("mapper"), Progress)
+            mapper = Mapper(mapper_settings(tmp_path, queue=1))
+            counted = _counted(mapper, "regions.received", SENT)
+            async with running(mapper, peer_cfg(endpoint, first=False)):
+                assert await client.wait_alive(["mapper"], timeout=60.0) == set()
+                await publish_regions(client, [regions("d1", seq, [CROWD_D1], VIEW_D1) for seq, _ in sent])
+                await asyncio.wait_for(counted.wait(), TIMEOUT_S)  # every region in: queued or refused
+                gate.set()
+                lost = mapper.counters.get("regions.dropped.lost")
+                await records.until(_told(lost, SENT))
+                return records.messages, mapper.counters.snapshot()
+        finally:
+            await client.close()
+
+    records, counters = asyncio.run(main())
+    _check_told(records, sent, counters, "regions", "crowd")
 
 
 def test_frames_a_full_lossless_analyzer_refused_are_sent_again_until_every_frame_is_done(
