@@ -263,3 +263,47 @@ def test_frames_a_full_lossless_analyzer_refused_are_sent_again_until_every_fram
     # each frame analyzed once: a refused copy was nowhere in the analyzer
     assert sorted(p.seq for p in records if p.final) == list(range(FRAMES)), records
     assert all(p.ok for p in records if p.final), records
+
+
+def test_frames_whose_heatmaps_a_full_lossless_projector_refused_are_sent_again_and_analyzed_again(
+    flight: Path, endpoint: str
+) -> None:
+    """The projector refuses heatmaps, not frames: the replay sends the frame again and the analyzer
+    computes its heatmap again; every frame finishes at the projector."""
+
+    async def scenario() -> tuple[bool, int, dict[str, int], dict[str, int], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, share=False, backend="eager",
+                                                 threads=1))  # fmt: skip
+            projector = Projector(ProjectorSettings(lossless=True, share=False, wait_s=30.0, queue=1))
+            # one heatmap in the geometry, one waiting for it, one queued: of the window's six, three refused
+            held = _HeldBack(projector, "_handle", "heatmaps.dropped.lost", WINDOW - 3)
+            replay = Replay(ReplaySettings(bundle=str(flight), lossless=True, encoding="jpeg", window=WINDOW,
+                                           wait_for=("analyzer", "projector"), complete_at="projector",
+                                           idle_timeout_s=IDLE_S))  # fmt: skip
+            async with (
+                running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")),
+                running(projector, peer_cfg(endpoint, first=False, instance="projector")) as pctx,
+            ):
+                assert await client.wait_alive(["analyzer", "projector"], timeout=60.0) == set()
+                async with running(replay, peer_cfg(endpoint, first=False, instance="replay")) as rctx:
+                    await held.until_counted()
+                    held.gate.set()
+                    done = await replay.tracker.wait(lambda: len(replay.tracker.done) == FRAMES, IDLE_S)
+                    if done:
+                        await records.until(lambda got: sum(p.final for p in got) >= FRAMES)
+                return (done, rctx.exit_code, replay.counters.snapshot(), pctx.counters.snapshot(),
+                        records.messages)  # fmt: skip
+        finally:
+            await client.close()
+
+    done, exit_code, counters, projector, records = asyncio.run(scenario())
+    assert done and exit_code == 0, (counters, projector)
+    refused = [p for p in records if p.status == REFUSED]
+    assert len(refused) == projector["heatmaps.dropped.lost"] >= WINDOW - 3, projector
+    assert counters["frames.resent"] == counters["frames.resent_refused"] == len(refused), (counters, refused)
+    assert sorted(p.seq for p in records if p.final) == list(range(FRAMES)), records
+    # each refused heatmap placed once its frame came again (the others as they came, or dropped)
+    assert {p.seq for p in refused} <= {p.seq for p in records if p.ok}, records
