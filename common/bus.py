@@ -301,9 +301,10 @@ class Intake:
     def refused(self, notice: Delivery) -> None:
         """An item was refused, ``notice`` (:meth:`notice_of`) standing for it (on the event loop's
         thread): ``on_refused`` is told, counted ``refusals.noticed`` or ``.unnoticed``. Its error
-        is logged and counted, not raised: the item is refused whatever the notice does."""
+        is logged and counted, not raised: the item is refused whatever the notice does. Once the
+        intake is closed (its service stopping, its bus about to close) nobody is told."""
         told = False
-        if self._on_refused is not None:
+        if self._on_refused is not None and not self._closed:
             try:
                 told = self._on_refused(notice)
             except Exception:  # a notice is a courtesy: the intake goes on

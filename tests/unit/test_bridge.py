@@ -480,3 +480,9 @@ def test_the_bridge_hands_over_a_notice_of_each_item_it_refuses_after_what_it_st
     _run_pending(loop)
     assert c.get("held.refusals.noticed") == 2 + MAX_NOTICES and c.get("held.refusals.unnoticed") == 5
     assert c.get("held.dropped.lost") == 2 + many
+
+    _from_a_thread(lambda: [bridge.offer(held, _f("d", i, 1)) for i in range(3)])
+    held.close()  # stopping: what the bridge refused before is told to nobody
+    told.clear()
+    _run_pending(loop)
+    assert told == [] and c.get("held.refusals.unnoticed") == 6
