@@ -85,8 +85,9 @@ class FrameTracker:
         self.changed = asyncio.Event()
         self.on_done = on_done  # called with (drone, seq) when a frame is finished
         self.on_resend = on_resend  # called with (drone, seqs) when refused frames are to be sent again
-        # per (drone, stage): the frames it refused, waiting for its next record of the drone
-        self._refused: dict[tuple[str, str], dict[int, None]] = {}
+        # per stage, per drone (the drone refused first, first): the frames it refused, waiting for
+        # its next record
+        self._refused: dict[str, dict[str, dict[int, None]]] = {}
 
     def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0, *, stamp_ns: int) -> None:
         """Frame ``seq`` of ``drone``, captured at ``stamp_ns``, went out at ``pub_ns`` (wall clock)."""
@@ -171,13 +172,24 @@ class FrameTracker:
             self.counters.inc(f"progress.{REFUSED}_late")
             return
         st.refused.add((p.stage, p.label))
-        self._refused.setdefault((p.drone, p.stage), {})[p.seq] = None
+        self._refused.setdefault(p.stage, {}).setdefault(p.drone, {})[p.seq] = None
 
     def _due(self, drone: str, stage: str) -> None:
-        """``stage`` finished an input of ``drone``: the frames it refused go again (those still refused)."""
-        waiting = self._refused.pop((drone, stage), None)
-        if not waiting:
+        """``stage`` finished an input of ``drone``: what it refused of ``drone`` goes again (what is
+        still refused), and what it refused of one other drone, the one it refused first. A stage
+        refuses for its bytes too (``queue_bytes``), which every drone shares: a drone none of whose
+        frames it took has no record of its own to wait for, so the others take turns, one a record,
+        in the order they were refused."""
+        per = self._refused.get(stage)
+        if not per:
             return
+        if drone in per:
+            self._resend(drone, stage, per.pop(drone))
+        if per:
+            other = next(iter(per))
+            self._resend(other, stage, per.pop(other))
+
+    def _resend(self, drone: str, stage: str, waiting: dict[int, None]) -> None:
         due: list[int] = []
         for seq in waiting:
             st = self.frames.get((drone, seq))
