@@ -72,6 +72,21 @@ def _write_image(path: Path, img: NDArray[np.uint8], params: tuple[int, ...] = (
         raise OSError(err.errno, err.strerror or str(err), str(path)) from err  # the path, not the temporary
 
 
+def _check_video(path: Path, frames: int) -> None:
+    """An error naming ``path`` unless it reads back as a video of ``frames`` frames: OpenCV's
+    ``VideoWriter.write`` says nothing of a frame it could not write (a full disk), so until
+    2026-12-24 a run went on to a bundle naming a video cut short."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else -1
+    finally:
+        cap.release()
+    if n != frames:
+        got = "does not open as a video" if n < 0 else f"holds {n} frames"
+        msg = f"{path} {got}, not the {frames} rendered (a full disk?)"
+        raise RuntimeError(msg)
+
+
 def write_truth(scene: Scene, path: Path) -> None:
     features = []
     for c in scene.crowds:
@@ -217,6 +232,7 @@ def simulate(
                 footprints.append(fp)
     if writer is not None:
         writer.release()
+        _check_video(out / "video.mp4", frames)
     focal35 = cam.focal35()  # of the frame
     # the telemetry's focal_len as a drone writes it: its lens's nominal equivalent, of a 4:3 sensor
     nominal35 = cam.focal35(NOMINAL_SENSOR_ASPECT)

@@ -234,3 +234,21 @@ def test_a_simulated_picture_that_cannot_be_written_fails_the_run_naming_its_pat
         simulate(out, frames=2, width=96, height=54, frames_dir=True, progress=False)
     assert not (out / "bundle.json").exists()
     assert [p.name for p in (out / name).parent.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_a_simulated_video_the_file_system_cuts_short_fails_the_run_naming_it(tmp_path: Path) -> None:
+    """cv2.VideoWriter.write says nothing of a frame it could not write: on a disk that fills up
+    (files limited to 2 kB, EFBIG) the run went on to the telemetry and the terrain; it now stops at
+    the video, naming it, with no bundle.json written."""
+    out = tmp_path / "sim"
+    code = (
+        "import sys\nfrom pathlib import Path\nfrom common.sim.bundle import simulate\n"
+        "try:\n    simulate(Path(sys.argv[1]), frames=12, width=96, height=54, progress=False)\n"
+        "except (OSError, RuntimeError) as err:\n    print('ERROR', err)\n"
+    )
+    done = run_with_file_limit(code, 2000, str(out))
+    assert done.returncode == 0, done.stderr
+    error = next(line for line in done.stdout.splitlines() if line.startswith("ERROR"))
+    assert str(out / "video.mp4") in error, error
+    assert not (out / "bundle.json").exists()
+    assert not (out / "telemetry.csv").exists()
