@@ -7,6 +7,8 @@ station running for months refused the 257th drone for good."""
 from __future__ import annotations
 
 import asyncio
+import threading
+from typing import Any
 
 import cv2
 import numpy as np
@@ -263,3 +265,123 @@ def test_an_ingest_gives_the_place_of_a_drone_idle_for_drone_idle_s_to_a_new_one
                      "published": ["x1"]}, facts  # fmt: skip
     assert ingest.counters.get("drones.evicted") == 1
     assert ingest.counters.get("json_udp.dropped.too_many_drones") == 1
+
+
+def test_a_projector_evicting_a_drone_whose_geometry_runs_leaves_nothing_of_it_once_that_ends(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Room for 2 drones. d0's heatmap 0 is in the geometry (held there by the test) and its heatmap
+    1 placed, waiting for the geometry, when d2 takes d0's place at 60 s: heatmap 1 is dropped
+    ``evicted`` at once (not left to the worker, which found no camera: ``no_camera``), and once
+    heatmap 0's geometry ends its Regions and record go out but the publishers and share stream
+    they made again for d0 go too (they stayed until the projector stopped)."""
+    monkeypatch.setattr(projector_service, "MAX_DRONES", 2)
+    clock = _Clock()
+    entered, go = threading.Event(), threading.Event()
+
+    async def main() -> tuple[Projector, dict[str, object], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            projector = Projector(ProjectorSettings(share=False, wait_s=30.0, drone_idle_s=IDLE_S), clock=clock)
+            project = projector._project
+
+            def held(*args: Any) -> Any:  # on the geometry's thread
+                entered.set()
+                go.wait(30.0)
+                return project(*args)
+
+            projector._project = held  # type: ignore[method-assign]
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
+                try:
+                    assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                    for d in ("d0", "d1"):
+                        projector._on_telemetry(ctx, _camera(d))
+                        for t in (T0, T0 + STEP, T0 + 2 * STEP):
+                            projector._on_telemetry(ctx, _gps(d, t))
+                            projector._on_telemetry(ctx, _gimbal(d, t))
+                    projector._on_heatmap(ctx, _heat("d0", 0))
+                    assert await asyncio.to_thread(entered.wait, 10.0)  # the worker has it
+                    projector._on_heatmap(ctx, _heat("d0", 1))  # placed: waits for the geometry
+                    before = projector.work.qsize()
+                    clock.now = 30.0
+                    projector._on_telemetry(ctx, _gps("d1", T0 + 3 * STEP))
+                    clock.now = 60.0
+                    projector._on_telemetry(ctx, _camera("d2"))  # d0 quiet for 60 s: its place goes to d2
+                    evicted = {"drones": _kept(projector), "work": projector.work.qsize()}
+                finally:
+                    go.set()
+                ps = await progress.until(lambda ps: {p.seq for p in ps if p.drone == "d0"} >= {0, 1})
+                # (heatmap 0's record went out in the same loop step as what follows it in the worker)
+                after = {"published": "d0" in _drones_published(ctx.bus), "buffers": "d0" in projector.buffers,
+                         "cameras": "d0" in projector.cameras,
+                         "streams": [s for s in (*projector.share.drone_of_stream, *projector.share.recent,
+                                                 *projector.share.done, *projector.share.mine_done)
+                                     if s.startswith("d0/")]}  # fmt: skip
+                facts = {"before": before, "evicted": evicted, "after": after}
+            return projector, facts, ps
+        finally:
+            await client.close()
+
+    projector, facts, ps = asyncio.run(main())
+    after = {"published": False, "buffers": False, "cameras": False, "streams": []}
+    assert facts == {"before": 1, "evicted": {"drones": ["d1", "d2"], "work": 0}, "after": after}, facts
+    assert {(p.drone, p.seq): p.status for p in ps} == {("d0", 0): "ok", ("d0", 1): "evicted"}
+    assert projector.counters.get("heatmaps.dropped.evicted") == 1
+    assert projector.counters.get("regions.published") == 1
+
+
+def test_an_analyzer_evicting_a_drone_whose_batch_runs_leaves_nothing_of_it_once_that_ends(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Room for 2 drones. d0's frame is in the model (held there by the test) when d1 (at 30 s) and
+    d2 (at 60 s) come: d0, quiet for 60 s, gives its place to d2. Once the batch ends, d0's heatmap
+    and record go out, but the publishers and share stream they made again for d0 go too (they
+    stayed until the analyzer stopped)."""
+    monkeypatch.setattr(analyzer_service, "MAX_DRONES", 2)
+    clock = _Clock()
+    entered, go = threading.Event(), threading.Event()
+
+    async def main() -> tuple[Analyzer, dict[str, object], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            settings = AnalyzerSettings(scale="default", share=False, backend="eager", threads=1, drone_idle_s=IDLE_S)
+            analyzer = Analyzer(settings, clock=clock)
+            infer = analyzer._infer
+
+            def held(*args: Any) -> Any:  # on the model's thread
+                entered.set()
+                go.wait(30.0)
+                return infer(*args)
+
+            analyzer._infer = held  # type: ignore[method-assign]
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as ctx:
+                try:
+                    assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                    analyzer._on_telemetry(ctx, _camera("d0"))
+                    client.put(KEYS.frame("d0"), _frame("d0", 0), Qos.DATA)
+                    assert await asyncio.to_thread(entered.wait, 30.0)  # d0's batch is in the model
+                    clock.now = 30.0
+                    analyzer._on_telemetry(ctx, _camera("d1"))
+                    clock.now = 60.0
+                    analyzer._on_telemetry(ctx, _camera("d2"))  # d0 quiet for 60 s: its place goes to d2
+                    evicted = {"drones": _kept(analyzer), "view": "d0" in analyzer.views}
+                finally:
+                    go.set()
+                ps = await progress.until(lambda ps: any(p.drone == "d0" for p in ps), 60.0)
+                # (its record went out in the same loop step as what follows it in the batch)
+                after = {"published": "d0" in _drones_published(ctx.bus), "view": "d0" in analyzer.views,
+                         "streams": [s for s in (*analyzer.share.drone_of_stream, *analyzer.share.recent,
+                                                 *analyzer.share.done, *analyzer.share.mine_done)
+                                     if s == "d0"]}  # fmt: skip
+                facts = {"evicted": evicted, "after": after}
+            return analyzer, facts, ps
+        finally:
+            await client.close()
+
+    analyzer, facts, ps = asyncio.run(main())
+    assert facts == {"evicted": {"drones": ["d1", "d2"], "view": False},
+                     "after": {"published": False, "view": False, "streams": []}}, facts  # fmt: skip
+    assert [(p.drone, p.seq, p.status) for p in ps] == [("d0", 0, "ok")]
+    assert analyzer.counters.get("drones.evicted") == 1 and analyzer.counters.get("frames.processed") == 1
