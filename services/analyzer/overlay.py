@@ -67,8 +67,15 @@ class Overlay:
                     write_atomic(self.directory / f"{drone}.png", buf.tobytes(), fsync=False)
 
     def forget(self, drone: str) -> None:
-        """Forget when ``drone``'s picture was last written (a drone the analyzer keeps no state for)."""
+        """Forget ``drone`` (a drone the analyzer keeps no state for: idle for ``drone_idle_s``):
+        when its picture was last written, and the picture, so that the folder holds the drones kept
+        (with drones coming and going for months, one file each of every id ever seen otherwise)."""
         self._written.pop(drone, None)
+        if self.directory is not None:
+            try:
+                (self.directory / f"{drone}.png").unlink(missing_ok=True)
+            except OSError as err:  # a picture to look at: the analyzer goes on
+                log.warning("overlay: %s.png of a drone no longer kept not removed: %s", drone, err)
 
     def _jpeg(self, wait: bool, timeout: float = 5.0) -> bytes | None:
         with self._changed:

@@ -11,7 +11,7 @@ an instance leaves, its drones move and the new owner processes the buffered fra
 analyzer has reported (Progress), so a handover loses nothing the buffer holds.
 
 A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
-one when they are all taken: its view, share streams (its parked frames, counted), overlay entry
+one when they are all taken: its view, share streams (its parked frames, counted), overlay picture
 and publishers go.
 """
 

@@ -86,3 +86,16 @@ def test_samples_without_a_clock_are_placed_on_the_video_clock_and_keep_their_an
                                                                    (40.0001, 151.0, "amsl", 101.0)]  # fmt: skip
     assert [(g.yaw, g.pitch, g.roll) for g in gim] == [(30.0, -60.0, 2.0), (31.0, -61.0, 0.0)]
     assert all(m.stamp_ns == s for s, _, m in msgs)
+
+
+def test_the_overlay_forgets_a_drone_and_removes_its_picture(tmp_path: Path) -> None:
+    """A drone the analyzer evicted (idle for drone_idle_s): its PNG goes with it, the others stay,
+    and it is written afresh if it comes back (not held back by the half-second pace)."""
+    ov = Overlay(directory=str(tmp_path))
+    img = np.zeros((64, 96, 3), np.uint8)
+    ov.update("d1", img, _heatmap())
+    ov.update("d2", img, _heatmap())
+    ov.forget("d1")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d2.png"]
+    ov.update("d1", img, _heatmap())
+    assert (tmp_path / "d1.png").exists()
