@@ -89,6 +89,10 @@ class ProjectorSettings:
         check_bounds("projector", self, at_least={"simplify_px": 0, "regions_history": 0, "queue": 0,
                                                   "handover_buffer": 0, "handover_bytes": 0},
                      above={"densify_px": 0, "drone_idle_s": 0})  # fmt: skip
+        if self.drone_idle_s <= self.wait_s:  # (its heatmaps waiting are no input of the drone's)
+            raise ConfigError(f"projector.drone_idle_s must be longer than projector.wait_s ({self.wait_s!r} s): "
+                              f"a drone whose heatmaps wait for its telemetry would give its place back while they "
+                              f"wait, got {self.drone_idle_s!r}")  # fmt: skip
         if not 0.0 < self.threshold < 1.0:
             raise ConfigError(f"projector.threshold must be within (0, 1), got {self.threshold!r}")
 

@@ -134,6 +134,12 @@ def test_the_zenoh_file_keeps_its_mode_unless_the_bus_names_one(tmp_path: Path) 
         ("analyzer", "drone_idle_s = 0", r"analyzer.drone_idle_s must be > 0, got 0.0"),
         ("projector", "drone_idle_s = -1", r"projector.drone_idle_s must be > 0, got -1.0"),
         ("ingest", "http = '127.0.0.1:1'\ndrone_idle_s = 0", r"ingest.drone_idle_s must be > 0, got 0.0"),
+        # a drone held (its heatmaps waiting for its telemetry, lossless) sends nothing the projector takes
+        (
+            "projector",
+            "wait_s = 30\ndrone_idle_s = 30",
+            r"projector.drone_idle_s must be longer than projector.wait_s \(30.0 s\).*got 30.0",
+        ),
         ("mapper", "p_hit = 0.4", r"mapper.p_miss and mapper.p_hit must be 0 < p_miss < 0.5 < p_hit < 1, got .*, 0.4"),
     ],
 )
