@@ -486,3 +486,35 @@ def test_the_bridge_hands_over_a_notice_of_each_item_it_refuses_after_what_it_st
     told.clear()
     _run_pending(loop)
     assert told == [] and c.get("held.refusals.unnoticed") == 6
+
+
+def test_the_bridge_hands_over_a_notice_of_an_item_of_one_group_more_than_a_lossless_intake_holds(
+    loop: asyncio.AbstractEventLoop,
+) -> None:
+    """The bridge's third refusal (max_groups, while the loop is busy) is told too, after what was
+    staged before it, and counted with the intake's ``dropped.groups``."""
+    bridge = Bridge(loop)
+    c = Counters()
+    held = Intake("held", 2, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_groups=2)
+    order: list[str] = []
+    told = _told(held, order)
+    put = held.put
+
+    def seen_put(item: Delivery) -> None:
+        order.append(f"put {item.key}{item.payload[0]}")
+        put(item)
+
+    held.put = seen_put  # type: ignore[method-assign]
+
+    def zenoh_side() -> None:
+        bridge.offer(held, _d("a", 0))
+        bridge.offer(held, _d("b", 1))
+        bridge.offer(held, _d("c", 2))  # a third group: refused
+        bridge.offer(held, _d("a", 3))
+
+    _from_a_thread(zenoh_side)
+    _run_pending(loop)
+    assert order == ["put a0", "put b1", "told c2", "put a3"]
+    assert [(n.key, n.payload, n.arrive_ns) for n in told] == [("c", bytes([2]), 2)]
+    assert c.get("held.dropped.groups") == 1 and c.get("held.refusals.noticed") == 1
+    assert c.get("held.refusals.unnoticed") == 0
