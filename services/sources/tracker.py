@@ -179,7 +179,8 @@ class FrameTracker:
         still refused), and what it refused of one other drone, the one it refused first. A stage
         refuses for its bytes too (``queue_bytes``), which every drone shares: a drone none of whose
         frames it took has no record of its own to wait for, so the others take turns, one a record,
-        in the order they were refused."""
+        in the order they were refused. Only where this tracker follows several drones' records: a
+        lossless replay's follows its own drone's only (docs/design.md, the open item)."""
         per = self._refused.get(stage)
         if not per:
             return
