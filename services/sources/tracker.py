@@ -20,8 +20,11 @@ own record from another instance. It is sent again, not the heatmap: the analyze
 and a stage that had finished it reports it again (a duplicate: the mapper acknowledges regions it
 applied, ``regions.duplicates``); a frame refused again is due again by the same rule. Not on a
 timer: a stage slower than the timer got every unfinished frame again each time. A refusal of a
-frame already finished (another instance's, late) changes nothing; of a frame one of whose stages
-reported it already, it does: the analyzer may refuse the copy sent again for the projector.
+frame already finished (another instance's, late), or of a label of it that is through (the copy
+sent again for another label brings that one's input too), changes nothing (``progress.refused_late``;
+until 2026-12-24 the frame went again for it, and again while such copies were refused); of a frame
+one of whose stages reported it already, it does: the analyzer may refuse the copy sent again for
+the projector, the projector the one sent again for the mapper.
 
 What it holds is bounded (:data:`KEEP`): the newest ``keep`` finished frames (a late duplicate
 record of one of them is still counted) and the newest ``keep`` unfinished ones; an older
@@ -168,7 +171,9 @@ class FrameTracker:
     def _on_refused(self, p: Progress, st: _FrameState) -> None:
         """Stage ``p.stage`` refused frame ``p.seq`` (or its input of ``p.label``): due again at its next record."""
         self.counters.inc(f"progress.{REFUSED}")
-        if (p.drone, p.seq) in self.done:  # another instance's, late
+        # of a frame finished (another instance's, late), or of a label of it that is through (a copy
+        # sent again for another label brings every label's input again): nothing needed was refused
+        if (p.drone, p.seq) in self.done or (p.label and self._label_done(st, p.label)):
             self.counters.inc(f"progress.{REFUSED}_late")
             return
         st.refused.add((p.stage, p.label))

@@ -118,6 +118,41 @@ def test_a_frame_whose_heatmap_or_regions_a_stage_refused_is_not_finished_and_is
     assert tr.report()["drops"] == {"projector.telemetry_gap": 1}
 
 
+def test_a_refusal_of_a_label_already_through_sends_nothing_again_one_still_needed_does() -> None:
+    """The copy of a frame sent again for one label brings every label's heatmap again: a stage
+    refusing one of a label that is through already (mapped) refused nothing that was needed, and
+    its refusal makes the frame go again for nothing. A copy of a label the mapper still needs, which
+    the projector had placed, is needed: its refusal still counts."""
+    tr = FrameTracker()
+    sent = _resends(tr)
+    for s in range(4):
+        tr.published("d1", s, 0, stamp_ns=1)
+    both = ("crowd", "vehicle")
+    tr.on_progress(_p("analyzer", 0, labels=both))
+    tr.on_progress(_p("projector", 0, label="crowd"))
+    tr.on_progress(_p("mapper", 0, label="crowd"))  # crowd of frame 0 is through
+    tr.on_progress(_p("projector", 0, status=REFUSED, label="vehicle"))
+    tr.on_progress(_p("projector", 1, status="telemetry_gap", label="crowd"))
+    assert sent == [("d1", [0])]
+    tr.on_progress(_p("analyzer", 0, labels=both))  # the copy: both heatmaps again
+    tr.on_progress(_p("projector", 0, status=REFUSED, label="crowd"))  # the one not needed
+    tr.on_progress(_p("mapper", 0, status=REFUSED, label="crowd"))  # (and its regions, were they placed)
+    tr.on_progress(_p("projector", 0, label="vehicle"))
+    tr.on_progress(_p("mapper", 1, status="too_far", label="crowd"))
+    assert sent == [("d1", [0])] and tr.counters.get("progress.refused_late") == 2
+    tr.on_progress(_p("mapper", 0, label="vehicle"))
+    assert ("d1", 0) in tr.done
+    # frame 2: the mapper refused its regions; the projector, which had placed it, refuses the copy
+    tr.on_progress(_p("analyzer", 2, labels=("crowd",)))
+    tr.on_progress(_p("projector", 2, label="crowd"))
+    tr.on_progress(_p("mapper", 2, status=REFUSED, label="crowd"))
+    tr.on_progress(_p("mapper", 3, status="too_far", label="crowd"))
+    assert sent == [("d1", [0]), ("d1", [2])]
+    tr.on_progress(_p("projector", 2, status=REFUSED, label="crowd"))  # the mapper still needs it
+    tr.on_progress(_p("projector", 3, status="telemetry_gap", label="crowd"))
+    assert sent == [("d1", [0]), ("d1", [2]), ("d1", [2])] and ("d1", 2) not in tr.done
+
+
 def test_wait_returns_on_progress_and_times_out_without() -> None:
     async def main() -> tuple[bool, bool]:
         tr = FrameTracker(complete_at="analyzer")
