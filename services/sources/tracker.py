@@ -14,9 +14,10 @@ was still in the pipeline.
 
 A record ``refused`` (a lossless stage's full intake refused the frame, or its heatmap or regions
 of a label) finishes nothing: the frame waits to be sent again, and is due (``on_resend``, with
-every frame of the drone then due) when that stage next reports an input of that drone finished
-(``ok`` or dropped: it has taken something since, so there is room again), which may be the frame's
-own record from another instance. It is sent again, not the heatmap: the analyzer computes it again
+the drone's other frames then due) when that stage next reports an input of that drone finished
+(``ok`` or dropped: it has taken something since, so there is room again), from the instance that
+refused it or of a later frame (:meth:`FrameTracker._due`); the frame's own record from another
+instance clears it. It is sent again, not the heatmap: the analyzer computes it again
 and a stage that had finished it reports it again (a duplicate: the mapper acknowledges regions it
 applied, ``regions.duplicates``); a frame refused again is due again by the same rule. Not on a
 timer: a stage slower than the timer got every unfinished frame again each time. A refusal of a
@@ -88,9 +89,9 @@ class FrameTracker:
         self.changed = asyncio.Event()
         self.on_done = on_done  # called with (drone, seq) when a frame is finished
         self.on_resend = on_resend  # called with (drone, seqs) when refused frames are to be sent again
-        # per stage, per drone (the drone refused first, first): the frames it refused, waiting for
-        # its next record
-        self._refused: dict[str, dict[str, dict[int, None]]] = {}
+        # per stage, per drone (the drone refused first, first): the frames it refused, each with the
+        # instances that refused it, waiting for a record that makes them due (:meth:`_due`)
+        self._refused: dict[str, dict[str, dict[int, set[str]]]] = {}
 
     def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0, *, stamp_ns: int) -> None:
         """Frame ``seq`` of ``drone``, captured at ``stamp_ns``, went out at ``pub_ns`` (wall clock)."""
@@ -112,7 +113,7 @@ class FrameTracker:
     def on_progress(self, p: Progress) -> None:
         self._apply(p)
         if p.final:  # the stage took an input of the drone: what it refused of it may come again
-            self._due(p.drone, p.stage)
+            self._due(p)
 
     def _apply(self, p: Progress) -> None:
         st = self.frames.get((p.drone, p.seq))
@@ -177,27 +178,41 @@ class FrameTracker:
             self.counters.inc(f"progress.{REFUSED}_late")
             return
         st.refused.add((p.stage, p.label))
-        self._refused.setdefault(p.stage, {}).setdefault(p.drone, {})[p.seq] = None
+        self._refused.setdefault(p.stage, {}).setdefault(p.drone, {}).setdefault(p.seq, set()).add(p.instance)
 
-    def _due(self, drone: str, stage: str) -> None:
-        """``stage`` finished an input of ``drone``: what it refused of ``drone`` goes again (what is
-        still refused), and what it refused of one other drone, the one it refused first. A stage
-        refuses for its bytes too (``queue_bytes``), which every drone shares: a drone none of whose
-        frames it took has no record of its own to wait for, so the others take turns, one a record,
-        in the order they were refused. Only where this tracker follows several drones' records: a
-        lossless replay's follows its own drone's only (docs/design.md, the open item)."""
-        per = self._refused.get(stage)
+    def _due(self, p: Progress) -> None:
+        """``p``'s stage finished an input of its drone: what an instance of it refused of the drone
+        goes again (what is still refused) where that instance is ``p``'s (it has taken an input
+        since, so there is room) or ``p`` is of a later frame (the stage went on without it); and
+        what ``p``'s instance refused of one other drone, the one refused first. Not every refusal at
+        any instance's record: with instances sharing the drones, each gets every frame, and one busy
+        with its own drones refuses the frames of another's, which that one takes and analyzes;
+        until 2026-12-24 its record of an earlier frame sent them again, and they were analyzed
+        twice or more. A stage refuses for its bytes too (``queue_bytes``), which every drone shares:
+        a drone none of whose frames it took has no record of its own to wait for, so the others take
+        turns, one a record, in the order they were refused. Only where this tracker follows several
+        drones' records: a lossless replay's follows its own drone's only (docs/design.md, the open
+        item)."""
+        per = self._refused.get(p.stage)
         if not per:
             return
-        if drone in per:
-            self._resend(drone, stage, per.pop(drone))
-        if per:
-            other = next(iter(per))
-            self._resend(other, stage, per.pop(other))
+        waiting = per.get(p.drone)
+        if waiting:
+            self._resend(p.drone, p.stage, per, [s for s, by in waiting.items() if p.instance in by or s < p.seq])
+        for other, refused in per.items():
+            if other != p.drone and (seqs := [s for s, by in refused.items() if p.instance in by]):
+                self._resend(other, p.stage, per, seqs)
+                break
 
-    def _resend(self, drone: str, stage: str, waiting: dict[int, None]) -> None:
+    def _resend(self, drone: str, stage: str, per: dict[str, dict[int, set[str]]], seqs: list[int]) -> None:
+        """Send frames ``seqs`` of ``drone`` again where ``stage`` still refuses them; they wait no more."""
+        waiting = per[drone]
+        for seq in seqs:
+            del waiting[seq]
+        if not waiting:
+            del per[drone]
         due: list[int] = []
-        for seq in waiting:
+        for seq in seqs:
             st = self.frames.get((drone, seq))
             if st is None or (drone, seq) in self.done:
                 continue

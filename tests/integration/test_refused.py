@@ -307,3 +307,62 @@ def test_frames_whose_heatmaps_a_full_lossless_projector_refused_are_sent_again_
     assert sorted(p.seq for p in records if p.final) == list(range(FRAMES)), records
     # each refused heatmap placed once its frame came again (the others as they came, or dropped)
     assert {p.seq for p in refused} <= {p.seq for p in records if p.ok}, records
+
+
+def test_frames_another_analyzer_refused_while_their_owner_took_them_are_not_sent_again(
+    flight: Path, endpoint: str
+) -> None:
+    """Two lossless analyzers share the drones: every instance gets every frame, and an1, its loop
+    held on a frame of its own drone d0 (queue_bytes 1), refuses the frames of an0's drone d1 that
+    an0 takes and analyzes. an1's notices are answered by an1's records (it has room again) or by a
+    record of a later frame of d1 (the stage went on without it), not by an0's record of an earlier
+    one: until 2026-12-24 each went again at an0's next record, and an0 analyzed it twice."""
+    ok, buf = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (192, 256, 3), dtype=np.uint8))
+    assert ok
+
+    async def scenario() -> tuple[bool, int, dict[str, int], dict[str, int], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of("d1"), Progress)
+            an0 = Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1))
+            an1 = Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1,
+                                            queue_bytes=1))  # fmt: skip
+            entered, gate = asyncio.Event(), asyncio.Event()
+            work = an1._work
+
+            async def held(*args: Any) -> Any:
+                entered.set()
+                await gate.wait()
+                return await work(*args)
+
+            an1._work = held  # type: ignore[method-assign]
+            replay = Replay(ReplaySettings(bundle=str(flight), drone="d1", lossless=True, encoding="jpeg",
+                                           window=WINDOW, wait_for=("analyzer",), complete_at="analyzer",
+                                           idle_timeout_s=IDLE_S))  # fmt: skip
+            async with (
+                running(an0, peer_cfg(endpoint, first=False, instance="an0")),
+                running(an1, peer_cfg(endpoint, first=False, instance="an1")) as ctx1,
+            ):
+                assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
+                frame = Frame(drone="d0", seq=0, stamp_ns=T0, width=256, height=192, encoding="jpeg",
+                              data=buf.tobytes())  # fmt: skip
+                client.put(KEYS.frame("d0"), frame, Qos.DATA)  # an1's drone (rendezvous of an0, an1)
+                await asyncio.wait_for(entered.wait(), TIMEOUT_S)
+                try:
+                    async with running(replay, peer_cfg(endpoint, first=False, instance="replay")) as rctx:
+                        done = await replay.tracker.wait(lambda: len(replay.tracker.done) == FRAMES, IDLE_S)
+                        if done:
+                            await records.until(lambda got: len({p.seq for p in got if p.final}) >= FRAMES)
+                finally:
+                    gate.set()
+                return (done, rctx.exit_code, replay.counters.snapshot(), ctx1.counters.snapshot(),
+                        records.messages)  # fmt: skip
+        finally:
+            await client.close()
+
+    done, exit_code, counters, an1, records = asyncio.run(scenario())
+    assert done and exit_code == 0, (counters, an1)
+    assert an1["frames.dropped.lost"] >= WINDOW - 1 and an1["frames.refusals.noticed"] >= WINDOW - 1, an1
+    finals = [(p.seq, p.instance) for p in records if p.final]
+    assert sorted(finals) == [(s, "an0") for s in range(FRAMES)], records  # each analyzed once, by an0
+    assert "frames.resent" not in counters, counters

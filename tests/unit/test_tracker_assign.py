@@ -153,6 +153,30 @@ def test_a_refusal_of_a_label_already_through_sends_nothing_again_one_still_need
     assert sent == [("d1", [0]), ("d1", [2]), ("d1", [2])] and ("d1", 2) not in tr.done
 
 
+def test_a_refusal_is_due_at_a_record_of_the_instance_that_refused_or_of_a_later_frame() -> None:
+    """Analyzers sharing the drones each get every frame: an1, busy, refuses frames of an0's drone
+    that an0 takes. an0's record of an earlier frame is no room at an1 (and an0 has them): nothing
+    goes again; an0's record of the frame itself clears it; an1's own record, or a record of a later
+    frame (the stage went on without the refused one), sends it again."""
+    tr = FrameTracker(complete_at="analyzer")
+    sent = _resends(tr)
+    for s in range(7):
+        tr.published("d1", s, 0, stamp_ns=1)
+    tr.on_progress(replace(_p("analyzer", 2, status=REFUSED), instance="an1"))
+    tr.on_progress(replace(_p("analyzer", 3, status=REFUSED), instance="an1"))
+    tr.on_progress(replace(_p("analyzer", 1, labels=("crowd",)), instance="an0"))
+    assert sent == []
+    tr.on_progress(replace(_p("analyzer", 2, labels=("crowd",)), instance="an0"))  # frame 2 done, by an0
+    assert sent == [] and ("d1", 2) in tr.done
+    tr.on_progress(replace(_p("analyzer", 0, labels=("crowd",)), instance="an1"))  # an1 took one since
+    assert sent == [("d1", [3])]
+    tr.on_progress(replace(_p("analyzer", 5, status=REFUSED), instance="an1"))
+    tr.on_progress(replace(_p("analyzer", 4, labels=("crowd",)), instance="an0"))
+    assert sent == [("d1", [3])]
+    tr.on_progress(replace(_p("analyzer", 6, labels=("crowd",)), instance="an0"))  # later than 5, without it
+    assert sent == [("d1", [3]), ("d1", [5])]
+
+
 def test_wait_returns_on_progress_and_times_out_without() -> None:
     async def main() -> tuple[bool, bool]:
         tr = FrameTracker(complete_at="analyzer")
