@@ -89,8 +89,8 @@ class FrameTracker:
         self.changed = asyncio.Event()
         self.on_done = on_done  # called with (drone, seq) when a frame is finished
         self.on_resend = on_resend  # called with (drone, seqs) when refused frames are to be sent again
-        # per stage, per drone (the drone refused first, first): the frames it refused, each with the
-        # instances that refused it, waiting for a record that makes them due (:meth:`_due`)
+        # per stage, per drone: the frames it refused, each with the instances that refused it,
+        # waiting for a record that makes them due (:meth:`_due`)
         self._refused: dict[str, dict[str, dict[int, set[str]]]] = {}
 
     def published(self, drone: str, seq: int, pub_ns: int, encode_ms: float = 0.0, *, stamp_ns: int) -> None:
@@ -183,26 +183,17 @@ class FrameTracker:
     def _due(self, p: Progress) -> None:
         """``p``'s stage finished an input of its drone: what an instance of it refused of the drone
         goes again (what is still refused) where that instance is ``p``'s (it has taken an input
-        since, so there is room) or ``p`` is of a later frame (the stage went on without it); and
-        what ``p``'s instance refused of one other drone, the one refused first. Not every refusal at
-        any instance's record: with instances sharing the drones, each gets every frame, and one busy
-        with its own drones refuses the frames of another's, which that one takes and analyzes;
-        until 2026-12-24 its record of an earlier frame sent them again, and they were analyzed
-        twice or more. A stage refuses for its bytes too (``queue_bytes``), which every drone shares:
-        a drone none of whose frames it took has no record of its own to wait for, so the others take
-        turns, one a record, in the order they were refused. Only where this tracker follows several
-        drones' records: a lossless replay's follows its own drone's only (docs/design.md, the open
-        item)."""
+        since, so there is room) or ``p`` is of a later frame (the stage went on without it). Not
+        every refusal at any instance's record: with instances sharing the drones, each gets every
+        frame, and one busy with its own drones refuses the frames of another's, which that one
+        takes and analyzes; until 2026-12-24 its record of an earlier frame sent them again, and
+        they were analyzed twice or more. A drone none of whose frames in flight the stage took (it
+        refuses for its bytes too, ``queue_bytes``, which every drone shares) has no record to wait
+        for: its frames go again only when a service restarts (docs/design.md, the open item)."""
         per = self._refused.get(p.stage)
-        if not per:
-            return
-        waiting = per.get(p.drone)
-        if waiting:
+        waiting = per.get(p.drone) if per else None
+        if per and waiting:
             self._resend(p.drone, p.stage, per, [s for s, by in waiting.items() if p.instance in by or s < p.seq])
-        for other, refused in per.items():
-            if other != p.drone and (seqs := [s for s, by in refused.items() if p.instance in by]):
-                self._resend(other, p.stage, per, seqs)
-                break
 
     def _resend(self, drone: str, stage: str, per: dict[str, dict[int, set[str]]], seqs: list[int]) -> None:
         """Send frames ``seqs`` of ``drone`` again where ``stage`` still refuses them; they wait no more."""

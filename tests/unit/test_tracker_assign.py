@@ -257,24 +257,3 @@ def test_a_long_run_keeps_a_bounded_number_of_frames_and_counts_every_one() -> N
     assert tr.report()["frames_missing"] == n and tr.counters.get("frames.forgotten") == n - 4096
     tr.on_progress(_p("analyzer", 2 * n - 1, labels=("crowd",)))  # the newest still finish
     assert tr.report()["frames_done"] == n + 1
-
-
-def test_frames_of_a_drone_the_stage_took_nothing_of_are_due_again_at_another_drones_record() -> None:
-    """A stage refusing for its bytes, which every drone shares, refused all of d2's frames and d3's:
-    no record of theirs comes to wait for. Each record of d1 sends one of them again, the drone
-    refused first first; until 2026-12-24 they waited for a service restart or the idle timeout."""
-    tr = FrameTracker(complete_at="analyzer")
-    sent = _resends(tr)
-    for d in ("d1", "d2", "d3"):
-        for s in range(2):
-            tr.published(d, s, 0, stamp_ns=1)
-    tr.on_progress(replace(_p("analyzer", 0, status=REFUSED), drone="d3"))
-    tr.on_progress(replace(_p("analyzer", 1, status=REFUSED), drone="d3"))
-    tr.on_progress(replace(_p("analyzer", 0, status=REFUSED), drone="d2"))
-    tr.on_progress(_p("analyzer", 1, status=REFUSED))
-    tr.on_progress(_p("analyzer", 0, labels=("crowd",)))  # d1's own refused frame, and d3's (refused first)
-    assert sent == [("d1", [1]), ("d3", [0, 1])]
-    tr.on_progress(_p("analyzer", 1, labels=("crowd",)))
-    assert sent == [("d1", [1]), ("d3", [0, 1]), ("d2", [0])]
-    tr.on_progress(replace(_p("projector", 0, label="crowd"), drone="d2"))  # another stage: nothing due
-    assert len(sent) == 3 and tr.in_flight == 4
