@@ -186,6 +186,18 @@ class Intake:
     as are refusals the bridge had no room to hand over: :data:`~common.bridge.MAX_NOTICES`).
     Without a notice the sender, which waits for the item's record, learnt nothing: a lossless
     replay waited ``idle_timeout_s`` and failed (until 2026-12-24).
+
+    ``on_room`` (with ``on_refused``) is told when there is room again for a group refused while
+    none of its items was queued (refused for ``max_bytes`` or ``max_groups``, which every group
+    shares; a group with items queued needs nothing: their own records come): such groups, once
+    ``on_refused`` told of them, wait in the order refused, each with the notice of its first such
+    refusal, and each item taken (:meth:`get`) gives the first of them room, ``on_room(notice)`` on
+    the event loop (counted ``<name>.refusals.room``, or ``.refusals.room_untold`` where it did
+    not tell). A group leaves that list when an item of it is accepted, when it is given room (refused
+    again with nothing of it queued, it waits its turn again) or when the intake closes; at most
+    ``max_groups`` wait (further ones counted ``.refusals.room_unkept``). Not on a timer. Until
+    2026-12-24 such a group's sender had no record to wait for (the stage took nothing of it): a
+    lossless replay waited ``idle_timeout_s`` and failed.
     """
 
     def __init__(
@@ -199,6 +211,7 @@ class Intake:
         max_bytes: int = MAX_BYTES,
         hold_by: Callable[[str], str] | None = None,
         on_refused: Callable[[Delivery], bool] | None = None,
+        on_room: Callable[[Delivery], bool] | None = None,
     ) -> None:
         if maxsize < 1 or max_groups < 1 or max_bytes < 1:
             msg = (f"intake {name}: maxsize, max_groups and max_bytes must be >= 1, got {maxsize}, {max_groups}"
@@ -206,6 +219,9 @@ class Intake:
             raise ValueError(msg)
         if on_refused is not None and overflow is not Overflow.REJECT_NEW:
             msg = f"intake {name}: on_refused needs Overflow.REJECT_NEW (nothing is refused), got {overflow.name}"
+            raise ValueError(msg)
+        if on_room is not None and on_refused is None:
+            msg = f"intake {name}: on_room needs on_refused (it answers the groups refused), got none"
             raise ValueError(msg)
         self.name = name
         self.maxsize = maxsize
@@ -226,6 +242,10 @@ class Intake:
         self._holds: set[str] = set()  # the units held (see :meth:`hold`)
         self._units: dict[str, str] = {}  # the unit of groups with items queued, once asked (of ``_fifos``)
         self._on_refused = on_refused
+        self._on_room = on_room
+        # the groups refused (and told of) while none of their items was queued, in the order
+        # refused, each with the notice of its first such refusal: each item taken gives the first room
+        self._roomless: collections.OrderedDict[str, Delivery] = collections.OrderedDict()
 
     def put(self, item: Delivery) -> None:
         """Add ``item`` (on the event loop's thread)."""
@@ -261,6 +281,8 @@ class Intake:
             fifo = self._fifos[g] = collections.deque()
         fifo.append(item)
         self._held.add(g, size)
+        if self._roomless:  # an item of it taken: its own record will come
+            self._roomless.pop(g, None)
         if not self._is_held(g):
             self._ready.set()
 
@@ -310,6 +332,31 @@ class Intake:
             except Exception:  # a notice is a courtesy: the intake goes on
                 log.exception("%s: the notice of a refused item on %s failed", self.name, notice.key)
         self.counters.inc(f"{self.name}.refusals.{'noticed' if told else 'unnoticed'}")
+        if told and self._on_room is not None:
+            self._wait_room(notice)
+
+    def _wait_room(self, notice: Delivery) -> None:
+        """The group of ``notice``, refused and told of, waits for room if none of its items is
+        queued (and it does not wait already); past ``max_groups`` waiting, counted ``room_unkept``."""
+        g = self._group(notice)
+        if g in self._fifos or g in self._roomless:
+            return
+        if len(self._roomless) >= self.max_groups:
+            self.counters.inc(f"{self.name}.refusals.room_unkept")
+            return
+        self._roomless[g] = notice
+
+    def _give_room(self) -> None:
+        """An item was taken: the first group waiting for room is given it (``on_room``, counted);
+        its error is logged and counted, not raised."""
+        _, notice = self._roomless.popitem(last=False)
+        assert self._on_room is not None  # (groups wait only with on_room)
+        told = False
+        try:
+            told = self._on_room(notice)
+        except Exception:  # a notice is a courtesy: the intake goes on
+            log.exception("%s: the room notice for %s failed", self.name, notice.key)
+        self.counters.inc(f"{self.name}.refusals.{'room' if told else 'room_untold'}")
 
     def unnoticed(self, count: int) -> None:
         """``count`` items refused in the bus's bridge that it had no room to hand a notice of over
@@ -429,6 +476,8 @@ class Intake:
             self._forget(g)
             if not self._fifos:
                 self._too_big = False
+        if self._roomless and not self._closed:  # room freed: one group refused with nothing queued
+            self._give_room()
         return item
 
     def get_nowait(self) -> Delivery | None:
@@ -467,6 +516,7 @@ class Intake:
     def close(self) -> None:
         """No more items are accepted; ``get`` returns what is queued (held or not), then ``None``."""
         self._closed = True
+        self._roomless.clear()
         self._ready.set()
 
     def __aiter__(self) -> Intake:
