@@ -32,6 +32,7 @@ __all__ = [
     "HEADER_BYTES",
     "KINDS",
     "REFUSED",
+    "ROOM",
     "SCHEMA_VERSION",
     "STAGES",
     "CameraInfo",
@@ -478,6 +479,10 @@ STAGES = ("analyzer", "projector", "mapper")
 # the status of a stage's notice that its full intake refused an input (lossless): not finished, to
 # be sent again (the lossless replay resends the frame once the stage reports another input finished)
 REFUSED = "refused"
+# the status of a lossless stage's notice that it has room again for a drone whose input it refused
+# while it held none of it (so no record of that drone's own was to come): not final either; the
+# lossless replay sends what that instance refused of the drone again
+ROOM = "room"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -487,7 +492,10 @@ class Progress(Message):
     Or, with status :data:`REFUSED` (``refused``), a lossless stage's full intake refused the input
     (its ``queue`` or its bytes bound): nothing was done with it, it is not finished (:attr:`final`
     is False) and its sender is to send it again; ``done_ns`` is then the refusal's time and the
-    stage's own times are 0. Wall-clock times (ns) of the input's arrival and the output's
+    stage's own times are 0. Or, with status :data:`ROOM` (``room``), the stage that refused that
+    input while it held nothing of its drone has room again (one input taken since): it is not
+    finished either (:attr:`final` is False), and its sender sends again what that instance refused
+    of the drone; ``done_ns`` is then the notice's time. Wall-clock times (ns) of the input's arrival and the output's
     publication, and the time spent decoding, working and encoding (ms), for flow control,
     completion and latency figures."""
 
@@ -518,8 +526,8 @@ class Progress(Message):
 
     @property
     def final(self) -> bool:
-        """Whether the stage is done with the input (``ok`` or dropped), not a refusal notice."""
-        return self.status != REFUSED
+        """Whether the stage is done with the input (``ok`` or dropped), not a refusal or room notice."""
+        return self.status not in (REFUSED, ROOM)
 
 
 @dataclass(frozen=True, kw_only=True)

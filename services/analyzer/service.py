@@ -43,7 +43,7 @@ from common.messages import CameraInfo, Frame, Gps, Heatmap, MessageError, Progr
 from common.model.errors import FrameTooSmallError
 from common.runtime import Context
 from services.clock import ClockOffsets
-from services.refused import notify_refused
+from services.refused import notify_refused, notify_room
 from services.share import DroneShare
 
 from .settings import AnalyzerSettings
@@ -326,17 +326,20 @@ class Analyzer:
         ctx.bus.put(ctx.bus.keys.progress(drone, "analyzer"), p, Qos.CONTROL)
         self.share.finished(drone, seq, stamp_ns, ctx.instance)
 
-    def frames_intake(self, on_refused: Callable[[Delivery], bool] | None = None) -> Intake:
+    def frames_intake(self, on_refused: Callable[[Delivery], bool] | None = None,
+                      on_room: Callable[[Delivery], bool] | None = None) -> Intake:  # fmt: skip
         """The frames' intake: a FIFO per drone of ``queue_size`` frames, ``queue_bytes`` of payload
         over all of them (bounded in items only, 32 lossless raw 1080p frames of each of 256 drones
-        were 50 GB); lossless, ``on_refused`` is told of each frame it refuses."""
+        were 50 GB); lossless, ``on_refused`` is told of each frame it refuses, and ``on_room`` when
+        there is room again for a drone it refused while it held none of its frames."""
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
 
         def drone_of(d: Delivery) -> str:
             return d.key.rsplit("/", 3)[-3]
 
         return Intake("frames", self.s.queue_size, overflow, self.counters, group=drone_of,
-                      max_bytes=self.s.queue_bytes, on_refused=on_refused if self.s.lossless else None)  # fmt: skip
+                      max_bytes=self.s.queue_bytes, on_refused=on_refused if self.s.lossless else None,
+                      on_room=on_room if self.s.lossless and on_refused is not None else None)  # fmt: skip
 
     def _accept(self, ctx: Context, item: Delivery) -> Frame | None:
         """The frame of ``item`` if this instance should process it now; parks or drops it otherwise."""
@@ -367,8 +370,12 @@ class Analyzer:
                                 counters=self.counters, name="frames", alive_delay_s=self.s.alive_delay_s,
                                 max_bytes=self.s.handover_bytes)  # fmt: skip
         ctx.extra_stats["share"] = self.share.stats
-        # lossless, a frame the full intake refuses gets a record "refused": its sender sends it again
-        frames = self.frames_intake(lambda notice: notify_refused(ctx, "analyzer", self.drones, notice))
+        # lossless, a frame the full intake refuses gets a record "refused": its sender sends it again;
+        # a drone refused while none of its frames was queued gets a record "room" once there is room
+        frames = self.frames_intake(
+            lambda notice: notify_refused(ctx, "analyzer", self.drones, notice),
+            lambda notice: notify_room(ctx, "analyzer", self.drones, notice),
+        )
         # telemetry (small) applied on arrival: a frame is taken from its queue only after every
         # camera, GPS and gimbal sample that came before it, so its scale does not depend on timing
         bus.listen(keys.all_telemetry, lambda item: self._on_telemetry(ctx, item))

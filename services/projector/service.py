@@ -44,7 +44,7 @@ from common.messages import (
 from common.runtime import Context
 from common.voxels import VoxelGrid
 from services.clock import ClockOffsets
-from services.refused import notify_refused
+from services.refused import notify_refused, notify_room
 from services.share import DroneShare
 
 from .geometry import GroundPolygon, Projection, project_heatmap
@@ -336,14 +336,16 @@ class Projector:
         self._report(ctx, p, "ok", work_ms, encode_ms)
 
     # -- the service loop --------------------------------------------------------------------------
-    def heat_intake(self, keys: Keys | None = None, on_refused: Callable[[Delivery], bool] | None = None) -> Intake:
+    def heat_intake(self, keys: Keys | None = None, on_refused: Callable[[Delivery], bool] | None = None,
+                    on_room: Callable[[Delivery], bool] | None = None) -> Intake:  # fmt: skip
         """The heatmaps' intake: a FIFO per stream (drone/label key), bounded by queue_size, and items
         of as many streams as the projector keeps state for (MAX_DRONES drones, MAX_LABELS labels)
         at once. With the intake's default of 256 groups, more than 256 streams with heatmaps waiting
         (the heat loop waiting for the geometry: 130 drones of two labels) lost some, for good in
         lossless mode. Its holds name drones (of the keys under ``keys``' root): a lossless drone
         with MAX_WAITING heatmaps waiting for telemetry has every stream of it held. Lossless,
-        ``on_refused`` is told of each heatmap it refuses."""
+        ``on_refused`` is told of each heatmap it refuses, and ``on_room`` when there is room again
+        for a stream it refused while it held none of its heatmaps."""
         keys = keys or Keys()
 
         def drone_of(stream: str) -> str:
@@ -355,7 +357,8 @@ class Projector:
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
         return Intake("heatmaps", self.s.queue_size, overflow, self.counters, group=lambda d: d.key,
                       max_groups=MAX_DRONES * MAX_LABELS, hold_by=drone_of,
-                      on_refused=on_refused if self.s.lossless else None)  # fmt: skip
+                      on_refused=on_refused if self.s.lossless else None,
+                      on_room=on_room if self.s.lossless and on_refused is not None else None)  # fmt: skip
 
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
@@ -369,8 +372,13 @@ class Projector:
         # the intake's policy (counted), where this queue took every heatmap and grew without bound
         self.work: asyncio.Queue[tuple[_Pending, Pose]] = asyncio.Queue()
         # lossless, a heatmap the full intake refuses gets a record "refused": the lossless replay
-        # sends its frame again (the heatmaps come from the analyzer, which computes them again)
-        heat = self.heat = self.heat_intake(keys, lambda notice: notify_refused(ctx, "projector", self.drones, notice))
+        # sends its frame again (the heatmaps come from the analyzer, which computes them again); a
+        # stream refused while none of its heatmaps was queued gets a record "room" once there is room
+        heat = self.heat = self.heat_intake(
+            keys,
+            lambda notice: notify_refused(ctx, "projector", self.drones, notice),
+            lambda notice: notify_room(ctx, "projector", self.drones, notice),
+        )
         side = Intake("telemetry", 10_000, Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST,
                       self.counters)  # fmt: skip
         bus.subscribe(keys.all_telemetry, side)

@@ -19,7 +19,11 @@ the drone's other frames then due) when that stage next reports an input of that
 refused it or of a later frame (:meth:`FrameTracker._due`); the frame's own record from another
 instance clears it. It is sent again, not the heatmap: the analyzer computes it again
 and a stage that had finished it reports it again (a duplicate: the mapper acknowledges regions it
-applied, ``regions.duplicates``); a frame refused again is due again by the same rule. Not on a
+applied, ``regions.duplicates``); a frame refused again is due again by the same rule. A stage that refused
+a drone while it held none of its inputs (its bytes bound, shared by every drone) has no record of
+that drone to come: it publishes a record ``room`` (with the refused input's seq and stamp) once it
+has room again, which finishes nothing (counted ``progress.room``) and makes due what that instance
+refused of the drone. Not on a
 timer: a stage slower than the timer got every unfinished frame again each time. A refusal of a
 frame already finished (another instance's, late), or of a label of it that is through (the copy
 sent again for another label brings that one's input too), changes nothing (``progress.refused_late``;
@@ -44,7 +48,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from common.counters import Counters, Latencies
-from common.messages import REFUSED, Progress
+from common.messages import REFUSED, ROOM, Progress
 from common.newest import NewestSet
 
 __all__ = ["KEEP", "FrameTracker"]
@@ -111,6 +115,10 @@ class FrameTracker:
         return len(self._open)
 
     def on_progress(self, p: Progress) -> None:
+        if p.status == ROOM:  # the stage has room again for the drone: what it refused goes again
+            self.counters.inc(f"progress.{ROOM}")
+            self._due(p)
+            return
         self._apply(p)
         if p.final:  # the stage took an input of the drone: what it refused of it may come again
             self._due(p)
@@ -189,11 +197,15 @@ class FrameTracker:
         takes and analyzes; until 2026-12-24 its record of an earlier frame sent them again, and
         they were analyzed twice or more. A drone none of whose frames in flight the stage took (it
         refuses for its bytes too, ``queue_bytes``, which every drone shares) has no record to wait
-        for: its frames go again only when a service restarts (docs/design.md, the open item)."""
+        for: the stage's record ``room`` (:data:`~common.messages.ROOM`, one per input it takes while
+        such drones wait) stands for it, and what that instance refused of the drone goes again;
+        until 2026-12-24 its frames went again only when a service restarted."""
         per = self._refused.get(p.stage)
         waiting = per.get(p.drone) if per else None
         if per and waiting:
-            self._resend(p.drone, p.stage, per, [s for s, by in waiting.items() if p.instance in by or s < p.seq])
+            later = p.status != ROOM  # (a room record carries the refused frame's seq: nothing is later)
+            seqs = [s for s, by in waiting.items() if p.instance in by or (later and s < p.seq)]
+            self._resend(p.drone, p.stage, per, seqs)
 
     def _resend(self, drone: str, stage: str, per: dict[str, dict[int, set[str]]], seqs: list[int]) -> None:
         """Send frames ``seqs`` of ``drone`` again where ``stage`` still refuses them; they wait no more."""

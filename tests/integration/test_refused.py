@@ -19,7 +19,7 @@ import pytest
 
 from common.bus import Bus, Delivery, Intake, Qos
 from common.keys import Keys
-from common.messages import REFUSED, CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress
+from common.messages import REFUSED, ROOM, CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress
 from common.sim.bundle import simulate
 from common.sim.flight import FlightPlan
 from services.analyzer.service import Analyzer
@@ -366,3 +366,71 @@ def test_frames_another_analyzer_refused_while_their_owner_took_them_are_not_sen
     finals = [(p.seq, p.instance) for p in records if p.final]
     assert sorted(finals) == [(s, "an0") for s in range(FRAMES)], records  # each analyzed once, by an0
     assert "frames.resent" not in counters, counters
+
+
+def test_a_drone_a_full_analyzer_refused_while_it_held_none_of_its_frames_is_given_room_and_finishes(
+    flight: Path, endpoint: str
+) -> None:
+    """A stage refuses for its bytes too (``queue_bytes``, shared by every drone): an analyzer with
+    ``queue_bytes`` 1, its work held on d0's first frame (d0's second queued), refuses d1's two
+    frames, none of d1's queued, so no record of d1 is to come. Once it takes an item it gives d1
+    room: a record ``room`` on d1's progress key, and d1's replay sends both again. Until 2026-12-24
+    d0's frames finished, d1's replay waited ``idle_timeout_s`` and failed (exit 4), nothing resent."""
+
+    async def scenario() -> tuple[list[tuple[bool, int, dict[str, int]]], dict[str, int], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, share=False, backend="eager",
+                                                 threads=1, queue_bytes=1))  # fmt: skip
+            entered, gate = asyncio.Event(), asyncio.Event()
+            refused = _counted(analyzer, "frames.dropped.lost", 2)
+            work = analyzer._work
+
+            async def held(*args: Any) -> Any:
+                entered.set()
+                await gate.wait()
+                return await work(*args)
+
+            analyzer._work = held  # type: ignore[method-assign]
+            replays = [Replay(ReplaySettings(bundle=str(flight), drone=d, lossless=True, encoding="jpeg", window=2,
+                                             wait_for=("analyzer",), complete_at="analyzer",
+                                             idle_timeout_s=IDLE_S)) for d in ("d0", "d1")]  # fmt: skip
+            dones = [False, False]
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as actx:
+                assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                try:
+                    async with (
+                        running(replays[0], peer_cfg(endpoint, first=False, instance="r0")) as r0,
+                        running(replays[1], peer_cfg(endpoint, first=False, instance="r1")) as r1,
+                    ):
+                        # d0's first frame in the work, its second queued; then d1's two refused
+                        await asyncio.wait_for(entered.wait(), TIMEOUT_S)
+                        await asyncio.wait_for(refused.wait(), TIMEOUT_S)
+                        gate.set()
+                        dones = [await r.tracker.wait(lambda r=r: len(r.tracker.done) == FRAMES, IDLE_S)
+                                 for r in replays]  # fmt: skip
+                        if all(dones):
+                            await records.until(lambda got: sum(p.final for p in got) >= 2 * FRAMES)
+                finally:
+                    gate.set()
+                ctxs = (r0, r1)
+                ran = [(d, c.exit_code, r.counters.snapshot()) for d, c, r in zip(dones, ctxs, replays, strict=True)]
+                return ran, actx.counters.snapshot(), records.messages
+        finally:
+            await client.close()
+
+    out, analyzer, records = asyncio.run(scenario())
+    (done0, exit0, c0), (done1, exit1, c1) = out
+    assert done0 and exit0 == 0 and done1 and exit1 == 0, (out, analyzer)
+    refused = [p for p in records if p.status == REFUSED]
+    rooms = [p for p in records if p.status == ROOM]
+    assert {p.drone for p in refused if p.seq < 2} >= {"d1"} and analyzer["frames.dropped.lost"] >= 2, records
+    # d1 was given room (a record of its own, its first refused frame's seq and stamp) and sent again
+    assert rooms and rooms[0].drone == "d1" and rooms[0].seq == 0, records
+    assert len(rooms) == analyzer["frames.refusals.room"] == c0.get("progress.room", 0) + c1["progress.room"], rooms
+    assert c1["frames.resent_refused"] >= 2 and c1["progress.refused"] >= 2, c1
+    assert c0.get("frames.resent_refused", 0) + c1["frames.resent_refused"] == len(refused), (c0, c1, refused)
+    # each frame of each drone analyzed once: a refused copy was nowhere in the analyzer
+    for drone in ("d0", "d1"):
+        assert sorted(p.seq for p in records if p.final and p.drone == drone) == list(range(FRAMES)), records

@@ -8,7 +8,7 @@ from dataclasses import replace
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.messages import REFUSED, Progress
+from common.messages import REFUSED, ROOM, Progress
 from services.analyzer.assign import Assignment, owner
 from services.sources.tracker import FrameTracker
 
@@ -175,6 +175,33 @@ def test_a_refusal_is_due_at_a_record_of_the_instance_that_refused_or_of_a_later
     assert sent == [("d1", [3])]
     tr.on_progress(replace(_p("analyzer", 6, labels=("crowd",)), instance="an0"))  # later than 5, without it
     assert sent == [("d1", [3]), ("d1", [5])]
+
+
+def test_a_room_record_sends_again_what_that_instance_refused_of_the_drone_and_finishes_nothing() -> None:
+    """A stage that refused a drone while it held none of its frames (its bytes bound, shared by
+    every drone) publishes no record of that drone: its record ``room``, with the first refused
+    frame's seq and stamp, stands for one. What that instance refused of the drone at that stage goes
+    again, nothing else (another instance's refusals, another stage's); nothing is finished by it."""
+    tr = FrameTracker(complete_at="analyzer")
+    sent = _resends(tr)
+    for s in range(4):
+        tr.published("d1", s, 0, stamp_ns=1)
+    tr.on_progress(replace(_p("analyzer", 0, status=REFUSED), instance="an1"))
+    tr.on_progress(replace(_p("analyzer", 1, status=REFUSED), instance="an1"))
+    tr.on_progress(replace(_p("analyzer", 3, status=REFUSED), instance="an0"))
+    tr.on_progress(replace(_p("projector", 2, status=REFUSED, label="crowd"), instance="an1"))
+    tr.on_progress(replace(_p("projector", 0, status=ROOM), instance="an0"))  # not the one that refused
+    assert sent == []
+    tr.on_progress(replace(_p("analyzer", 0, status=ROOM), instance="an1"))
+    # not an0's refusal of frame 3 (a later frame: no room at an0), nor the projector's of frame 2
+    assert sent == [("d1", [0, 1])]
+    assert tr.in_flight == 4 and not tr.done and tr.duplicates == 0 and tr.report()["drops"] == {}
+    tr.on_progress(replace(_p("analyzer", 0, status=ROOM), instance="an1"))  # nothing refused any more
+    assert sent == [("d1", [0, 1])] and tr.counters.get("progress.room") == 3
+    tr.on_progress(replace(_p("projector", 2, status=ROOM, label="crowd"), instance="an1"))
+    assert sent == [("d1", [0, 1]), ("d1", [2])]
+    tr.on_progress(replace(_p("analyzer", 0, labels=("crowd",)), instance="an1"))  # its own record after it
+    assert ("d1", 0) in tr.done and tr.duplicates == 0 and len(sent) == 2
 
 
 def test_wait_returns_on_progress_and_times_out_without() -> None:
