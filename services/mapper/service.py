@@ -36,7 +36,7 @@ from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
 from common.mapfiles import areas_m2, geojson_text, kml_text, write_atomic
 from common.messages import GeoPolygon, MapState, MessageError, Progress, Regions, Source, decode, encode
 from common.runtime import Context
-from services.refused import notify_refused, notify_room
+from services.refused import notify_refused
 
 from .applied import Applied
 from .fusion import Fusion, make_fusion
@@ -450,11 +450,10 @@ class Mapper:
         bus, keys = ctx.bus, ctx.bus.keys
         self.keys = keys
         # a region the full intake refuses gets a record "refused": a lossless replay sends its frame
-        # again; "room" (on_room) comes for a group refused with nothing of it queued: with this one
-        # FIFO for every drone, never (docs/design.md, "Refusal notices": an open item)
+        # again. No "room" notice (on_room): this one FIFO for every drone always holds items when it
+        # refuses, so none would ever be given (docs/design.md, "Refusal notices": an open item)
         regions = Intake("regions", self.s.queue, Overflow.REJECT_NEW, self.counters,
-                         on_refused=lambda notice: notify_refused(ctx, "mapper", self.drones, notice),
-                         on_room=lambda notice: notify_room(ctx, "mapper", self.drones, notice))  # fmt: skip
+                         on_refused=lambda notice: notify_refused(ctx, "mapper", self.drones, notice))  # fmt: skip
         bus.queryable(keys.all_maps, self._answer)
         bus.subscribe(keys.all_regions, regions, history=self.s.history)
         for m in self.maps.values():  # a recovered map is out at once
