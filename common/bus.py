@@ -198,6 +198,11 @@ class Intake:
     ``max_groups`` wait (further ones counted ``.refusals.room_unkept``). Not on a timer. Until
     2026-12-24 such a group's sender had no record to wait for (the stage took nothing of it): a
     lossless replay waited ``idle_timeout_s`` and failed.
+
+    ``room_by`` names what that bookkeeping calls a group: by default the group itself, or another
+    unit of the items (the mapper's intake is one FIFO for every drone, its unit the drone of the
+    key: a drone none of whose items is queued, refused, waits for room however many of the others'
+    are queued). With ``on_room`` the intake counts the items queued per unit (:meth:`pending_room`).
     """
 
     def __init__(
@@ -212,6 +217,7 @@ class Intake:
         hold_by: Callable[[str], str] | None = None,
         on_refused: Callable[[Delivery], bool] | None = None,
         on_room: Callable[[Delivery], bool] | None = None,
+        room_by: Callable[[Delivery], str] | None = None,
     ) -> None:
         if maxsize < 1 or max_groups < 1 or max_bytes < 1:
             msg = (f"intake {name}: maxsize, max_groups and max_bytes must be >= 1, got {maxsize}, {max_groups}"
@@ -246,6 +252,8 @@ class Intake:
         # the groups refused (and told of) while none of their items was queued, in the order
         # refused, each with the notice of its first such refusal: each item taken gives the first room
         self._roomless: collections.OrderedDict[str, Delivery] = collections.OrderedDict()
+        self._room_by = room_by or self._group
+        self._room_queued: dict[str, int] = {}  # with on_room: the items queued per unit of ``room_by``
 
     def put(self, item: Delivery) -> None:
         """Add ``item`` (on the event loop's thread)."""
@@ -263,7 +271,7 @@ class Intake:
             if self.overflow is Overflow.REJECT_NEW:
                 self._notice(item)
                 return
-            self._held.remove(g, len(fifo.popleft().payload))  # (its place in the round stays)
+            self._popleft(g, fifo)  # (its place in the round stays)
         size = len(item.payload)
         if self._held.total > 0 and self._held.total + size > self.max_bytes:
             if self.overflow is Overflow.REJECT_NEW:
@@ -281,8 +289,11 @@ class Intake:
             fifo = self._fifos[g] = collections.deque()
         fifo.append(item)
         self._held.add(g, size)
-        if self._roomless:  # an item of it taken: its own record will come
-            self._roomless.pop(g, None)
+        if self._on_room is not None:
+            unit = self._room_by(item)
+            self._room_queued[unit] = self._room_queued.get(unit, 0) + 1
+            if self._roomless:  # an item of it taken: its own record will come
+                self._roomless.pop(unit, None)
         if not self._is_held(g):
             self._ready.set()
 
@@ -292,9 +303,31 @@ class Intake:
         g = self._held.largest()
         assert g is not None  # (called while some group holds bytes)
         fifo = self._fifos[g]
-        self._held.remove(g, len(fifo.popleft().payload))
+        self._popleft(g, fifo)
         if not fifo and g != keep:
             self._forget(g)
+
+    def _popleft(self, g: str, fifo: collections.deque[Delivery]) -> Delivery:
+        """The oldest item of group ``g`` (its FIFO ``fifo``) leaves: its bytes, and its unit's count."""
+        item = fifo.popleft()
+        self._held.remove(g, len(item.payload))
+        self._left(item)
+        return item
+
+    def _left(self, item: Delivery) -> None:
+        """``item`` left the queue (taken or dropped): one fewer of its unit queued (with ``on_room``)."""
+        if self._on_room is None:
+            return
+        unit = self._room_by(item)
+        left = self._room_queued[unit] - 1
+        if left:
+            self._room_queued[unit] = left
+        else:
+            del self._room_queued[unit]
+
+    def pending_room(self) -> dict[str, int]:
+        """The items queued per unit of ``room_by`` (with ``on_room``; empty without)."""
+        return dict(self._room_queued)
 
     @property
     def held_bytes(self) -> int:
@@ -336,10 +369,11 @@ class Intake:
             self._wait_room(notice)
 
     def _wait_room(self, notice: Delivery) -> None:
-        """The group of ``notice``, refused and told of, waits for room if none of its items is
-        queued (and it does not wait already); past ``max_groups`` waiting, counted ``room_unkept``."""
-        g = self._group(notice)
-        if g in self._fifos or g in self._roomless:
+        """The unit of ``notice`` (``room_by``), refused and told of, waits for room if none of its
+        items is queued (and it does not wait already); past ``max_groups`` waiting, counted
+        ``room_unkept``."""
+        g = self._room_by(notice)
+        if g in self._room_queued or g in self._roomless:
             return
         if len(self._roomless) >= self.max_groups:
             self.counters.inc(f"{self.name}.refusals.room_unkept")
@@ -468,8 +502,7 @@ class Intake:
             g, fifo = next(iter(self._fifos.items()))
         else:
             return None
-        item = fifo.popleft()
-        self._held.remove(g, len(item.payload))
+        item = self._popleft(g, fifo)
         if fifo:
             self._fifos.move_to_end(g)  # round-robin: this group goes to the back
         else:  # drained: its FIFO goes
@@ -505,7 +538,10 @@ class Intake:
         self._held.discard(group)
         if not self._fifos:
             self._too_big = False
-        return list(fifo) if fifo else []
+        taken = list(fifo) if fifo else []
+        for item in taken:
+            self._left(item)
+        return taken
 
     def pending(self) -> dict[str, int]:
         return {g: len(f) for g, f in self._fifos.items()}
@@ -514,7 +550,8 @@ class Intake:
         return sum(len(f) for f in self._fifos.values())
 
     def close(self) -> None:
-        """No more items are accepted; ``get`` returns what is queued (held or not), then ``None``."""
+        """No more items are accepted; ``get`` returns what is queued (held or not), then ``None``
+        (no unit waits for room: what is queued stays counted until taken)."""
         self._closed = True
         self._roomless.clear()
         self._ready.set()

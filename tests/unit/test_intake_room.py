@@ -131,3 +131,73 @@ def test_a_group_the_bridge_refused_with_nothing_of_it_queued_is_given_room_too(
         assert room == ["b2"]
     finally:
         loop.close()
+
+
+def _one_fifo(c: Counters, room: list[str], **kw: int) -> Intake:
+    """A lossless intake of one FIFO for every key (no ``group``) whose room notices go by key
+    (``room_by``), ``on_room`` writing ``<key><first byte>`` into ``room``."""
+
+    def on_room(notice: Delivery) -> bool:
+        room.append(f"{notice.key}{notice.payload[0]}")
+        return True
+
+    return Intake("one", kw.pop("maxsize", 2), Overflow.REJECT_NEW, c, on_refused=lambda n: True,
+                  on_room=on_room, room_by=lambda d: d.key, **kw)  # fmt: skip
+
+
+def test_one_fifo_by_room_unit_a_unit_refused_with_none_of_it_queued_is_given_room() -> None:
+    """The mapper's intake: one FIFO, full of a's, refuses b (none of b queued: b waits for room)
+    and a (a's queued: their records come); by group (one group, always queued) nobody waited."""
+    c, room = Counters(), []
+    one = _one_fifo(c, room)
+    one.put(_f("a", 0, 1))
+    one.put(_f("a", 1, 1))
+    one.put(_f("b", 2, 1))  # the FIFO full, none of b queued: waits for room
+    one.put(_f("a", 3, 1))  # a has items queued: waits for nothing
+    assert c.get("one.dropped.lost") == 2 and room == []
+    assert one.pending() == {"": 2} and one.pending_room() == {"a": 2}
+    assert one.get_nowait() is not None
+    assert room == ["b2"] and c.get("one.refusals.room") == 1 and one.pending_room() == {"a": 1}
+    assert one.get_nowait() is not None
+    assert room == ["b2"] and one.pending_room() == {}  # nobody waits
+
+
+def test_one_fifo_a_unit_accepted_waits_no_more() -> None:
+    c, room = Counters(), []
+    one = _one_fifo(c, room, maxsize=1)
+    one.put(_f("a", 0, 1))
+    one.put(_f("b", 1, 1))  # b and c wait, in the order refused
+    one.put(_f("c", 2, 1))
+    assert one.get_nowait() is not None and room == ["b1"]
+    one.put(_f("c", 3, 1))  # accepted: c waits no more
+    assert one.pending_room() == {"c": 1}
+    assert one.get_nowait() is not None and room == ["b1"] and one.pending_room() == {}
+    one.put(_f("d", 4, 1))
+    one.put(_f("c", 5, 1))  # refused with none of c queued (c3 taken): waits again
+    assert one.get_nowait() is not None and room == ["b1", "c5"]
+
+
+def test_one_fifo_counts_per_room_unit_follow_refusals_drains_and_close() -> None:
+    c, room = Counters(), []
+    one = _one_fifo(c, room, maxsize=3, max_bytes=10)
+    one.put(_f("a", 0, 4))
+    one.put(_f("b", 1, 4))
+    one.put(_f("a", 2, 1))
+    one.put(_f("c", 3, 4))  # the bytes: refused, c waits
+    one.put(_f("a", 4, 1))  # the FIFO: refused
+    assert c.get("one.dropped.lost") == 2 and one.pending_room() == {"a": 2, "b": 1}
+    assert [d.key for d in one.drain_group("")] == ["a", "b", "a"] and one.pending_room() == {}
+    one.put(_f("d", 5, 1))
+    one.put(_f("d", 6, 1))
+    one.put(_f("e", 7, 1))
+    one.close()
+    assert one.pending_room() == {"d": 2, "e": 1} and room == []
+    taken = [one.get_nowait() for _ in range(4)]
+    assert [d.key for d in taken if d is not None] == ["d", "d", "e"] and taken[-1] is None
+    assert one.pending_room() == {} and room == []  # closed: nobody waits, nobody is given room
+
+
+def test_without_room_notices_no_unit_is_counted() -> None:
+    one = Intake("one", 2, Overflow.REJECT_NEW, Counters(), on_refused=lambda n: True, room_by=lambda d: d.key)
+    one.put(_f("a", 0, 1))
+    assert one.pending_room() == {} and one.get_nowait() is not None
