@@ -36,7 +36,7 @@ from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
 from common.mapfiles import areas_m2, geojson_text, kml_text, write_atomic
 from common.messages import GeoPolygon, MapState, MessageError, Progress, Regions, Source, decode, encode
 from common.runtime import Context
-from services.refused import notify_refused
+from services.refused import notify_refused, notify_room
 
 from .applied import Applied
 from .fusion import Fusion, make_fusion
@@ -446,14 +446,25 @@ class Mapper:
             self.counters.inc("progress.unreportable")
             log.warning("no progress record for %s frame %d: %s", drone, seq, err)
 
+    def _drone_of(self, d: Delivery) -> str:
+        """The drone of a region's key (the unit of its intake's room notices); the key itself where
+        it names none."""
+        try:
+            return self.keys.parse(d.key).drone or d.key
+        except KeyExprError:
+            return d.key
+
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys
         self.keys = keys
         # a region the full intake refuses gets a record "refused": a lossless replay sends its frame
-        # again. No "room" notice (on_room): this one FIFO for every drone always holds items when it
-        # refuses, so none would ever be given (docs/design.md, "Refusal notices": an open item)
+        # again. The intake is one FIFO for every drone; its room notices go by drone (room_by): a
+        # drone none of whose regions is queued when one is refused gets a record "room" when the
+        # mapper next takes a region (docs/design.md, "Refusal notices")
         regions = Intake("regions", self.s.queue, Overflow.REJECT_NEW, self.counters,
-                         on_refused=lambda notice: notify_refused(ctx, "mapper", self.drones, notice))  # fmt: skip
+                         on_refused=lambda notice: notify_refused(ctx, "mapper", self.drones, notice),
+                         on_room=lambda notice: notify_room(ctx, "mapper", self.drones, notice),
+                         room_by=self._drone_of)  # fmt: skip
         bus.queryable(keys.all_maps, self._answer)
         bus.subscribe(keys.all_regions, regions, history=self.s.history)
         for m in self.maps.values():  # a recovered map is out at once

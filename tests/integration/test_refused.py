@@ -224,6 +224,53 @@ def test_a_mapper_tells_of_each_region_its_full_intake_refuses(
     _check_told(records, sent, counters, "regions", "crowd")
 
 
+def test_a_drone_a_full_mapper_refused_while_it_held_none_of_its_regions_is_given_room(
+    endpoint: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The mapper's intake is one FIFO for every drone: with ``queue`` 1 and nothing taken, d0's
+    first region fills it, d0's second and d1's region are refused. None of d1's queued, no record
+    of d1 is to come: once the mapper takes d0's region it gives d1 room, a record ``room`` on d1's
+    progress key with the refused region's seq and stamp. Until 2026-12-24 the refusal found d0's
+    region queued in the one FIFO ("its" group) and the mapper gave no room notice: after its
+    ``refused`` d1 got no record (three records came, none ``room``)."""
+    gate = asyncio.Event()
+
+    class Held(Intake):
+        """The mapper's intake, from which nothing is taken until the test opens the gate."""
+
+        async def get(self) -> Delivery | None:
+            await gate.wait()
+            return await super().get()
+
+    monkeypatch.setattr(mapper_service, "Intake", Held)
+    sent = [regions("d0", 0, [CROWD_D1], VIEW_D1), regions("d0", 1, [CROWD_D1], VIEW_D1),
+            regions("d1", 7, [CROWD_D1], VIEW_D1)]  # fmt: skip
+
+    async def main() -> tuple[list[Progress], dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            records = Collector(client, KEYS.progress_of_stage("mapper"), Progress)
+            mapper = Mapper(mapper_settings(tmp_path, queue=1))
+            counted = _counted(mapper, "regions.received", len(sent))
+            async with running(mapper, peer_cfg(endpoint, first=False)):
+                assert await client.wait_alive(["mapper"], timeout=60.0) == set()
+                await publish_regions(client, sent)
+                await asyncio.wait_for(counted.wait(), TIMEOUT_S)  # every region in: queued or refused
+                gate.set()
+                # d0's first done, d0's second and d1's refused, and d1 given room
+                await records.until(lambda got: len(got) == 4)
+                return records.messages, mapper.counters.snapshot()
+        finally:
+            await client.close()
+
+    records, counters = asyncio.run(main())
+    told = sorted((p.drone, p.seq, p.status) for p in records)
+    assert told == [("d0", 0, "ok"), ("d0", 1, REFUSED), ("d1", 7, REFUSED), ("d1", 7, ROOM)], records
+    room = next(p for p in records if p.status == ROOM)
+    assert room.stamp_ns == sent[2].stamp_ns and room.label == "crowd" and room.stage == "mapper", room
+    assert counters["regions.dropped.lost"] == 2 and counters["regions.refusals.room"] == 1, counters
+
+
 def test_frames_a_full_lossless_analyzer_refused_are_sent_again_until_every_frame_is_done(
     flight: Path, endpoint: str
 ) -> None:
