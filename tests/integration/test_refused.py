@@ -186,12 +186,13 @@ def test_a_full_lossless_projector_tells_of_each_heatmap_it_refuses(endpoint: st
     _check_told(records, sent, counters, "heatmaps", "crowd")
 
 
-def test_a_mapper_tells_of_each_region_its_full_intake_refuses(
-    endpoint: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The regions come from the projector: the record is for the lossless replay, which sends the
-    frame again (the mapper acknowledges the regions of its other labels as duplicates)."""
-    sent = [(s, T0_REGIONS + s * STEP) for s in range(SENT)]
+def _held_mapper(
+    endpoint: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sent: list[Any],
+    until: Callable[[Mapper], Callable[[list[Progress]], bool]],
+) -> tuple[list[Progress], dict[str, int]]:  # fmt: skip
+    """A mapper with a queue of one whose intake gives nothing until every region of ``sent`` is in
+    (queued or refused), then opens: its Progress records once ``until(mapper)`` holds of them, and
+    its counters."""
     gate = asyncio.Event()
 
     class Held(Intake):
@@ -202,49 +203,6 @@ def test_a_mapper_tells_of_each_region_its_full_intake_refuses(
             return await super().get()
 
     monkeypatch.setattr(mapper_service, "Intake", Held)
-
-    async def main() -> tuple[list[Progress], dict[str, int]]:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            records = Collector(client, KEYS.progress_of_stage("mapper"), Progress)
-            mapper = Mapper(mapper_settings(tmp_path, queue=1))
-            counted = _counted(mapper, "regions.received", SENT)
-            async with running(mapper, peer_cfg(endpoint, first=False)):
-                assert await client.wait_alive(["mapper"], timeout=60.0) == set()
-                await publish_regions(client, [regions("d1", seq, [CROWD_D1], VIEW_D1) for seq, _ in sent])
-                await asyncio.wait_for(counted.wait(), TIMEOUT_S)  # every region in: queued or refused
-                gate.set()
-                lost = mapper.counters.get("regions.dropped.lost")
-                await records.until(_told(lost, SENT))
-                return records.messages, mapper.counters.snapshot()
-        finally:
-            await client.close()
-
-    records, counters = asyncio.run(main())
-    _check_told(records, sent, counters, "regions", "crowd")
-
-
-def test_a_drone_a_full_mapper_refused_while_it_held_none_of_its_regions_is_given_room(
-    endpoint: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The mapper's intake is one FIFO for every drone: with ``queue`` 1 and nothing taken, d0's
-    first region fills it, d0's second and d1's region are refused. None of d1's queued, no record
-    of d1 is to come: once the mapper takes d0's region it gives d1 room, a record ``room`` on d1's
-    progress key with the refused region's seq and stamp. Until 2026-12-24 the refusal found d0's
-    region queued in the one FIFO ("its" group) and the mapper gave no room notice: after its
-    ``refused`` d1 got no record (three records came, none ``room``)."""
-    gate = asyncio.Event()
-
-    class Held(Intake):
-        """The mapper's intake, from which nothing is taken until the test opens the gate."""
-
-        async def get(self) -> Delivery | None:
-            await gate.wait()
-            return await super().get()
-
-    monkeypatch.setattr(mapper_service, "Intake", Held)
-    sent = [regions("d0", 0, [CROWD_D1], VIEW_D1), regions("d0", 1, [CROWD_D1], VIEW_D1),
-            regions("d1", 7, [CROWD_D1], VIEW_D1)]  # fmt: skip
 
     async def main() -> tuple[list[Progress], dict[str, int]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
@@ -257,13 +215,42 @@ def test_a_drone_a_full_mapper_refused_while_it_held_none_of_its_regions_is_give
                 await publish_regions(client, sent)
                 await asyncio.wait_for(counted.wait(), TIMEOUT_S)  # every region in: queued or refused
                 gate.set()
-                # d0's first done, d0's second and d1's refused, and d1 given room
-                await records.until(lambda got: len(got) == 4)
+                await records.until(until(mapper))
                 return records.messages, mapper.counters.snapshot()
         finally:
             await client.close()
 
-    records, counters = asyncio.run(main())
+    return asyncio.run(main())
+
+
+def test_a_mapper_tells_of_each_region_its_full_intake_refuses(
+    endpoint: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The regions come from the projector: the record is for the lossless replay, which sends the
+    frame again (the mapper acknowledges the regions of its other labels as duplicates)."""
+    sent = [(s, T0_REGIONS + s * STEP) for s in range(SENT)]
+    published = [regions("d1", seq, [CROWD_D1], VIEW_D1) for seq, _ in sent]
+
+    def until(mapper: Mapper) -> Callable[[list[Progress]], bool]:
+        return _told(mapper.counters.get("regions.dropped.lost"), SENT)
+
+    records, counters = _held_mapper(endpoint, tmp_path, monkeypatch, published, until)
+    _check_told(records, sent, counters, "regions", "crowd")
+
+
+def test_a_drone_a_full_mapper_refused_while_it_held_none_of_its_regions_is_given_room(
+    endpoint: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The mapper's intake is one FIFO for every drone: with ``queue`` 1 and nothing taken, d0's
+    first region fills it, d0's second and d1's region are refused. None of d1's queued, no record
+    of d1 is to come: once the mapper takes d0's region it gives d1 room, a record ``room`` on d1's
+    progress key with the refused region's seq and stamp. Until 2026-12-24 the refusal found d0's
+    region queued in the one FIFO ("its" group) and the mapper gave no room notice: after its
+    ``refused`` d1 got no record (three records came, none ``room``)."""
+    sent = [regions("d0", 0, [CROWD_D1], VIEW_D1), regions("d0", 1, [CROWD_D1], VIEW_D1),
+            regions("d1", 7, [CROWD_D1], VIEW_D1)]  # fmt: skip
+    # d0's first done, d0's second and d1's refused, and d1 given room
+    records, counters = _held_mapper(endpoint, tmp_path, monkeypatch, sent, lambda _: lambda got: len(got) == 4)
     told = sorted((p.drone, p.seq, p.status) for p in records)
     assert told == [("d0", 0, "ok"), ("d0", 1, REFUSED), ("d1", 7, REFUSED), ("d1", 7, ROOM)], records
     room = next(p for p in records if p.status == ROOM)
@@ -419,18 +406,24 @@ def test_a_drone_a_full_analyzer_refused_while_it_held_none_of_its_frames_is_giv
     flight: Path, endpoint: str
 ) -> None:
     """A stage refuses for its bytes too (``queue_bytes``, shared by every drone): an analyzer with
-    ``queue_bytes`` 1, its work held on d0's first frame (d0's second queued), refuses d1's two
-    frames, none of d1's queued, so no record of d1 is to come. Once it takes an item it gives d1
-    room: a record ``room`` on d1's progress key, and d1's replay sends both again. Until 2026-12-24
-    d0's frames finished, d1's replay waited ``idle_timeout_s`` and failed (exit 4), nothing resent."""
+    ``queue_bytes`` 1, its work held on d0's first frame and d0's second queued (sent by the test one
+    at a time, so that neither is refused), refuses d1's first frames (d1's lossless replay, window
+    2), none of d1's queued, so no record of d1 is to come. Once it takes d0's second it gives d1
+    room: a record ``room`` on d1's progress key, and d1's replay sends them again. Until 2026-12-24
+    d1's replay waited ``idle_timeout_s`` and failed (exit 4), nothing resent. (Both drones replayed
+    at once, the test's frames came in any order: the bridge could refuse d0's second, staged with
+    its first, and then no drone was refused with none of its frames queued.)"""
+    ok, buf = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (192, 256, 3), dtype=np.uint8))
+    assert ok
 
-    async def scenario() -> tuple[list[tuple[bool, int, dict[str, int]]], dict[str, int], list[Progress]]:
+    async def scenario() -> tuple[bool, int, dict[str, int], dict[str, int], list[Progress]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
         try:
             records = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
             analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, share=False, backend="eager",
                                                  threads=1, queue_bytes=1))  # fmt: skip
             entered, gate = asyncio.Event(), asyncio.Event()
+            received = _counted(analyzer, "frames.received", 2)
             refused = _counted(analyzer, "frames.dropped.lost", 2)
             work = analyzer._work
 
@@ -440,44 +433,41 @@ def test_a_drone_a_full_analyzer_refused_while_it_held_none_of_its_frames_is_giv
                 return await work(*args)
 
             analyzer._work = held  # type: ignore[method-assign]
-            replays = [Replay(ReplaySettings(bundle=str(flight), drone=d, lossless=True, encoding="jpeg", window=2,
-                                             wait_for=("analyzer",), complete_at="analyzer",
-                                             idle_timeout_s=IDLE_S)) for d in ("d0", "d1")]  # fmt: skip
-            dones = [False, False]
+            replay = Replay(ReplaySettings(bundle=str(flight), drone="d1", lossless=True, encoding="jpeg", window=2,
+                                           wait_for=("analyzer",), complete_at="analyzer",
+                                           idle_timeout_s=IDLE_S))  # fmt: skip
+            done, exit_code = False, -1
             async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as actx:
                 assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
                 try:
-                    async with (
-                        running(replays[0], peer_cfg(endpoint, first=False, instance="r0")) as r0,
-                        running(replays[1], peer_cfg(endpoint, first=False, instance="r1")) as r1,
-                    ):
-                        # d0's first frame in the work, its second queued; then d1's two refused
-                        await asyncio.wait_for(entered.wait(), TIMEOUT_S)
-                        await asyncio.wait_for(refused.wait(), TIMEOUT_S)
+                    for seq, wait in ((0, entered), (1, received)):  # d0's first in the work, its second queued
+                        frame = Frame(drone="d0", seq=seq, stamp_ns=T0 + seq * STEP, width=256, height=192,
+                                      encoding="jpeg", data=buf.tobytes())  # fmt: skip
+                        client.put(KEYS.frame("d0"), frame, Qos.DATA)
+                        await asyncio.wait_for(wait.wait(), TIMEOUT_S)
+                    assert analyzer.counters.get("frames.dropped.lost") == 0  # (d0's both taken)
+                    async with running(replay, peer_cfg(endpoint, first=False, instance="r1")) as rctx:
+                        await asyncio.wait_for(refused.wait(), TIMEOUT_S)  # d1's first two
                         gate.set()
-                        dones = [await r.tracker.wait(lambda r=r: len(r.tracker.done) == FRAMES, IDLE_S)
-                                 for r in replays]  # fmt: skip
-                        if all(dones):
-                            await records.until(lambda got: sum(p.final for p in got) >= 2 * FRAMES)
+                        done = await replay.tracker.wait(lambda: len(replay.tracker.done) == FRAMES, IDLE_S)
+                        if done:
+                            await records.until(lambda got: sum(p.final for p in got) >= 2 + FRAMES)
+                    exit_code = rctx.exit_code
                 finally:
                     gate.set()
-                ctxs = (r0, r1)
-                ran = [(d, c.exit_code, r.counters.snapshot()) for d, c, r in zip(dones, ctxs, replays, strict=True)]
-                return ran, actx.counters.snapshot(), records.messages
+                return done, exit_code, replay.counters.snapshot(), actx.counters.snapshot(), records.messages
         finally:
             await client.close()
 
-    out, analyzer, records = asyncio.run(scenario())
-    (done0, exit0, c0), (done1, exit1, c1) = out
-    assert done0 and exit0 == 0 and done1 and exit1 == 0, (out, analyzer)
+    done, exit_code, replayed, analyzer, records = asyncio.run(scenario())
+    assert done and exit_code == 0, (replayed, analyzer)
     refused = [p for p in records if p.status == REFUSED]
     rooms = [p for p in records if p.status == ROOM]
-    assert {p.drone for p in refused if p.seq < 2} >= {"d1"} and analyzer["frames.dropped.lost"] >= 2, records
+    assert {p.drone for p in refused} == {"d1"} and analyzer["frames.dropped.lost"] >= 2, records
     # d1 was given room (a record of its own, its first refused frame's seq and stamp) and sent again
     assert rooms and rooms[0].drone == "d1" and rooms[0].seq == 0, records
-    assert len(rooms) == analyzer["frames.refusals.room"] == c0.get("progress.room", 0) + c1["progress.room"], rooms
-    assert c1["frames.resent_refused"] >= 2 and c1["progress.refused"] >= 2, c1
-    assert c0.get("frames.resent_refused", 0) + c1["frames.resent_refused"] == len(refused), (c0, c1, refused)
-    # each frame of each drone analyzed once: a refused copy was nowhere in the analyzer
-    for drone in ("d0", "d1"):
-        assert sorted(p.seq for p in records if p.final and p.drone == drone) == list(range(FRAMES)), records
+    assert len(rooms) == analyzer["frames.refusals.room"] == replayed["progress.room"], rooms
+    assert replayed["frames.resent_refused"] == len(refused) >= 2 and replayed["progress.refused"] >= 2, replayed
+    # each frame analyzed once: a refused copy was nowhere in the analyzer
+    finals = sorted((p.drone, p.seq) for p in records if p.final)
+    assert finals == [("d0", 0), ("d0", 1)] + [("d1", s) for s in range(FRAMES)], records
