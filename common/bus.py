@@ -32,7 +32,7 @@ from zenoh import ext as zenoh_ext
 from .bridge import Bridge, GroupBytes
 from .config import DEFAULT_ENDPOINT, BusConfig, ConfigError
 from .counters import Counters
-from .keys import KeyExprError, Keys
+from .keys import Keys
 from .messages import HEADER_BYTES, Message, encode
 
 __all__ = ["MAX_BYTES", "MAX_GROUPS", "Bus", "Delivery", "Intake", "Overflow", "Qos", "zenoh_config"]
@@ -621,15 +621,9 @@ class Bus:
             else:
                 pub = self.session.declare_publisher(key, congestion_control=cc, priority=prio)
             self._publishers[key] = pub
-            if drone := self._drone_of(key):
+            if drone := self.keys.drone_of(key):
                 self._keys_of_drone[drone].add(key)
         return pub
-
-    def _drone_of(self, key: str) -> str:
-        try:
-            return self.keys.parse(key).drone
-        except KeyExprError:  # a key of no drone (another root's, a test's)
-            return ""
 
     def forget_drone(self, drone: str) -> int:
         """Undeclare the publishers of ``drone``'s keys (a drone the service no longer keeps state

@@ -203,6 +203,15 @@ class Keys:
             msg = f"key {key!r}: {err}"
             raise KeyExprError(msg) from None
 
+    def drone_of(self, key: str) -> str:
+        """The drone a concrete key under this root names; ``""`` for a key that names none (a map's,
+        a service's, another root's): what a consumer groups a drone's items by (the bus's cached
+        publishers, an intake's holds and room notices)."""
+        try:
+            return self.parse(key).drone
+        except KeyExprError:
+            return ""
+
     def _parse_parts(self, p: list[str]) -> ParsedKey:
         n = len(p)
         if n == 2 and p[0] == "map":

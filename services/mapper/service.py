@@ -449,10 +449,7 @@ class Mapper:
     def _drone_of(self, d: Delivery) -> str:
         """The drone of a region's key (the unit of its intake's room notices); the key itself where
         it names none."""
-        try:
-            return self.keys.parse(d.key).drone or d.key
-        except KeyExprError:
-            return d.key
+        return self.keys.drone_of(d.key) or d.key
 
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys

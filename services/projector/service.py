@@ -349,10 +349,7 @@ class Projector:
         keys = keys or Keys()
 
         def drone_of(stream: str) -> str:
-            try:
-                return keys.parse(stream).drone
-            except KeyExprError:
-                return stream  # no drone's (a drone's name has no '/'): never held
+            return keys.drone_of(stream) or stream  # no drone's (a drone's name has no '/'): never held
 
         overflow = Overflow.REJECT_NEW if self.s.lossless else Overflow.DROP_OLDEST
         return Intake("heatmaps", self.s.queue_size, overflow, self.counters, group=lambda d: d.key,

@@ -60,3 +60,10 @@ def test_keys_outside_the_root_or_of_no_stream_are_refused() -> None:
         k.parse("semmap/d1/camera/thermal")
     with pytest.raises(KeyExprError, match="root"):
         Keys("semmap/")
+
+
+def test_drone_of_names_the_drone_of_a_drones_key_and_nothing_for_the_others() -> None:
+    k = Keys()
+    assert k.drone_of(k.frame("d1")) == k.drone_of(k.heatmap("d1", "crowd")) == k.drone_of(k.gps("d1")) == "d1"
+    assert k.drone_of(k.progress("d1", "mapper")) == "d1"
+    assert k.drone_of(k.map("crowd")) == "" and k.drone_of("other/d1/camera/frame") == ""
