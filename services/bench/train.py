@@ -154,11 +154,13 @@ def run(commands: dict[str, str] | None = None, patches: int = 640, steps: int =
     chosen = COMMANDS if commands is None else commands
     macs = window_macs()
     rows: list[dict[str, Any]] = []
+    total = 0.0  # the commands' seconds as estimated, not their rows' rounded figures
     with tempfile.TemporaryDirectory(prefix="semmap-bench-train-") as tmp:
         for label, flags in chosen.items():
             full = _parse(flags, Path(tmp) / "out.pt")
             parts, info = _measure(full, patches, steps, Path(tmp))
             est = extrapolate(full, parts)
+            total += est["total_s"]
             row: dict[str, Any] = {"name": f"train.{label}", "command": f"semmap train {flags}", **info,
                                    **{k: round(v, 5) for k, v in vars(parts).items()},
                                    "steps": _plan(full).total_steps, **{k: round(v, 1) for k, v in est.items()},
@@ -167,7 +169,6 @@ def run(commands: dict[str, str] | None = None, patches: int = 640, steps: int =
                 row["step_gflop"] = round(3 * 2 * macs * full.batch_size / 1e9, 1)
                 row["gflop_per_s"] = round(row["step_gflop"] / parts.step_s, 1)
             rows.append(row)
-    total = sum(r["total_s"] for r in rows)
     rows.append({
         "name": "train.total", "commands": list(chosen), "predicted_min": round(total / 60.0, 1),
         "budget_min": BUDGET_MIN, "over_budget": round(total / 60.0 / BUDGET_MIN, 2), "window_macs": macs,

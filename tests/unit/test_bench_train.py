@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -103,3 +104,17 @@ def test_the_command_line_reaches_it() -> None:
 def test_bench_train_refuses_a_command_without_synthetic_patches(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="--synthetic"):
         bench.run({"folder": f"--data {tmp_path} --epochs 1"}, patches=8, steps=1)
+
+
+def test_the_total_of_one_command_is_its_minutes_whatever_the_rounding(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The total summed the rows' seconds rounded to 0.1 s: 4,766.97 s is 79.4 minutes for the
+    command and, as 4,767.0, 79.5 for the total (seen in a CI run)."""
+    real = bench.extrapolate
+
+    def extrapolate(*args: Any) -> dict[str, float]:
+        est = real(*args)
+        return {**est, "total_s": 4766.97}
+
+    monkeypatch.setattr(bench, "extrapolate", extrapolate)
+    row, total = bench.run({"tiny": "--synthetic 2000 --epochs 1 --batch-size 8 --threads 2"}, patches=24, steps=2)
+    assert row["predicted_min"] == total["predicted_min"] == 79.4, (row, total)
