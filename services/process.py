@@ -13,8 +13,9 @@ collects what they made. On loopback, on a free port:
    counters from the file it writes at exit (``--stats-file``; the query's stand in for a service
    that wrote none, killed after not stopping), and writes into ``DIR``: ``crowd.kml``,
    ``crowd.geojson`` (the mapper's), ``preview.png``, ``report.json`` (frames, drops per reason,
-   per-stage latency p50/p95 and, with truth: ``iou``, ``precision``, ``recall`` and
-   ``iou_observed``, the IoU within the union of the camera footprints) and the truth's copy.
+   the refusals whose senders were told and sent the input again, per-stage latency p50/p95 and,
+   with truth: ``iou``, ``precision``, ``recall`` and ``iou_observed``, the IoU within the union of
+   the camera footprints) and the truth's copy.
 
 With several bundles (drones over one scene), the truth is the union of every bundle's truth
 (bundles that hold the same truth count it once). Every truth is read before anything starts: one
@@ -56,6 +57,7 @@ __all__ = [
     "check_truth",
     "drop_counts",
     "process",
+    "refusal_counts",
     "service_stats",
     "watch",
 ]
@@ -212,18 +214,58 @@ def _merge_latency(reports: list[dict[str, Any]]) -> dict[str, dict[str, float]]
 
 
 def drop_counts(stats: dict[str, Any], reports: list[dict[str, Any]]) -> dict[str, int]:
+    """Every service's ``*.dropped.*`` counters, summed over its instances (``<service>.<counter>``),
+    and every replay's drops (``pipeline.<stage>.<reason>``: the frames really lost). A lossless
+    intake's refusals that it told the sender of (``<stream>.refusals.noticed``, which a lossless
+    replay sends again) are not drops: they come out of that stream's ``dropped.lost`` (then its
+    ``dropped.groups``, the two reasons a lossless intake refuses for) and are counted by
+    :func:`refusal_counts` instead."""
     drops: dict[str, int] = {}
     for name, st in stats.items():
         service = name.split("/", 1)[0]
-        for k, v in st.get("counters", {}).items():
-            if ".dropped." in k and v:
+        counters = st.get("counters", {})
+        told = _told_refusals(counters)
+        for k, v in counters.items():
+            if ".dropped." not in k or not v:
+                continue
+            stream, _, reason = k.partition(".dropped.")
+            n = int(v)
+            if reason in _REFUSED_REASONS and told.get(stream, 0) > 0:
+                taken = min(n, told[stream])
+                told[stream] -= taken
+                n -= taken
+            if n:
                 key = f"{service}.{k}"
-                drops[key] = drops.get(key, 0) + int(v)
+                drops[key] = drops.get(key, 0) + n
     for r in reports:
         for k, v in r.get("drops", {}).items():
             drops.setdefault(f"pipeline.{k}", 0)
             drops[f"pipeline.{k}"] += int(v)
     return drops
+
+
+# what a lossless intake counts the items it refuses as (common.bus.Intake), in the order a
+# refusal told of is taken out of them
+_REFUSED_REASONS = ("lost", "groups")
+
+
+def _told_refusals(counters: dict[str, Any]) -> dict[str, int]:
+    """Per stream, the refusals its intake told the sender of (``<stream>.refusals.noticed``)."""
+    suffix = ".refusals.noticed"
+    return {k[: -len(suffix)]: int(v) for k, v in counters.items() if k.endswith(suffix) and v}
+
+
+def refusal_counts(stats: dict[str, Any]) -> dict[str, int]:
+    """Per service and stream, summed over its instances, the inputs a lossless intake refused and
+    told the sender of (``<service>.<stream>.refused``): a lossless replay sent them again, so none is
+    lost (the replay's ``pipeline.*`` drops are what was)."""
+    out: dict[str, int] = {}
+    for name, st in stats.items():
+        service = name.split("/", 1)[0]
+        for stream, n in _told_refusals(st.get("counters", {})).items():
+            key = f"{service}.{stream}.refused"
+            out[key] = out.get(key, 0) + n
+    return out
 
 
 def _preview(bundle: Bundle, truth: list[Polygon] | None, geojson: Path, out: Path) -> None:
@@ -366,6 +408,7 @@ async def _process(bundles: list[Bundle], out: Path, opts: ProcessOptions) -> di
         "replay_s": replay_s,
         "fps": sum(r["frames_done"] for r in reports) / replay_s if replay_s > 0 else 0.0,
         "drops": drop_counts(stats, reports),
+        "refused": refusal_counts(stats),
         "latency": _merge_latency(reports),
         "per_drone": {
             r["drone"]: {k: r[k] for k in ("frames_published", "frames_done", "drops", "seconds")} for r in reports
