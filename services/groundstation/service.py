@@ -79,6 +79,7 @@ class GroundStation:
         self.truth: list[Polygon] = []
         self.track: LineString | None = None  # the bundle's flight, drawn where it has no overview
         self._links: list[str] = []
+        self._preview_failing = False  # the last preview's PNG encoding failed
 
     async def warm_up(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -163,8 +164,16 @@ class GroundStation:
         img = draw_preview(layers, background=self.background, size=self.s.preview_size,
                            title=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()))  # fmt: skip
         ok, buf = cv2.imencode(".png", img)
-        if ok:  # a picture to look at, rewritten at every refresh: not fsynced
-            files.write_atomic(self.out / "preview.png", buf.tobytes(), fsync=False)
+        if not ok:  # the last good picture stays; one warning until a picture is written again
+            self.counters.inc("preview.failed")
+            if not self._preview_failing:
+                h, w = img.shape[:2]
+                log.warning("could not encode the preview as PNG (%dx%d): kept the last one", w, h)
+            self._preview_failing = True
+            return
+        self._preview_failing = False
+        # a picture to look at, rewritten at every refresh: not fsynced
+        files.write_atomic(self.out / "preview.png", buf.tobytes(), fsync=False)
 
     async def run(self, ctx: Context) -> None:
         bus, keys = ctx.bus, ctx.bus.keys

@@ -205,3 +205,33 @@ def test_the_ground_station_writes_the_mapper_s_files_to_the_byte(tmp_path: Path
     for name in ("crowd.geojson", "crowd.kml"):
         assert (tmp_path / "gs" / name).read_text() == (tmp_path / "mapper" / name).read_text(), name
     assert state.area_m2 == pytest.approx(_geojson(tmp_path / "gs" / "crowd.geojson")["area_m2"], abs=0.005)
+
+
+def test_a_preview_that_does_not_encode_keeps_the_last_one_and_is_counted_and_logged_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The PNG encoder failing (cv2.imencode says False) left the last preview without a word or a
+    count; the maps' own files are written all the same."""
+    mapper = Mapper(MapperSettings(out=str(tmp_path / "mapper"), fsync=False, journal=False))
+    states = []
+    for k, r in enumerate([*D1, *D2]):
+        mapper._apply(dataclasses.replace(r, seq=k))
+        mapper._flush(None, force=True)
+        states.append(mapper.maps["crowd"].published)
+    out = tmp_path / "gs"
+    out.mkdir()
+    gs = GroundStation(GroundStationSettings(out=str(out), preview_size=200))
+    gs._on_state(encode(states[0]))
+    first = (out / "preview.png").read_bytes()
+    encode_png = cv2.imencode
+    monkeypatch.setattr(cv2, "imencode", lambda ext, img, *a: (False, None))
+    for st in states[1:3]:
+        gs._on_state(encode(st))
+    assert gs.counters.get("preview.failed") == 2 and (out / "preview.png").read_bytes() == first
+    assert _geojson(out / "crowd.geojson")["version"] == states[2].version  # the map went on
+    assert [r.message for r in caplog.records].count(
+        "could not encode the preview as PNG (200x200): kept the last one"
+    ) == 1, caplog.text
+    monkeypatch.setattr(cv2, "imencode", encode_png)
+    gs._on_state(encode(states[3]))
+    assert (out / "preview.png").read_bytes() != first and gs.counters.get("preview.failed") == 2
