@@ -9,7 +9,12 @@ Files in ``<out>/state/``:
 - ``snapshot-<g>.npz``: the whole state after the journal of generation ``g - 1``, written to a
   temporary file, fsynced, renamed, and the folder fsynced (:func:`common.files.write_atomic`), so
   the rename is on disk too. Once it is there, journal ``g`` starts (a new journal's folder entry
-  is fsynced with its header, unless fsync is disabled) and the older files go.
+  is fsynced with its header, unless fsync is disabled) and the files of generations before
+  ``g - 1`` go: snapshot ``g - 1`` and journal ``g - 1`` stay (:data:`KEEP_GENERATIONS`), so that a
+  newest snapshot that does not load is passed over for the one before and the journals after it,
+  and the map comes back whole. Until 2026-12-24 only the newest generation stayed: a newest
+  snapshot that did not load (one flipped bit) left the journal alone, and the map from before it
+  was lost (set aside as ``.unusable``). The price: two snapshots and two journals on disk.
 
 Recovery reads the newest snapshot that loads, then its generation's journal and those of newer
 generations (there after a newer snapshot that did not load: their records came after it); a torn
@@ -43,7 +48,7 @@ import numpy as np
 
 from common.files import fsync_dir, remove_stale_temporaries, write_atomic
 
-__all__ = ["JOURNAL_VERSION", "Journal", "JournalError", "SnapshotError", "read_journal"]
+__all__ = ["JOURNAL_VERSION", "KEEP_GENERATIONS", "Journal", "JournalError", "SnapshotError", "read_journal"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +57,7 @@ MAGIC = b"SEMMAPJ"
 HEADER = MAGIC + bytes([JOURNAL_VERSION])
 _REC = struct.Struct("<II")
 MAX_RECORD = 64 * 1024 * 1024
+KEEP_GENERATIONS = 2  # the newest snapshot and journal, and the generation before them
 KEEP_UNUSABLE = 4  # snapshots of one generation set aside (<name>.unusable, .1, .2, .3), at most
 
 
@@ -259,7 +265,8 @@ class Journal:
         self._f = path.open("ab")
 
     def snapshot(self, state: dict[str, Any]) -> None:
-        """Write the whole state as generation ``g + 1`` and start its journal; drop older files."""
+        """Write the whole state as generation ``g + 1`` and start its journal; drop the files of the
+        generations before the :data:`KEEP_GENERATIONS` newest."""
         g = self.generation + 1
         buf = io.BytesIO()
         np.savez(buf, **state)
@@ -272,7 +279,7 @@ class Journal:
         self.records = 0
         for kind in ("journal", "snapshot"):
             for old in self._generations(kind):
-                if old < g:
+                if old <= g - KEEP_GENERATIONS:
                     self._path(kind, old).unlink(missing_ok=True)
 
     def close(self) -> None:

@@ -346,7 +346,9 @@ def test_a_restarted_mapper_recovers_its_map_from_snapshot_and_journal(endpoint:
     async def main() -> None:
         nothing, first = await run_once("m1", msgs)
         assert nothing is None  # a fresh folder: no map to answer with yet
-        assert sorted(p.name for p in (tmp_path / "state").iterdir()) == ["journal-000002.log", "snapshot-000002.npz"]
+        assert sorted(p.name for p in (tmp_path / "state").iterdir()) == [
+            "journal-000001.log", "journal-000002.log", "snapshot-000001.npz", "snapshot-000002.npz"
+        ]  # fmt: skip
         before = first.maps["crowd"].published
         assert before is not None and before.area_m2 == pytest.approx(AREA + 200.0, abs=1.0)
         recovered, second = await run_once("m2", [])
@@ -385,14 +387,13 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
 ) -> None:
     """A snapshot whose members pass their CRCs but hold an array of the wrong shape or dtype (a
     writer's bug) is reported and an older one taken, as one failing its
-    CRC is: here the mapper stopped after writing snapshot 2, before removing snapshot 1 and its
-    journal, and was started again and took one more frame (in journal 2); the map recovered from
-    snapshot 1 and both journals is the map it had. Until 2026-12-24 such a snapshot
+    CRC is: here the mapper wrote snapshot 2 (snapshot 1 and its journal stay beside it) and took
+    one more frame (in journal 2); the map recovered from snapshot 1 and both journals is the map
+    it had. Until 2026-12-24 such a snapshot
     stopped the mapper at warm-up (frames, coverage), or was taken and broke it later (the raster)
     or held a wrong extent."""
     msgs = _frames()
-    state, keep = tmp_path / "state", tmp_path / "keep"
-    older = ("snapshot-000001.npz", "journal-000001.log")
+    state = tmp_path / "state"
 
     async def run_once(instance: str, feed: list[Regions]) -> Mapper:
         client = await Bus.open(peer_cfg(endpoint, first=True))
@@ -408,14 +409,11 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
             await client.close()
 
     asyncio.run(run_once("m1", msgs[:3]))  # snapshot 1, and its journal, empty
-    keep.mkdir()
-    for name in older:  # the same files: what m2 appends to journal 1 is in keep/ too
-        os.link(state / name, keep / name)
     more = _regions("d1", 3, [box(-100, 0, -80, 10)], box(-150, -50, -50, 50))  # 200 m2 more
     first = asyncio.run(run_once("m2", [*msgs[3:], more]))  # 3 records in journal 1, snapshot 2, 1 record
-    assert sorted(p.name for p in state.iterdir()) == ["journal-000002.log", "snapshot-000002.npz"]
-    for name in older:  # as if m2 had stopped before removing them, and been started again
-        os.rename(keep / name, state / name)
+    assert sorted(p.name for p in state.iterdir()) == [
+        "journal-000001.log", "journal-000002.log", "snapshot-000001.npz", "snapshot-000002.npz"
+    ]  # fmt: skip
     path = state / "snapshot-000002.npz"
     with np.load(path, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}

@@ -150,7 +150,9 @@ def test_which_frames_were_applied_survives_a_snapshot_and_journal_recovery(endp
     first = asyncio.run(_run_once(endpoint, tmp_path, "m1", flights[0] + flights[1], 4))
     assert first.counters.get("regions.accepted") == 6
     # 4 frames in the snapshot, 2 in the journal after it
-    assert sorted(p.name for p in (tmp_path / "state").iterdir()) == ["journal-000001.log", "snapshot-000001.npz"]
+    assert sorted(p.name for p in (tmp_path / "state").iterdir()) == [
+        "journal-000000.log", "journal-000001.log", "snapshot-000001.npz"
+    ]  # fmt: skip
     assert len(list(first.journal)) == 2
     # both flights again, then a third one of the same seqs: only the third is new
     second = asyncio.run(_run_once(endpoint, tmp_path, "m2", flights[0] + flights[1] + flights[2], 4))

@@ -136,8 +136,9 @@ def test_snapshot_then_journal_recovers_the_state_and_the_records_after_it(tmp_p
     for p in after:
         j.append(p)
     j.close()
-    # the snapshot replaced the older generation's files
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000001.log", "snapshot-000001.npz"]
+    # the generation before the snapshot stays (journal 0: there was no snapshot 0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000000.log", "journal-000001.log",
+                                                          "snapshot-000001.npz"]  # fmt: skip
     r = Journal(tmp_path)
     state, records, notes = r.recover()
     assert state is not None and notes == [] and records == after
@@ -146,6 +147,9 @@ def test_snapshot_then_journal_recovers_the_state_and_the_records_after_it(tmp_p
     assert r.generation == 1
     r.snapshot(_state(2))
     r.close()
+    # the files of the generations before the one before it go
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000001.log", "journal-000002.log",
+                                                          "snapshot-000001.npz", "snapshot-000002.npz"]  # fmt: skip
     state2, records2, _ = Journal(tmp_path).recover()
     assert state2 is not None and records2 == []
     np.testing.assert_array_equal(state2["grid"], _state(2)["grid"])
@@ -216,7 +220,8 @@ def test_a_snapshot_that_cannot_be_read_for_an_io_error_stops_the_recovery_and_s
     monkeypatch.setattr("services.mapper.journal.np.load", load)
     with pytest.raises(JournalError, match=r"snapshot-000001\.npz could not be read .*Input/output error"):
         Journal(tmp_path, fsync=False).recover()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000001.log", "snapshot-000001.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["journal-000000.log", "journal-000001.log",
+                                                          "snapshot-000001.npz"]  # fmt: skip
 
 
 def test_an_older_snapshot_taken_without_its_journal_says_its_records_are_lost(tmp_path: Path) -> None:
@@ -225,12 +230,11 @@ def test_an_older_snapshot_taken_without_its_journal_says_its_records_are_lost(t
     j = Journal(tmp_path, fsync=False)
     j.recover()
     j.snapshot(_state(1))
-    older = (tmp_path / "snapshot-000001.npz").read_bytes()
     j.append(b"a")
     j.snapshot(_state(2))
     j.append(b"b")
     j.close()
-    (tmp_path / "snapshot-000001.npz").write_bytes(older)  # its journal deleted, the snapshot not yet
+    (tmp_path / "journal-000001.log").unlink()  # as a later snapshot's deletions cut short would leave it
     (tmp_path / "snapshot-000002.npz").write_bytes(b"garbage")
     state, records, notes = Journal(tmp_path, fsync=False).recover()
     assert state is not None and str(state["meta"]) == '{"n": 1}' and records == [b"b"]
@@ -280,10 +284,9 @@ def test_a_snapshot_its_loader_refuses_is_reported_and_an_older_one_tried(tmp_pa
     j = Journal(tmp_path, fsync=False)
     j.recover()
     j.snapshot(_state(1))
-    older = (tmp_path / "snapshot-000001.npz").read_bytes()
+    j.append(b"a")
     j.snapshot({**_state(2), "grid": np.arange(12, dtype=np.float32)})  # the wrong shape
     j.close()
-    (tmp_path / "snapshot-000001.npz").write_bytes(older)  # as if the mapper died before removing it
     taken: list[str] = []
 
     def load(state: dict[str, np.ndarray]) -> None:
@@ -293,14 +296,14 @@ def test_a_snapshot_its_loader_refuses_is_reported_and_an_older_one_tried(tmp_pa
         taken.append(str(state["meta"]))
 
     r = Journal(tmp_path, fsync=False)
-    state, _, notes = r.recover(load)
+    state, records, notes = r.recover(load)
     r.close()
     assert state is not None and taken == ['{"n": 1}'] and r.generation == 2  # appending in journal 2
     np.testing.assert_array_equal(state["grid"], _state(1)["grid"])
+    assert records == [b"a"]  # journal 1, kept with snapshot 1: the map as snapshot 2 held it
     assert notes == [
         "snapshot 2 unusable (grid must be (3, 4), got (12,)); kept as snapshot-000002.npz.unusable; "
         "trying an older one",
-        "journal 1 missing: the records after snapshot 1, before snapshot 2, are lost, if it had any",  # it was deleted
     ]
 
     def other_mapper(state: dict[str, np.ndarray]) -> None:
@@ -316,19 +319,18 @@ def test_passing_over_a_snapshot_replays_every_journal_after_the_older_one(tmp_p
     journal 1 and journal 2, whose records came after snapshot 2 and were acknowledged, in order;
     appending goes on in journal 2 and the next snapshot starts generation 3. Until 2026-12-24 only
     journal 1 was replayed: journal 2's records were lost, and came back after the next snapshot 2
-    was written over the first (its journal, appended to, still held them)."""
+    was written over the first (its journal, appended to, still held them). And until then snapshot
+    2 removed snapshot 1 and journal 1 (here they stay, :data:`KEEP_GENERATIONS`): passed over, it
+    left journal 2 alone, and the map before it was lost."""
     j = Journal(tmp_path, fsync=False)
     j.recover()
     j.append(b"0")
     j.snapshot(_state(1))
     j.append(b"a")
     j.append(b"b")
-    kept = {name: (tmp_path / name).read_bytes() for name in ("snapshot-000001.npz", "journal-000001.log")}
     j.snapshot(_state(2))
     j.append(b"c")
     j.close()
-    for name, data in kept.items():  # as if the mapper died before removing them
-        (tmp_path / name).write_bytes(data)
     newest = tmp_path / "snapshot-000002.npz"
     data = bytearray(newest.read_bytes())
     data[data.index(_state(2)["grid"].tobytes()) + 5] ^= 0x01  # a member fails its CRC
@@ -343,7 +345,7 @@ def test_passing_over_a_snapshot_replays_every_journal_after_the_older_one(tmp_p
     r.append(b"e")
     r.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "journal-000003.log", "snapshot-000002.npz.unusable", "snapshot-000003.npz"
+        "journal-000002.log", "journal-000003.log", "snapshot-000002.npz.unusable", "snapshot-000003.npz"
     ]  # fmt: skip
     assert Journal(tmp_path).recover()[1] == [b"e"]
 
