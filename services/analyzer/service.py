@@ -3,7 +3,9 @@
 One wildcard subscription takes every drone's frames into a bounded queue per drone (drop-oldest
 live, refuse-and-count lossless). Decoding and inference run off the event loop. Each frame ends in
 one Heatmap per label (its ``seq`` and capture ``stamp_ns``) and one Progress record (``ok`` or why
-it was dropped), which is what lossless replay and ``semmap process`` count.
+it was dropped), which is what lossless replay and ``semmap process`` count; a frame that does not
+decode has its record too where its key's drone is one the analyzer keeps and its seq and stamp can
+be read from its first bytes (``_report_unread``).
 
 Several analyzers share the drones: each takes the drones that rendezvous hashing over the live
 instances (liveliness tokens) gives it. The frames of other drones are kept in a short buffer; when
@@ -39,7 +41,17 @@ from common.camera import camera_for_frame
 from common.counters import Counters
 from common.keys import KeyExprError
 from common.limits import MAX_DRONES, NameLimit
-from common.messages import CameraInfo, Frame, Gps, Heatmap, MessageError, Progress, decode, decode_telemetry
+from common.messages import (
+    CameraInfo,
+    Frame,
+    Gps,
+    Heatmap,
+    MessageError,
+    Progress,
+    decode,
+    decode_telemetry,
+    peek_seq,
+)
 from common.model.errors import FrameTooSmallError
 from common.runtime import Context
 from services.clock import ClockOffsets
@@ -326,6 +338,22 @@ class Analyzer:
         ctx.bus.put(ctx.bus.keys.progress(drone, "analyzer"), p, Qos.CONTROL)
         self.share.finished(drone, seq, stamp_ns, ctx.instance)
 
+    def _report_unread(self, ctx: Context, drone: str, item: Delivery, reason: str) -> None:
+        """The record of a frame on ``drone``'s key that does not decode (dropped, counted, for
+        ``reason``), so that a lossless source waiting for it counts it as dropped: where its seq and
+        stamp are in its first bytes (:func:`~common.messages.peek_seq`), the analyzer keeps state for
+        ``drone`` already (the record's key takes no place: a malformed frame takes none, and makes
+        its drone no less idle) and this instance is the one to process the drone's frames now (the
+        share's; otherwise it is parked as any other frame, and its owner reports it). Otherwise it
+        is counted only. (Until 2026-12-24 no such frame had a record: a lossless replay waited
+        ``idle_timeout_s`` for it and failed.)"""
+        head = peek_seq(item.payload)
+        if head is None or drone not in self.drones:
+            return
+        seq, stamp_ns = head
+        if self.share.accept(drone, drone, seq, stamp_ns, item):
+            self._report(ctx, drone, seq, stamp_ns, reason, [], item.arrive_ns)
+
     def frames_intake(self, on_refused: Callable[[Delivery], bool] | None = None,
                       on_room: Callable[[Delivery], bool] | None = None) -> Intake:  # fmt: skip
         """The frames' intake: a FIFO per drone of ``queue_size`` frames, ``queue_bytes`` of payload
@@ -343,13 +371,18 @@ class Analyzer:
 
     def _accept(self, ctx: Context, item: Delivery) -> Frame | None:
         """The frame of ``item`` if this instance should process it now; parks or drops it otherwise."""
-        try:  # decoded before its drone takes a place: a malformed frame takes none
+        try:
             pk = ctx.bus.keys.parse(item.key)
-            frame = decode(item.payload, Frame)
-        except (MessageError, KeyExprError) as err:
-            reason = getattr(err, "reason", "key")
-            self.counters.inc(f"frames.dropped.{reason}")
+        except KeyExprError as err:
+            self.counters.inc("frames.dropped.key")
             log.warning("frame on %s dropped: %s", item.key, err)
+            return None
+        try:  # decoded before its drone takes a place: a malformed frame takes none
+            frame = decode(item.payload, Frame)
+        except MessageError as err:
+            self.counters.inc(f"frames.dropped.{err.reason}")
+            log.warning("frame on %s dropped: %s", item.key, err)
+            self._report_unread(ctx, pk.drone, item, err.reason)
             return None
         if frame.drone != pk.drone:
             self.counters.inc("frames.dropped.drone_mismatch")

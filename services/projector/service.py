@@ -6,7 +6,9 @@ at most :data:`MAX_WAITING` of its drone's), for a telemetry sample after its ti
 then it is placed (``geometry.py``), converted to WGS84 and published as Regions, or dropped with
 the reason counted (``before_telemetry``, ``telemetry_gap``, ``no_telemetry_after``,
 ``no_camera``, ``too_many_waiting``, ...). Every heatmap ends in one Progress
-record. Heatmaps of one drone are handled in order; the geometry runs off the event loop.
+record; one that does not decode, or whose drone or label is not its key's, where its key's drone
+and label are ones the projector keeps and its seq and stamp can be read from its first bytes
+(``_report_unread``). Heatmaps of one drone are handled in order; the geometry runs off the event loop.
 
 A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
 one when they are all taken: its telemetry, camera, share streams and publishers go, and its
@@ -40,6 +42,7 @@ from common.messages import (
     Regions,
     decode,
     decode_telemetry,
+    peek_seq,
 )
 from common.runtime import Context
 from common.voxels import VoxelGrid
@@ -156,14 +159,20 @@ class Projector:
         t0 = time.perf_counter()
         try:
             pk = ctx.bus.keys.parse(item.key)
+        except KeyExprError as err:
+            self.counters.inc("heatmaps.dropped.key")
+            log.warning("heatmap on %s dropped: %s", item.key, err)
+            return None
+        try:
             hm = decode(item.payload, Heatmap)
             self._check_drone(pk.drone, hm.drone)
             if hm.label != pk.label:
                 raise MessageError(f"field 'label': the key says {pk.label!r}, the message {hm.label!r}",
                                    reason="label_mismatch", field="label")  # fmt: skip
-        except (MessageError, KeyExprError) as err:
-            self.counters.inc(f"heatmaps.dropped.{getattr(err, 'reason', 'key')}")
+        except MessageError as err:
+            self.counters.inc(f"heatmaps.dropped.{err.reason}")
             log.warning("heatmap on %s dropped: %s", item.key, err)
+            self._report_unread(ctx, pk.drone, pk.label, item, err.reason, (time.perf_counter() - t0) * 1e3)
             return None
         # once valid, the drone and the label or neither: a malformed heatmap, or one of a label
         # refused, takes no drone's place
@@ -269,13 +278,37 @@ class Projector:
 
     def _report(self, ctx: Context, p: _Pending, status: str, work_ms: float, encode_ms: float) -> None:
         hm = p.heatmap
+        self._record(ctx, hm.drone, hm.label, hm.seq, hm.stamp_ns, status, p.item.arrive_ns, p.decode_ms,
+                     work_ms, encode_ms)  # fmt: skip
+
+    def _record(self, ctx: Context, drone: str, label: str, seq: int, stamp_ns: int, status: str, arrive_ns: int,
+                decode_ms: float, work_ms: float = 0.0, encode_ms: float = 0.0) -> None:  # fmt: skip
+        """Publish the Progress record of heatmap ``seq`` (stamped ``stamp_ns``) of ``drone`` and ``label``."""
         rec = Progress(
-            drone=hm.drone, seq=hm.seq, stamp_ns=hm.stamp_ns, stage="projector", label=hm.label, status=status,
-            instance=ctx.instance, arrive_ns=p.item.arrive_ns, done_ns=time.time_ns(), decode_ms=p.decode_ms,
+            drone=drone, seq=seq, stamp_ns=stamp_ns, stage="projector", label=label, status=status,
+            instance=ctx.instance, arrive_ns=arrive_ns, done_ns=time.time_ns(), decode_ms=decode_ms,
             work_ms=work_ms, encode_ms=encode_ms,
         )  # fmt: skip
-        ctx.bus.put(ctx.bus.keys.progress(hm.drone, "projector"), rec, Qos.CONTROL)
-        self.share.finished(f"{hm.drone}/{hm.label}", hm.seq, hm.stamp_ns, ctx.instance)
+        ctx.bus.put(ctx.bus.keys.progress(drone, "projector"), rec, Qos.CONTROL)
+        self.share.finished(f"{drone}/{label}", seq, stamp_ns, ctx.instance)
+
+    def _report_unread(self, ctx: Context, drone: str, label: str, item: Delivery, reason: str,
+                       decode_ms: float) -> None:  # fmt: skip
+        """The record of a heatmap on ``drone``'s and ``label``'s key that does not decode, or whose
+        drone or label is not its key's (dropped, counted, for ``reason``), so that a lossless source
+        waiting for it counts it as dropped: where its seq and stamp are in its first bytes
+        (:func:`~common.messages.peek_seq`), the projector keeps state for both the drone and the
+        label already (the record's key takes no place: a malformed heatmap takes none, and makes its
+        drone no less idle) and this instance is the one to place the stream's heatmaps now (the
+        share's; otherwise it is parked as any other heatmap, and its owner reports it). Otherwise it
+        is counted only. (Until 2026-12-24 no such heatmap had a record: a lossless replay waited
+        ``idle_timeout_s`` for it and failed.)"""
+        head = peek_seq(item.payload)
+        if head is None or drone not in self.drones or label not in self.labels:
+            return
+        seq, stamp_ns = head
+        if self.share.accept(drone, f"{drone}/{label}", seq, stamp_ns, item):
+            self._record(ctx, drone, label, seq, stamp_ns, reason, item.arrive_ns, decode_ms)
 
     # -- the geometry ---------------------------------------------------------------------------
     def _project(self, p: _Pending, pose: Pose, world: World, cam: CameraInfo) -> Projection:

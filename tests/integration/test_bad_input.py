@@ -1,12 +1,16 @@
 """Bad input never takes a service down: the analyzer and the projector on real Zenoh peers get
 garbage interleaved with good traffic; every good message is processed, every bad one is counted
-by its reason and dropped, and the counters answer on ``@stats``."""
+by its reason and dropped, and the counters answer on ``@stats``. A bad input of a drone the stage
+keeps, whose seq and stamp its first bytes give, is told (a Progress record with its reason), so a
+lossless replay finishes it as dropped instead of waiting for it."""
 
 from __future__ import annotations
 
 import asyncio
 import subprocess
 import sys
+from pathlib import Path
+from typing import Any
 
 import cv2
 import msgpack
@@ -15,12 +19,16 @@ import pytest
 
 from common.bus import Bus, Qos
 from common.keys import Keys
-from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress, Regions, encode
+from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Message, Progress, Regions, encode
 from common.runtime import Context
+from common.sim.bundle import simulate
+from common.sim.flight import FlightPlan
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
 from services.projector.service import Projector
 from services.projector.settings import ProjectorSettings
+from services.sources.replay import Replay
+from services.sources.settings import ReplaySettings
 
 from .conftest import peer_cfg
 from .helpers import Collector, running
@@ -76,7 +84,7 @@ def test_the_analyzer_drops_bad_frames_by_reason_and_processes_every_good_one(en
                 client.put(KEYS.frame("d1"), Frame(drone="d1", seq=8, stamp_ns=9, width=256, height=192,
                                                    encoding="jpeg", data=_jpeg()), Qos.DATA)  # fmt: skip
                 await heat.until(lambda hs: {h.seq for h in hs} >= {0, 2, 4, 6, 8}, timeout=60.0)
-                got = await progress.until(lambda ps: len(ps) >= 8, timeout=30.0)
+                got = await progress.until(lambda ps: len(ps) >= 9, timeout=30.0)
                 counters = await _stats(client, "analyzer")
             return got, counters
         finally:
@@ -86,6 +94,7 @@ def test_the_analyzer_drops_bad_frames_by_reason_and_processes_every_good_one(en
     status = {(p.drone, p.seq): p.status for p in got}
     assert {k: v for k, v in status.items() if v == "ok"} == {("d1", s): "ok" for s in (0, 2, 4, 6, 8)}
     assert status[("d1", 1)] == "image" and status[("d1", 3)] == "size" and status[("d2", 0)] == "drone_mismatch"
+    assert status[("d1", 5)] == "range" and len(got) == 9, got  # (garbage and the unknown version: no seq to tell)
     for reason in ("not_msgpack", "image", "size", "drone_mismatch", "version", "range"):
         assert counters.get(f"frames.dropped.{reason}", 0) >= 1, (reason, counters)
     assert counters["frames.processed"] == 5
@@ -149,7 +158,6 @@ def test_the_projector_drops_bad_heatmaps_and_telemetry_and_places_every_good_on
                             msgpack.packb({**msgpack.unpackb(encode(heat(11))), "map_w": 9}),
                         )  # fmt: skip  size mismatch
                 prog = await progress.until(lambda ps: {p.seq for p in ps} >= set(range(6)), timeout=60.0)
-                assert all(p.ok for p in prog), [(p.seq, p.status) for p in prog]
                 got = await regions.until(lambda rs: {r.seq for r in rs} >= set(range(6)))
                 counters = await _stats(client, "projector")
             return prog, got, counters
@@ -157,7 +165,10 @@ def test_the_projector_drops_bad_heatmaps_and_telemetry_and_places_every_good_on
             await client.close()
 
     prog, got, counters = asyncio.run(main())
-    assert all(p.ok for p in prog) and sorted(p.seq for p in prog) == list(range(6))
+    assert all(p.ok for p in prog if p.seq < 6) and sorted(p.seq for p in prog if p.seq < 6) == list(range(6))
+    # the bad ones on d1/crowd whose seq their first bytes give are told (before seq 3's: in order);
+    # heatmap 10's key names a label the projector keeps nothing of: no record
+    assert sorted((p.seq, p.status) for p in prog if p.seq >= 6) == [(9, "not_msgpack"), (11, "size")], prog
     assert all(len(r.polygons) == 1 for r in got)
     for reason in (
         "heatmaps.dropped.not_msgpack",
@@ -243,3 +254,235 @@ def test_a_loop_of_the_projector_that_ends_ends_the_service_with_its_error(
             await client.close()
 
     asyncio.run(main())
+
+
+# -- a bad input a lossless sender waits for is told, where its drone is kept and its seq readable ----
+def _broken(msg: Frame | Heatmap, **change: object) -> bytes:
+    """``msg``'s wire map with the fields of ``change`` set (``None``: removed), in place: its
+    ``seq`` and ``stamp_ns`` still in its first bytes, as the encoder writes them."""
+    wire = msgpack.unpackb(encode(msg))
+    for name, value in change.items():
+        if value is None:
+            del wire[name]
+        else:
+            wire[name] = value
+    return bytes(msgpack.packb(wire))
+
+
+def _frame(drone: str, seq: int) -> Frame:
+    return Frame(drone=drone, seq=seq, stamp_ns=T0 + seq * 100_000_000, width=256, height=192, encoding="jpeg",
+                 data=_jpeg())  # fmt: skip
+
+
+def test_a_frame_that_does_not_decode_is_told_dropped_for_a_drone_the_analyzer_keeps(endpoint: str) -> None:
+    """Frames of d1 (kept: its frame 0 came first) with a field broken, their seq and stamp first,
+    each get d1's Progress record with the reason, seq and stamp (a lossless source counts them as
+    dropped); garbage and one whose seq is behind its data (not in its first bytes) are counted
+    only; a broken frame of a drone the analyzer keeps nothing of (d9) gets no record and takes no
+    place. Until 2026-12-24 none had a record: a lossless replay waited ``idle_timeout_s`` for it."""
+    from tests.integration.test_refused import _counted
+
+    behind = msgpack.packb({"v": 7, "kind": "frame", "data": bytes(300), "drone": "d1", "seq": 4,
+                            "stamp_ns": T0})  # fmt: skip
+
+    async def main() -> tuple[list[Progress], dict[str, int], bool]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, share=False, backend="eager"))
+            d9_dropped = _counted(analyzer, "frames.dropped.range", 1)
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")):
+                assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                client.put_bytes(KEYS.frame("d9"), _broken(_frame("d9", 0), width=0))
+                await asyncio.wait_for(d9_dropped.wait(), 30.0)
+                d9_kept = "d9" in analyzer.drones
+                client.put(KEYS.frame("d9"), _frame("d9", 1))  # after it: d9's records end with this one's
+                client.put(KEYS.frame("d1"), _frame("d1", 0))
+                client.put_bytes(KEYS.frame("d1"), _broken(_frame("d1", 1), width="wide"))
+                client.put_bytes(KEYS.frame("d1"), _broken(_frame("d1", 2), data=None))
+                client.put_bytes(KEYS.frame("d1"), b"\x00garbage")
+                client.put_bytes(KEYS.frame("d1"), bytes(behind))
+                client.put(KEYS.frame("d1"), _frame("d1", 5))
+                # one intake FIFO per drone, one publisher per drone's records: all told before the last
+                got = await progress.until(lambda ps: {("d1", 5), ("d9", 1)} <= {(p.drone, p.seq) for p in ps},
+                                           timeout=60.0)  # fmt: skip
+                return got, analyzer.counters.snapshot(), d9_kept
+        finally:
+            await client.close()
+
+    got, counters, d9_kept = asyncio.run(main())
+    told = sorted((p.drone, p.seq, p.stamp_ns, p.status) for p in got)
+    stamp = _frame("d1", 0).stamp_ns
+    assert told == [("d1", 0, stamp, "ok"), ("d1", 1, stamp + 100_000_000, "type"),
+                    ("d1", 2, stamp + 200_000_000, "missing"), ("d1", 5, stamp + 500_000_000, "ok"),
+                    ("d9", 1, stamp + 100_000_000, "ok")], told  # fmt: skip
+    assert all(p.stage == "analyzer" and p.labels == () for p in got if not p.ok), got
+    assert not d9_kept  # its malformed frame took no place
+    for reason in ("range", "type", "missing", "not_msgpack", "version"):
+        assert counters.get(f"frames.dropped.{reason}") == 1, (reason, counters)
+    assert counters["frames.processed"] == 3
+
+
+def test_a_frame_that_does_not_decode_is_told_once_by_the_analyzer_that_owns_its_drone(endpoint: str) -> None:
+    """Two analyzers share the drones: both get every frame of d1 and keep d1, and only its owner
+    tells of the broken one; the other parks it with d1's other frames (its owner's record finishes
+    it there; at a handover the heir would take it, fail to decode it and tell it). Told by every
+    instance, its seq and stamp, which any frame's bytes may claim, moved every instance's newest
+    finished input of d1 past the frames its owner had yet to finish, which a handover then lost."""
+    from services.analyzer.assign import owner
+    from tests.integration.test_drone_restart import _views_settled
+    from tests.integration.test_refused import _counted
+
+    names = ["an0", "an1"]
+    mine = owner("d1", names)
+    other = next(n for n in names if n != mine)
+    analyzers = {n: Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1))
+                 for n in names}  # fmt: skip
+    reported: dict[str, list[int]] = {n: [] for n in names}
+    for n, an in analyzers.items():
+        report = an._report
+
+        def counting(ctx: Context, drone: str, seq: int, *args: Any, report: Any = report, n: str = n) -> None:
+            reported[n].append(seq)
+            report(ctx, drone, seq, *args)
+
+        an._report = counting  # type: ignore[method-assign]
+    parked = _counted(analyzers[other], "frames.not_mine", 2)
+
+    async def main() -> list[Progress]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            async with (
+                running(analyzers["an0"], peer_cfg(endpoint, first=False, instance="an0")),
+                running(analyzers["an1"], peer_cfg(endpoint, first=False, instance="an1")),
+            ):
+                assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
+                await _views_settled(client, "analyzer", names)
+                client.put(KEYS.frame("d1"), _frame("d1", 0))
+                client.put_bytes(KEYS.frame("d1"), _broken(_frame("d1", 1), width="wide"))
+                client.put(KEYS.frame("d1"), _frame("d1", 2))
+                got = await progress.until(lambda ps: 2 in {p.seq for p in ps}, timeout=60.0)
+                await asyncio.wait_for(parked.wait(), 30.0)  # the other's FIFO: the broken one before it
+                return got
+        finally:
+            await client.close()
+
+    got = asyncio.run(main())
+    assert sorted((p.seq, p.status, p.instance) for p in got) == [(0, "ok", mine), (1, "type", mine),
+                                                                  (2, "ok", mine)], got  # fmt: skip
+    assert reported == {mine: [0, 1, 2], other: []}, reported
+    assert "d1" in analyzers[other].drones  # (it keeps d1: only the share kept it from telling)
+
+
+def test_a_heatmap_that_does_not_decode_or_mismatches_its_key_is_told_dropped_where_kept(endpoint: str) -> None:
+    """Heatmaps on d1/crowd (both kept: d1's telemetry and heatmap 0 came first) with a field
+    broken, or naming another drone or label than their key, their seq and stamp first, each get a
+    Progress record of d1 and crowd with the reason, seq and stamp; garbage is counted only; a
+    broken heatmap of a label the projector keeps nothing of (d1/other) gets no record and takes no
+    place. Until 2026-12-24 none had a record: a lossless replay waited ``idle_timeout_s`` for it."""
+    from tests.integration.test_refused import _counted
+
+    async def main() -> tuple[list[Progress], dict[str, int], bool]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            projector = Projector(ProjectorSettings(lossless=True, share=False, wait_s=5.0))
+            other_dropped = _counted(projector, "heatmaps.dropped.range", 1)
+            async with running(projector, peer_cfg(endpoint, first=False, instance="projector")):
+                assert await client.wait_alive(["projector"], timeout=30.0) == set()
+                client.put(KEYS.camera_info("d1"), CAM)
+                _telemetry(client)
+                key = KEYS.heatmap("d1", "crowd")
+                client.put(key, heat(0))
+                client.put_bytes(KEYS.heatmap("d1", "other"), _broken(heat(6, label="other"), map_w=0))
+                await asyncio.wait_for(other_dropped.wait(), 30.0)
+                other_kept = "other" in projector.labels
+                client.put_bytes(key, _broken(heat(1), map_w="wide"))
+                client.put_bytes(key, _broken(heat(2), data=None))
+                client.put(key, heat(3, drone="d7"))  # (valid, on d1's key)
+                client.put(key, heat(4, label="people"))
+                client.put_bytes(key, b"\x01\x02 garbage")
+                client.put(key, heat(5))
+                # one intake FIFO per key, one publisher per drone's records: all told before the last
+                got = await progress.until(lambda ps: 5 in {p.seq for p in ps}, timeout=60.0)
+                return got, projector.counters.snapshot(), other_kept
+        finally:
+            await client.close()
+
+    got, counters, other_kept = asyncio.run(main())
+    told = sorted((p.seq, p.stamp_ns, p.status) for p in got)
+    assert told == [(0, heat(0).stamp_ns, "ok"), (1, heat(1).stamp_ns, "type"), (2, heat(2).stamp_ns, "missing"),
+                    (3, heat(3).stamp_ns, "drone_mismatch"), (4, heat(4).stamp_ns, "label_mismatch"),
+                    (5, heat(5).stamp_ns, "ok")], told  # fmt: skip
+    assert all(p.drone == "d1" and p.label == "crowd" and p.stage == "projector" for p in got), got
+    assert not other_kept  # its malformed heatmap took no place
+    for reason in ("range", "type", "missing", "drone_mismatch", "label_mismatch", "not_msgpack"):
+        assert counters.get(f"heatmaps.dropped.{reason}") == 1, (reason, counters)
+    assert counters["regions.published"] == 2
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
+    out = tmp_path_factory.mktemp("malformed") / "bundle"
+    simulate(out, plan=plan, frames=FRAMES, width=320, height=180, progress=False)
+    return out
+
+
+FRAMES = 8
+BROKEN = 3  # the frame the replay sends broken
+
+
+def test_a_lossless_replay_one_of_whose_frames_does_not_decode_finishes_it_as_dropped(
+    flight: Path, endpoint: str
+) -> None:
+    """A lossless replay whose frame 3 goes out with its ``width`` a string: the analyzer drops it
+    and tells it (``type``), and the replay finishes every frame, that one counted dropped, and
+    exits 0. Until 2026-12-24 the frame had no record: the replay waited ``idle_timeout_s`` for
+    it and failed (exit 4)."""
+    idle_s = 20.0
+
+    async def scenario() -> tuple[bool, int, dict[str, int], dict[str, int]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, share=False, backend="eager",
+                                                 threads=1))  # fmt: skip
+            replay = Replay(ReplaySettings(bundle=str(flight), lossless=True, encoding="jpeg", window=4,
+                                           wait_for=("analyzer",), complete_at="analyzer",
+                                           idle_timeout_s=idle_s))  # fmt: skip
+            publish = replay._publish_frame
+
+            def publish_broken(ctx: Context, enc: Any, qos: Qos) -> None:
+                if enc.index != BROKEN:
+                    publish(ctx, enc, qos)
+                    return
+                bus, put = ctx.bus, ctx.bus.put
+
+                def put_broken(key: str, msg: Message, qos: Qos = Qos.DATA, history: int = 0) -> int:
+                    if not isinstance(msg, Frame):
+                        return put(key, msg, qos, history)
+                    payload = _broken(msg, width="wide")
+                    bus.put_bytes(key, payload, qos)
+                    return len(payload)
+
+                bus.put = put_broken  # type: ignore[method-assign]
+                try:
+                    publish(ctx, enc, qos)
+                finally:
+                    del bus.put
+
+            replay._publish_frame = publish_broken  # type: ignore[method-assign]
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as actx:
+                assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                async with running(replay, peer_cfg(endpoint, first=False, instance="replay")) as rctx:
+                    done = await replay.tracker.wait(lambda: len(replay.tracker.done) == FRAMES, idle_s)
+                return done, rctx.exit_code, replay.tracker.report(), actx.counters.snapshot()
+        finally:
+            await client.close()
+
+    done, exit_code, report, analyzer = asyncio.run(scenario())
+    assert done and exit_code == 0, (report, analyzer)
+    assert report["frames_done"] == FRAMES and report["frames_missing"] == 0, report
+    assert report["drops"] == {"analyzer.type": 1}, report
+    assert analyzer["frames.dropped.type"] == 1 and analyzer["frames.processed"] == FRAMES - 1, analyzer
