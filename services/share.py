@@ -18,6 +18,21 @@ stage's Progress records, so it knows the newest input of each stream some insta
   twice. (Instances that start within one round trip of each other, before either's liveliness
   query sees the other, can still both take an input; whoever sees the other's record counts it
   as ``duplicates``.)
+- **Refused**: a lossless stage's full intake refuses an input (a Progress record ``refused``,
+  :mod:`services.refused`), and the lossless replay sends it again later, so the instance taking a
+  stream may take and finish inputs newer than one it refused (a smaller frame fitted in its
+  ``queue_bytes``; the copy sent again found the queue full, the next frame did not). Where the
+  record is of the instance taking the stream (its owner; to the owner, also the one it takes the
+  stream over from, which may not know it yet; to this instance, its own while it takes the
+  stream), nobody took that input: it is *unclaimed* until an instance finishes it or this one
+  takes it, and a handover here hands it over, or takes its copy sent again, however far below the
+  floor (the newest input finished or taken) it is. Until 2026-12-24 the floor covered it: the new
+  owner dropped it (parked, or sent again: ``done_elsewhere``), no record came, and the lossless
+  replay waited ``idle_timeout_s`` for it and failed. A refusal by another instance (each gets
+  every input, and a busy one refuses those of drones it does not own, which their owner takes)
+  says nothing of the owner: a handover skips those inputs as ever. Left: an input its taker
+  refused, then took (the copy sent again) and had not finished when the stream changed hands is
+  taken by the new owner too, counted ``duplicates``.
 
 An input is placed in its stream by its capture time, then its number: ``(stamp_ns, seq)``
 (:data:`Pos`), wherever "newer" or "the newest" is said here, in the views too. A drone's numbering
@@ -61,7 +76,7 @@ from common.limits import PARKED_BYTES
 from common.messages import MAX_STREAMS, MessageError, ShareView, decode
 from common.newest import NewestSet
 
-from .analyzer.assign import Assignment
+from .analyzer.assign import Assignment, owner
 
 __all__ = ["DroneShare"]
 
@@ -114,6 +129,11 @@ class DroneShare:
         # 18 MB an hour of a 30 fps stream.
         kept = max(4 * max(buffer, 1), MINE_KEPT)
         self.mine_done: dict[str, NewestSet[Pos]] = collections.defaultdict(lambda: NewestSet(kept))
+        # per stream: the inputs that the instance taking the stream refused (its full intake) and
+        # that nobody finished or this instance took since, the newest ``kept``: nobody took them,
+        # so a handover's floor does not cover them (:meth:`refused`)
+        self._kept = kept
+        self.unclaimed: dict[str, collections.OrderedDict[Pos, None]] = collections.defaultdict(collections.OrderedDict)
         # the newest ``buffer`` inputs per stream, ``max_bytes`` of payload over all of them: 16
         # frames of every drone not owned were bounded by the drones only (256 of them), 24 GiB of
         # raw 1080p frames
@@ -210,10 +230,15 @@ class DroneShare:
                 return False
         if self._active(stream):
             floor = self.floor.get(stream)
-            if floor is not None:
-                if pos <= floor or (pos in self.recent[stream] and pos not in self.mine_done[stream]):
-                    self.counters.inc(f"{self.name}.done_elsewhere")  # taken or finished by another
-                    return False
+            unclaimed = self.unclaimed.get(stream)
+            if unclaimed is not None and pos in unclaimed:  # refused by the one taking it: nobody took it
+                del unclaimed[pos]  # taken now: a copy that comes again is this instance's
+            elif floor is not None and (
+                pos <= floor or (pos in self.recent[stream] and pos not in self.mine_done[stream])
+            ):
+                self.counters.inc(f"{self.name}.done_elsewhere")  # taken or finished by another
+                return False
+            if floor is not None and pos > floor:
                 del self.floor[stream]  # inputs come in order: the handover is behind
             self.taken[stream] = max(pos, self.taken.pop(stream, NONE))  # (re)inserted last
             return True
@@ -287,6 +312,41 @@ class DroneShare:
         if pos > self.done.get(stream, NONE):
             self.done[stream] = pos
         self.recent[stream].append(pos)
+        if (unclaimed := self.unclaimed.get(stream)) is not None:
+            unclaimed.pop(pos, None)
+
+    def refused(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
+        """A Progress record ``refused``: ``instance``'s full intake refused input ``seq``, stamped
+        ``stamp_ns``, of ``stream``. Where ``instance`` is the one taking the stream (this one while
+        it processes the stream; another: the stream's owner, or, where this one owns it, the one
+        that would own it without this one: the instance it takes the stream over from), nobody took
+        that input, and a handover's floor does not cover it (:meth:`accept`, :meth:`_changing`)
+        until an instance finishes it or this one takes it. A refusal by another instance is
+        nothing to the stream's owner, which takes the input: a handover skips it as ever."""
+        if not self.enabled:
+            return
+        pos = (stamp_ns, seq)
+        drone = self.drone_of_stream.get(stream) or stream.partition("/")[0]
+        self._streams_of[drone].add(stream)
+        if pos in self.recent.get(stream, ()):  # a copy of an input finished (sent again meanwhile)
+            return
+        if not self._taking(instance, drone):
+            return
+        unclaimed = self.unclaimed[stream]
+        unclaimed[pos] = None
+        unclaimed.move_to_end(pos)
+        if len(unclaimed) > self._kept:
+            unclaimed.popitem(last=False)
+
+    def _taking(self, instance: str, drone: str) -> bool:
+        """Whether ``instance`` is, as far as this one sees, the one taking the inputs of ``drone``."""
+        if instance == self.me:
+            return self.assignment.mine(drone) and self.cleared()
+        first = self.assignment.owner(drone)
+        if instance == first:
+            return True
+        # this one owns it, and may not be taking it yet: the one it takes the drone over from
+        return first == self.me and instance == owner(drone, self.assignment.live - {self.me})
 
     def forget(self, drone: str) -> None:
         """Drop every stream of ``drone``: what any instance finished of it, what this one took,
@@ -297,6 +357,7 @@ class DroneShare:
             self.done.pop(stream, None)
             self.recent.pop(stream, None)
             self.mine_done.pop(stream, None)
+            self.unclaimed.pop(stream, None)
             self.handed.pop(stream, None)
             self.drone_of_stream.pop(stream, None)
             self.taken.pop(stream, None)
@@ -321,13 +382,15 @@ class DroneShare:
         for stream in self.drone_of_stream:
             if stream in before or not self._active(stream):
                 continue
-            # newer than what any instance finished, and than what any other live one took
+            # newer than what any instance finished, and than what any other live one took, or
+            # refused by the one taking it (nobody took it)
             others = [v.taken.get(stream, NONE) for i, v in self.views.items() if i in self.assignment.live]
             last = max([self.done.get(stream, NONE), *others])
             self.floor[stream] = last
             if not self.parked.get(stream):
                 continue
-            taken = [(p.pos, p.item) for p in self._unpark_all(stream) if p.pos > last]
+            unclaimed = self.unclaimed.get(stream, collections.OrderedDict())
+            taken = [(p.pos, p.item) for p in self._unpark_all(stream) if p.pos > last or p.pos in unclaimed]
             for pos, item in taken:
                 self.handed[stream].add(pos)
                 self._reinject(item)

@@ -42,6 +42,7 @@ from common.counters import Counters
 from common.keys import KeyExprError
 from common.limits import MAX_DRONES, NameLimit
 from common.messages import (
+    REFUSED,
     CameraInfo,
     Frame,
     Gps,
@@ -189,13 +190,17 @@ class Analyzer:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        if not p.final:  # an instance's intake refused the frame: nobody finished it
+        if not p.final and p.status != REFUSED:  # a room notice: nothing about the frame
             return
         # a record of this instance takes no place: the input it answers took one (an evicted
         # drone's late record took it back)
         kept = p.drone in self.drones if p.instance == self.share.me else self.drones.admit(p.drone, "progress")
-        if kept:
+        if not kept:
+            return
+        if p.final:
             self.share.finished(p.drone, p.seq, p.stamp_ns, p.instance)
+        else:  # an instance's intake refused the frame: nobody finished it, and maybe nobody took it
+            self.share.refused(p.drone, p.seq, p.stamp_ns, p.instance)
 
     def _forget(self, drone: str) -> None:
         """Drop what the analyzer holds of ``drone``, a drone it keeps no state for (idle for

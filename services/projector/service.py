@@ -33,6 +33,7 @@ from common.counters import Counters
 from common.keys import KeyExprError, Keys
 from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
 from common.messages import (
+    REFUSED,
     CameraInfo,
     GeoPolygon,
     Gps,
@@ -195,7 +196,7 @@ class Projector:
         except MessageError as err:
             self.counters.inc(f"progress.dropped.{err.reason}")
             return
-        if not p.final:  # an instance's intake refused the heatmap: nobody finished it
+        if not p.final and p.status != REFUSED:  # a room notice: nothing about the heatmap
             return
         # a record of this instance, or of a drone evicted, takes no place: the input it answers took
         # one, or the drone went quiet (an evicted drone's dropped heatmaps' records took it back,
@@ -204,8 +205,12 @@ class Projector:
             kept = p.drone in self.drones and p.label in self.labels
         else:
             kept = admit_all("progress", (self.drones, p.drone), (self.labels, p.label))
-        if kept:
+        if not kept:
+            return
+        if p.final:
             self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
+        else:  # an instance's intake refused the heatmap: nobody finished it, and maybe nobody took it
+            self.share.refused(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
 
     def _evict(self, drone: str) -> None:
         """Forget ``drone`` (idle for ``drone_idle_s``: its place goes to a new drone): its heatmaps

@@ -435,3 +435,129 @@ def test_a_drone_forgotten_leaves_no_stream_and_its_parked_inputs_are_counted() 
     assert sorted((t.key, int.from_bytes(t.payload[:4], "big")) for t in taken) == sorted(
         [(KEYS.frame(gone), 3)] + [(KEYS.frame(kept), s) for s in range(3)]
     )
+
+
+# -- an input refused by the instance taking its stream (its full intake): nobody took it, whatever
+# that instance took or finished after it. Until 2026-12-24 a handover's floor (the newest input
+# any instance finished or took) covered it: the heir dropped its parked copy, or the copy sent again
+# (done_elsewhere), no record came, and the lossless replay waited for it and failed
+
+
+def _of(taken: list[Delivery]) -> list[int]:
+    return [int.from_bytes(t.payload, "big") for t in taken]
+
+
+def test_the_heir_takes_a_parked_input_its_old_owner_refused_below_the_newest_it_finished() -> None:
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("a", "b")
+    share._on_view(_view("a", ["a", "b"]))
+    for seq in range(5):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.refused(drone, 1, _ns(1), "a")  # a's intake refused 1 and took 2 (a smaller frame) ...
+    share.refused(drone, 3, _ns(3), "a")  # ... and 3, which it took again once sent again
+    for seq in (0, 2, 3):
+        share.finished(drone, seq, _ns(seq), "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)  # the floor: 3
+    assert _of(taken) == [1, 4]
+    assert share.accept(drone, drone, 1, _ns(1), taken[0])
+    assert not share.accept(drone, drone, 1, _ns(1), _item(drone, 1))  # a copy sent again: taken already
+    assert share.accept(drone, drone, 4, _ns(4), taken[1])
+    assert share.counters.get("frames.done_elsewhere") == 1
+
+
+def test_an_input_its_old_owner_refused_that_comes_again_after_the_handover_is_taken_once() -> None:
+    """The heir never parked it (its own intake refused it too, as an instance not taking the drone:
+    nothing to the floor): the copy the replay sends again, at or below the floor, is taken."""
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("a", "b")
+    share._on_view(_view("a", ["a", "b"]))
+    for seq in (0, 2):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.refused(drone, 1, _ns(1), "b")
+    share.refused(drone, 1, _ns(1), "a")
+    share.finished(drone, 0, _ns(0), "a")
+    share.finished(drone, 2, _ns(2), "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert taken == []
+    assert share.accept(drone, drone, 1, _ns(1), _item(drone, 1))
+    assert not share.accept(drone, drone, 1, _ns(1), _item(drone, 1))  # sent again twice: once is enough
+    assert share.accept(drone, drone, 3, _ns(3), _item(drone, 3))
+
+
+def test_a_newcomer_takes_what_the_old_owner_refused_below_what_its_view_says_it_took() -> None:
+    """b wins the drone from a; a refused 1 (before it knew b) and took 2: its view says 2, and 1
+    is handed over with 3."""
+    share, taken, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    for seq in range(4):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.refused(drone, 1, _ns(1), "a")  # a holds it for b's sake: the one b takes it over from
+    share._on_view(_view("a", ["a", "b"], {drone: 2}))
+    assert _of(taken) == [1, 3]
+    assert not share.accept(drone, drone, 2, _ns(2), _item(drone, 2))  # a took 2
+    assert all(share.accept(drone, drone, s, _ns(s), t) for s, t in zip((1, 3), taken, strict=True))
+
+
+def test_an_owner_takes_its_own_refused_input_parked_while_a_newcomers_view_had_not_named_it() -> None:
+    """a keeps its drone when c joins, but holds it until c's view names a; the copy of an input it
+    refused, sent again meanwhile, is parked, and the floor when a goes on is above it (a finished
+    2; c's view says it took up to 3)."""
+    share, taken, bus = _share("a", ["b"])
+    drone = next(f"d{i}" for i in range(1000) if owner(f"d{i}", ["a", "b", "c"]) == "a")
+    share._on_view(_view("b", ["a", "b"]))
+    assert share.accept(drone, drone, 0, _ns(0), _item(drone, 0))
+    share.refused(drone, 1, _ns(1), "a")  # its own intake, while it takes the drone
+    assert share.accept(drone, drone, 2, _ns(2), _item(drone, 2))
+    share.finished(drone, 0, _ns(0), "a")
+    share.finished(drone, 2, _ns(2), "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "c"), True)
+    assert not share.accept(drone, drone, 1, _ns(1), _item(drone, 1))  # held
+    share._on_view(_view("b", ["a", "b", "c"]))
+    share._on_view(_view("c", ["a", "b", "c"], {drone: 3}))
+    assert _of(taken) == [1] and share.accept(drone, drone, 1, _ns(1), taken[0])
+    assert share.counters.get("frames.duplicates") == 0
+
+
+def test_a_refusal_by_an_instance_not_taking_the_input_does_not_hand_it_over_twice() -> None:
+    """Every instance gets every input, and a busy one refuses those of drones it does not own,
+    which their owner takes: such a refusal (c's, or b's own while a owned the drone) says nothing of
+    the owner, and a refusal that comes after the input was finished (a copy sent again) nothing."""
+    share, taken, bus = _share("b", ["a", "c"])
+    drone = next(f"d{i}" for i in range(1000) if owner(f"d{i}", ["a", "b", "c"]) == "a"
+                 and owner(f"d{i}", ["b", "c"]) == "b")  # fmt: skip
+    share._on_view(_view("a", ["a", "b", "c"]))
+    share._on_view(_view("c", ["a", "b", "c"]))
+    for seq in range(4):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.refused(drone, 1, _ns(1), "c")
+    share.refused(drone, 2, _ns(2), "b")
+    share.finished(drone, 0, _ns(0), "a")
+    share.finished(drone, 3, _ns(3), "a")
+    share.refused(drone, 0, _ns(0), "a")  # a copy of 0 sent again, refused: 0 is done
+    share._on_view(_view("a", ["a", "b", "c"], {drone: 3}))  # a took 1 and 2 (and finishes them)
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert taken == []
+    assert not any(share.accept(drone, drone, s, _ns(s), _item(drone, s)) for s in range(3))
+    assert share.counters.get("frames.done_elsewhere") == 3
+
+
+def test_the_analyzer_and_the_projector_tell_their_share_of_a_refused_input_not_of_a_room_notice() -> None:
+    from common.messages import REFUSED, ROOM, Progress
+    from services.analyzer.service import Analyzer
+    from services.analyzer.settings import AnalyzerSettings
+    from services.projector.service import Projector
+    from services.projector.settings import ProjectorSettings
+
+    services: list[tuple[Any, str, str]] = [
+        (Analyzer(AnalyzerSettings()), "analyzer", ""), (Projector(ProjectorSettings()), "projector", "crowd")
+    ]  # fmt: skip
+    for service, stage, label in services:
+        share, _, _ = _share("b", ["a"])
+        service.share = share
+        drone = _drone_of("a", "b")
+        stream = f"{drone}/{label}" if label else drone
+        for status, seq in ((REFUSED, 1), (ROOM, 2)):
+            p = Progress(drone=drone, seq=seq, stamp_ns=_ns(seq), stage=stage, label=label, status=status,
+                         instance="a", arrive_ns=1, done_ns=2)  # fmt: skip
+            service._on_progress(Delivery(KEYS.progress(drone, stage), encode(p), 0))
+        assert list(share.unclaimed[stream]) == [(_ns(1), 1)], (stage, share.unclaimed)
