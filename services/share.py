@@ -43,6 +43,11 @@ numbers passed the old ones. Within one numbering stamps grow with the numbers, 
 the same as by number. A stream whose stamps go back (another flight replayed under the same
 drone id, recorded earlier) is still taken as older at a handover.
 
+An input is parked once: a copy that comes again (the lossless replay sends a refused frame
+again to every instance, and every unfinished one when a service restarts) is not parked again;
+until 2026-12-24 a handover below it handed both copies over, the first one taken ended the
+handover, and the second was processed again.
+
 What is parked is bounded twice: the newest ``buffer`` inputs per stream (``parked_dropped``
 counts what that pushes out), and ``max_bytes`` of payload over every stream together: past it the
 input parked first, over every stream this instance does not own, goes
@@ -255,6 +260,8 @@ class DroneShare:
 
     def _park(self, stream: str, pos: Pos, item: Delivery) -> None:
         parked = self.parked[stream]
+        if any(p.pos == pos for p in parked):  # a copy sent again (refused, a service restarted): one is enough
+            return
         if len(parked) >= self.buffer:
             self._unpark_oldest(stream)
             self.counters.inc(f"{self.name}.parked_dropped")  # the oldest goes: a handover will miss it

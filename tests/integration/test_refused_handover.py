@@ -195,4 +195,5 @@ def test_a_frame_the_old_owner_refused_and_that_went_again_is_analyzed_by_the_he
     finals = sorted((p.seq, p.instance) for p in records if p.final)
     assert finals == [(0, OLD), (1, HEIR), (2, OLD)], records
     assert all(p.ok for p in records if p.final), records
-    assert heir["frames.processed"] == 1 and "frames.duplicates" not in heir, heir
+    # one copy handed over (the one sent again, parked too, is not handed over again)
+    assert heir["frames.processed"] == heir["frames.handed_over"] == 1 and "frames.duplicates" not in heir, heir

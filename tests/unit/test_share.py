@@ -561,3 +561,19 @@ def test_the_analyzer_and_the_projector_tell_their_share_of_a_refused_input_not_
                          instance="a", arrive_ns=1, done_ns=2)  # fmt: skip
             service._on_progress(Delivery(KEYS.progress(drone, stage), encode(p), 0))
         assert list(share.unclaimed[stream]) == [(_ns(1), 1)], (stage, share.unclaimed)
+
+
+def test_an_input_parked_twice_is_handed_over_once() -> None:
+    """The lossless replay sends a refused frame again to every instance: the heir has it parked
+    twice. Until 2026-12-24 a handover below it handed both copies over, and the heir analyzed it twice
+    (the first one taken ends the handover: the second was taken as a new input)."""
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("a", "b")
+    share._on_view(_view("a", ["a", "b"]))
+    for seq in (0, 1, 2, 1):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.refused(drone, 1, _ns(1), "a")
+    share.finished(drone, 0, _ns(0), "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert _of(taken) == [1, 2] and share.counters.get("frames.handed_over") == 2
+    assert all(share.accept(drone, drone, s, _ns(s), t) for s, t in zip((1, 2), taken, strict=True))
