@@ -51,7 +51,8 @@ from .files import write_atomic
 from .geodesy import GeoOrigin, HeightRef
 from .telemetry import Clock, Track, read_track
 from .telemetry.sync import clock_offset_ns
-from .voxels import VoxelGrid, flat_ground, heightmap_ground, load_npz, read_bt, save_npz
+from .voxels import VoxelError, VoxelGrid, flat_ground, heightmap_ground, load_npz, read_bt, save_npz
+from .voxels.io import NPZ_ERRORS, check_npz
 
 __all__ = ["BUNDLE_VERSION", "MakeOptions", "VideoInfo", "make_bundle", "probe_video"]
 
@@ -383,6 +384,10 @@ def _read_heightmap(src: Path) -> tuple[F64, tuple[float, float], float] | None:
     """``heights``, ``origin_xy`` and ``cell_size`` of a heightmap ``.npz``; None for a semmap grid
     (``voxels``), which :func:`load_npz` reads; :class:`BundleError` naming the file and the field."""
     try:
+        check_npz(src)
+    except VoxelError as err:
+        raise BundleError(str(err)) from err
+    try:
         with np.load(src, allow_pickle=False) as z:
             keys = set(z.files)
             if "heights" not in keys:
@@ -397,10 +402,10 @@ def _read_heightmap(src: Path) -> tuple[F64, tuple[float, float], float] | None:
             heights = np.asarray(z["heights"], dtype=np.float64)
             origin_xy = np.asarray(z["origin_xy"], dtype=np.float64).reshape(-1)
             cell = np.asarray(z["cell_size"], dtype=np.float64).reshape(-1)
-    except (OSError, ValueError) as err:
+    except NPZ_ERRORS as err:
         if isinstance(err, BundleError):
             raise
-        msg = f"{src.name}: cannot read the .npz terrain: {err}"
+        msg = f"{src.name}: cannot read the .npz terrain: {type(err).__name__}: {err}"
         raise BundleError(msg) from err
     if heights.ndim != 2 or heights.size == 0:
         msg = f"{src.name}: heights must be a (ny, nx) array of metres, got shape {heights.shape}"

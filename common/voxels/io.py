@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import logging
 import math
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +25,7 @@ from . import _kernels as K
 from .errors import BtFormatError, VoxelError
 from .grid import OccupancyParams, VoxelGrid
 
-__all__ = ["load_npz", "read_bt", "save_npz", "write_bt"]
+__all__ = ["NPZ_ERRORS", "check_npz", "load_npz", "read_bt", "save_npz", "write_bt"]
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +34,10 @@ TREE_DEPTH = 16
 KEY_OFFSET = 32768
 _NPZ_VERSION = 1
 _FREE, _OCC, _INNER = 1, 2, 3
+#: What numpy raises reading a damaged .npz: a cut file (``BadZipFile``, ``EOFError``), a damaged
+#: member (``zlib.error``), a missing array (``KeyError``), a bad header (``ValueError``).
+NPZ_ERRORS = (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile, zlib.error)
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip's first member, or an empty zip
 
 
 # -- npz ------------------------------------------------------------------------------------------
@@ -55,10 +61,27 @@ def save_npz(grid: VoxelGrid, path: str | Path) -> None:
         )
 
 
-def load_npz(path: str | Path) -> VoxelGrid:
-    """Read a grid written by :func:`save_npz`."""
+def check_npz(path: str | Path) -> None:
+    """:class:`VoxelError` naming ``path`` if it is not a ``.npz`` archive (a zip file) at all: numpy
+    would take any other file for a pickle and say it holds "pickled (object) data"."""
     try:
-        with np.load(Path(path)) as z:
+        with Path(path).open("rb") as f:
+            head = f.read(4)
+    except OSError as err:
+        msg = f"could not read {path}: {err}"
+        raise VoxelError(msg) from err
+    if head not in _ZIP_MAGIC:
+        what = "it is empty" if not head else f"its first bytes are {head!r}"
+        msg = f"{path} is not a .npz file (a zip archive of numpy arrays): {what}"
+        raise VoxelError(msg)
+
+
+def load_npz(path: str | Path) -> VoxelGrid:
+    """Read a grid written by :func:`save_npz`; :class:`VoxelError` naming the file for one that is
+    not such a grid, cut short or damaged."""
+    check_npz(path)
+    try:
+        with np.load(Path(path), allow_pickle=False) as z:
             version = int(z["version"])
             if version != _NPZ_VERSION:
                 msg = f"{path}: unsupported grid file version {version} (expected {_NPZ_VERSION})"
@@ -66,10 +89,10 @@ def load_npz(path: str | Path) -> VoxelGrid:
             params = OccupancyParams(*(float(x) for x in z["params"]))
             grid = VoxelGrid(float(z["resolution"]), z["key_lower"], z["shape"], block=int(z["block"]), params=params)
             grid.set_values(z["voxels"].astype(np.int64), z["values"])
-    except (OSError, KeyError, ValueError) as err:
+    except NPZ_ERRORS as err:
         if isinstance(err, VoxelError):
             raise
-        msg = f"could not read grid file {path}: {err}"
+        msg = f"could not read grid file {path}: {type(err).__name__}: {err}"
         raise VoxelError(msg) from err
     return grid
 

@@ -249,6 +249,22 @@ def test_a_heightmap_npz_is_read_and_a_bad_one_is_named_with_its_field(tmp_path:
         assert not (tmp_path / name / "bundle.json").exists()
 
 
+def test_a_terrain_npz_that_is_cut_or_not_an_npz_is_named(tmp_path: Path) -> None:
+    """A cut .npz went up as a zipfile.BadZipFile traceback; a text file was said to hold "pickled
+    (object) data"."""
+    video, srt = _flight(tmp_path, frames=4)
+    good = tmp_path / "heights.npz"
+    np.savez(good, heights=np.full((81, 81), 3.0), origin_xy=np.array([-40.0, -40.0]), cell_size=1.0)
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[:300])
+    text = tmp_path / "text.npz"
+    text.write_text("heights\n")
+    for path, match in ((cut, "cut.npz: cannot read the .npz terrain: BadZipFile"), (text, "text.npz is not a .npz")):
+        with pytest.raises(BundleError, match=match):
+            make_bundle(_opts(tmp_path, video, srt, terrain=str(path), out=tmp_path / path.stem))
+        assert not (tmp_path / path.stem / "bundle.json").exists()
+
+
 def test_command_line_time_formats() -> None:
     assert parse_utc_offset("+03:00") == parse_utc_offset("3") == parse_utc_offset("10800") == 10800.0
     assert parse_utc_offset("UTC-5") == -18000.0

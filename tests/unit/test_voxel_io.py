@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.voxels import BtFormatError, VoxelGrid, load_npz, read_bt, save_npz, write_bt
+from common.voxels import BtFormatError, VoxelError, VoxelGrid, load_npz, read_bt, save_npz, write_bt
 from common.voxels.io import morton, unmorton
 
 
@@ -49,6 +49,36 @@ def test_npz_round_trip(tmp_path: Path) -> None:
     assert h.resolution == g.resolution
     np.testing.assert_array_equal(h.key_lower, g.key_lower)
     assert _state_set(h) == _state_set(g)
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        (b"", r"is not a \.npz file \(a zip archive of numpy arrays\): it is empty"),
+        (b"hello world\n", r"is not a \.npz file \(a zip archive of numpy arrays\): its first bytes are b'hell'"),
+        (b"\x89PNG\r\n\x1a\n", "is not a .npz file"),
+        ("cut", "could not read grid file .*: BadZipFile"),
+        ("no arrays", "could not read grid file .*: KeyError: 'version"),
+    ],
+)
+def test_a_file_that_is_not_a_grid_npz_is_named_with_what_is_wrong(
+    tmp_path: Path, content: bytes | str, says: str
+) -> None:
+    """An empty file (EOFError) and a cut one (zipfile.BadZipFile) went up as tracebacks through
+    `semmap bundle check`, `semmap bundle make --terrain` and the projector; any other file was
+    said to hold "pickled (object) data"."""
+    p = tmp_path / "terrain.npz"
+    if content == "cut":
+        save_npz(_random_grid(3), p)
+        p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    elif content == "no arrays":
+        np.savez(p, other=np.zeros(3))
+    else:
+        assert isinstance(content, bytes)
+        p.write_bytes(content)
+    with pytest.raises(VoxelError, match=says) as err:
+        load_npz(p)
+    assert str(p) in str(err.value)
 
 
 def test_bt_round_trip(tmp_path: Path) -> None:
