@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -71,13 +72,32 @@ def _kml_ring(text: str | None, path: Path) -> list[tuple[float, float]]:
     return pts
 
 
+def _checked(polys: list[Polygon], path: Path, where: str) -> list[Polygon]:
+    """``polys`` if every vertex is a finite WGS84 lon, lat (|lon| <= 180, |lat| <= 90), else a
+    :class:`ScoreError` naming ``path``, ``where`` (the feature or polygon) and the first bad vertex."""
+    for poly in polys:
+        for ring in (poly.exterior, *poly.interiors):
+            ll = np.asarray(ring.coords, dtype=np.float64)[:, :2]
+            bad = ~(np.isfinite(ll).all(axis=1) & (np.abs(ll[:, 0]) <= 180.0) & (np.abs(ll[:, 1]) <= 90.0))
+            if bad.any():
+                lon, lat = (float(v) for v in ll[int(np.argmax(bad))])
+                msg = (f"{path}: {where}: a vertex is not a WGS84 lon, lat within +-180, +-90 degrees: "
+                       f"lon {lon!r}, lat {lat!r}")  # fmt: skip
+                raise ScoreError(msg)
+    return polys
+
+
 def read_regions(path: str | Path) -> list[Polygon]:
-    """Polygons (lon, lat) of a GeoJSON (Feature, FeatureCollection or geometry) or a KML file."""
+    """Polygons (lon, lat) of a GeoJSON (Feature, FeatureCollection or geometry) or a KML file;
+    :class:`ScoreError` naming the file (and the feature or polygon) for anything else."""
     p = Path(path)
     try:
         text = p.read_text()
     except OSError as err:
         msg = f"could not read {p}: {err}"
+        raise ScoreError(msg) from err
+    except UnicodeDecodeError as err:
+        msg = f"{p}: not a text file (GeoJSON or KML): {err}"
         raise ScoreError(msg) from err
     if p.suffix.lower() == ".kml" or text.lstrip().startswith("<"):
         try:
@@ -86,7 +106,7 @@ def read_regions(path: str | Path) -> list[Polygon]:
             msg = f"{p}: not valid KML: {err}"
             raise ScoreError(msg) from err
         out = []
-        for poly in root.iter(f"{KML_NS}Polygon"):
+        for i, poly in enumerate(root.iter(f"{KML_NS}Polygon")):
             outer = poly.find(f"{KML_NS}outerBoundaryIs/{KML_NS}LinearRing/{KML_NS}coordinates")
             if outer is None:
                 msg = f"{p}: a Polygon without outerBoundaryIs/LinearRing/coordinates"
@@ -95,7 +115,14 @@ def read_regions(path: str | Path) -> list[Polygon]:
                 _kml_ring(h.text, p)
                 for h in poly.findall(f"{KML_NS}innerBoundaryIs/{KML_NS}LinearRing/{KML_NS}coordinates")
             ]
-            out.append(Polygon(_kml_ring(outer.text, p), holes))
+            try:
+                with warnings.catch_warnings():  # shapely warns of a NaN coordinate: _checked names it
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    polygon = Polygon(_kml_ring(outer.text, p), holes)
+            except ValueError as err:  # shapely: "A linearring requires at least 4 coordinates."
+                msg = f"{p}: Polygon {i}: bad ring: {err}"
+                raise ScoreError(msg) from err
+            out += _checked([polygon], p, f"Polygon {i}")
         return out
     try:
         doc = json.loads(text)
@@ -124,10 +151,13 @@ def read_regions(path: str | Path) -> list[Polygon]:
             msg = f"{p}: feature {i}: not a GeoJSON geometry (got {got})"
             raise ScoreError(msg)
         try:
-            out += _polys(shape(geom))
+            with warnings.catch_warnings():  # shapely warns of a NaN coordinate: _checked names it
+                warnings.simplefilter("ignore", RuntimeWarning)
+                polys = _polys(shape(geom))
         except (ValueError, TypeError, AttributeError) as err:
             msg = f"{p}: feature {i}: bad geometry: {err}"
             raise ScoreError(msg) from err
+        out += _checked(polys, p, f"feature {i}")
     return out
 
 

@@ -145,3 +145,39 @@ def test_a_feature_without_a_geometry_object_is_named(tmp_path: Path) -> None:
     (tmp_path / "g.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": {"a": 1}}))
     with pytest.raises(ScoreError, match="g.geojson: 'features' must be a list, got dict"):
         read_regions(tmp_path / "g.geojson")
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "says"),
+    [
+        ("map.png", b"\x89PNG\r\n\x1a\n\x00\x00", r"map.png: not a text file \(GeoJSON or KML\)"),
+        ("short.kml", b'<kml xmlns="http://www.opengis.net/kml/2.2"><Polygon><outerBoundaryIs><LinearRing>'
+         b"<coordinates>1,2 3,4</coordinates></LinearRing></outerBoundaryIs></Polygon></kml>",
+         "short.kml: Polygon 0: bad ring: A linearring requires at least 4 coordinates"),
+        ("nan.geojson", b'{"type": "Polygon", "coordinates": [[[0, 0], [NaN, 1], [1, 0], [0, 0]]]}',
+         "nan.geojson: feature 0: a vertex is not a WGS84 lon, lat within .*: lon nan, lat 1.0"),
+        ("lat.geojson", b'{"type": "Polygon", "coordinates": [[[0, 0], [0, 100], [1, 0], [0, 0]]]}',
+         "lat.geojson: feature 0: a vertex is not a WGS84 lon, lat within .*: lon 0.0, lat 100.0"),
+        ("lon.kml", b'<kml xmlns="http://www.opengis.net/kml/2.2"><Polygon><outerBoundaryIs><LinearRing>'
+         b"<coordinates>0,0 1,1 200,0 0,0</coordinates></LinearRing></outerBoundaryIs></Polygon></kml>",
+         "lon.kml: Polygon 0: a vertex is not a WGS84 lon, lat within .*: lon 200.0, lat 0.0"),
+    ],
+)  # fmt: skip
+def test_a_region_file_that_cannot_be_regions_is_named_with_what_is_wrong(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, content: bytes, says: str
+) -> None:
+    """`semmap score` (and `semmap bundle check`, `semmap process` on a bundle's truth) said only
+    "'utf-8' codec can't decode byte 0x89", "A linearring requires at least 4 coordinates." or
+    "lat must be within [-90, 90] degrees, got np.float64(100.0)", without the file."""
+    from services.cli import main
+
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(ScoreError, match=says):
+        read_regions(tmp_path / name)
+    truth = tmp_path / "t.geojson"
+    truth.write_text(json.dumps({"type": "Feature", "properties": {}, "geometry": mapping(_geo(_square(0, 0, 20)))}))
+    for argv in (["--truth", str(tmp_path / name), "--pred", str(truth)], ["--truth", str(truth), "--pred",
+                                                                         str(tmp_path / name)]):  # fmt: skip
+        assert main(["score", *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"semmap score: {tmp_path / name}: ") and err.count("\n") == 1, err
