@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .geodesy import GeoOrigin
+from .keys import KeyExprError, check_name
 
 __all__ = ["Bundle", "BundleError", "CameraSpec", "load_bundle", "read_frames"]
 
@@ -90,6 +91,27 @@ def _number(meta: dict[str, Any], key: str, where: Path, *, positive: bool = Fal
     return float(value)
 
 
+def _table(meta: dict[str, Any], key: str, where: Path) -> dict[str, Any]:
+    """``meta[key]``, a JSON object, or ``{}`` where it is absent or null."""
+    value = meta.get(key)
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        msg = f"bundle {where}: bundle.json's {key!r} must be an object, got {value!r:.60}"
+        raise BundleError(msg)
+    return value
+
+
+def _optional_number(value: Any, name: str, where: Path) -> float | None:
+    """``value`` (bundle.json's ``name``) as a finite float, None where it is null."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+        msg = f"bundle {where}: {name} must be a number, got {value!r}"
+        raise BundleError(msg)
+    return float(value)
+
+
 def _file(path: Path, name: Any, what: str, *, required: bool) -> Path | None:
     if not name:
         if required:
@@ -117,7 +139,7 @@ def load_bundle(path: str | Path) -> Bundle:
     except FileNotFoundError:
         msg = f"{root} is not a flight bundle: no bundle.json"
         raise BundleError(msg) from None
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         msg = f"bundle {root}: cannot read bundle.json: {err}"
         raise BundleError(msg) from err
     if not isinstance(meta, dict) or meta.get("format") != "semmap-bundle":
@@ -142,39 +164,61 @@ def load_bundle(path: str | Path) -> Bundle:
         msg = f"bundle {root}: bad camera {c!r}: {err}"
         raise BundleError(msg) from err
     tel = meta.get("telemetry") or {}
+    if not isinstance(tel, str | dict):
+        msg = f"bundle {root}: bundle.json's 'telemetry' must be a file name or an object, got {tel!r:.60}"
+        raise BundleError(msg)
     names = [tel] if isinstance(tel, str) else [tel.get(k) for k in ("csv", "srt", "log", "file") if tel.get(k)]
     telemetry = next((p for n in names if (p := _file(root, n, "telemetry", required=False)) is not None), None)
     if telemetry is None:
         msg = f"bundle {root}: no telemetry file (bundle.json names {names or 'none'})"
         raise BundleError(msg)
-    terrain_meta = meta.get("terrain") or {}
+    terrain_meta = _table(meta, "terrain", root)
     terrain = None
-    if isinstance(terrain_meta, dict):
-        for k in ("npz", "bt"):
-            if terrain_meta.get(k) and (p := _file(root, terrain_meta[k], "terrain", required=False)) is not None:
-                terrain = p
-                break
-    clock = meta.get("clock") or {}
-    flight = meta.get("flight") or {}
-    offset = clock.get("offset_s", flight.get("clock_offset_s", 0.0))
+    for k in ("npz", "bt"):
+        if terrain_meta.get(k) and (p := _file(root, terrain_meta[k], "terrain", required=False)) is not None:
+            terrain = p
+            break
+    clock = _table(meta, "clock", root)
+    flight = _table(meta, "flight", root)
+    if "offset_s" in clock:
+        offset = _optional_number(clock["offset_s"], "clock.offset_s", root)
+    else:
+        offset = _optional_number(flight.get("clock_offset_s"), "flight.clock_offset_s", root)
+    utc_offset = _optional_number(clock.get("utc_offset_s"), "clock.utc_offset_s", root)
+    drone = _need(meta, "drone", root)
+    try:
+        check_name("drone", drone)
+    except KeyExprError as err:
+        msg = f"bundle {root}: bundle.json's {err}"
+        raise BundleError(msg) from None
+    start_ns = _number(meta, "video_start_ns", root)
+    if not 0 <= start_ns < 2**63:  # int64 ns since the epoch, as every message stamps time
+        msg = (
+            f"bundle {root}: video_start_ns must be ns since the epoch (0 to 2**63 - 1), got {meta['video_start_ns']!r}"
+        )
+        raise BundleError(msg)
+    frames = _number(meta, "frames", root)
+    if frames < 0 or not frames.is_integer():
+        msg = f"bundle {root}: frames must be a whole number >= 0, got {meta['frames']!r}"
+        raise BundleError(msg)
     video = _file(root, _need(meta, "video", root), "video", required=True)
     assert video is not None
     return Bundle(
         path=root,
         meta=meta,
-        drone=str(_need(meta, "drone", root)),
+        drone=drone,
         origin=origin,
         camera=camera,
         fps=_number(meta, "fps", root, positive=True),
-        frames=int(_number(meta, "frames", root)),
-        video_start_ns=int(_number(meta, "video_start_ns", root)),
+        frames=int(frames),
+        video_start_ns=int(start_ns),
         video=video,
         telemetry=telemetry,
         terrain=terrain,
         truth=_file(root, meta.get("truth"), "truth", required=False),
         overview=_file(root, meta.get("overview"), "overview", required=False),
-        clock_offset_s=float(offset),
-        utc_offset_s=None if clock.get("utc_offset_s") is None else float(clock["utc_offset_s"]),
+        clock_offset_s=offset or 0.0,
+        utc_offset_s=utc_offset,
     )
 
 

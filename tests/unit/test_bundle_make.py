@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -339,6 +340,59 @@ def test_bundle_check_reads_the_truth_as_process_scores_it(tmp_path: Path) -> No
     rep = check_bundle(tmp_path / "bundle")
     errors = [f.text for f in rep.findings if f.part == "truth" and f.level == "error"]
     assert not rep.ok and errors and "truth.geojson: not a GeoJSON FeatureCollection" in errors[0], rep.format()
+
+
+@pytest.fixture(scope="module")
+def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("made")
+    video, srt = _flight(tmp, frames=4)
+    make_bundle(_opts(tmp, video, srt))
+    return tmp / "bundle"
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "says"),
+    [
+        ("clock", 5, "bundle.json's 'clock' must be an object, got 5"),
+        ("flight", [1], r"bundle.json's 'flight' must be an object, got \[1\]"),
+        ("terrain", ["terrain.npz"], r"bundle.json's 'terrain' must be an object, got \['terrain.npz'\]"),
+        ("telemetry", 7, "bundle.json's 'telemetry' must be a file name or an object, got 7"),
+        ("clock", {"offset_s": "abc"}, "clock.offset_s must be a number, got 'abc'"),
+        ("clock", {"utc_offset_s": "x"}, "clock.utc_offset_s must be a number, got 'x'"),
+        ("video_start_ns", 1e30, r"video_start_ns must be ns since the epoch \(0 to 2\*\*63 - 1\), got 1e\+30"),
+        ("video_start_ns", -1, "video_start_ns must be ns since the epoch .*, got -1"),
+        ("frames", 2.5, "frames must be a whole number >= 0, got 2.5"),
+        ("drone", "a/b", r"bundle.json's drone must match \[A-Za-z0-9_-\]\+ .*, got 'a/b'"),
+        ("drone", 7, "bundle.json's drone must match .*, got 7"),
+    ],
+)
+def test_a_bundle_json_field_of_the_wrong_kind_is_named_with_its_value(
+    made_bundle: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], field: str, value: object, says: str
+) -> None:
+    """`semmap bundle check` (and `process`, the projector's --bundle) went up as an AttributeError
+    traceback for a 'clock', 'flight' or 'telemetry' that was no object, as an OverflowError for a
+    video_start_ns beyond the clock, said "could not convert string to float: 'abc'" for a clock
+    offset, and took a drone id no key can hold, a negative start and 2.5 frames."""
+    from services.cli import main
+
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    meta = json.loads((bundle / "bundle.json").read_text())
+    (bundle / "bundle.json").write_text(json.dumps({**meta, field: value}))
+    with pytest.raises(BundleError, match=f"bundle {bundle}: {says}"):
+        load_bundle(bundle)
+    assert main(["bundle", "check", str(bundle)]) == 1
+    out = capsys.readouterr().out
+    assert re.search(f"ERROR   bundle: bundle {bundle}: {says}", out), out
+
+
+def test_a_bundle_json_that_is_not_text_is_named(made_bundle: Path, tmp_path: Path) -> None:
+    """It said only "'utf-8' codec can't decode byte 0x89 in position 0", not which file."""
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    (bundle / "bundle.json").write_bytes(b"\x89PNG\r\n\x1a\n")
+    with pytest.raises(BundleError, match=f"bundle {bundle}: cannot read bundle.json: 'utf-8' codec"):
+        load_bundle(bundle)
 
 
 def test_bundle_check_says_a_folder_that_is_not_there(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
