@@ -91,6 +91,16 @@ class ProcessOptions:
     groundstation: bool = True
     env: dict[str, str] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        """Refused here, before any service starts: ``--analyzers 0`` left the replays waiting for an
+        analyzer that never came, ``--clock-offset nan`` was refused by each service only once up."""
+        if isinstance(self.analyzers, bool) or not isinstance(self.analyzers, int) or self.analyzers < 1:
+            msg = f"analyzers (--analyzers) must be a whole number >= 1, got {self.analyzers!r}"
+            raise ValueError(msg)
+        if self.clock_offset_s is not None and not math.isfinite(self.clock_offset_s):
+            msg = f"clock_offset_s (--clock-offset) must be a finite number of seconds, got {self.clock_offset_s!r}"
+            raise ValueError(msg)
+
 
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -179,6 +189,11 @@ async def watch(top: Topology, waiter: asyncio.Future[Any] | asyncio.Task[Any], 
             return waiter.result()
         dead = top.dead()
         waiter.cancel()
+        # its clean-up runs now, while the bus it waits on is open: cancelled after the bus closed,
+        # a liveliness wait undeclared its subscriber twice ("Task exception was never retrieved")
+        await asyncio.wait({waiter})
+        if not waiter.cancelled():
+            waiter.exception()  # read: the dead service is the news, not how the wait ended
         names = ", ".join(f"{p.name} (exit {p.proc.returncode})" for p in dead)
         tails = "\n".join(f"--- {p.name}:\n{p.tail()}" for p in dead)
         msg = f"{names} stopped while {what}:\n{tails}"
