@@ -26,6 +26,7 @@ from tqdm import tqdm
 from common.camera import NOMINAL_SENSOR_ASPECT, Camera, gimbal_to_cam2world
 from common.files import atomic_path, write_atomic
 from common.geopolygons import enu_to_lonlat
+from common.keys import check_name
 from common.voxels import heightmap_ground, save_npz, write_bt
 
 from .flight import FlightPlan, Telemetry, cover_frames, fly, frame_times, sample_telemetry
@@ -177,6 +178,27 @@ def write_srt(tel: Telemetry, fps: float, n_frames: int, focal35: float, geoid_n
     write_atomic(path, "\n".join(lines))
 
 
+#: The longest side of a simulated frame, px (8K is 7680): the renderer holds a few int64 planes of
+#: the frame (a height of 1e8 px asked 238 GiB of one)
+MAX_SIDE_PX = 8192
+
+
+def _check_request(frames: int, width: int, height: int, seed: int, drone: str) -> None:
+    """ValueError naming the argument and its value for a request :func:`simulate` cannot render,
+    before anything is written."""
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
+        msg = f"frames must be a whole number >= 0, got {frames!r}"
+        raise ValueError(msg)
+    for name, side in (("width", width), ("height", height)):
+        if isinstance(side, bool) or not isinstance(side, int) or not 1 <= side <= MAX_SIDE_PX:
+            msg = f"{name} must be a whole number of pixels within 1-{MAX_SIDE_PX}, got {side!r}"
+            raise ValueError(msg)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        msg = f"seed must be a whole number >= 0, got {seed!r}"
+        raise ValueError(msg)
+    check_name("drone", drone)
+
+
 def simulate(
     out: Path,
     *,
@@ -196,6 +218,7 @@ def simulate(
 
     t0 = time.perf_counter()
     plan = plan or FlightPlan(pattern="orbit" if scene_name == "festival" else "lawnmower")
+    _check_request(frames, width, height, seed, drone)
     if frames == 0 and plan.pattern != "cover":
         msg = f"frames=0 (as many as the flight takes) needs the cover pattern, got pattern={plan.pattern!r}"
         raise ValueError(msg)

@@ -7,6 +7,7 @@ offset between the telemetry clock and the video clock, as real logs have.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -17,6 +18,9 @@ from .scene import Scene
 __all__ = ["FlightPlan", "Telemetry", "Trajectory", "cover_frames", "fly", "frame_times", "sample_telemetry"]
 
 F64 = NDArray[np.float64]
+#: The telemetry clock's offset from the video clock a plan may have, s: a day (1e300 s overflowed
+#: the int64 ns stamps into garbage; real offsets are fractions of a second to seconds).
+MAX_CLOCK_OFFSET_S = 86_400.0
 
 
 @dataclass(frozen=True)
@@ -56,6 +60,26 @@ class FlightPlan:
             raise ValueError(msg)
         if not -90.0 <= self.pitch <= -30.0:
             msg = f"pitch must be within -90..-30 degrees, got {self.pitch!r}"
+            raise ValueError(msg)
+        # positive and finite: 0 fps divided by zero, inf fps hung, a negative speed flew backwards
+        for name in ("speed", "fps", "telemetry_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                msg = f"{name} must be a positive number, got {v!r}"
+                raise ValueError(msg)
+        # inf and NaN wrote NaN telemetry; (the flag of `semmap simulate` where its name differs)
+        for name, flag in (("gps_sigma_h", " (--gps-noise)"), ("gps_sigma_v", ""), ("angle_sigma", " (--angle-noise)")):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                msg = f"{name}{flag} must be a number >= 0, got {v!r}"
+                raise ValueError(msg)
+        if not math.isfinite(self.fixed_yaw):
+            msg = f"fixed_yaw must be a finite number of degrees, got {self.fixed_yaw!r}"
+            raise ValueError(msg)
+        off = self.clock_offset_s
+        if not (math.isfinite(off) and abs(off) <= MAX_CLOCK_OFFSET_S):
+            bound = f"+-{MAX_CLOCK_OFFSET_S:g}"
+            msg = f"clock_offset_s (--clock-offset) must be a number of seconds within {bound}, got {off!r}"
             raise ValueError(msg)
 
     def as_dict(self) -> dict[str, object]:

@@ -41,3 +41,35 @@ def test_process_refuses_bad_options_before_any_service_starts(
     assert err.startswith(f"semmap {command}: error: "), err
     assert re.search(says, err), err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [
+        (["--frames", "-1"], "frames must be a whole number >= 0, got -1"),  # wrote a bundle of -1 frames
+        (["--height", "100000000"], "height must be a whole number of pixels within 1-8192, got 100000000"),
+        (["--width", "0"], "width must be a whole number of pixels within 1-8192, got 0"),
+        (["--fps", "0"], "fps must be a positive number, got 0.0"),  # ZeroDivisionError
+        (["--fps", "inf"], "fps must be a positive number, got inf"),  # a hang
+        (["--fps", "nan"], "fps must be a positive number, got nan"),  # "arange: cannot compute length"
+        (["--speed", "-3"], "speed must be a positive number, got -3.0"),
+        (["--gps-noise", "nan"], r"gps_sigma_h \(--gps-noise\) must be a number >= 0, got nan"),
+        (["--gps-noise", "-1"], r"gps_sigma_h \(--gps-noise\) must be a number >= 0, got -1.0"),
+        (["--angle-noise", "inf"], r"angle_sigma \(--angle-noise\) must be a number >= 0, got inf"),  # NaN yaw
+        (["--clock-offset", "nan"], r"clock_offset_s \(--clock-offset\) must be .* within \+-86400, got nan"),
+        (["--clock-offset", "1e300"], r"clock_offset_s \(--clock-offset\) must be .*, got 1e\+300"),
+        (["--drone", "a/b"], r"drone must match \[A-Za-z0-9_-\]\+ .*, got 'a/b'"),  # a bundle no replay takes
+        (["--seed", "-1"], "seed must be a whole number >= 0, got -1"),  # "expected non-negative integer"
+    ],
+)
+def test_simulate_refuses_what_it_cannot_fly_or_render_before_writing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], says: str
+) -> None:
+    """Each of these was a traceback, a hang, numpy's words without the flag, or exit 0 with a
+    bundle of NaN telemetry, garbage stamps or an id the bus cannot carry."""
+    out = tmp_path / "out"
+    code, err = _run(["simulate", "--out", str(out), "--frames", "2", "--width", "96", "--height", "54", *flags],
+                     capsys)  # fmt: skip
+    assert code == 2
+    assert err.startswith("semmap simulate: error: ") and re.search(says, err), err
+    assert not out.exists()
