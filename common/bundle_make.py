@@ -36,9 +36,10 @@ import logging
 import math
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
@@ -49,10 +50,12 @@ from .camera import FULL_FRAME_DIAGONAL_MM, NOMINAL_SENSOR_ASPECT, Camera, senso
 from .cameras import find_camera
 from .files import write_atomic
 from .geodesy import GeoOrigin, HeightRef
+from .keys import KeyExprError, check_name
 from .telemetry import Clock, Track, read_track
 from .telemetry.sync import clock_offset_ns
 from .voxels import VoxelError, VoxelGrid, flat_ground, heightmap_ground, load_npz, read_bt, save_npz
 from .voxels.io import NPZ_ERRORS, check_npz
+from .voxels.terrain import check_columns
 
 __all__ = ["BUNDLE_VERSION", "MakeOptions", "VideoInfo", "make_bundle", "probe_video"]
 
@@ -60,6 +63,7 @@ log = logging.getLogger(__name__)
 
 BUNDLE_VERSION = 1
 F64 = NDArray[np.float64]
+T = TypeVar("T")
 _TERRAIN_Z_TOP = 1500.0  # metres above the take-off ground: the grid box reaches above any flight
 _MARGIN = (200.0, 1500.0)
 
@@ -308,17 +312,41 @@ def _extent(track: Track, hts: _Heights, opts: MakeOptions) -> tuple[tuple[float
     return (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
 
 
-def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: list[str]) -> dict[str, Any]:
-    """Write the terrain into ``out``; its ``bundle.json`` entry."""
+def _built(build: Callable[[], T], res: float, opts: MakeOptions) -> T:
+    """``build()``, or a :class:`BundleError` naming the flags that sized a grid it cannot make."""
+    try:
+        return build()
+    except (VoxelError, MemoryError) as err:
+        margin = f"--extent {opts.extent_m:g} m" if opts.extent_m is not None else "the default margin"
+        msg = f"the terrain at --resolution {res:g} m about the flight ({margin}) cannot be made: {err}"
+        raise BundleError(msg) from err
+
+
+def _saver(grid: VoxelGrid) -> Callable[[Path], None]:
+    return lambda out: save_npz(grid, out / "terrain.npz")
+
+
+def _copier(src: Path, name: str) -> Callable[[Path], None]:
+    def copy(out: Path) -> None:
+        shutil.copy2(src, out / name)
+
+    return copy
+
+
+def _terrain(
+    track: Track, hts: _Heights, opts: MakeOptions, notes: list[str]
+) -> tuple[dict[str, Any], Callable[[Path], None]]:
+    """The terrain's ``bundle.json`` entry and what writes it into a bundle folder: built or read
+    before anything is written, so a terrain that cannot be made leaves ``--out`` as it was."""
     spec = opts.terrain
     ground_z = hts.takeoff_h - hts.origin.h
     z_top = ground_z + _TERRAIN_Z_TOP
     if spec == "flat":
         res = opts.resolution_m or 1.0
         xr, yr = _extent(track, hts, opts)
-        grid = flat_ground(ground_z, xr, yr, res, z_top=z_top)
-        save_npz(grid, out / "terrain.npz")
-        return {"npz": "terrain.npz", "resolution": res, "frame": "enu", "kind": "flat", "ground_z": ground_z}
+        grid = _built(lambda: flat_ground(ground_z, xr, yr, res, z_top=z_top), res, opts)
+        meta = {"npz": "terrain.npz", "resolution": res, "frame": "enu", "kind": "flat", "ground_z": ground_z}
+        return meta, _saver(grid)
     src = Path(spec)
     if not src.is_file():
         msg = f"--terrain {spec!r}: neither 'flat' nor an existing file"
@@ -330,9 +358,9 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
         res = opts.resolution_m or 1.0
         dem = read_geotiff(src, vertical=opts.dem_vertical)
         xr, yr = _extent(track, hts, opts)
+        _built(lambda: check_columns(xr, yr, res), res, opts)  # the heights' arrays are as big
         z, xy0 = dem_heightmap(dem, hts.origin, xr, yr, res)
-        grid = heightmap_ground(z, xy0, res, res, z_top=float(z.max()) + _TERRAIN_Z_TOP)
-        save_npz(grid, out / "terrain.npz")
+        grid = _built(lambda: heightmap_ground(z, xy0, res, res, z_top=float(z.max()) + _TERRAIN_Z_TOP), res, opts)
         k = hts.first_fix
         first = _fixes_enu(track, hts)[0]
         dem_z = float(z[int(round((first[1] - xy0[1]) / res)), int(round((first[0] - xy0[0]) / res))])
@@ -342,7 +370,7 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
                 "take-off height the telemetry gives: check --geoid-n and the telemetry's heights "
                 "(DJI abs_alt is often wrong)"
             )
-        return {
+        meta = {
             "npz": "terrain.npz",
             "resolution": res,
             "frame": "enu",
@@ -352,6 +380,7 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
             "dem_vertical": dem.vertical,
             "dem_z_at_first_fix": dem_z,
         }
+        return meta, _saver(grid)
     if opts.origin is None:
         notes.append(
             f"{src.name} is in a local frame and no --origin was given: assumed ENU about the first fix's "
@@ -360,22 +389,20 @@ def _terrain(track: Track, hts: _Heights, opts: MakeOptions, out: Path, notes: l
     given = {"origin_given": opts.origin is not None}  # bundle check warns when not
     if suffix == ".bt":
         grid = read_bt(src, keep_free=False)
-        shutil.copy2(src, out / "terrain.bt")
         return {"bt": "terrain.bt", "resolution": grid.resolution, "frame": "enu", "kind": "bt", "source": str(src),
-                **given}  # fmt: skip
+                **given}, _copier(src, "terrain.bt")  # fmt: skip
     if suffix == ".npz":
         hm = _read_heightmap(src)
         if hm is not None:
             heights, (ox, oy), cell = hm
             res = opts.resolution_m or min(cell, 1.0)
-            grid = heightmap_ground(heights, (ox, oy), cell, res, z_top=float(heights.max()) + _TERRAIN_Z_TOP)
-            save_npz(grid, out / "terrain.npz")
+            top = float(heights.max()) + _TERRAIN_Z_TOP
+            grid = _built(lambda: heightmap_ground(heights, (ox, oy), cell, res, z_top=top), res, opts)
             return {"npz": "terrain.npz", "resolution": res, "frame": "enu", "kind": "heightmap", "source": str(src),
-                    **given}  # fmt: skip
+                    **given}, _saver(grid)  # fmt: skip
         grid = load_npz(src)
-        shutil.copy2(src, out / "terrain.npz")
         return {"npz": "terrain.npz", "resolution": grid.resolution, "frame": "enu", "kind": "grid", "source": str(src),
-                **given}  # fmt: skip
+                **given}, _copier(src, "terrain.npz")  # fmt: skip
     msg = f"--terrain {src.name}: unknown terrain type (flat, .tif DEM, .bt, .npz)"
     raise BundleError(msg)
 
@@ -526,16 +553,56 @@ def _telemetry_key(track: Track) -> str:
     return {"dji_srt": "srt", "generic_csv": "csv"}.get(track.format.value, "log")
 
 
-def make_bundle(opts: MakeOptions) -> dict[str, Any]:
-    """Write the bundle of ``opts`` into ``opts.out``; its ``bundle.json`` content."""
-    out = opts.out
-    if (out / "bundle.json").exists() and not opts.force:
-        msg = f"{out} already holds a bundle (bundle.json); pass --force to replace it"
+def _check_options(opts: MakeOptions) -> None:
+    """:class:`BundleError` naming the flag and its value for an option no bundle can have, before
+    any input is read or anything written (a NaN clock offset went into bundle.json, --resolution 0
+    was taken as 1, --geoid-n nan was reported as "origin h", a NaN pitch was written as every
+    sample's)."""
+    try:
+        check_name("drone", opts.drone)
+    except KeyExprError as err:
+        msg = f"--drone: {err}"
+        raise BundleError(msg) from None
+
+    def finite(flag: str, value: float | None, unit: str) -> None:
+        if value is not None and not math.isfinite(value):
+            msg = f"{flag} must be a finite number of {unit}, got {value!r}"
+            raise BundleError(msg)
+
+    for flag, value in (("--focal35", opts.focal35_mm), ("--resolution", opts.resolution_m),
+                        ("--extent", opts.extent_m)):  # fmt: skip
+        if value is not None and not (math.isfinite(value) and value > 0):
+            unit = "millimetres" if flag == "--focal35" else "metres"
+            msg = f"{flag} must be a positive number of {unit}, got {value!r}"
+            raise BundleError(msg)
+    finite("--geoid-n", opts.geoid_n, "metres")
+    finite("--ground-h", opts.ground_h, "metres")
+    finite("--clock-offset", opts.clock_offset_s, "seconds")
+    finite("--gimbal-yaw", opts.gimbal_yaw, "degrees")
+    if opts.gimbal_pitch is not None and not -90.0 <= opts.gimbal_pitch <= 90.0:
+        msg = f"--gimbal-pitch must be within -90 (nadir) to 90 degrees, got {opts.gimbal_pitch!r}"
+        raise BundleError(msg)
+    if opts.video_start_ns is not None and not 0 <= opts.video_start_ns < 2**63:
+        msg = f"--video-start must be within 1970 and 2262 (int64 ns since the epoch), got {opts.video_start_ns!r} ns"
         raise BundleError(msg)
     for p, what in ((opts.video, "video"), (opts.telemetry, "telemetry")):
+        if p.is_dir():
+            msg = f"the {what} file {p} is a folder"
+            raise BundleError(msg)
         if not p.is_file():
             msg = f"the {what} file {p} does not exist"
             raise BundleError(msg)
+
+
+def make_bundle(opts: MakeOptions) -> dict[str, Any]:
+    """Write the bundle of ``opts`` into ``opts.out``; its ``bundle.json`` content. Nothing in
+    ``opts.out`` is touched (a bundle there replaced with ``force``) unless every input was read and
+    the terrain made."""
+    out = opts.out
+    _check_options(opts)
+    if (out / "bundle.json").exists() and not opts.force:
+        msg = f"{out} already holds a bundle (bundle.json); pass --force to replace it"
+        raise BundleError(msg)
     notes: list[str] = []
     video = probe_video(opts.video)
     track = read_track(opts.telemetry, utc_offset_s=opts.utc_offset_s)
@@ -553,9 +620,10 @@ def make_bundle(opts: MakeOptions) -> dict[str, Any]:
     if inputs & {(out / n).resolve() for n in written}:
         msg = f"an input file is one of the files the bundle in {out} would replace: give another --out"
         raise BundleError(msg)
+    terrain, write_terrain = _terrain(track, hts, opts, notes)  # before anything in --out is touched
     out.mkdir(parents=True, exist_ok=True)
     _remove_old_bundle(out)
-    terrain = _terrain(track, hts, opts, out, notes)
+    write_terrain(out)
     placed = _place_video(opts.video, out / video_name, opts.video_mode)
     tel_meta: dict[str, Any] = {"format": track.format.value, "source": str(opts.telemetry)}
     if filled is None:

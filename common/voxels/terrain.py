@@ -16,9 +16,13 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import VoxelError
 from .grid import VoxelGrid
 
-__all__ = ["flat_ground", "heightmap_ground", "point_cloud_grid", "sample_heightmap"]
+__all__ = ["MAX_COLUMNS", "check_columns", "flat_ground", "heightmap_ground", "point_cloud_grid", "sample_heightmap"]
 
 _HEADROOM_M = 10.0
+#: Ground columns a terrain builder makes at most: 10 x 10 km at 1 m, some 20 GB of grid (about 210
+#: bytes a column). A finer resolution or a wider extent asked arrays numpy refused as "too big" (or
+#: exabytes of memory) before it said which setting made them so.
+MAX_COLUMNS = 10**8
 
 
 def _column_grid(
@@ -58,8 +62,22 @@ def _xy_keys(x_range: tuple[float, float], y_range: tuple[float, float], res: fl
     if not (x1 > x0 and y1 > y0):
         msg = f"x_range {x_range} and y_range {y_range} must be increasing"
         raise VoxelError(msg)
+    if not (math.isfinite(res) and res > 0):
+        msg = f"resolution must be a positive number of metres, got {res!r}"
+        raise VoxelError(msg)
+    nx, ny = (x1 - x0) / res, (y1 - y0) / res
+    if not nx * ny <= MAX_COLUMNS:  # before the keys: an infinite range has none
+        msg = (f"{x1 - x0:g} x {y1 - y0:g} m at a resolution of {res:g} m is {nx:.3g} x {ny:.3g} ground columns, "
+               f"more than {MAX_COLUMNS:.0e}: a coarser resolution or a smaller extent")  # fmt: skip
+        raise VoxelError(msg)
     kx0, ky0 = math.floor(x0 / res), math.floor(y0 / res)
     return kx0, ky0, max(math.ceil(x1 / res) - kx0, 1), max(math.ceil(y1 / res) - ky0, 1)
+
+
+def check_columns(x_range: tuple[float, float], y_range: tuple[float, float], resolution: float) -> None:
+    """:class:`VoxelError` (saying the sizes) where a terrain over the ranges (m) at ``resolution``
+    (m) would not be increasing ranges of at most :data:`MAX_COLUMNS` ground columns."""
+    _xy_keys(x_range, y_range, resolution)
 
 
 def flat_ground(

@@ -266,6 +266,55 @@ def test_a_terrain_npz_that_is_cut_or_not_an_npz_is_named(tmp_path: Path) -> Non
         assert not (tmp_path / path.stem / "bundle.json").exists()
 
 
+@pytest.mark.parametrize(
+    ("kw", "says"),
+    [
+        ({"clock_offset_s": math.nan}, "--clock-offset must be a finite number of seconds, got nan"),
+        ({"resolution_m": 0.0}, "--resolution must be a positive number of metres, got 0.0"),  # taken as 1
+        ({"resolution_m": math.nan}, "--resolution must be a positive number of metres, got nan"),
+        ({"resolution_m": 1e-6}, r"--resolution 1e-06 m .*ground columns, more than 1e\+08"),  # a MemoryError
+        ({"extent_m": -5.0}, "--extent must be a positive number of metres, got -5.0"),
+        ({"extent_m": 1e9}, r"\(--extent 1e\+09 m\) cannot be made: .* more than 1e\+08"),  # "array is too big"
+        ({"geoid_n": math.nan}, "--geoid-n must be a finite number of metres, got nan"),  # was "origin h"
+        ({"focal35_mm": -3.0}, "--focal35 must be a positive number of millimetres, got -3.0"),  # was "focal_mm"
+        ({"gimbal_pitch": 500.0}, "--gimbal-pitch must be within -90 .* to 90 degrees, got 500.0"),
+        ({"video_start_ns": 10**26}, r"--video-start must be within 1970 and 2262 \(int64 ns"),  # [Errno 75]
+        ({"drone": "a/b"}, r"--drone: drone must match \[A-Za-z0-9_-\]\+ .*, got 'a/b'"),
+    ],
+)
+def test_an_option_no_bundle_can_have_is_refused_naming_the_flag(
+    tmp_path: Path, kw: dict[str, object], says: str
+) -> None:
+    video, srt = _flight(tmp_path, frames=4)
+    kw = {"extent_m": None, **kw} if "resolution_m" in kw else kw  # the default margin: 1000 m across
+    with pytest.raises(BundleError, match=says):
+        make_bundle(_opts(tmp_path, video, srt, **kw))
+    assert not (tmp_path / "bundle").exists()
+
+
+def test_a_folder_given_as_the_video_or_the_telemetry_is_said_to_be_one(tmp_path: Path) -> None:
+    """It was said not to exist."""
+    video, srt = _flight(tmp_path, frames=4)
+    for what, args in (("video", (tmp_path, srt)), ("telemetry", (video, tmp_path))):
+        with pytest.raises(BundleError, match=f"the {what} file {tmp_path} is a folder"):
+            make_bundle(_opts(tmp_path, *args))
+
+
+def test_a_bundle_replaced_with_force_stays_whole_when_the_new_terrain_cannot_be_made(tmp_path: Path) -> None:
+    """The old bundle's files were removed before the terrain was read or built: a bad --terrain or
+    a --resolution too fine left the folder without its bundle."""
+    video, srt = _flight(tmp_path, frames=4)
+    make_bundle(_opts(tmp_path, video, srt))
+    before = {p.name: p.read_bytes() for p in (tmp_path / "bundle").iterdir()}
+    bad_bt = tmp_path / "map.bt"
+    bad_bt.write_text("not an octomap\n")
+    for kw in ({"terrain": str(bad_bt)}, {"resolution_m": 1e-4}):
+        with pytest.raises(ValueError, match="map.bt: line 1 must be|more than 1e\\+08"):  # BtFormatError, BundleError
+            make_bundle(_opts(tmp_path, video, srt, force=True, **kw))
+        assert {p.name: p.read_bytes() for p in (tmp_path / "bundle").iterdir()} == before
+        load_bundle(tmp_path / "bundle")
+
+
 def test_command_line_time_formats() -> None:
     assert parse_utc_offset("+03:00") == parse_utc_offset("3") == parse_utc_offset("10800") == 10800.0
     assert parse_utc_offset("UTC-5") == -18000.0

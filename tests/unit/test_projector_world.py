@@ -76,3 +76,15 @@ def test_a_terrain_world_places_the_camera_by_its_height_reference(alt: float, a
     world = World(origin, flat_ground(0.0, (-50.0, 50.0), (-50.0, 50.0), 1.0, z_top=200.0), 57.0)
     fix = Gps(drone="d1", stamp_ns=T0, lat=40.0, lon=22.0, alt=alt, alt_ref=alt_ref)
     np.testing.assert_allclose(world.camera_in_world(_pose(fix)), [0.0, 0.0, z], atol=1e-6)
+
+
+@pytest.mark.parametrize(("extent", "resolution"), [(1e9, 1.0), (1000.0, 1e-4)])
+def test_a_flat_ground_too_big_to_make_is_refused_naming_both_settings(extent: float, resolution: float) -> None:
+    """`semmap run projector --flat-extent-m 1e9` said only numpy's "array is too big; `arr.size *
+    arr.dtype.itemsize` is larger than the maximum possible size."."""
+    from common.config import ConfigError
+
+    s = ProjectorSettings(flat_extent_m=extent, flat_resolution_m=resolution)
+    with pytest.raises(ConfigError, match=r"projector.flat_extent_m .* with projector.flat_resolution_m .*: cannot "
+                       r"make the flat ground \(VoxelError: .* ground columns, more than 1e\+08"):  # fmt: skip
+        flat_grid(s)
