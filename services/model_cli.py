@@ -64,6 +64,9 @@ def _data(
 
     if args.data:
         return load_image_folder(Path(args.data), seed=args.seed)
+    if args.synthetic < 1:  # numpy said "need at least one array to concatenate"
+        msg = f"--synthetic must be a whole number of patches >= 1, got {args.synthetic}"
+        raise ValueError(msg)
     _check_shares(args)
     photos, people = _second_look_parts((library or _library(args)) if args.real_look else None, args.cutouts)
     return synthetic_training_set(args.synthetic, args.seed, args.car_parks, args.real_look, photos, people)
@@ -111,6 +114,12 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 def prepare_training(args: argparse.Namespace) -> TrainingJob:
     """The settings and data of a ``semmap train`` command line (parsed), each flag checked."""
     cfg = train_config(args)
+    if args.synthetic is not None and args.synthetic < 1:  # said before the library and the windows
+        msg = f"--synthetic must be a whole number of patches >= 1, got {args.synthetic}"
+        raise ValueError(msg)
+    if not 0.0 <= args.mine_min_p < 1.0:  # NaN mined nothing, 1 or more too
+        msg = f"--mine-min-p must be a probability within [0, 1), got {args.mine_min_p}"
+        raise ValueError(msg)
     if cfg.init:  # said before the minutes the data takes, not after
         from common.model.detector import load_weights
 
@@ -215,10 +224,22 @@ def _cmd_eval_real(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_eval(args: argparse.Namespace) -> None:
+    """--threshold within (0, 1) (2 or NaN called nothing crowd, and the figures were printed as
+    measured) and --threads >= 0, before the network is loaded."""
+    if not 0.0 < args.threshold < 1.0:
+        msg = f"--threshold must be a probability within (0, 1), got {args.threshold}"
+        raise ValueError(msg)
+    if args.threads < 0:
+        msg = f"--threads must be >= 0 (0: torch's default), got {args.threads}"
+        raise ValueError(msg)
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from common.model.detector import load_detector
     from common.model.metrics import classification_metrics
 
+    _check_eval(args)
     if args.real:
         return _cmd_eval_real(args)
     det = load_detector(args.weights, backend=args.backend, bf16=None if not args.no_bf16 else False,

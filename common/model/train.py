@@ -85,6 +85,16 @@ class TrainConfig:
     edge_labels: float = 0.0
 
     def __post_init__(self) -> None:
+        # a batch of 0 divided by zero, one of -1 and --max-steps -1 trained nothing and wrote the
+        # weights as trained, --epochs 0 too; a negative patience stopped after the first epoch
+        for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 0), ("threads", 0), ("max_steps", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                msg = f"{name} must be a whole number >= {low}, got {v!r}"
+                raise ModelError(msg)
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            msg = f"lr must be a positive number, got {self.lr!r}"
+            raise ModelError(msg)
         bad = [name for name in self.layers if name not in CONV_LAYERS]
         if bad:
             msg = f"layers must be among {', '.join(CONV_LAYERS)}, got {bad}"

@@ -73,3 +73,45 @@ def test_simulate_refuses_what_it_cannot_fly_or_render_before_writing(
     assert code == 2
     assert err.startswith("semmap simulate: error: ") and re.search(says, err), err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [
+        (["--synthetic", "0"], "--synthetic must be a whole number of patches >= 1, got 0"),  # numpy's words
+        (["--synthetic", "-3"], "--synthetic must be a whole number of patches >= 1, got -3"),
+        (["--batch-size", "0"], "batch_size must be a whole number >= 1, got 0"),  # ZeroDivisionError
+        (["--batch-size", "-1"], "batch_size must be a whole number >= 1, got -1"),  # trained, exit 0
+        (["--epochs", "0"], "epochs must be a whole number >= 1, got 0"),  # untrained weights, exit 0
+        (["--max-steps", "-1"], "max_steps must be a whole number >= 0, got -1"),  # no step, exit 0
+        (["--patience", "-1"], "patience must be a whole number >= 0, got -1"),
+        (["--threads", "-2"], "threads must be a whole number >= 0, got -2"),
+        (["--lr", "nan"], "lr must be a positive number, got nan"),  # said after the patches were made
+        (["--mine-min-p", "nan"], r"--mine-min-p must be a probability within \[0, 1\), got nan"),
+    ],
+)
+def test_train_refuses_a_bad_setting_before_making_any_data(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], says: str
+) -> None:
+    argv = ["train", "--synthetic", "40", "--epochs", "1", "--max-steps", "1", "--out", str(tmp_path / "w.pt")]
+    code, err = _run([*argv, *flags], capsys)
+    assert code == 2
+    assert err.startswith("semmap train: error: ") and re.search(says, err), err
+    assert err.count("\n") == 1, err  # refused before the data was made (no progress bar)
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [
+        (["--synthetic", "0"], "--synthetic must be a whole number of patches >= 1, got 0"),
+        (["--synthetic", "20", "--threshold", "2"], r"--threshold must be a probability within \(0, 1\), got 2.0"),
+        (["--synthetic", "20", "--threshold", "nan"], r"--threshold must be a probability within \(0, 1\), got nan"),
+        (["--synthetic", "20", "--threads", "-4"], r"--threads must be >= 0 \(0: torch's default\), got -4"),
+    ],
+)
+def test_model_eval_refuses_a_bad_setting(capsys: pytest.CaptureFixture[str], flags: list[str], says: str) -> None:
+    """--threshold 2 and nan printed figures (accuracy 0.6, precision nan) with exit 0."""
+    code, err = _run(["model", "eval", *flags], capsys)
+    assert code == 2
+    assert err.startswith("semmap model eval: error: ") and re.search(says, err), err
