@@ -5,9 +5,56 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from collections.abc import Sequence
 from typing import Any
+
+
+def _whole(low: int) -> Any:
+    """An argparse ``type``: a whole number >= ``low`` (argparse names the flag in its error)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = low - 1
+        if value < low:
+            msg = f"must be a whole number >= {low}, got {text!r}"
+            raise argparse.ArgumentTypeError(msg)
+        return value
+
+    return parse
+
+
+def _positive(text: str) -> float:
+    """An argparse ``type``: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        msg = f"must be a positive number, got {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def _bench_lists(args: argparse.Namespace) -> tuple[tuple[float, ...], tuple[str, ...]]:
+    """``ablation``'s --lambdas and --layers, each checked (said before the patches are made)."""
+    from common.model.layers import CONV_LAYERS
+
+    try:
+        lambdas = tuple(float(x) for x in args.lambdas.split(","))
+    except ValueError:
+        lambdas = (math.nan,)
+    if not all(math.isfinite(x) and x >= 0 for x in lambdas):
+        msg = f"--lambdas must be comma-separated numbers >= 0 such as 0,0.01, got {args.lambdas!r}"
+        raise ValueError(msg)
+    layers = tuple(x for x in args.layers.split(",") if x)
+    if not layers or not set(layers) <= set(CONV_LAYERS):
+        msg = f"--layers must be comma-separated layers among {','.join(CONV_LAYERS)}, got {args.layers!r}"
+        raise ValueError(msg)
+    return lambdas, layers
 
 
 def _print_results(results: list[dict[str, Any]], as_json: bool) -> None:
@@ -25,13 +72,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "raycast":
         from services.bench import raycast
 
+        if args.octomap_rays > args.rays:
+            msg = f"--octomap-rays ({args.octomap_rays}) must be at most --rays ({args.rays}): they are some of those"
+            raise ValueError(msg)
+
         _print_results(raycast.run(n_rays=args.rays, n_octomap=args.octomap_rays), args.json)
         return 0
     if args.what == "ablation":
         from services.bench import ablation
 
-        lambdas = tuple(float(x) for x in args.lambdas.split(","))
-        layers = tuple(x for x in args.layers.split(",") if x)
+        lambdas, layers = _bench_lists(args)
         _print_results(ablation.run(lambdas=lambdas, layers=layers, centers=args.centers), args.json)
         return 0
     if args.what == "pipeline":
@@ -159,20 +209,22 @@ def build_parser() -> argparse.ArgumentParser:
         "what", choices=["raycast", "model", "ablation", "pipeline", "mapping", "telemetry", "overload", "train"]
     )
     b.add_argument("--json", action="store_true")
-    b.add_argument("--rays", type=int, default=200_000, help="rays cast by our raycaster")
-    b.add_argument("--octomap-rays", type=int, default=20_000, help="of those, rays cast by pyoctomap")
+    b.add_argument("--rays", type=_whole(1), default=200_000, help="rays cast by our raycaster")
+    b.add_argument("--octomap-rays", type=_whole(1), default=20_000, help="of those, rays cast by pyoctomap")
     b.add_argument("--lambdas", default="0,0.01", help="ablation: the lambda values to compare")
     b.add_argument("--layers", default="conv1,conv2,conv3,conv4,conv5,conv6", help="ablation: class-mean loss layers")
     b.add_argument("--centers", choices=["running", "batch"], default="batch", help="ablation: class means")
-    b.add_argument("--frames", type=int, default=150, help="pipeline: frames of the flight")
-    b.add_argument("--window", type=int, default=2, help="pipeline: frames in flight (lossless credits)")
+    b.add_argument("--frames", type=_whole(1), default=150, help="pipeline: frames of the flight")
+    b.add_argument("--window", type=_whole(1), default=2, help="pipeline: frames in flight (lossless credits)")
     b.add_argument("--encoding", choices=["jpeg", "png", "bgr8"], default="bgr8",
                    help="pipeline: frame encoding (semmap process's default)")  # fmt: skip
     b.add_argument("--scenes", default="square,hills,festival", help="mapping: the scenes")
-    b.add_argument("--minutes", type=float, default=3.0, help="overload: how long")
-    b.add_argument("--factor", type=float, default=2.0, help="overload: input rate over what the analyzer sustains")
-    b.add_argument("--patches", type=int, default=640, help="train: patches (and windows, at most) made per command")
-    b.add_argument("--steps", type=int, default=8, help="train: steps timed per command (after one untimed)")
+    b.add_argument("--minutes", type=_positive, default=3.0, help="overload: how long")
+    b.add_argument("--factor", type=_positive, default=2.0, help="overload: input rate over what the analyzer sustains")
+    b.add_argument(
+        "--patches", type=_whole(1), default=640, help="train: patches (and windows, at most) made per command"
+    )
+    b.add_argument("--steps", type=_whole(1), default=8, help="train: steps timed per command (after one untimed)")
     b.set_defaults(func=_cmd_bench)
     _name_leaves(p)
     return p

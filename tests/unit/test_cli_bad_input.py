@@ -115,3 +115,32 @@ def test_model_eval_refuses_a_bad_setting(capsys: pytest.CaptureFixture[str], fl
     code, err = _run(["model", "eval", *flags], capsys)
     assert code == 2
     assert err.startswith("semmap model eval: error: ") and re.search(says, err), err
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["raycast", "--rays", "0"], "argument --rays: must be a whole number >= 1, got '0'"),  # ZeroDivisionError
+        (["raycast", "--rays", "-5"], "argument --rays: must be a whole number >= 1, got '-5'"),  # numpy's words
+        (["raycast", "--rays", "10", "--octomap-rays", "20"], r"--octomap-rays \(20\) must be at most --rays \(10\)"),
+        (["ablation", "--lambdas", "abc"], "--lambdas must be comma-separated numbers >= 0 .*, got 'abc'"),
+        (["ablation", "--layers", "bogus"], "--layers must be comma-separated layers among conv1,.*, got 'bogus'"),
+        # these started minutes of work with the bad value
+        (["pipeline", "--frames", "0"], "argument --frames: must be a whole number >= 1, got '0'"),
+        (["pipeline", "--window", "0"], "argument --window: must be a whole number >= 1, got '0'"),
+        (["overload", "--minutes", "-1"], "argument --minutes: must be a positive number, got '-1'"),
+        (["overload", "--factor", "0"], "argument --factor: must be a positive number, got '0'"),
+        (["train", "--patches", "0"], "argument --patches: must be a whole number >= 1, got '0'"),
+        (["train", "--steps", "-1"], "argument --steps: must be a whole number >= 1, got '-1'"),
+    ],
+)
+def test_bench_refuses_a_bad_size_naming_the_flag(
+    argv: list[str], says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    try:
+        code = main(["bench", *argv])
+    except SystemExit as exit_:  # argparse's own refusal
+        code = int(exit_.code or 0)
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert re.search(f"semmap bench: error: {says}", err), err
