@@ -24,6 +24,7 @@ Standard library only: every service's runtime imports it.
 from __future__ import annotations
 
 import contextlib
+import errno
 import itertools
 import logging
 import os
@@ -33,7 +34,15 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["STALE_S", "atomic_path", "fsync_dir", "remove_stale_temporaries", "write_atomic"]
+__all__ = [
+    "STALE_S",
+    "atomic_path",
+    "fsync_dir",
+    "output_file_problem",
+    "output_folder_problem",
+    "remove_stale_temporaries",
+    "write_atomic",
+]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +69,8 @@ def atomic_path(path: StrPath, *, fsync: bool = True, fsync_dir: bool = False) -
     is fsynced (unless ``fsync`` is False) and renamed to ``path``, then the folder fsynced if
     ``fsync_dir``; on an error the temporary file is removed and the error raised."""
     target = Path(path)
+    if target.is_dir():  # said before the work, of the target: the rename said it of the temporary file
+        raise IsADirectoryError(errno.EISDIR, "a folder is where the file would be written", str(target))
     tmp = _tmp_path(target)
     try:
         yield tmp
@@ -83,6 +94,25 @@ def write_atomic(path: StrPath, data: str | bytes, *, fsync: bool = True, fsync_
         if fsync:
             f.flush()
             os.fsync(f.fileno())
+
+
+def output_file_problem(path: StrPath) -> str | None:
+    """Why ``path`` cannot be written as a file (a folder is there, or no folder to hold it), else
+    None: for a command to say before its work what its write would say after it."""
+    p = Path(path)
+    if p.is_dir():
+        return f"{p} is a folder"
+    if not p.parent.is_dir():
+        return f"{p.parent} is not a folder" if p.parent.exists() else f"the folder {p.parent} does not exist"
+    return None
+
+
+def output_folder_problem(path: StrPath) -> str | None:
+    """Why ``path`` cannot be (made) a folder: a file where it, or a folder above it, would be."""
+    for p in (Path(path), *Path(path).parents):
+        if p.exists():
+            return None if p.is_dir() else f"{p} is a file, not a folder"
+    return None
 
 
 def remove_stale_temporaries(folder: StrPath, *, older_than_s: float = STALE_S) -> list[Path]:

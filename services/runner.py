@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common.config import BusConfig, load_settings
+from common.config import BusConfig, ConfigError, load_settings
+from common.files import output_file_problem
 
 __all__ = ["SERVICES", "ServiceSpec", "add_run_command", "flag_of", "router_bus", "settings_from_args"]
 
@@ -176,6 +177,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from common.runtime import run_service
 
     spec = SERVICES[args.service]
+    if args.stats_file and (why := output_file_problem(args.stats_file)):  # said now, not at the exit
+        msg = f"--stats-file {args.stats_file!r}: {why}"
+        raise ConfigError(msg)
     bus, settings = settings_from_args(spec, args)
     if spec.name == "router" and args.mode is None:
         bus = router_bus(bus)

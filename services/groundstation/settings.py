@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common.config import ConfigError, check_bounds
+from common.files import output_folder_problem
 from common.keys import KeyExprError, check_name
 
 LIVE, LIVE_MAPS = "live.kml", "live-maps.kml"  # the ground station's own files
@@ -27,6 +28,8 @@ class GroundStationSettings:
     )
 
     def __post_init__(self) -> None:
+        if why := output_folder_problem(self.out):  # mkdir said "[Errno 17] File exists" once the bus was up
+            raise ConfigError(f"groundstation.out {self.out!r}: {why}")
         check_bounds(
             "groundstation", self, at_least={"preview_size": 100}, above={"refresh_s": 0, "query_timeout_s": 0}
         )

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from common.config import ConfigError, check_bounds
+from common.files import output_folder_problem
 
 FUSIONS = ("union", "evidence")
 
@@ -43,6 +44,8 @@ class MapperSettings:
     queue: int = field(default=10_000, metadata={"help": "regions queued at most"})
 
     def __post_init__(self) -> None:
+        if why := output_folder_problem(self.out):  # mkdir said "[Errno 17] File exists" once the bus was up
+            raise ConfigError(f"mapper.out {self.out!r}: {why}")
         if self.fusion not in FUSIONS:
             raise ConfigError(f"mapper.fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
         if not (0.0 < self.p_miss < 0.5 < self.p_hit < 1.0):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common.config import ConfigError, check_bounds
+from common.files import output_file_problem
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -51,6 +52,15 @@ class ReplaySettings:
             raise ConfigError(f"replay.loops must be >= 1, got {self.loops}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"replay.jpeg_quality must be within 1-100, got {self.jpeg_quality}")
+        from services.runner import SERVICES  # light: names and module paths
+
+        unknown = [name for name in self.wait_for if name not in SERVICES]
+        if unknown:  # a token nothing declares: the lossless replay waited for it for ever
+            raise ConfigError(
+                f"replay.wait_for names no service: {', '.join(unknown)} (services: {', '.join(SERVICES)})"
+            )
+        if self.report and (why := output_file_problem(self.report)):  # said at the start, not after the flight
+            raise ConfigError(f"replay.report {self.report!r}: {why}")
 
 
 def _host_port(name: str, value: str) -> tuple[str, int]:

@@ -144,3 +144,31 @@ def test_bench_refuses_a_bad_size_naming_the_flag(
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err
     assert re.search(f"semmap bench: error: {says}", err), err
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        # each failed only once the service was up: the mkdir said "[Errno 17] File exists", the
+        # report and the stats at the end of the flight or at the exit
+        (["mapper", "--out", "{file}"], "mapper.out '{file}': {file} is a file, not a folder"),
+        (["groundstation", "--out", "{file}/sub"], "groundstation.out '{file}/sub': {file} is a file, not a folder"),
+        (["replay", "--bundle", "{tmp}", "--report", "{tmp}"], "replay.report '{tmp}': {tmp} is a folder"),
+        (["replay", "--bundle", "{tmp}", "--report", "{tmp}/no/r.json"],
+         "replay.report '{tmp}/no/r.json': the folder {tmp}/no does not exist"),
+        (["router", "--stats-file", "{tmp}"], "--stats-file '{tmp}': {tmp} is a folder"),
+        # a token no service declares: the lossless replay waited for it for ever
+        (["replay", "--bundle", "{tmp}", "--wait-for", "mapper", "--wait-for", "maper"],
+         "replay.wait_for names no service: maper (services: analyzer, projector, mapper,"),
+    ],
+)  # fmt: skip
+def test_run_refuses_an_output_it_cannot_write_and_a_wait_for_no_service_at_the_start(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], says: str
+) -> None:
+    (tmp_path / "f.txt").write_text("a file")
+    fill = {"tmp": str(tmp_path), "file": str(tmp_path / "f.txt")}
+    # no router answers there: a command the settings let through would fail to open its session
+    bus = ["--mode", "client", "--connect", "tcp/127.0.0.1:1"]
+    code, err = _run(["run", *(a.format(**fill) for a in argv), *bus], capsys)
+    assert code == 2
+    assert f"error: {says.format(**fill)}" in err and "Zenoh session" not in err, err

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from common.files import atomic_path, write_atomic
+from common.files import atomic_path, output_file_problem, output_folder_problem, write_atomic
 
 from .filelimit import ROOT, run_with_file_limit
 
@@ -172,6 +172,29 @@ def test_a_missing_folder_is_an_error_and_leaves_nothing(tmp_path: Path) -> None
     with pytest.raises(FileNotFoundError):
         write_atomic(tmp_path / "no" / "crowd.kml", "x")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_folder_where_the_file_would_be_is_named_before_anything_is_written(tmp_path: Path) -> None:
+    """The rename said "[Errno 21] Is a directory: '.../.dir.<pid>.<tid>.0.tmp' -> '.../dir'" after the
+    work (`semmap model average --out DIR`, a replay's --report, a --stats-file)."""
+    folder = tmp_path / "dir"
+    folder.mkdir()
+    with pytest.raises(IsADirectoryError, match=f"a folder is where the file would be written: '{folder}'"):
+        write_atomic(folder, "data")
+    with pytest.raises(IsADirectoryError), atomic_path(folder):
+        pytest.fail("the block ran")  # never reached: refused before the writer writes
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir"] and not list(folder.iterdir())
+
+
+def test_what_an_output_path_cannot_be_is_said(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("x")
+    assert output_file_problem(tmp_path) == f"{tmp_path} is a folder"
+    assert output_file_problem(tmp_path / "no" / "r.json") == f"the folder {tmp_path / 'no'} does not exist"
+    assert output_file_problem(tmp_path / "f" / "r.json") == f"{tmp_path / 'f'} is not a folder"
+    assert output_file_problem(tmp_path / "r.json") is None
+    assert output_folder_problem(tmp_path / "f") == f"{tmp_path / 'f'} is a file, not a folder"
+    assert output_folder_problem(tmp_path / "f" / "a" / "b") == f"{tmp_path / 'f'} is a file, not a folder"
+    assert output_folder_problem(tmp_path / "new" / "a") is None
 
 
 def test_the_file_gets_the_permissions_of_a_file_opened_plainly(tmp_path: Path) -> None:
