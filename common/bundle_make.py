@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 from .bundle import BundleError
 from .camera import FULL_FRAME_DIAGONAL_MM, NOMINAL_SENSOR_ASPECT, Camera, sensor_px
 from .cameras import find_camera
-from .files import write_atomic
+from .files import output_folder_problem, write_atomic
 from .geodesy import GeoOrigin, HeightRef
 from .keys import KeyExprError, check_name
 from .telemetry import Clock, Track, read_track
@@ -584,6 +584,9 @@ def _check_options(opts: MakeOptions) -> None:
         raise BundleError(msg)
     if opts.video_start_ns is not None and not 0 <= opts.video_start_ns < 2**63:
         msg = f"--video-start must be within 1970 and 2262 (int64 ns since the epoch), got {opts.video_start_ns!r} ns"
+        raise BundleError(msg)
+    if why := output_folder_problem(opts.out):  # mkdir said "[Errno 17] File exists" after the terrain
+        msg = f"--out {str(opts.out)!r}: {why}"
         raise BundleError(msg)
     for p, what in ((opts.video, "video"), (opts.telemetry, "telemetry")):
         if p.is_dir():

@@ -48,7 +48,7 @@ import msgpack
 from common.bundle import Bundle, load_bundle
 from common.bus import Bus
 from common.config import BusConfig
-from common.files import write_atomic
+from common.files import output_folder_problem, write_atomic
 
 __all__ = [
     "ProcessError",
@@ -492,6 +492,9 @@ def _truths_geojson(truths: list[tuple[Bundle, list[Polygon]]]) -> str:
 
 def process(bundles: Sequence[str | Path], out: str | Path, opts: ProcessOptions | None = None) -> dict[str, Any]:
     """Run the services over ``bundles`` (replayed together) into ``out``; the report."""
+    if why := output_folder_problem(out):  # mkdir said "[Errno 17] File exists"
+        msg = f"--out {str(out)!r}: {why}"
+        raise ValueError(msg)
     loaded = [load_bundle(b) for b in bundles]
     drones = [b.drone for b in loaded]
     if len(set(drones)) != len(drones):

@@ -71,6 +71,9 @@ def load_weights(path: str | Path) -> tuple[DroneNet, tuple[float, float, float]
     """A DroneNet and its input mean from a weights file written by ``semmap train`` or
     ``semmap model import-caffe``."""
     p = Path(path)
+    if p.is_dir():
+        msg = f"weights file {p} is a folder, not a weights file"
+        raise ModelError(msg)
     if not p.is_file():
         msg = f"weights file {p} not found (train one with `semmap train --synthetic N --out {p}`)"
         raise ModelError(msg)

@@ -48,7 +48,8 @@ def crowd_fraction(hm: Heatmap, threshold: float = 0.5) -> float:
 def real_images(folder: Path) -> list[Path]:
     """The .jpg/.png files of ``folder``, sorted by name; an error names a missing or empty folder."""
     if not folder.is_dir():
-        msg = f"real image folder {folder} not found"
+        msg = f"real image folder {folder} is a file, not a folder" if folder.exists() else \
+            f"real image folder {folder} not found"  # fmt: skip
         raise ModelError(msg)
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in _SUFFIXES)
     if not files:

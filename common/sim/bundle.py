@@ -24,7 +24,7 @@ from shapely.geometry import mapping
 from tqdm import tqdm
 
 from common.camera import NOMINAL_SENSOR_ASPECT, Camera, gimbal_to_cam2world
-from common.files import atomic_path, write_atomic
+from common.files import atomic_path, output_folder_problem, write_atomic
 from common.geopolygons import enu_to_lonlat
 from common.keys import check_name
 from common.voxels import heightmap_ground, save_npz, write_bt
@@ -183,7 +183,7 @@ def write_srt(tel: Telemetry, fps: float, n_frames: int, focal35: float, geoid_n
 MAX_SIDE_PX = 8192
 
 
-def _check_request(frames: int, width: int, height: int, seed: int, drone: str) -> None:
+def _check_request(out: Path, frames: int, width: int, height: int, seed: int, drone: str) -> None:
     """ValueError naming the argument and its value for a request :func:`simulate` cannot render,
     before anything is written."""
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
@@ -197,6 +197,9 @@ def _check_request(frames: int, width: int, height: int, seed: int, drone: str) 
         msg = f"seed must be a whole number >= 0, got {seed!r}"
         raise ValueError(msg)
     check_name("drone", drone)
+    if why := output_folder_problem(out):  # mkdir said "[Errno 17] File exists"
+        msg = f"out (--out) {str(out)!r}: {why}"
+        raise ValueError(msg)
 
 
 def simulate(
@@ -218,7 +221,7 @@ def simulate(
 
     t0 = time.perf_counter()
     plan = plan or FlightPlan(pattern="orbit" if scene_name == "festival" else "lawnmower")
-    _check_request(frames, width, height, seed, drone)
+    _check_request(out, frames, width, height, seed, drone)
     if frames == 0 and plan.pattern != "cover":
         msg = f"frames=0 (as many as the flight takes) needs the cover pattern, got pattern={plan.pattern!r}"
         raise ValueError(msg)

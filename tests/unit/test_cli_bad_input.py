@@ -172,3 +172,29 @@ def test_run_refuses_an_output_it_cannot_write_and_a_wait_for_no_service_at_the_
     code, err = _run(["run", *(a.format(**fill) for a in argv), *bus], capsys)
     assert code == 2
     assert f"error: {says.format(**fill)}" in err and "Zenoh session" not in err, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["process", "{tmp}", "--out", "{file}"], "--out '{file}': {file} is a file, not a folder"),
+        (["simulate", "--out", "{file}/b", "--frames", "2"],
+         r"out \(--out\) '{file}/b': {file} is a file, not a folder"),
+        (["bundle", "make", "--video", "{file}", "--telemetry", "{file}", "--out", "{file}"],
+         "--out '{file}': {file} is a file, not a folder"),
+        (["model", "export", "--weights", "{tmp}", "--onnx", "{tmp}/x.onnx"],
+         "weights file {tmp} is a folder, not a weights file"),  # "not found (train one with ...)"
+        (["model", "eval", "--real", "{file}"], "real image folder {file} is a file, not a folder"),  # "not found"
+    ],
+)  # fmt: skip
+def test_a_file_where_a_folder_is_wanted_and_the_reverse_are_said_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], says: str
+) -> None:
+    """`--out` onto a file said "[Errno 17] File exists: '...'" (bundle make after the terrain was
+    built); a folder given as the weights, a file as the real photos' folder, were "not found"."""
+    (tmp_path / "f.txt").write_text("a file")
+    fill = {"tmp": str(tmp_path), "file": str(tmp_path / "f.txt")}
+    code, err = _run([a.format(**fill) for a in argv], capsys)
+    assert code == 2
+    assert re.search(f"error: {says.format(**fill)}", err), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.txt"]
