@@ -13,6 +13,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from common.config import ConfigError
+from common.keys import KeyExprError, check_name
 
 __all__ = ["ClockOffsets", "check_clock_settings", "parse_drone_offsets"]
 
@@ -29,6 +30,10 @@ def parse_drone_offsets(section: str, items: Iterable[str]) -> dict[str, float]:
             seconds = math.nan
         if not sep or not drone or not math.isfinite(seconds):
             raise ConfigError(f"{section}.drone_clock_offsets entries must be DRONE=SECONDS, got {item!r}")
+        try:  # a drone id no key can carry would never match a drone: the offset silently unused
+            check_name("drone", drone)
+        except KeyExprError as err:
+            raise ConfigError(f"{section}.drone_clock_offsets entry {item!r}: {err}") from None
         out[drone] = seconds
     return out
 

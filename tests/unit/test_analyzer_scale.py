@@ -125,6 +125,8 @@ def test_a_frame_too_small_for_the_network_at_its_scale_is_dropped_not_the_servi
     [("drone_clock_offsets", ("d1",), "analyzer.drone_clock_offsets"),
      ("drone_clock_offsets", ("d1=soon",), "'d1=soon'"),
      ("drone_clock_offsets", ("=0.5",), "analyzer.drone_clock_offsets"),
+     # an id no key carries matched no drone: the offset was taken and never used
+     ("drone_clock_offsets", ("a/b=0.5",), "analyzer.drone_clock_offsets entry 'a/b=0.5': drone must match"),
      ("clock_offset_s", math.nan, "analyzer.clock_offset_s")],
 )  # fmt: skip
 def test_a_bad_clock_offset_is_refused_by_name(field: str, value: object, named: str) -> None:
