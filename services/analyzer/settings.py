@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from common.bus import MAX_BYTES
 from common.config import ConfigError, check_bounds
+from common.files import output_folder_problem
 from common.keys import check_name
 from common.limits import PARKED_BYTES
 from common.model.layers import BACKENDS
@@ -94,6 +95,10 @@ class AnalyzerSettings:
             except ValueError as err:
                 raise ConfigError(f"analyzer.models: {err}") from None
         check_clock_settings("analyzer", self.clock_offset_s, self.drone_clock_offsets)
+        for name in ("overlay_dir", "heatmap_cache"):  # a file in the way failed each write, frame after frame
+            folder = getattr(self, name)
+            if folder and (why := output_folder_problem(folder)):
+                raise ConfigError(f"analyzer.{name} {folder!r}: {why}")
         if self.scale not in ("telemetry", "default"):
             try:
                 s = float(self.scale)

@@ -157,6 +157,10 @@ def test_bench_refuses_a_bad_size_naming_the_flag(
         (["replay", "--bundle", "{tmp}", "--report", "{tmp}/no/r.json"],
          "replay.report '{tmp}/no/r.json': the folder {tmp}/no does not exist"),
         (["router", "--stats-file", "{tmp}"], "--stats-file '{tmp}': {tmp} is a folder"),
+        # the analyzer started and failed each write, frame after frame
+        (["analyzer", "--overlay-dir", "{file}"], "analyzer.overlay_dir '{file}': {file} is a file, not a folder"),
+        (["analyzer", "--heatmap-cache", "{file}/m"],
+         "analyzer.heatmap_cache '{file}/m': {file} is a file, not a folder"),
         # a token no service declares: the lossless replay waited for it for ever
         (["replay", "--bundle", "{tmp}", "--wait-for", "mapper", "--wait-for", "maper"],
          "replay.wait_for names no service: maper (services: analyzer, projector, mapper,"),
