@@ -263,8 +263,20 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_sheet(args: argparse.Namespace) -> int:
     import cv2
 
+    from common.files import output_file_problem
     from common.model.backgrounds import BackgroundLibrary
     from common.model.sheet import contact_sheet
+
+    for flag, value in (("--rows", args.rows), ("--cols", args.cols)):  # 0 or -1 wrote an empty sheet
+        if not 1 <= value <= SHEET_MAX:
+            msg = f"{flag} must be within 1-{SHEET_MAX}, got {value}"
+            raise ValueError(msg)
+    why = output_file_problem(args.out)
+    if why is None and not cv2.haveImageWriter(str(args.out)):
+        why = "no image format has its suffix (a .png, say)"
+    if why:  # OpenCV's "could not find a writer for the specified extension" traceback after the work
+        msg = f"--out {args.out!r}: {why}"
+        raise ValueError(msg)
 
     photos, people = _second_look_parts(_library(args), args.cutouts)
     real = BackgroundLibrary.from_folder(args.real).images if args.real else ()
@@ -275,6 +287,10 @@ def _cmd_sheet(args: argparse.Namespace) -> int:
         raise ValueError(msg)
     print(f"wrote {args.out} ({sheet.shape[1]} x {sheet.shape[0]} px)", file=sys.stderr)
     return 0
+
+
+#: The most rows (of each kind) and columns of `semmap model sheet`: 100 columns are 12,800 px
+SHEET_MAX = 100
 
 
 def _cmd_import_caffe(args: argparse.Namespace) -> int:
@@ -313,6 +329,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from common.model.data import make_dataset
     from common.model.train import save_weights
 
+    if args.fpr is not None and not 0.0 < args.fpr < 1.0:  # said after the negatives were made
+        msg = f"--fpr must be a share of the negatives within (0, 1), got {args.fpr}"
+        raise ValueError(msg)
     if args.negatives < 100:
         msg = f"--negatives must be at least 100 (a false alarm rate needs them), got {args.negatives}"
         raise ValueError(msg)

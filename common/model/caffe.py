@@ -221,7 +221,12 @@ def parse_prototxt(text: str) -> dict[str, list[Any]]:
 
 
 def _check_prototxt(path: Path) -> None:
-    net = parse_prototxt(path.read_text())
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as err:  # said only "'utf-8' codec can't decode byte 0x89"
+        msg = f"{path}: not a prototxt (text) file: {err}"
+        raise CaffeFormatError(msg) from err
+    net = parse_prototxt(text)
     layers = {str(lay.get("name", [""])[0]): lay for lay in net.get("layer", []) + net.get("layers", [])}
     for name, num_output, kernel, stride, group in _CONVS:
         lay = layers.get(name)
@@ -239,7 +244,11 @@ def _check_prototxt(path: Path) -> None:
 
 
 def _load_mean(path: Path) -> tuple[float, float, float]:
-    mean = np.load(path)
+    try:
+        mean = np.load(path, allow_pickle=False)
+    except (ValueError, EOFError) as err:  # numpy's words ("pickled (object) data") without the file
+        msg = f"{path}: not a .npy array of 3 BGR values or a mean image: {err}"
+        raise CaffeFormatError(msg) from err
     if mean.ndim == 3:  # a mean image (3, H, W) or (H, W, 3)
         mean = mean.reshape(3, -1).mean(1) if mean.shape[0] == 3 else mean.reshape(-1, 3).mean(0)
     mean = np.asarray(mean, dtype=np.float64).ravel()

@@ -206,6 +206,19 @@ def test_wrong_network_is_refused_with_the_layer_named(tmp_path: Path) -> None:
         import_caffe(tmp_path / "junk.caffemodel")
 
 
+def test_a_prototxt_or_a_mean_that_is_not_what_it_should_be_is_named(tmp_path: Path) -> None:
+    """A binary prototxt said only "'utf-8' codec can't decode byte 0x89"; a mean that is no .npy
+    said numpy's "This file contains pickled (object) data ...", neither naming the file."""
+    _write_caffemodel(tmp_path / "m.caffemodel", _random_weights(2))
+    (tmp_path / "p.prototxt").write_bytes(b"\x89PNG\r\n\x1a\n")
+    with pytest.raises(CaffeFormatError, match=r"p.prototxt: not a prototxt \(text\) file"):
+        import_caffe(tmp_path / "m.caffemodel", tmp_path / "p.prototxt")
+    for content in (b"104 117 123\n", b""):
+        (tmp_path / "mean.npy").write_bytes(content)
+        with pytest.raises(CaffeFormatError, match=r"mean.npy: not a .npy array of 3 BGR values or a mean image"):
+            import_caffe(tmp_path / "m.caffemodel", mean=tmp_path / "mean.npy")
+
+
 def test_weights_round_trip_through_semmap_format(tmp_path: Path) -> None:
     from common.model.detector import load_detector, load_weights
     from common.model.dronenet import MEAN_BGR

@@ -202,3 +202,34 @@ def test_a_file_where_a_folder_is_wanted_and_the_reverse_are_said_so(
     assert code == 2
     assert re.search(f"error: {says.format(**fill)}", err), err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.txt"]
+
+
+WEIGHTS = Path(__file__).resolve().parents[2] / "common" / "model" / "weights" / "dronenet_synth.pt"
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        # refused by the calibration only after the 3000 negatives were made
+        (["calibrate", str(WEIGHTS), "--fpr", "2", "--out", "{tmp}/c.pt"],
+         r"--fpr must be a share of the negatives within \(0, 1\), got 2.0"),
+        (["calibrate", str(WEIGHTS), "--fpr", "nan", "--out", "{tmp}/c.pt"],
+         r"--fpr must be a share of the negatives within \(0, 1\), got nan"),
+        (["sheet", "--out", "{tmp}/s.png", "--rows", "0"], "--rows must be within 1-100, got 0"),  # an empty sheet
+        (["sheet", "--out", "{tmp}/s.png", "--cols", "-1"], "--cols must be within 1-100, got -1"),
+        # OpenCV's "could not find a writer for the specified extension" traceback, after the work
+        (["sheet", "--out", "{tmp}/s.txt"], r"--out '{tmp}/s.txt': no image format has its suffix \(a .png, say\)"),
+        (["sheet", "--out", "{tmp}"], "--out '{tmp}': {tmp} is a folder"),
+        (["import-caffe", "--prototxt", "{png}", "--caffemodel", "{png}", "--out", "{tmp}/c.pt"],
+         "{png}: not a prototxt \\(text\\) file: 'utf-8' codec"),  # without the file
+    ],
+)  # fmt: skip
+def test_model_commands_refuse_a_bad_option_before_the_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], says: str
+) -> None:
+    (tmp_path / "a.png").write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    fill = {"tmp": str(tmp_path), "png": str(tmp_path / "a.png")}
+    code, err = _run(["model", *(a.format(**fill) for a in argv)], capsys)
+    assert code == 2
+    assert re.search(f"semmap model {argv[0]}: error: {says.format(**fill)}", err), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png"]
