@@ -93,12 +93,16 @@ class ProcessOptions:
 
     def __post_init__(self) -> None:
         """Refused here, before any service starts: ``--analyzers 0`` left the replays waiting for an
-        analyzer that never came, ``--clock-offset nan`` was refused by each service only once up."""
+        analyzer that never came, ``--clock-offset nan`` and a ``--heatmap-cache`` a file is in the way
+        of were refused by the analyzer only once up (in ``semmap demo``, after the simulation)."""
         if isinstance(self.analyzers, bool) or not isinstance(self.analyzers, int) or self.analyzers < 1:
             msg = f"analyzers (--analyzers) must be a whole number >= 1, got {self.analyzers!r}"
             raise ValueError(msg)
         if self.clock_offset_s is not None and not math.isfinite(self.clock_offset_s):
             msg = f"clock_offset_s (--clock-offset) must be a finite number of seconds, got {self.clock_offset_s!r}"
+            raise ValueError(msg)
+        if self.heatmap_cache and (why := output_folder_problem(self.heatmap_cache)):  # the analyzer's refusal
+            msg = f"heatmap_cache (--heatmap-cache) {self.heatmap_cache!r}: {why}"
             raise ValueError(msg)
 
 

@@ -26,6 +26,7 @@ def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]
         (["--analyzers", "-3"], r"analyzers \(--analyzers\) must be a whole number >= 1, got -3"),
         (["--clock-offset", "nan"], r"clock_offset_s \(--clock-offset\) must be a finite number of seconds, got nan"),
         (["--clock-offset", "inf"], r"clock_offset_s \(--clock-offset\) must be a finite number of seconds, got inf"),
+        (["--heatmap-cache", "{file}"], r"heatmap_cache \(--heatmap-cache\) '{file}': {file} is a file, not a folder"),
     ],
 )
 def test_process_refuses_bad_options_before_any_service_starts(
@@ -35,11 +36,13 @@ def test_process_refuses_bad_options_before_any_service_starts(
     (a hang); `--clock-offset nan` started them all, the analyzer refused it, and the run ended in
     asyncio's "Task exception was never retrieved" traceback."""
     out = tmp_path / "out"
+    (tmp_path / "f.txt").write_text("a file")
+    fill = {"file": str(tmp_path / "f.txt")}
     bundle = [str(tmp_path / "bundle")] if command == "process" else []  # refused before it is read
-    code, err = _run([command, *bundle, "--out", str(out), *flags], capsys)
+    code, err = _run([command, *bundle, "--out", str(out), *(f.format(**fill) for f in flags)], capsys)
     assert code == 2
     assert err.startswith(f"semmap {command}: error: "), err
-    assert re.search(says, err), err
+    assert re.search(says.format(**fill), err), err
     assert not out.exists()
 
 
