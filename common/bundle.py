@@ -80,15 +80,20 @@ def _need(meta: dict[str, Any], key: str, where: Path) -> Any:
     return meta[key]
 
 
-def _number(meta: dict[str, Any], key: str, where: Path, *, positive: bool = False) -> float:
-    value = _need(meta, key, where)
+def _finite(value: Any, name: str, where: Path) -> float:
+    """``value`` (bundle.json's ``name``) as a float, if it is a finite JSON number."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        msg = f"bundle {where}: {key} must be a number, got {value!r}"
-        raise BundleError(msg)
-    if positive and value <= 0:
-        msg = f"bundle {where}: {key} must be positive, got {value!r}"
+        msg = f"bundle {where}: {name} must be a number, got {value!r}"
         raise BundleError(msg)
     return float(value)
+
+
+def _number(meta: dict[str, Any], key: str, where: Path, *, positive: bool = False) -> float:
+    value = _finite(_need(meta, key, where), key, where)
+    if positive and value <= 0:
+        msg = f"bundle {where}: {key} must be positive, got {meta[key]!r}"
+        raise BundleError(msg)
+    return value
 
 
 def _table(meta: dict[str, Any], key: str, where: Path) -> dict[str, Any]:
@@ -104,12 +109,7 @@ def _table(meta: dict[str, Any], key: str, where: Path) -> dict[str, Any]:
 
 def _optional_number(value: Any, name: str, where: Path) -> float | None:
     """``value`` (bundle.json's ``name``) as a finite float, None where it is null."""
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        msg = f"bundle {where}: {name} must be a number, got {value!r}"
-        raise BundleError(msg)
-    return float(value)
+    return None if value is None else _finite(value, name, where)
 
 
 def _file(path: Path, name: Any, what: str, *, required: bool) -> Path | None:

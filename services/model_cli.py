@@ -55,6 +55,14 @@ def _check_shares(args: argparse.Namespace) -> None:
         raise ValueError(msg)
 
 
+def _check_synthetic(args: argparse.Namespace) -> None:
+    """--synthetic, where given, at least one patch (numpy said "need at least one array to
+    concatenate")."""
+    if args.synthetic is not None and args.synthetic < 1:
+        msg = f"--synthetic must be a whole number of patches >= 1, got {args.synthetic}"
+        raise ValueError(msg)
+
+
 def _data(
     args: argparse.Namespace, library: BackgroundLibrary | None = None
 ) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
@@ -64,9 +72,7 @@ def _data(
 
     if args.data:
         return load_image_folder(Path(args.data), seed=args.seed)
-    if args.synthetic < 1:  # numpy said "need at least one array to concatenate"
-        msg = f"--synthetic must be a whole number of patches >= 1, got {args.synthetic}"
-        raise ValueError(msg)
+    _check_synthetic(args)
     _check_shares(args)
     photos, people = _second_look_parts((library or _library(args)) if args.real_look else None, args.cutouts)
     return synthetic_training_set(args.synthetic, args.seed, args.car_parks, args.real_look, photos, people)
@@ -114,9 +120,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 def prepare_training(args: argparse.Namespace) -> TrainingJob:
     """The settings and data of a ``semmap train`` command line (parsed), each flag checked."""
     cfg = train_config(args)
-    if args.synthetic is not None and args.synthetic < 1:  # said before the library and the windows
-        msg = f"--synthetic must be a whole number of patches >= 1, got {args.synthetic}"
-        raise ValueError(msg)
+    _check_synthetic(args)  # said before the library and the windows
     if not 0.0 <= args.mine_min_p < 1.0:  # NaN mined nothing, 1 or more too
         msg = f"--mine-min-p must be a probability within [0, 1), got {args.mine_min_p}"
         raise ValueError(msg)
