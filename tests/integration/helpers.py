@@ -11,7 +11,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import AsyncIterator, Callable
-from typing import Generic, TypeVar
+from pathlib import Path
+from typing import Any, Generic, TypeVar
 
 from common.bus import Bus, Intake, Overflow
 from common.config import BusConfig
@@ -21,6 +22,19 @@ from common.runtime import Context, Service
 
 M = TypeVar("M", bound=Message)
 TIMEOUT_S = 10.0
+
+
+def small_flight(folder: Path, frames: int, **kw: Any) -> Path:
+    """A simulated bundle in ``folder / "bundle"``: ``frames`` 320 x 180 frames of a cover flight at
+    0.5 fps, its telemetry exact (no noise), for a lossless replay to send (``kw``: more of
+    :func:`~common.sim.bundle.simulate`'s arguments)."""
+    from common.sim.bundle import simulate
+    from common.sim.flight import FlightPlan
+
+    plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
+    out = folder / "bundle"
+    simulate(out, plan=plan, frames=frames, width=320, height=180, progress=False, **kw)
+    return out
 
 
 @contextlib.asynccontextmanager

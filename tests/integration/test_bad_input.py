@@ -21,8 +21,6 @@ from common.bus import Bus, Qos
 from common.keys import Keys
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Message, Progress, Regions, encode
 from common.runtime import Context
-from common.sim.bundle import simulate
-from common.sim.flight import FlightPlan
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
 from services.projector.service import Projector
@@ -31,7 +29,7 @@ from services.sources.replay import Replay
 from services.sources.settings import ReplaySettings
 
 from .conftest import peer_cfg
-from .helpers import Collector, running
+from .helpers import Collector, running, small_flight
 
 KEYS = Keys()
 
@@ -424,10 +422,7 @@ def test_a_heatmap_that_does_not_decode_or_mismatches_its_key_is_told_dropped_wh
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
-    out = tmp_path_factory.mktemp("malformed") / "bundle"
-    simulate(out, plan=plan, frames=FRAMES, width=320, height=180, progress=False)
-    return out
+    return small_flight(tmp_path_factory.mktemp("malformed"), FRAMES)
 
 
 FRAMES = 8

@@ -20,8 +20,6 @@ import pytest
 from common.bus import Bus, Delivery, Intake, Qos
 from common.keys import Keys
 from common.messages import REFUSED, ROOM, CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress
-from common.sim.bundle import simulate
-from common.sim.flight import FlightPlan
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
 from services.mapper import service as mapper_service
@@ -31,7 +29,7 @@ from services.projector.settings import ProjectorSettings
 from services.sources.replay import Replay
 from services.sources.settings import ReplaySettings
 from tests.integration.conftest import peer_cfg
-from tests.integration.helpers import TIMEOUT_S, Collector, running
+from tests.integration.helpers import TIMEOUT_S, Collector, running, small_flight
 from tests.integration.test_mapper import CROWD_D1, VIEW_D1
 from tests.integration.test_mapper import T0 as T0_REGIONS
 from tests.integration.test_mapper import _publish as publish_regions
@@ -49,10 +47,7 @@ IDLE_S = 20.0  # what the replay waits for a record before it fails (without the
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
-    out = tmp_path_factory.mktemp("refused") / "bundle"
-    simulate(out, plan=plan, frames=FRAMES, width=320, height=180, progress=False)
-    return out
+    return small_flight(tmp_path_factory.mktemp("refused"), FRAMES)
 
 
 def _counted(service: Any, name: str, count: int) -> asyncio.Event:

@@ -26,8 +26,6 @@ from common.bundle import load_bundle, read_frames
 from common.bus import Bus, Delivery, Intake
 from common.keys import Keys
 from common.messages import REFUSED, Progress, decode
-from common.sim.bundle import simulate
-from common.sim.flight import FlightPlan
 from services.analyzer.assign import owner
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
@@ -35,7 +33,7 @@ from services.share import DroneShare
 from services.sources.replay import Replay
 from services.sources.settings import ReplaySettings
 from tests.integration.conftest import peer_cfg
-from tests.integration.helpers import TIMEOUT_S, Collector, running
+from tests.integration.helpers import TIMEOUT_S, Collector, running, small_flight
 from tests.integration.test_refused import _counted
 
 KEYS = Keys()
@@ -49,9 +47,7 @@ JPEG_QUALITY = 90  # the replay's default
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A three-frame flight, its frames 0 and 1 noise and frame 2 flat grey."""
-    plan = FlightPlan(pattern="cover", speed=10.0, fps=0.5, gps_sigma_h=0.0, gps_sigma_v=0.0, angle_sigma=0.0)
-    out = tmp_path_factory.mktemp("refused_handover") / "bundle"
-    simulate(out, plan=plan, frames=FRAMES, width=320, height=180, frames_dir=True, progress=False)
+    out = small_flight(tmp_path_factory.mktemp("refused_handover"), FRAMES, frames_dir=True)
     files = sorted((out / "frames").iterdir())
     assert len(files) == FRAMES, files
     rng = np.random.default_rng(0)
