@@ -403,6 +403,17 @@ def _told(intake: Intake, order: list[str] | None = None) -> list[Delivery]:
     return told
 
 
+def _seen_puts(intake: Intake, order: list[str]) -> None:
+    """Write each item put into ``intake`` into ``order`` (``put <key><first byte>``), then put it."""
+    put = intake.put
+
+    def seen_put(item: Delivery) -> None:
+        order.append(f"put {item.key}{item.payload[0]}")
+        put(item)
+
+    intake.put = seen_put  # type: ignore[method-assign]
+
+
 def test_a_lossless_intake_tells_of_every_item_it_refuses_with_its_key_and_first_bytes_only() -> None:
     """For its group's maxsize, its max_bytes and its max_groups; a live intake cannot be told."""
     c = Counters()
@@ -452,13 +463,7 @@ def test_the_bridge_hands_over_a_notice_of_each_item_it_refuses_after_what_it_st
     held = Intake("held", 2, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_bytes=100_000)
     order: list[str] = []
     told = _told(held, order)
-    put = held.put
-
-    def seen_put(item: Delivery) -> None:
-        order.append(f"put {item.key}{item.payload[0]}")
-        put(item)
-
-    held.put = seen_put  # type: ignore[method-assign]
+    _seen_puts(held, order)
 
     def zenoh_side() -> None:
         bridge.offer(held, _f("a", 0, 50_000))
@@ -498,13 +503,7 @@ def test_the_bridge_hands_over_a_notice_of_an_item_of_one_group_more_than_a_loss
     held = Intake("held", 2, Overflow.REJECT_NEW, c, group=lambda d: d.key, max_groups=2)
     order: list[str] = []
     told = _told(held, order)
-    put = held.put
-
-    def seen_put(item: Delivery) -> None:
-        order.append(f"put {item.key}{item.payload[0]}")
-        put(item)
-
-    held.put = seen_put  # type: ignore[method-assign]
+    _seen_puts(held, order)
 
     def zenoh_side() -> None:
         bridge.offer(held, _d("a", 0))
