@@ -8,6 +8,15 @@ counted) is staged there under that intake's own bound, so a busy loop holds a b
 payloads. Nothing ever blocks a Zenoh thread and nothing sleeps to wait for a peer: readiness is a
 liveliness token, and a publisher can wait for its first subscriber with :meth:`Bus.wait_matching`.
 
+Control records and liveliness changes keep their order. Zenoh-python runs a callback on a thread
+of its own by default, one per subscriber, so a record and a token's end that came in that order
+could reach the loop in the other (a handover then did again what the record said was done):
+:meth:`Bus.listen` and :meth:`Bus.watch_alive` run theirs on the Zenoh thread that received the
+sample, in the order it received them (the callback only stages it in the bridge). And a token's
+end travels at Zenoh's control priority, ahead of records queued before it: a bus that declared a
+token first asks every session's ``@sync`` queryable, at each priority it published at, when it
+closes (:meth:`Bus.close`), so its last records are in each peer's bridge before its token goes.
+
 Streams (:class:`Qos`) pick congestion control and priority: live video frames may be dropped by
 the transport when the network is congested (``LIVE``); everything else blocks rather than drops
 (``DATA``: lossless frames, telemetry, heatmaps, regions; ``CONTROL``: maps, progress, stats).
@@ -39,6 +48,7 @@ __all__ = ["MAX_BYTES", "MAX_GROUPS", "Bus", "Delivery", "Intake", "Overflow", "
 
 log = logging.getLogger(__name__)
 
+SYNC_TIMEOUT_S = 2.0  # a closing bus waits this long at most for the peers' @sync replies
 HEARTBEAT_S = 1.0  # advanced publishers tell their newest sample number this often (loss detection)
 MAX_GROUPS = 256  # groups (drones, streams) an Intake holds items of at once, by default
 # payload bytes an Intake holds at once, its groups together, by default (and as much again staged
@@ -591,7 +601,10 @@ class Bus:
         self._keys_of_drone: dict[str, set[str]] = collections.defaultdict(set)  # the publishers' keys, per drone
         self._declared: list[Any] = []
         self._query_tasks: set[asyncio.Task[None]] = set()
+        self._qos_used: set[Qos] = set()  # the streams' priorities published at (the close's sync)
+        self._tokens = 0
         self._closed = False
+        self._declared.append(self._answer_sync())
 
     @classmethod
     async def open(cls, cfg: BusConfig) -> Bus:
@@ -621,6 +634,7 @@ class Bus:
             else:
                 pub = self.session.declare_publisher(key, congestion_control=cc, priority=prio)
             self._publishers[key] = pub
+            self._qos_used.add(qos)
             if drone := self.keys.drone_of(key):
                 self._keys_of_drone[drone].add(key)
         return pub
@@ -686,24 +700,27 @@ class Bus:
         must be quick and must not raise. Nothing is dropped: while the loop is busy every sample
         waits in the bridge."""
         bridge = self.bridge
-        return self._declare(key_expr, lambda item: bridge.call(on_delivery, item), history)
+        return self._declare(key_expr, lambda item: bridge.call(on_delivery, item), history, direct=True)
 
-    def _declare(self, key_expr: str, hand_over: Callable[[Delivery], None], history: int) -> Any:
+    def _declare(self, key_expr: str, hand_over: Callable[[Delivery], None], history: int, *,
+                 direct: bool = False) -> Any:  # fmt: skip
         def on_sample(sample: zenoh.Sample) -> None:  # on a zenoh thread
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             hand_over(Delivery(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
 
+        handler: Any = _direct(on_sample) if direct else on_sample
+
         sub: Any
         if history > 0:
             sub = zenoh_ext.declare_advanced_subscriber(
-                self.session, key_expr, on_sample,
+                self.session, key_expr, handler,
                 history=zenoh_ext.HistoryConfig(detect_late_publishers=True, max_samples=history),
                 recovery=zenoh_ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
                 subscriber_detection=True,
             )  # fmt: skip
         else:
-            sub = self.session.declare_subscriber(key_expr, on_sample)
+            sub = self.session.declare_subscriber(key_expr, handler)
         self._declared.append(sub)
         return sub
 
@@ -716,7 +733,7 @@ class Bus:
             alive = sample.kind == zenoh.SampleKind.PUT
             bridge.call(on_change, str(sample.key_expr), alive)
 
-        sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        sub = self.session.liveliness().declare_subscriber(key_expr, _direct(on_sample), history=True)
         self._declared.append(sub)
         return sub
 
@@ -774,7 +791,39 @@ class Bus:
     def declare_token(self, key: str) -> Any:
         token = self.session.liveliness().declare_token(key)
         self._declared.append(token)
+        self._tokens += 1
         return token
+
+    def _answer_sync(self) -> Any:
+        """This session's ``@sync`` queryable: an empty reply at once, on the Zenoh thread that
+        received the query, so after every sample that thread received before it (each handed
+        to the bridge already: :meth:`listen`, :meth:`watch_alive`)."""
+        key = self.keys.sync(str(self.session.zid()))
+
+        def on_query(query: zenoh.Query) -> None:  # on a zenoh thread
+            try:
+                query.reply(key, b"")
+            except Exception as err:  # a session closing under it: the querier's timeout tells
+                log.debug("sync reply: %s", err)
+
+        return self.session.declare_queryable(key, _direct(on_query))
+
+    async def sync(self, timeout: float = SYNC_TIMEOUT_S) -> int:
+        """Ask every other session's ``@sync`` queryable, once at each priority this bus published
+        at (each priority is a queue of its own on a link): when it returns, what this bus put
+        before it has reached every peer that replied. The number of replies (at most ``timeout``
+        s each)."""
+        streams = self._qos_used or {Qos.CONTROL}  # (each Qos its own priority)
+
+        def query(prio: zenoh.Priority) -> Awaitable[tuple[list[tuple[str, bytes]], list[str]]]:
+            return self._replies(lambda h: self.session.get(
+                self.keys.all_sync, h, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=timeout, priority=prio, congestion_control=zenoh.CongestionControl.BLOCK,
+                allowed_destination=zenoh.Locality.REMOTE,
+            ))  # fmt: skip
+
+        answers = await asyncio.gather(*(query(q.value[1]) for q in streams))
+        return min(len(replies) for replies, _ in answers)
 
     # -- queries -------------------------------------------------------------------------------
     def queryable(self, key_expr: str, handler: QueryHandler) -> Any:
@@ -846,6 +895,11 @@ class Bus:
         if self._closed:
             return
         self._closed = True
+        if self._tokens:  # the others react to its token's end: what it put goes first
+            try:
+                await self.sync()
+            except Exception as err:  # a session already failing: its token goes as it can
+                log.warning("sync before close: %s", err)
         for task in list(self._query_tasks):
             task.cancel()
         for obj in reversed(self._declared):
@@ -859,6 +913,11 @@ class Bus:
             except Exception as err:
                 log.debug("undeclare publisher: %s", err)
         await asyncio.to_thread(self.session.close)
+
+
+def _direct(callback: Callable[[Any], None]) -> Any:
+    """``callback`` run on the Zenoh thread that received the sample, in that thread's order."""
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 def _params(parameters: Any) -> Iterator[tuple[str, str]]:

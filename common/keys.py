@@ -13,6 +13,7 @@
 | ``<root>/@stats/<service>/<instance>`` | every service (queryable) | counters (msgpack map) |
 | ``<root>/<drone>/@progress/<stage>`` | analyzer, projector, mapper | Progress |
 | ``<root>/@share/<service>/<instance>`` | analyzer, projector (the last one kept for late joiners) | ShareView |
+| ``<root>/@sync/<session>`` | every bus (queryable, answered on Zenoh's thread) | empty |
 
 ``<drone>``, ``<label>``, ``<service>`` and ``<instance>`` are ``[A-Za-z0-9_-]+``; a drone may not be
 called ``map`` (it would share keys with the map). The root is one or more such chunks joined by
@@ -79,6 +80,7 @@ class Stream(enum.Enum):
     ALIVE = "alive"
     STATS = "stats"
     SHARE = "share"
+    SYNC = "sync"
 
 
 @dataclass(frozen=True)
@@ -137,6 +139,10 @@ class Keys:
     def stats(self, service: str, instance: str) -> str:
         return f"{self.root}/@stats/{check_name('service', service)}/{check_name('instance', instance)}"
 
+    def sync(self, session: str) -> str:
+        """The sync queryable of one Zenoh session (``session``: its id, hex)."""
+        return f"{self.root}/@sync/{check_name('session', session)}"
+
     def share(self, service: str, instance: str) -> str:
         return f"{self.root}/@share/{check_name('service', service)}/{check_name('instance', instance)}"
 
@@ -163,6 +169,10 @@ class Keys:
     @property
     def all_maps(self) -> str:
         return f"{self.root}/map/*"
+
+    @property
+    def all_sync(self) -> str:
+        return f"{self.root}/@sync/*"
 
     @property
     def all_stats(self) -> str:
@@ -219,6 +229,8 @@ class Keys:
         if n == 3 and p[0] in _BOOKKEEPING:
             stream = _BOOKKEEPING[p[0]]
             return ParsedKey(stream, service=check_name("service", p[1]), instance=check_name("instance", p[2]))
+        if n == 2 and p[0] == "@sync":
+            return ParsedKey(Stream.SYNC, instance=check_name("session", p[1]))
         if n == 3 and p[1] == "camera" and p[2] == "frame":
             return ParsedKey(Stream.FRAME, drone=check_name("drone", p[0]))
         if n == 3 and p[1] == "telemetry" and p[2] in _TELEMETRY:

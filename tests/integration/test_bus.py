@@ -345,3 +345,49 @@ def test_a_reply_after_the_event_loop_closed_is_dropped_not_raised_on_a_zenoh_th
         token.undeclare()
         queryable.undeclare()
         holder.close()
+
+
+def test_the_records_a_peer_put_before_its_token_went_reach_the_loop_before_the_token_goes(endpoint: str) -> None:
+    """A handover reacts to a token's end and trusts the records that came before it: the records
+    a closing bus put just before reach a watcher's loop first. Before 2026-12-24 about one close in
+    three (on a quiet machine) or in twelve (a busy one) ended its token first: zenoh-python ran
+    each subscriber's callback on a thread of its own, and the token's end travels at Zenoh's
+    control priority, ahead of records still queued."""
+    trials, records = 30, 20
+
+    async def main() -> list[int]:
+        watcher = await Bus.open(peer_cfg(endpoint, first=True))
+        got: list[str] = []
+        gone: dict[str, asyncio.Event] = {}
+
+        def on_change(key: str, alive: bool) -> None:
+            got.append(f"{'up' if alive else 'gone'} {key}")
+            if not alive:
+                gone[key].set()
+
+        try:
+            watcher.listen(watcher.keys.progress_of_stage("projector"), lambda d: got.append(d.key))
+            watcher.watch_alive(watcher.keys.alive_of("projector"), on_change)
+            seen_before: list[int] = []
+            for t in range(trials):
+                got.clear()
+                peer = await Bus.open(peer_cfg(endpoint, first=False))
+                token = peer.keys.alive("projector", f"p{t}")
+                gone[token] = asyncio.Event()
+                peer.declare_token(token)
+                up = asyncio.Event()
+                watcher.watch_alive(token, lambda key, alive, up=up: up.set() if alive else None)
+                await asyncio.wait_for(up.wait(), 10.0)
+                keys = [peer.keys.progress(f"d{i}", "projector") for i in range(records)]
+                for i, key in enumerate(keys):
+                    peer.put_bytes(key, b"%d" % i, Qos.CONTROL)
+                await peer.close()
+                await asyncio.wait_for(gone[token].wait(), 10.0)
+                end = got.index(f"gone {token}")
+                seen_before.append(sum(1 for k in got[:end] if k in keys))
+            return seen_before
+        finally:
+            await watcher.close()
+
+    seen_before = asyncio.run(main())
+    assert seen_before == [records] * trials, seen_before

@@ -31,6 +31,10 @@ def test_every_key_parses_back_to_its_stream_and_names(drone: str, label: str, r
     assert (sh.stream, sh.service, sh.instance) == (Stream.SHARE, "projector", drone)
     assert intersects(k.shares_of("projector"), k.share("projector", drone))
     assert not intersects(k.all_frames, k.share("projector", drone))
+    sy = k.parse(k.sync("5cd1236c67eb480242eb1591b93562a2"))
+    assert (sy.stream, sy.instance) == (Stream.SYNC, "5cd1236c67eb480242eb1591b93562a2")
+    assert intersects(k.all_sync, k.sync("5cd1236c67eb480242eb1591b93562a2"))
+    assert not intersects(k.all_stats, k.all_sync) and not intersects(k.all_frames, k.all_sync)
 
 
 def test_design_md_key_strings() -> None:
