@@ -42,8 +42,9 @@ services:
   simulate:
     <<: *semmap
     # the embedded demo flight: passes over both crowds of the `square` scene, as `semmap demo` flies it
-    command: ["simulate", "--out", "/data/bundle", "--scene", "square", "--pattern", "cover", "--frames", "0",
-              "--speed", "10", "--fps", "5"]
+    # (--force: a later `docker compose up` replaces the bundle an earlier one left in the volume)
+    command: ["simulate", "--out", "/data/bundle", "--force", "--scene", "square", "--pattern", "cover",
+              "--frames", "0", "--speed", "10", "--fps", "5"]
     volumes:
       - data:/data
     restart: "no"

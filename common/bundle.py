@@ -8,8 +8,9 @@ folder of images in name order; frame ``i`` was captured at ``video_start_ns + i
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ from numpy.typing import NDArray
 from .geodesy import GeoOrigin
 from .keys import KeyExprError, check_name
 
-__all__ = ["Bundle", "BundleError", "CameraSpec", "load_bundle", "read_frames"]
+__all__ = ["Bundle", "BundleError", "CameraSpec", "load_bundle", "read_frames", "remove_bundle"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
@@ -220,6 +221,57 @@ def load_bundle(path: str | Path) -> Bundle:
         clock_offset_s=offset or 0.0,
         utc_offset_s=utc_offset,
     )
+
+
+def _named(meta: object) -> list[str]:
+    """The file names an older ``bundle.json`` (``meta``) gives: video, telemetry, terrain, truth,
+    overview (whatever its writer: ``semmap simulate``, ``bundle make``, an earlier version)."""
+    if not isinstance(meta, dict):
+        return []
+    names = [meta.get("video"), meta.get("truth"), meta.get("overview")]
+    tel, ter = meta.get("telemetry"), meta.get("terrain")
+    if isinstance(tel, str):
+        names.append(tel)
+    elif isinstance(tel, dict):
+        names += [tel.get(k) for k in ("csv", "srt", "log", "file", "original")]
+    if isinstance(ter, dict):
+        names += [ter.get(k) for k in ("npz", "bt")]
+    return [n for n in names if isinstance(n, str)]
+
+
+def _remove_file(folder: Path, name: str, *, frames: bool = False) -> None:
+    """``folder / name`` removed where it is a file (or a link) right in ``folder``; with ``frames``,
+    where it is a folder, the images in it and then the folder if that left it empty. A name with a
+    path in it and a folder where a file is named are left (a writer's own error names the latter)."""
+    base = name.removesuffix("/")
+    if base in ("", ".", "..") or "/" in base:
+        return
+    p = folder / base
+    if p.is_symlink() or p.is_file():
+        p.unlink()
+    elif frames and p.is_dir():
+        for f in p.iterdir():
+            if f.suffix.lower() in IMAGE_SUFFIXES and (f.is_symlink() or f.is_file()):
+                f.unlink()
+        with contextlib.suppress(OSError):  # not empty: something else is in it
+            p.rmdir()
+
+
+def remove_bundle(folder: Path, also: Iterable[str] = ()) -> None:
+    """Remove the bundle in ``folder`` for a writer replacing it (``--force``): its ``bundle.json``
+    first (a run cut short then leaves no bundle), then the files it names, the images of a
+    ``frames/`` video among them, and the names in ``also`` (what the writer itself writes, which a
+    run of it cut short left without a ``bundle.json``; a name ending in ``/`` is a frames folder).
+    Nothing else in ``folder`` is touched."""
+    meta_path = folder / "bundle.json"
+    try:
+        old = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        old = None
+    _remove_file(folder, "bundle.json")
+    video = old.get("video") if isinstance(old, dict) else None
+    for name in (*_named(old), *also):
+        _remove_file(folder, name, frames=name == video or name.endswith("/"))
 
 
 def read_frames(bundle: Bundle) -> Iterator[tuple[int, NDArray[np.uint8]]]:

@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .bundle import BundleError
+from .bundle import BundleError, remove_bundle
 from .camera import FULL_FRAME_DIAGONAL_MM, NOMINAL_SENSOR_ASPECT, Camera, sensor_px
 from .cameras import find_camera
 from .files import output_folder_problem, write_atomic
@@ -526,29 +526,6 @@ def _place_video(src: Path, dst: Path, mode: str) -> str:
     return "copy"
 
 
-def _remove_old_bundle(out: Path) -> None:
-    """The files a previous bundle in ``out`` named (``--force``); nothing else in the folder."""
-    try:
-        old = json.loads((out / "bundle.json").read_text())
-    except (OSError, ValueError):
-        return
-    names = [old.get("video")]
-    tel = old.get("telemetry")
-    names += (
-        [tel]
-        if isinstance(tel, str)
-        else [tel.get(k) for k in ("csv", "srt", "log", "original")]
-        if isinstance(tel, dict)
-        else []
-    )
-    ter = old.get("terrain")
-    names += [ter.get(k) for k in ("npz", "bt")] if isinstance(ter, dict) else []
-    for name in names:
-        if isinstance(name, str) and name and "/" not in name and name not in ("", "."):
-            (out / name).unlink(missing_ok=True)
-    (out / "bundle.json").unlink()
-
-
 def _telemetry_key(track: Track) -> str:
     return {"dji_srt": "srt", "generic_csv": "csv"}.get(track.format.value, "log")
 
@@ -625,7 +602,7 @@ def make_bundle(opts: MakeOptions) -> dict[str, Any]:
         raise BundleError(msg)
     terrain, write_terrain = _terrain(track, hts, opts, notes)  # before anything in --out is touched
     out.mkdir(parents=True, exist_ok=True)
-    _remove_old_bundle(out)
+    remove_bundle(out)  # the old bundle's bundle.json first, then the files it names
     write_terrain(out)
     placed = _place_video(opts.video, out / video_name, opts.video_mode)
     tel_meta: dict[str, Any] = {"format": track.format.value, "source": str(opts.telemetry)}

@@ -48,7 +48,7 @@ def _bundle(root: Path, scene: str, seed: int, i: int) -> Path:
                 return out
         except (OSError, json.JSONDecodeError):
             pass
-    simulate(out, scene_name=scene, seed=seed, frames=0, plan=plan, drone=drone)  # the whole cover flight
+    simulate(out, scene_name=scene, seed=seed, frames=0, plan=plan, drone=drone, force=True)  # the whole cover flight
     meta = json.loads(meta_path.read_text())
     meta["demo_key"] = key
     write_atomic(meta_path, json.dumps(meta, indent=1))

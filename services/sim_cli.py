@@ -43,6 +43,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         plan=plan,
         frames_dir=args.frames_dir,
         drone=args.drone,
+        force=args.force,
     )
     print(json.dumps({"out": str(res.out), "frames": res.frames, "seconds": round(res.seconds, 1)}))
     return 0
@@ -91,6 +92,7 @@ def add_sim_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     s.add_argument("--angle-noise", type=float, default=0.3, help="gimbal angle sigma, degrees")
     s.add_argument("--clock-offset", type=float, default=0.12, help="telemetry clock minus video clock, s")
     s.add_argument("--drone", default="sim1", help="the drone's id in the bundle (and on the bus when replayed)")
+    s.add_argument("--force", action="store_true", help="replace a bundle already in --out (a folder not empty)")
     for a in s._actions:  # every default said, as `semmap run`'s flags say theirs
         if a.help and a.default is not None and a.default is not False and a.default != argparse.SUPPRESS:
             a.help += " (default %(default)s)"

@@ -4,8 +4,10 @@ The bundle: ``bundle.json``; ``video.mp4`` (or ``frames/NNNNNN.jpg``); telemetry
 (``telemetry.csv``) and as a DJI subtitle file of the 2021+ generation (``video.SRT``, one block per
 frame with ``FrameCnt``, the aircraft's local clock, ``focal_len``, ``latitude``/``longitude``,
 ``rel_alt``/``abs_alt`` and ``gb_yaw``/``gb_pitch``/``gb_roll``); the terrain as ``terrain.npz`` and
-OctoMap ``terrain.bt``; ``truth.geojson`` (crowd polygons, WGS84); ``overview.png``. Over an older
-bundle, its ``bundle.json`` goes first and the new one comes last: a run cut short leaves no bundle.
+OctoMap ``terrain.bt``; ``truth.geojson`` (crowd polygons, WGS84); ``overview.png``. A folder that
+is not empty is refused unless ``force``: then the older bundle goes first, its ``bundle.json`` before
+the files it names, and the new ``bundle.json`` comes last: a run cut short leaves no bundle, and the
+new bundle holds no file of the old one (a ``frames/`` of more frames, a video of another name).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from numpy.typing import NDArray
 from shapely.geometry import mapping
 from tqdm import tqdm
 
+from common.bundle import remove_bundle
 from common.camera import NOMINAL_SENSOR_ASPECT, Camera, gimbal_to_cam2world
 from common.files import atomic_path, output_folder_problem, write_atomic
 from common.geopolygons import enu_to_lonlat
@@ -40,6 +43,9 @@ log = logging.getLogger(__name__)
 
 BUNDLE_VERSION = 1
 F64 = NDArray[np.float64]
+#: What :func:`simulate` writes into its folder besides ``bundle.json`` (``frames/``: the frames folder)
+WRITTEN = ("video.mp4", "frames/", "telemetry.csv", "video.SRT", "terrain.npz", "terrain.bt", "truth.geojson",
+           "overview.png")  # fmt: skip
 LOCAL_UTC_OFFSET_H = 3  # the aircraft clock of the synthetic flights (Greek summer time, no zone written)
 
 
@@ -183,9 +189,9 @@ def write_srt(tel: Telemetry, fps: float, n_frames: int, focal35: float, geoid_n
 MAX_SIDE_PX = 8192
 
 
-def _check_request(out: Path, frames: int, width: int, height: int, seed: int, drone: str) -> None:
+def _check_request(out: Path, frames: int, width: int, height: int, seed: int, drone: str, force: bool) -> None:
     """ValueError naming the argument and its value for a request :func:`simulate` cannot render,
-    before anything is written."""
+    and an ``out`` that is not empty without ``force``, before anything is written."""
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
         msg = f"frames must be a whole number >= 0, got {frames!r}"
         raise ValueError(msg)
@@ -199,6 +205,10 @@ def _check_request(out: Path, frames: int, width: int, height: int, seed: int, d
     check_name("drone", drone)
     if why := output_folder_problem(out):  # mkdir said "[Errno 17] File exists"
         msg = f"out (--out) {str(out)!r}: {why}"
+        raise ValueError(msg)
+    if not force and out.is_dir() and any(out.iterdir()):  # its old files stayed beside the new ones
+        held = "a bundle" if (out / "bundle.json").exists() else "files"
+        msg = f"out (--out) {str(out)!r} is not empty (it holds {held}): give a new folder, or --force to replace it"
         raise ValueError(msg)
 
 
@@ -214,19 +224,22 @@ def simulate(
     frames_dir: bool = False,
     drone: str = "sim1",
     progress: bool = True,
+    force: bool = False,
 ) -> SimResult:
     """Render ``frames`` frames of a flight over a preset scene and write the bundle into ``out``;
-    ``frames=0``: as many as a ``cover`` flight takes over the scene (:func:`cover_frames`)."""
+    ``frames=0``: as many as a ``cover`` flight takes over the scene (:func:`cover_frames`).
+    ``out`` must be new or empty unless ``force``, which replaces the bundle there
+    (:func:`~common.bundle.remove_bundle`: its files and :data:`WRITTEN`; nothing else)."""
     import time
 
     t0 = time.perf_counter()
     plan = plan or FlightPlan(pattern="orbit" if scene_name == "festival" else "lawnmower")
-    _check_request(out, frames, width, height, seed, drone)
+    _check_request(out, frames, width, height, seed, drone, force)
     if frames == 0 and plan.pattern != "cover":
         msg = f"frames=0 (as many as the flight takes) needs the cover pattern, got pattern={plan.pattern!r}"
         raise ValueError(msg)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bundle.json").unlink(missing_ok=True)  # it would name the files rewritten below as whole
+    remove_bundle(out, also=WRITTEN)  # with force: bundle.json first, it would name files being rewritten
     scene = build_scene(scene_name, seed)
     frames = frames or cover_frames(scene, plan)
     cam, spec = default_camera(width, height)

@@ -33,7 +33,7 @@ def _bundle(scene: str, noise: str) -> Path:
     plan = replace(demo_plan(0), gps_sigma_h=h, gps_sigma_v=v, angle_sigma=a)
     out = CACHE / f"mapping_{scene}_{noise}"
     if not (out / "bundle.json").exists():
-        simulate(out, scene_name=scene, seed=0, frames=0, plan=plan, progress=False)  # the whole cover flight
+        simulate(out, scene_name=scene, seed=0, frames=0, plan=plan, progress=False, force=True)  # whole cover flight
     return out
 
 

@@ -45,7 +45,7 @@ def _bundle(frames: int) -> Path:
 
     out = CACHE / f"pipeline_{frames}"
     if not (out / "bundle.json").exists():
-        simulate(out, scene_name="square", seed=0, frames=frames, plan=demo_plan(0), progress=False)
+        simulate(out, scene_name="square", seed=0, frames=frames, plan=demo_plan(0), progress=False, force=True)
     return out
 
 

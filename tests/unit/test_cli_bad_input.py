@@ -4,6 +4,7 @@ and the value, exit status 2, before any long work starts and with nothing writt
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -76,6 +77,70 @@ def test_simulate_refuses_what_it_cannot_fly_or_render_before_writing(
     assert code == 2
     assert err.startswith("semmap simulate: error: ") and re.search(says, err), err
     assert not out.exists()
+
+
+SMALL = ["--frames", "2", "--width", "96", "--height", "54"]
+
+
+@pytest.fixture(scope="module")
+def old_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A simulated bundle of three frames in ``frames/`` (another seed than the new ones below)."""
+    from common.sim.bundle import simulate
+
+    out = tmp_path_factory.mktemp("old") / "bundle"
+    simulate(out, frames=3, width=96, height=54, seed=1, frames_dir=True, progress=False)
+    return out
+
+
+def _contents(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("held", ["a bundle", "files"])
+def test_simulate_refuses_an_out_that_is_not_empty_without_force(
+    old_bundle: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], held: str
+) -> None:
+    """It wrote the new bundle over the old one without a word, the old files beside the new ones."""
+    out = tmp_path / "out"
+    if held == "a bundle":
+        shutil.copytree(old_bundle, out)
+    else:
+        out.mkdir()
+        (out / "notes.txt").write_text("mine")
+    before = _contents(out)
+    code, err = _run(["simulate", "--out", str(out), *SMALL], capsys)
+    assert code == 2
+    says = f"semmap simulate: error: out (--out) '{out}' is not empty (it holds {held}): give a new folder, or " \
+           "--force to replace it\n"  # fmt: skip
+    assert err == says, err  # one line: refused before the scene was built or a frame rendered
+    assert _contents(out) == before
+
+
+@pytest.mark.parametrize("frames_dir", [False, True], ids=["video", "frames"])
+def test_simulate_force_replaces_the_bundle_in_out_leaving_none_of_its_files(
+    old_bundle: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], frames_dir: bool
+) -> None:
+    """Over a bundle of three frames in ``frames/``: a new one of two frames left the old third frame
+    there (the replay sent all three) and a new ``video.mp4`` left the old ``frames/`` beside it.
+    A file that is no bundle's stays."""
+    from common.bundle import load_bundle, read_frames
+
+    out = tmp_path / "out"
+    shutil.copytree(old_bundle, out)
+    (out / "notes.txt").write_text("mine")
+    code, err = _run(["simulate", "--out", str(out), "--force", *SMALL, *(["--frames-dir"] if frames_dir else [])],
+                     capsys)  # fmt: skip
+    assert code == 0, err
+    video = "frames" if frames_dir else "video.mp4"
+    want = {"bundle.json", video, "telemetry.csv", "video.SRT", "terrain.npz", "terrain.bt", "truth.geojson",
+            "overview.png", "notes.txt"}  # fmt: skip
+    assert {p.name for p in out.iterdir()} == want
+    if frames_dir:
+        assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000.jpg", "000001.jpg"]
+    bundle = load_bundle(out)
+    assert bundle.meta["scene"]["seed"] == 0 and bundle.frames == 2
+    assert len(list(read_frames(bundle))) == 2
+    assert (out / "notes.txt").read_text() == "mine"
 
 
 @pytest.mark.parametrize(

@@ -219,7 +219,7 @@ def test_a_simulation_cut_short_over_an_older_bundle_leaves_no_bundle(
 
     monkeypatch.setattr(Renderer, "render", cut)
     with pytest.raises(KeyboardInterrupt):
-        simulate(out, frames=4, width=96, height=54, progress=False)
+        simulate(out, frames=4, width=96, height=54, progress=False, force=True)
     with pytest.raises(BundleError, match="no bundle.json"):
         load_bundle(out)
 
@@ -230,8 +230,8 @@ def test_a_simulated_picture_that_cannot_be_written_fails_the_run_naming_its_pat
     cv2.imwrite returned False, unread, and the run wrote a bundle.json naming the missing picture."""
     out = tmp_path / "sim"
     (out / name).mkdir(parents=True)
-    with pytest.raises(OSError, match=re.escape(str(out / name))):
-        simulate(out, frames=2, width=96, height=54, frames_dir=True, progress=False)
+    with pytest.raises(OSError, match=re.escape(str(out / name))):  # --force: the folder is not empty
+        simulate(out, frames=2, width=96, height=54, frames_dir=True, progress=False, force=True)
     assert not (out / "bundle.json").exists()
     assert [p.name for p in (out / name).parent.iterdir() if p.name.endswith(".tmp")] == []
 
