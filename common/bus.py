@@ -62,7 +62,7 @@ MAX_BYTES = 512 << 20
 def zenoh_error(err: BaseException) -> str:
     """Zenoh's error text without its Rust source location (`` at /root/.cargo/.../x.rs:388.``) and
     debug wrappings (``Str("unknown key")``, ``[Single(tcp/...)]``): what a user can act on."""
-    text = re.sub(r"\s+at \S+\.rs:\d+(:\d+)?\.?$", "", str(err).strip())
+    text = re.sub(r"\s+at \S+\.rs:\d+(:\d+)?\.?(?=\]|$)", "", str(err).strip())  # its causes' too
     text = re.sub(r'^Str\("(.*)"\)$', r"\1", text)
     return re.sub(r"Single\(([^()]*)\)", r"\1", text)
 
@@ -108,7 +108,11 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     if not cfg.multicast:
         settings.append(("scouting/multicast/enabled", "false"))
     if listen:
-        settings += [("listen/endpoints", json.dumps(listen)), ("listen/exit_on_failure", "false")]
+        # an endpoint asked for (--listen, a router's own) that cannot be bound (a port in use, an
+        # address not on this host) fails the start, naming it; only the default meeting point may
+        # be taken already, by the first peer on the machine, the others listening on a free port
+        strict = json.dumps(bool(cfg.listen))
+        settings += [("listen/endpoints", json.dumps(listen)), ("listen/exit_on_failure", strict)]
     if connect:
         settings.append(("connect/endpoints", json.dumps(connect)))
         if mode != "router":
