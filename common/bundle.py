@@ -22,8 +22,21 @@ from numpy.typing import NDArray
 from .geodesy import GeoOrigin
 from .keys import KeyExprError, check_name
 
-__all__ = ["Bundle", "BundleError", "CameraSpec", "load_bundle", "read_frames", "remove_bundle"]
+__all__ = [
+    "BUNDLE_VERSION",
+    "BUNDLE_VERSIONS",
+    "Bundle",
+    "BundleError",
+    "CameraSpec",
+    "load_bundle",
+    "read_frames",
+    "remove_bundle",
+]
 
+#: ``bundle.json``'s ``version`` as ``semmap simulate`` and ``semmap bundle make`` write it (1 in every
+#: bundle since the first), and the versions :func:`load_bundle` reads
+BUNDLE_VERSION = 1
+BUNDLE_VERSIONS = (1,)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
 
@@ -128,6 +141,20 @@ def _file(path: Path, name: Any, what: str, *, required: bool) -> Path | None:
     return p
 
 
+def _check_version(meta: dict[str, Any], where: Path) -> None:
+    """:class:`BundleError` naming ``version`` and its value unless it is one this reader knows: a
+    later layout read as this one would be misread without a word. Every writer has written it
+    since the first bundle, so a bundle.json without it is not one of ours."""
+    known = ", ".join(str(v) for v in BUNDLE_VERSIONS)
+    if "version" not in meta:
+        msg = f"bundle {where}: bundle.json has no 'version' (semmap writes {BUNDLE_VERSION} into every bundle)"
+        raise BundleError(msg)
+    version = meta["version"]
+    if type(version) is not int or version not in BUNDLE_VERSIONS:  # not True, 1.0 or "1" either
+        msg = f"bundle {where}: bundle.json's version {version!r} is not one this semmap reads ({known})"
+        raise BundleError(msg)
+
+
 def load_bundle(path: str | Path) -> Bundle:
     """The bundle in folder ``path``; :class:`BundleError` naming what is missing or wrong."""
     root = Path(path)
@@ -147,6 +174,7 @@ def load_bundle(path: str | Path) -> Bundle:
         fmt = meta.get("format") if isinstance(meta, dict) else None
         msg = f"bundle {root}: bundle.json is not a semmap bundle (format {fmt!r})"
         raise BundleError(msg)
+    _check_version(meta, root)
     o = _need(meta, "origin", root)
     try:
         origin = GeoOrigin(float(o["lat"]), float(o["lon"]), float(o.get("h", 0.0)),

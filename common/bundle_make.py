@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .bundle import BundleError, remove_bundle
+from .bundle import BUNDLE_VERSION, BundleError, remove_bundle
 from .camera import FULL_FRAME_DIAGONAL_MM, NOMINAL_SENSOR_ASPECT, Camera, sensor_px
 from .cameras import find_camera
 from .files import output_folder_problem, write_atomic
@@ -61,7 +61,6 @@ __all__ = ["BUNDLE_VERSION", "MakeOptions", "VideoInfo", "make_bundle", "probe_v
 
 log = logging.getLogger(__name__)
 
-BUNDLE_VERSION = 1
 F64 = NDArray[np.float64]
 T = TypeVar("T")
 _TERRAIN_Z_TOP = 1500.0  # metres above the take-off ground: the grid box reaches above any flight

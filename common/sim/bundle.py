@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from shapely.geometry import mapping
 from tqdm import tqdm
 
-from common.bundle import remove_bundle
+from common.bundle import BUNDLE_VERSION, remove_bundle
 from common.camera import NOMINAL_SENSOR_ASPECT, Camera, gimbal_to_cam2world
 from common.files import atomic_path, output_folder_problem, write_atomic
 from common.geopolygons import enu_to_lonlat
@@ -41,7 +41,6 @@ __all__ = ["BUNDLE_VERSION", "SimResult", "simulate", "write_srt", "write_teleme
 
 log = logging.getLogger(__name__)
 
-BUNDLE_VERSION = 1
 F64 = NDArray[np.float64]
 #: What :func:`simulate` writes into its folder besides ``bundle.json`` (``frames/``: the frames folder)
 WRITTEN = ("video.mp4", "frames/", "telemetry.csv", "video.SRT", "terrain.npz", "terrain.bt", "truth.geojson",

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from common.bundle import BundleError, load_bundle
+from common.bundle import BUNDLE_VERSION, BundleError, load_bundle
 from common.bundle_check import check_bundle
 from common.bundle_make import MakeOptions, make_bundle
 from common.camera import camera_for_frame
@@ -413,6 +413,10 @@ def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ("frames", 2.5, "frames must be a whole number >= 0, got 2.5"),
         ("drone", "a/b", r"bundle.json's drone must match \[A-Za-z0-9_-\]\+ .*, got 'a/b'"),
         ("drone", 7, "bundle.json's drone must match .*, got 7"),
+        # a layout of another semmap read as this one's, without a word
+        ("version", 2, r"bundle.json's version 2 is not one this semmap reads \(1\)"),
+        ("version", "1", r"bundle.json's version '1' is not one this semmap reads \(1\)"),
+        ("version", None, r"bundle.json's version None is not one this semmap reads \(1\)"),
     ],
 )
 def test_a_bundle_json_field_of_the_wrong_kind_is_named_with_its_value(
@@ -433,6 +437,20 @@ def test_a_bundle_json_field_of_the_wrong_kind_is_named_with_its_value(
     assert main(["bundle", "check", str(bundle)]) == 1
     out = capsys.readouterr().out
     assert re.search(f"ERROR   bundle: bundle {bundle}: {says}", out), out
+
+
+def test_a_bundle_json_without_a_version_is_refused_naming_the_field(made_bundle: Path, tmp_path: Path) -> None:
+    """The version was never read. Every writer (simulate, bundle make) has written 1 since the first
+    bundle, so a bundle.json without one is no semmap bundle; those of earlier code load."""
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    meta = json.loads((bundle / "bundle.json").read_text())
+    assert meta["version"] == BUNDLE_VERSION == 1
+    load_bundle(bundle)
+    del meta["version"]
+    (bundle / "bundle.json").write_text(json.dumps(meta))
+    with pytest.raises(BundleError, match=rf"bundle {bundle}: bundle.json has no 'version' \(semmap writes 1 into"):
+        load_bundle(bundle)
 
 
 def test_a_bundle_json_that_is_not_text_is_named(made_bundle: Path, tmp_path: Path) -> None:

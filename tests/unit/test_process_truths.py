@@ -32,7 +32,7 @@ def _bundle(root: Path, drone: str, truth: str) -> Path:
     (root / "video.mp4").write_bytes(b"")
     (root / "telemetry.SRT").write_text("")
     (root / "truth.geojson").write_text(truth)
-    meta = {"format": "semmap-bundle", "drone": drone, "origin": {"lat": LAT, "lon": LON},
+    meta = {"format": "semmap-bundle", "version": 1, "drone": drone, "origin": {"lat": LAT, "lon": LON},
             "camera": {"width": 160, "height": 90, "focal_mm": 4.5, "sensor_w_mm": 6.4, "sensor_h_mm": 3.6},
             "telemetry": {"srt": "telemetry.SRT"}, "video": "video.mp4", "fps": 2.0, "frames": 4,
             "video_start_ns": 0, "truth": "truth.geojson"}  # fmt: skip
