@@ -71,8 +71,14 @@ class Background:
 
     @classmethod
     def from_file(cls, path: Path, origin: GeoOrigin, extent: tuple[float, float, float, float]) -> Background | None:
+        """The picture in ``path`` (a bundle's overview); None, with a warning naming the file, where
+        it does not decode (cut, damaged, no image): an optional picture, so the preview goes on
+        without it, as for a bundle without one (until 2026-12-24 without a word)."""
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        return None if img is None else cls(np.asarray(img, np.uint8), origin, extent)
+        if img is None:
+            log.warning("the overview %s does not decode as an image (damaged?): the preview is drawn without it", path)
+            return None
+        return cls(np.asarray(img, np.uint8), origin, extent)
 
 
 @dataclass(frozen=True)

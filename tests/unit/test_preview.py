@@ -4,6 +4,8 @@ carries; without an overview it shows what the run knows (coverage, flight track
 from __future__ import annotations
 
 import asyncio
+import json
+import logging
 from pathlib import Path
 
 import cv2
@@ -136,3 +138,32 @@ def test_the_ground_station_draws_the_bundle_s_flight_where_it_has_no_overview(
     rows, cols = _where(cv2.imread(str(tmp_path / "gs" / "preview.png")), YELLOW)
     assert rows.size > 100, "no flight track"
     assert rows.max() - rows.min() > 200 and cols.max() - cols.min() < 10  # north, 27.5 m, in the picture's middle
+
+
+def test_a_damaged_overview_is_a_warning_naming_it_and_the_preview_is_drawn_without_it(
+    made_bundle: Bundle, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A bundle's overview.png that does not decode (a real PNG cut short: a copy interrupted) was
+    dropped without a word, `semmap process` and the ground station drawing their previews as if
+    the bundle had none. It still does not stop them, and a warning names the file."""
+    folder = made_bundle.path
+    noise = np.random.default_rng(0).integers(0, 256, (200, 200, 3), dtype=np.uint8)
+    png = cv2.imencode(".png", noise)[1].tobytes()
+    (folder / "overview.png").write_bytes(png[: len(png) // 2])
+    meta = json.loads((folder / "bundle.json").read_text())
+    meta.update(overview="overview.png", overview_extent={"x": [-60.0, 60.0], "y": [-60.0, 60.0]})
+    (folder / "bundle.json").write_text(json.dumps(meta))
+    b = load_bundle(folder)
+    assert b.overview == folder / "overview.png"
+    caplog.set_level(logging.WARNING, logger="services.groundstation.preview")
+    out = tmp_path / "out"
+    out.mkdir()
+    _preview(b, None, out / "crowd.geojson", out / "preview.png")
+    rows, _ = _where(cv2.imread(str(out / "preview.png")), YELLOW)
+    assert rows.size > 100, "no flight track"  # drawn as for a bundle without an overview
+    gs = GroundStation(GroundStationSettings(out=str(tmp_path / "gs"), bundle=str(folder)))
+    asyncio.run(gs.warm_up())
+    assert gs.background is None and gs.track is not None
+    said = [r.getMessage() for r in caplog.records if "overview" in r.getMessage()]
+    assert said == [f"the overview {folder / 'overview.png'} does not decode as an image (damaged?): the preview is "
+                    "drawn without it"] * 2  # fmt: skip
