@@ -110,6 +110,30 @@ def _number(meta: dict[str, Any], key: str, where: Path, *, positive: bool = Fal
     return value
 
 
+#: The largest whole number a JSON float (an IEEE double) holds exactly together with every one below
+#: it: 2**53 ns is 104 days after the epoch, so a float stamp of any real flight has lost ns
+_EXACT_FLOAT_MAX = 2**53
+
+
+def _stamp_ns(meta: dict[str, Any], key: str, where: Path) -> int:
+    """``meta[key]``, int64 ns since the epoch, read exactly: a JSON integer, or a JSON float that is
+    a whole number no larger than ``_EXACT_FLOAT_MAX`` (where a double holds it exactly); another
+    float is refused naming the field, as it has lost ns already (through a float, a 2026 stamp was
+    read up to 128 ns off: a double's step there is 256 ns)."""
+    value = _need(meta, key, where)
+    _finite(value, key, where)
+    if not 0 <= value < 2**63:  # int64 ns since the epoch, as every message stamps time
+        msg = f"bundle {where}: {key} must be ns since the epoch (0 to 2**63 - 1), got {value!r}"
+        raise BundleError(msg)
+    if isinstance(value, float) and not (value.is_integer() and value <= _EXACT_FLOAT_MAX):
+        msg = (
+            f"bundle {where}: {key} must be a whole number of ns written as a JSON integer (a float is exact "
+            f"only up to 2**53 ns, 1970-04-15), got {value!r}"
+        )
+        raise BundleError(msg)
+    return int(value)
+
+
 def _table(meta: dict[str, Any], key: str, where: Path) -> dict[str, Any]:
     """``meta[key]``, a JSON object, or ``{}`` where it is absent or null."""
     value = meta.get(key)
@@ -220,12 +244,7 @@ def load_bundle(path: str | Path) -> Bundle:
     except KeyExprError as err:
         msg = f"bundle {root}: bundle.json's {err}"
         raise BundleError(msg) from None
-    start_ns = _number(meta, "video_start_ns", root)
-    if not 0 <= start_ns < 2**63:  # int64 ns since the epoch, as every message stamps time
-        msg = (
-            f"bundle {root}: video_start_ns must be ns since the epoch (0 to 2**63 - 1), got {meta['video_start_ns']!r}"
-        )
-        raise BundleError(msg)
+    start_ns = _stamp_ns(meta, "video_start_ns", root)
     frames = _number(meta, "frames", root)
     if frames < 0 or not frames.is_integer():
         msg = f"bundle {root}: frames must be a whole number >= 0, got {meta['frames']!r}"
@@ -240,7 +259,7 @@ def load_bundle(path: str | Path) -> Bundle:
         camera=camera,
         fps=_number(meta, "fps", root, positive=True),
         frames=int(frames),
-        video_start_ns=int(start_ns),
+        video_start_ns=start_ns,
         video=video,
         telemetry=telemetry,
         terrain=terrain,

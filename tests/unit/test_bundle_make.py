@@ -410,6 +410,14 @@ def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ("clock", {"utc_offset_s": "x"}, "clock.utc_offset_s must be a number, got 'x'"),
         ("video_start_ns", 1e30, r"video_start_ns must be ns since the epoch \(0 to 2\*\*63 - 1\), got 1e\+30"),
         ("video_start_ns", -1, "video_start_ns must be ns since the epoch .*, got -1"),
+        # a float: 2.5 was taken as 2 ns, and one of a 2026 stamp holds it only to 256 ns
+        (
+            "video_start_ns",
+            1.781e18,
+            r"video_start_ns must be a whole number of ns written as a JSON integer "
+            r"\(a float is exact only up to 2\*\*53 ns, 1970-04-15\), got 1.781e\+18",
+        ),
+        ("video_start_ns", 2.5, "video_start_ns must be a whole number of ns written as a JSON integer .*, got 2.5"),
         ("frames", 2.5, "frames must be a whole number >= 0, got 2.5"),
         ("drone", "a/b", r"bundle.json's drone must match \[A-Za-z0-9_-\]\+ .*, got 'a/b'"),
         ("drone", 7, "bundle.json's drone must match .*, got 7"),
@@ -437,6 +445,19 @@ def test_a_bundle_json_field_of_the_wrong_kind_is_named_with_its_value(
     assert main(["bundle", "check", str(bundle)]) == 1
     out = capsys.readouterr().out
     assert re.search(f"ERROR   bundle: bundle {bundle}: {says}", out), out
+
+
+@pytest.mark.parametrize(("written", "read"), [(START_NS + 123, START_NS + 123), (1e9, 10**9)], ids=["int", "float"])
+def test_video_start_ns_is_read_exactly(made_bundle: Path, tmp_path: Path, written: float, read: int) -> None:
+    """It was read through a float: 1781000000000000123 came back 123 ns early (a double steps by
+    256 ns there), and every frame's stamp with it. A whole float small enough to be exact is taken."""
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    meta = json.loads((bundle / "bundle.json").read_text())
+    (bundle / "bundle.json").write_text(json.dumps({**meta, "video_start_ns": written}))
+    b = load_bundle(bundle)
+    assert type(b.video_start_ns) is int and b.video_start_ns == read
+    assert b.frame_stamp_ns(3) == read + 1_500_000_000  # 2 fps
 
 
 def test_a_bundle_json_without_a_version_is_refused_naming_the_field(made_bundle: Path, tmp_path: Path) -> None:
