@@ -40,8 +40,9 @@ def _positive(text: str) -> float:
 
 
 def _bench_lists(args: argparse.Namespace) -> tuple[tuple[float, ...], tuple[str, ...]]:
-    """``ablation``'s --lambdas and --layers, each checked (said before the patches are made)."""
-    from common.model.layers import CONV_LAYERS
+    """``ablation``'s --lambdas and --layers, each checked (said before the patches are made); the
+    layers as ``semmap train`` reads its own."""
+    from common.model.layers import parse_layers
 
     try:
         lambdas = tuple(float(x) for x in args.lambdas.split(","))
@@ -50,11 +51,7 @@ def _bench_lists(args: argparse.Namespace) -> tuple[tuple[float, ...], tuple[str
     if not all(math.isfinite(x) and x >= 0 for x in lambdas):
         msg = f"--lambdas must be comma-separated numbers >= 0 such as 0,0.01, got {args.lambdas!r}"
         raise ValueError(msg)
-    layers = tuple(x for x in args.layers.split(",") if x)
-    if not layers or not set(layers) <= set(CONV_LAYERS):
-        msg = f"--layers must be comma-separated layers among {','.join(CONV_LAYERS)}, got {args.layers!r}"
-        raise ValueError(msg)
-    return lambdas, layers
+    return lambdas, parse_layers(args.layers)
 
 
 def _print_results(results: list[dict[str, Any]], as_json: bool) -> None:
@@ -212,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rays", type=_whole(1), default=200_000, help="rays cast by our raycaster")
     b.add_argument("--octomap-rays", type=_whole(1), default=20_000, help="of those, rays cast by pyoctomap")
     b.add_argument("--lambdas", default="0,0.01", help="ablation: the lambda values to compare")
-    b.add_argument("--layers", default="conv1,conv2,conv3,conv4,conv5,conv6", help="ablation: class-mean loss layers")
+    b.add_argument("--layers", default="conv1,conv2,conv3,conv4,conv5,conv6",
+                   help="ablation: class-mean loss layers (',': none)")  # fmt: skip
     b.add_argument("--centers", choices=["running", "batch"], default="batch", help="ablation: class means")
     b.add_argument("--frames", type=_whole(1), default=150, help="pipeline: frames of the flight")
     b.add_argument("--window", type=_whole(1), default=2, help="pipeline: frames in flight (lossless credits)")

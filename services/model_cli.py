@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from common.model.layers import BACKENDS, CONV_LAYERS
+from common.model.layers import BACKENDS, CONV_LAYERS, parse_layers
 from common.model.views import VIEWS
 
 if TYPE_CHECKING:
@@ -103,7 +103,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         batch_size=args.batch_size,
         lr=args.lr,
         lam=args.lam,
-        layers=tuple(x.strip() for x in args.layers.split(",") if x.strip()),
+        layers=parse_layers(args.layers),
         centers=args.centers,
         seed=args.seed,
         patience=args.patience,
@@ -387,7 +387,7 @@ def add_model_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=5e-4)
     t.add_argument("--lambda", dest="lam", type=float, default=0.01, help="weight of the class-mean loss (0: off)")
-    t.add_argument("--layers", default=",".join(CONV_LAYERS), help="layers the class-mean loss attaches to")
+    t.add_argument("--layers", default=",".join(CONV_LAYERS), help="layers the class-mean loss attaches to (',': none)")
     t.add_argument("--centers", choices=["running", "batch"], default="batch", help="class-mean estimate")
     t.add_argument("--patience", type=int, default=3, help="epochs without held-out improvement before stopping")
     t.add_argument("--threads", type=int, default=0)

@@ -156,6 +156,8 @@ def test_simulate_force_replaces_the_bundle_in_out_leaving_none_of_its_files(
         (["--threads", "-2"], "threads must be a whole number >= 0, got -2"),
         (["--lr", "nan"], "lr must be a positive number, got nan"),  # said after the patches were made
         (["--mine-min-p", "nan"], r"--mine-min-p must be a probability within \[0, 1\), got nan"),
+        # said as `semmap bench ablation --layers` says it (was "layers must be among ..., got ['bogus']")
+        (["--layers", "bogus"], "--layers must be comma-separated layers among conv1,.*, got 'bogus'"),
     ],
 )
 def test_train_refuses_a_bad_setting_before_making_any_data(
@@ -212,6 +214,32 @@ def test_bench_refuses_a_bad_size_naming_the_flag(
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err
     assert re.search(f"semmap bench: error: {says}", err), err
+
+
+@pytest.mark.parametrize(
+    ("text", "layers"),
+    [(",", ()), ("", ()), ("conv5, conv6", ("conv5", "conv6")), ("conv1,", ("conv1",)), ("bogus", None),
+     ("conv1,conv1", None), ("conv1,conv7", None)],
+)  # fmt: skip
+def test_train_and_bench_ablation_read_their_layers_alike(text: str, layers: tuple[str, ...] | None) -> None:
+    """`semmap train --layers ,` trains with the class-mean loss on no layer; `semmap bench ablation
+    --layers ,` was refused, and so was `conv5, conv6` (the space). One parser reads both flags; a
+    layer named twice (its loss counted twice in training) is refused by both. Parsed, never run."""
+    from common.model.layers import CONV_LAYERS
+    from services.cli import _bench_lists, build_parser
+    from services.model_cli import train_config
+
+    parser = build_parser()
+    train = parser.parse_args(["train", "--synthetic", "40", "--out", "w.pt", "--layers", text])
+    bench = parser.parse_args(["bench", "ablation", "--layers", text])
+    if layers is not None:
+        assert train_config(train).layers == layers
+        assert _bench_lists(bench)[1] == layers
+        return
+    says = f"--layers must be comma-separated layers among {','.join(CONV_LAYERS)}, each once (none: ','), got {text!r}"
+    for read in (lambda: train_config(train), lambda: _bench_lists(bench)):
+        with pytest.raises(ValueError, match=re.escape(says)):
+            read()
 
 
 @pytest.mark.parametrize(
