@@ -571,6 +571,27 @@ def _check_options(opts: MakeOptions) -> None:
         if not p.is_file():
             msg = f"the {what} file {p} does not exist"
             raise BundleError(msg)
+    if _still_image(opts.video):
+        msg = f"--video {opts.video}: a still image, not a video (give the flight's video file)"
+        raise BundleError(msg)
+
+
+def _still_image(path: Path) -> bool:
+    """Whether ``path`` holds a picture rather than a video: OpenCV decodes it as an image (by its
+    content, whatever its name) and its video reader finds one frame in it, where FFmpeg's image2
+    reader makes a one-frame video at 25 fps of any picture, a frame rate and a time no camera gave.
+    A file of more frames (an MJPEG stream: JPEGs one after another) is left to the video reader; a
+    real one-frame video file is no image, and is taken: its container gives its frame rate."""
+    if not cv2.haveImageReader(str(path)):
+        return False
+    cap = cv2.VideoCapture(str(path))
+    try:
+        frames = 0
+        while frames < 2 and cap.grab():
+            frames += 1
+    finally:
+        cap.release()
+    return frames < 2
 
 
 def make_bundle(opts: MakeOptions) -> dict[str, Any]:

@@ -300,6 +300,38 @@ def test_a_folder_given_as_the_video_or_the_telemetry_is_said_to_be_one(tmp_path
             make_bundle(_opts(tmp_path, *args))
 
 
+@pytest.mark.parametrize("name", ["x.png", "x.jpg", "x.tif", "a_png_named.mp4"])
+def test_a_still_image_given_as_the_video_is_refused_naming_the_flag_and_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str
+) -> None:
+    """`bundle make --video x.png` made a bundle of a one-frame video at 25 fps (what FFmpeg's image2
+    reader says of any picture): a frame rate and a length no camera gave. Known by its content."""
+    from services.cli import main
+
+    _, srt = _flight(tmp_path, frames=4)
+    still = tmp_path / name
+    suffix = ".png" if "png" in name else Path(name).suffix
+    still.write_bytes(cv2.imencode(suffix, np.full((90, 160, 3), 80, np.uint8))[1].tobytes())
+    argv = ["bundle", "make", "--video", str(still), "--telemetry", str(srt), "--out", str(tmp_path / "b")]
+    assert main(argv) == 2
+    says = f"semmap bundle make: error: --video {still}: a still image, not a video (give the flight's video file)\n"
+    assert capsys.readouterr().err == says
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_one_frame_video_file_is_taken(tmp_path: Path) -> None:
+    """Decided: a real video of one frame is a video (its container gives its frame rate and its
+    frame count), and a bundle of it replays its frame; a still image is not."""
+    _, srt = _flight(tmp_path, frames=4)
+    video = tmp_path / "one.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"mp4v"), 2.0, (160, 90))
+    w.write(np.full((90, 160, 3), 80, np.uint8))
+    w.release()
+    make_bundle(_opts(tmp_path, video, srt))
+    b = load_bundle(tmp_path / "bundle")
+    assert (b.frames, b.fps) == (1, 2.0)
+
+
 def test_a_bundle_replaced_with_force_stays_whole_when_the_new_terrain_cannot_be_made(tmp_path: Path) -> None:
     """The old bundle's files were removed before the terrain was read or built: a bad --terrain or
     a --resolution too fine left the folder without its bundle."""
