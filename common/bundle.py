@@ -78,6 +78,8 @@ class Bundle:
     overview: Path | None
     clock_offset_s: float
     utc_offset_s: float | None
+    #: the ground ``overview`` covers, metres east (x0, x1) and north (y0, y1) of the origin
+    overview_extent: tuple[float, float, float, float] | None = None
 
     @property
     def frames_dir(self) -> bool:
@@ -163,6 +165,31 @@ def _file(path: Path, name: Any, what: str, *, required: bool) -> Path | None:
             raise BundleError(msg)
         return None
     return p
+
+
+def _extent(meta: dict[str, Any], where: Path) -> tuple[float, float, float, float] | None:
+    """``overview_extent`` (``{"x": [x0, x1], "y": [y0, y1]}``, metres east and north of the origin,
+    ``x0 < x1``, ``y0 < y1``) as ``(x0, x1, y0, y1)``; None where absent or null. Until 2026-12-24 it
+    was read where the preview was drawn: a malformed one was a KeyError or TypeError traceback at
+    the end of ``semmap process`` and at the ground station's start."""
+    ext = meta.get("overview_extent")
+    if ext is None:
+        return None
+    shown = repr(ext) if len(repr(ext)) <= 120 else repr(ext)[:117] + "..."
+    msg = (f"bundle {where}: overview_extent must be {{\"x\": [x0, x1], \"y\": [y0, y1]}} in metres with "
+           f"x0 < x1 and y0 < y1, got {shown}")  # fmt: skip
+    if not isinstance(ext, dict) or set(ext) != {"x", "y"}:
+        raise BundleError(msg)
+    spans = []
+    for axis in ("x", "y"):
+        pair = ext[axis]
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise BundleError(msg)
+        lo, hi = (_finite(v, f"overview_extent.{axis}", where) for v in pair)
+        if not lo < hi:
+            raise BundleError(msg)
+        spans += [lo, hi]
+    return spans[0], spans[1], spans[2], spans[3]
 
 
 def _check_version(meta: dict[str, Any], where: Path) -> None:
@@ -267,6 +294,7 @@ def load_bundle(path: str | Path) -> Bundle:
         overview=_file(root, meta.get("overview"), "overview", required=False),
         clock_offset_s=offset or 0.0,
         utc_offset_s=utc_offset,
+        overview_extent=_extent(meta, root),
     )
 
 

@@ -304,10 +304,9 @@ def _preview(bundle: Bundle, truth: list[Polygon] | None, geojson: Path, out: Pa
         draw_preview,
     )
 
-    ext = bundle.meta.get("overview_extent")
     bg = None
-    if bundle.overview is not None and ext:
-        bg = Background.from_file(bundle.overview, bundle.origin, (ext["x"][0], ext["x"][1], ext["y"][0], ext["y"][1]))
+    if bundle.overview is not None and bundle.overview_extent is not None:
+        bg = Background.from_file(bundle.overview, bundle.origin, bundle.overview_extent)
     layers = []
     if bg is None:
         coverage = geojson.with_name(geojson.name.removesuffix(".geojson") + ".coverage.geojson")

@@ -96,10 +96,8 @@ class GroundStation:
         from common.sim.score import read_regions
 
         b = load_bundle(self.s.bundle)
-        ext = b.meta.get("overview_extent")
-        if b.overview is not None and ext:
-            self.background = Background.from_file(b.overview, b.origin, (ext["x"][0], ext["x"][1], ext["y"][0],
-                                                                           ext["y"][1]))  # fmt: skip
+        if b.overview is not None and b.overview_extent is not None:
+            self.background = Background.from_file(b.overview, b.origin, b.overview_extent)
         if self.background is None:
             self.track = bundle_track(b)
         if b.truth is not None:

@@ -457,6 +457,12 @@ def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ("version", 2, r"bundle.json's version 2 is not one this semmap reads \(1\)"),
         ("version", "1", r"bundle.json's version '1' is not one this semmap reads \(1\)"),
         ("version", None, r"bundle.json's version None is not one this semmap reads \(1\)"),
+        # read only where the preview was drawn, after the whole flight: KeyError / TypeError tracebacks
+        ("overview_extent", {"x": [0, 10]}, r"overview_extent must be \{\"x\": \[x0, x1\], .*, got \{'x': \[0, 10\]\}"),
+        ("overview_extent", {"x": [0, 10], "y": 5}, r"overview_extent must be .*, got \{'x': \[0, 10\], 'y': 5\}"),
+        ("overview_extent", {"x": [10, 0], "y": [0, 5]}, r"overview_extent must be .* x0 < x1 and y0 < y1, got"),
+        ("overview_extent", {"x": [0, "a"], "y": [0, 5]}, "overview_extent.x must be a number, got 'a'"),
+        ("overview_extent", [0, 1, 2, 3], r"overview_extent must be .*, got \[0, 1, 2, 3\]"),
     ],
 )
 def test_a_bundle_json_field_of_the_wrong_kind_is_named_with_its_value(

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from common.bundle import load_bundle
 from common.camera import gimbal_to_cam2world
 from common.sim.bundle import default_camera, simulate
 from common.sim.flight import FlightPlan, cover_frames, fly, sample_telemetry
@@ -157,3 +158,11 @@ def test_the_simulators_srt_focal_len_makes_its_own_camera_again(tmp_path: Path,
     made = camera_for_frame(load_bundle(tmp_path / "b").camera, 96, 54)
     # focal_len is written to two decimals: 24.23 for 24.2293 (3e-5 of fx); 2e-4 the bound
     assert made.fx == pytest.approx(camera_for_frame(load_bundle(sim).camera, 96, 54).fx, rel=2e-4)
+
+
+def test_the_overview_extent_a_simulation_writes_is_read_as_the_scene_it_covers(cover_bundle) -> None:  # type: ignore[no-untyped-def]
+    """The preview places overview.png by it: read by load_bundle now, checked there, once."""
+    b, res = cover_bundle
+    bundle = load_bundle(b)
+    half = res.scene.half
+    assert bundle.overview is not None and bundle.overview_extent == (-half, half, -half, half)
