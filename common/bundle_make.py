@@ -620,9 +620,16 @@ def make_bundle(opts: MakeOptions) -> dict[str, Any]:
     if inputs & {(out / n).resolve() for n in written}:
         msg = f"an input file is one of the files the bundle in {out} would replace: give another --out"
         raise BundleError(msg)
+    # files of those names with no bundle.json naming them (a run cut short, the user's own): until
+    # 2026-12-24 a video.mp4 there was overwritten without a word (hardlink, copy) or a
+    # FileExistsError traceback (symlink)
+    in_way = [n for n in dict.fromkeys(written) if (out / n).exists() or (out / n).is_symlink()]
+    if in_way and not opts.force:
+        msg = f"--out {out} already holds {', '.join(in_way)} (no bundle names them): pass --force to replace them"
+        raise BundleError(msg)
     terrain, write_terrain = _terrain(track, hts, opts, notes)  # before anything in --out is touched
     out.mkdir(parents=True, exist_ok=True)
-    remove_bundle(out)  # the old bundle's bundle.json first, then the files it names
+    remove_bundle(out, written)  # the old bundle's bundle.json first, then the files it names, and ours
     write_terrain(out)
     placed = _place_video(opts.video, out / video_name, opts.video_mode)
     tel_meta: dict[str, Any] = {"format": track.format.value, "source": str(opts.telemetry)}

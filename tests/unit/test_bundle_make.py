@@ -347,6 +347,25 @@ def test_a_bundle_replaced_with_force_stays_whole_when_the_new_terrain_cannot_be
         load_bundle(tmp_path / "bundle")
 
 
+@pytest.mark.parametrize("mode", ["hardlink", "copy", "symlink"])
+def test_a_file_of_the_bundles_names_in_out_is_refused_without_force_and_replaced_with_it(
+    tmp_path: Path, mode: str
+) -> None:
+    """A video.mp4 in --out with no bundle.json naming it (a run cut short, the user's own) was
+    overwritten without a word (hardlink, copy) or ended in a FileExistsError traceback (symlink)."""
+    video, srt = _flight(tmp_path, frames=4)
+    out = tmp_path / "bundle"
+    out.mkdir()
+    theirs = out / f"video{video.suffix}"  # the name the bundle gives the video
+    theirs.write_bytes(b"the user's own video")
+    with pytest.raises(BundleError, match=f"--out {out} already holds {theirs.name} .*pass --force to replace them"):
+        make_bundle(_opts(tmp_path, video, srt, video_mode=mode))
+    assert theirs.read_bytes() == b"the user's own video" and not (out / "bundle.json").exists()
+    make_bundle(_opts(tmp_path, video, srt, video_mode=mode, force=True))
+    b = load_bundle(out)
+    assert b.video.read_bytes() == video.read_bytes() and b.frames == 4
+
+
 def test_command_line_time_formats() -> None:
     assert parse_utc_offset("+03:00") == parse_utc_offset("3") == parse_utc_offset("10800") == 10800.0
     assert parse_utc_offset("UTC-5") == -18000.0
