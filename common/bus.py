@@ -111,7 +111,8 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         # an endpoint asked for (--listen, a router's own) that cannot be bound (a port in use, an
         # address not on this host) fails the start, naming it; only the default meeting point may
         # be taken already, by the first peer on the machine, the others listening on a free port
-        strict = json.dumps(bool(cfg.listen))
+        # (a router's default is its own: one that cannot listen there is reachable by nobody)
+        strict = json.dumps(bool(cfg.listen) or mode == "router")
         settings += [("listen/endpoints", json.dumps(listen)), ("listen/exit_on_failure", strict)]
     if connect:
         settings.append(("connect/endpoints", json.dumps(connect)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -312,6 +313,20 @@ def test_the_endpoints_said_are_those_zenoh_is_given() -> None:
     assert got == "peer mode; connect to tcp/127.0.0.1:7447; listen on tcp/127.0.0.1:7447, tcp/127.0.0.1:0"
     got = _where(zenoh_config(BusConfig(mode="router", cfg=('listen/endpoints:["tcp/0.0.0.0:7448"]',))))
     assert got == "router mode; connect to none; listen on tcp/0.0.0.0:7448"  # a --cfg insertion counts too
+
+
+def test_a_router_or_a_listen_asked_for_fails_where_it_cannot_listen_and_only_the_default_peer_may_not() -> None:
+    """A router with no --listen takes the meeting point as its own; where that port was taken (a
+    router already there) it ran listening nowhere, reachable by nobody. Only the default peer
+    set-up may find the meeting point taken (tests/integration/test_bus_listen.py binds for real)."""
+    from common.bus import zenoh_config
+
+    def strict(cfg: BusConfig) -> bool:
+        return bool(json.loads(zenoh_config(cfg).get_json("listen/exit_on_failure")))
+
+    assert strict(BusConfig(mode="router"))
+    assert strict(BusConfig(mode="peer", listen=("tcp/127.0.0.1:7450",)))
+    assert not strict(BusConfig())  # the default peer: the first on the machine takes the meeting point
 
 
 def test_zenoh_setting_errors_are_without_rust_wrappings() -> None:
