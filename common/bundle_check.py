@@ -394,6 +394,23 @@ def _terrain(b: Bundle, track: Track | None, rep: CheckReport) -> None:
         rep.add("warning", "terrain", f"no ground under {int((~hit).sum())} of {len(sel)} sampled fixes")
 
 
+def _overview(b: Bundle, rep: CheckReport) -> None:
+    """The overview picture the previews are drawn over, decoded as they decode it: one that does not
+    decode, or comes without the extent that places it, is a warning (the previews go on without it)."""
+    if b.overview is None:
+        return
+    name, ext = b.overview.name, b.overview_extent
+    img = cv2.imread(str(b.overview), cv2.IMREAD_COLOR)
+    if img is None:
+        rep.add("warning", "overview", f"{name} does not decode as an image (damaged?): previews go without it")
+        return
+    rep.parts["overview"] = {"file": name, "size": Pair(img.shape[1], img.shape[0], "x")}
+    if ext is not None:
+        rep.parts["overview"].update(x_m=Span(ext[0], ext[1]), y_m=Span(ext[2], ext[3]))
+    else:
+        rep.add("warning", "overview", f"{name} without an overview_extent to place it: previews go without it")
+
+
 def check_bundle(path: str | Path) -> CheckReport:
     """Open every part of the bundle in ``path`` and report what it holds and what is wrong."""
     rep = CheckReport(Path(path))
@@ -423,6 +440,7 @@ def check_bundle(path: str | Path) -> CheckReport:
             rep.add("error", "truth", str(err))
     else:
         rep.parts["truth"] = {"file": "none (a real flight: no score)"}
+    _overview(b, rep)
     for w in b.meta.get("warnings", []) or []:
         rep.add("info", "made", str(w))
     return rep

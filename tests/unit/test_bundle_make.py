@@ -442,6 +442,32 @@ def test_bundle_check_reads_the_truth_as_process_scores_it(tmp_path: Path) -> No
     assert not rep.ok and errors and "truth.geojson: not a GeoJSON FeatureCollection" in errors[0], rep.format()
 
 
+def test_bundle_check_decodes_the_overview_as_the_previews_do(tmp_path: Path) -> None:
+    """A damaged overview.png, or one without the extent that places it, was passed over by `bundle
+    check`: the previews of `semmap process` and the ground station went without it later."""
+    video, srt = _flight(tmp_path)
+    make_bundle(_opts(tmp_path, video, srt))
+    meta_path = tmp_path / "bundle" / "bundle.json"
+    meta = json.loads(meta_path.read_text())
+    picture = cv2.imencode(".png", np.full((40, 60, 3), 90, np.uint8))[1].tobytes()
+    (tmp_path / "bundle" / "overview.png").write_bytes(picture)
+    extent = {"x": [-30.0, 30.0], "y": [-20.0, 20.0]}
+    meta_path.write_text(json.dumps({**meta, "overview": "overview.png", "overview_extent": extent}))
+    rep = check_bundle(tmp_path / "bundle")
+    got = rep.as_dict()["overview"]
+    assert got == {"file": "overview.png", "size": [60, 40], "x_m": [-30.0, 30.0], "y_m": [-20.0, 20.0]}, got
+    assert "  size                   60x40\n  x_m                    -30.0..30.0" in rep.format(), rep.format()
+    assert not [f for f in rep.findings if f.part == "overview"], rep.format()
+    (tmp_path / "bundle" / "overview.png").write_bytes(picture[: len(picture) // 2])  # cut
+    rep = check_bundle(tmp_path / "bundle")
+    said = [f.text for f in rep.findings if f.part == "overview" and f.level == "warning"]
+    assert rep.ok and said == ["overview.png does not decode as an image (damaged?): previews go without it"]
+    (tmp_path / "bundle" / "overview.png").write_bytes(picture)
+    meta_path.write_text(json.dumps({**meta, "overview": "overview.png"}))
+    said = [f.text for f in check_bundle(tmp_path / "bundle").findings if f.part == "overview"]
+    assert said == ["overview.png without an overview_extent to place it: previews go without it"]
+
+
 @pytest.fixture(scope="module")
 def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("made")
