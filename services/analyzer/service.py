@@ -4,8 +4,9 @@ One wildcard subscription takes every drone's frames into a bounded queue per dr
 live, refuse-and-count lossless). Decoding and inference run off the event loop. Each frame ends in
 one Heatmap per label (its ``seq`` and capture ``stamp_ns``) and one Progress record (``ok`` or why
 it was dropped), which is what lossless replay and ``semmap process`` count; a frame that does not
-decode has its record too where its key's drone is one the analyzer keeps and its seq and stamp can
-be read from its first bytes (``_report_unread``).
+decode, or names another drone than its key, has its record too where its key's drone is one the
+analyzer keeps and its seq and stamp can be read (``_report_dropped``; sharing, from the drone's
+owner only).
 
 Several analyzers share the drones: each takes the drones that rendezvous hashing over the live
 instances (liveliness tokens) gives it. The frames of other drones are kept in a short buffer; when
@@ -346,17 +347,24 @@ class Analyzer:
     def _report_unread(self, ctx: Context, drone: str, item: Delivery, reason: str) -> None:
         """The record of a frame on ``drone``'s key that does not decode (dropped, counted, for
         ``reason``), so that a lossless source waiting for it counts it as dropped: where its seq and
-        stamp are in its first bytes (:func:`~common.messages.peek_seq`), the analyzer keeps state for
-        ``drone`` already (the record's key takes no place: a malformed frame takes none, and makes
-        its drone no less idle) and this instance is the one to process the drone's frames now (the
-        share's; otherwise it is parked as any other frame, and its owner reports it). Otherwise it
-        is counted only. (Until 2026-12-24 no such frame had a record: a lossless replay waited
-        ``idle_timeout_s`` for it and failed.)"""
+        stamp are in its first bytes (:func:`~common.messages.peek_seq`), as :meth:`_report_dropped`
+        tells (a drone kept, this instance its owner). Otherwise it is counted only. (Until
+        2026-12-24 no such frame had a record: a lossless replay waited ``idle_timeout_s`` for it
+        and failed.)"""
         head = peek_seq(item.payload)
-        if head is None or drone not in self.drones:
-            return
-        seq, stamp_ns = head
-        if self.share.accept(drone, drone, seq, stamp_ns, item):
+        if head is not None:
+            self._report_dropped(ctx, drone, head[0], head[1], item, reason)
+
+    def _report_dropped(self, ctx: Context, drone: str, seq: int, stamp_ns: int, item: Delivery, reason: str) -> None:
+        """The record of frame ``seq`` (stamped ``stamp_ns``) on ``drone``'s key, dropped before any
+        work for ``reason`` (it does not decode, or names another drone than its key), where the
+        analyzer keeps state for ``drone`` already (the record's key takes no place: a bad frame
+        takes none, and makes its drone no less idle) and this instance is the one to process the
+        drone's frames now (the share's; otherwise it is parked as any other frame, and its owner
+        reports it, or an heir at a handover). Until 2026-12-24 a frame naming another drone took
+        its key's drone a place (``NameLimit.keeps``: a free one, or an idle drone's) and every
+        sharing instance told it."""
+        if drone in self.drones and self.share.accept(drone, drone, seq, stamp_ns, item):
             self._report(ctx, drone, seq, stamp_ns, reason, [], item.arrive_ns)
 
     def frames_intake(self, on_refused: Callable[[Delivery], bool] | None = None,
@@ -392,8 +400,8 @@ class Analyzer:
         if frame.drone != pk.drone:
             self.counters.inc("frames.dropped.drone_mismatch")
             log.warning("frame on %s says drone %r: dropped", item.key, frame.drone)
-            if self.drones.keeps(pk.drone):  # its record (a lossless source waits for it) is the key's drone's
-                self._report(ctx, pk.drone, frame.seq, frame.stamp_ns, "drone_mismatch", [], item.arrive_ns)
+            # its record (a lossless source waits for it) is the key's drone's, told as a broken frame's
+            self._report_dropped(ctx, pk.drone, frame.seq, frame.stamp_ns, item, "drone_mismatch")
             return None
         if not self.drones.admit(pk.drone, "frames"):  # no record either: its key would be one more
             return None

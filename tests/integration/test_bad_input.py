@@ -73,6 +73,10 @@ def test_the_analyzer_drops_bad_frames_by_reason_and_processes_every_good_one(en
             async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as ctx:
                 assert isinstance(ctx, Context)
                 assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                # d2 kept (its camera first), so that its key's mismatched frame is told
+                client.put(KEYS.camera_info("d2"), CameraInfo(drone="d2", stamp_ns=0, width=256, height=192,
+                                                              focal_mm=4.0, sensor_w_mm=6.4,
+                                                              sensor_h_mm=4.8))  # fmt: skip
                 for i, g in enumerate(good):
                     client.put(KEYS.frame("d1"), g, Qos.DATA)
                     key, payload = bad[i % len(bad)]
@@ -371,6 +375,65 @@ def test_a_frame_that_does_not_decode_is_told_once_by_the_analyzer_that_owns_its
                                                                   (2, "ok", mine)], got  # fmt: skip
     assert reported == {mine: [0, 1, 2], other: []}, reported
     assert "d1" in analyzers[other].drones  # (it keeps d1: only the share kept it from telling)
+
+
+def test_a_frame_naming_another_drone_is_told_once_by_the_owner_and_only_for_a_drone_kept(endpoint: str) -> None:
+    """Two analyzers share the drones: both keep d1 (its frame 0 came first) and get its frame 1,
+    whose payload names d7 (``drone_mismatch``): only d1's owner tells it, as a broken frame of a
+    kept drone; the other parks it. One on d9's key (a drone neither keeps anything of) is counted
+    only: no record, no place. Until 2026-12-24 the analyzer took its key's drone for it
+    (``NameLimit.keeps``: a free place, or an idle drone's) and every sharing instance told it (two
+    records of d1's frame 1, one of d9's frame 0 from each)."""
+    from services.analyzer.assign import owner
+    from tests.integration.test_drone_restart import _views_settled
+    from tests.integration.test_refused import _counted
+
+    names = ["an0", "an1"]
+    mine = owner("d1", names)
+    other = next(n for n in names if n != mine)
+    analyzers = {n: Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1))
+                 for n in names}  # fmt: skip
+    reported: dict[str, list[tuple[str, int, str]]] = {n: [] for n in names}
+    for n, an in analyzers.items():
+        report = an._report
+
+        def counting(ctx: Context, drone: str, seq: int, stamp_ns: int, status: str, *args: Any,
+                     report: Any = report, n: str = n) -> None:  # fmt: skip
+            reported[n].append((drone, seq, status))
+            report(ctx, drone, seq, stamp_ns, status, *args)
+
+        an._report = counting  # type: ignore[method-assign]
+    mismatched = {n: _counted(an, "frames.dropped.drone_mismatch", 2) for n, an in analyzers.items()}
+
+    async def main() -> tuple[list[Progress], dict[str, list[str]]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            async with (
+                running(analyzers["an0"], peer_cfg(endpoint, first=False, instance="an0")),
+                running(analyzers["an1"], peer_cfg(endpoint, first=False, instance="an1")),
+            ):
+                assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
+                await _views_settled(client, "analyzer", names)
+                client.put(KEYS.frame("d1"), _frame("d1", 0))
+                client.put(KEYS.frame("d9"), _frame("d7", 0))
+                client.put(KEYS.frame("d1"), _frame("d7", 1))
+                client.put(KEYS.frame("d1"), _frame("d1", 2))
+                got = await progress.until(lambda ps: ("d1", 2) in {(p.drone, p.seq) for p in ps}, timeout=60.0)
+                for n in names:  # (each analyzer's report of a mismatch, if any, is made as it counts it)
+                    await asyncio.wait_for(mismatched[n].wait(), 30.0)
+                kept = {n: [d for d in ("d1", "d7", "d9") if d in an.drones] for n, an in analyzers.items()}
+                return got, kept
+        finally:
+            await client.close()
+
+    got, kept = asyncio.run(main())
+    stamp = _frame("d1", 0).stamp_ns
+    assert sorted((p.drone, p.seq, p.stamp_ns, p.status, p.instance) for p in got) == [
+        ("d1", 0, stamp, "ok", mine), ("d1", 1, stamp + 100_000_000, "drone_mismatch", mine),
+        ("d1", 2, stamp + 200_000_000, "ok", mine)], got  # fmt: skip
+    assert reported == {mine: [("d1", 0, "ok"), ("d1", 1, "drone_mismatch"), ("d1", 2, "ok")], other: []}, reported
+    assert kept == {mine: ["d1"], other: ["d1"]}, kept  # d9's mismatched frame took no place
 
 
 def test_a_heatmap_that_does_not_decode_or_mismatches_its_key_is_told_dropped_where_kept(endpoint: str) -> None:
