@@ -63,7 +63,9 @@ to be processed, not a spare copy.
 A stream is named by its drone, or ``<drone>/<more>`` (the projector's ``<drone>/<label>``):
 :meth:`DroneShare.forget` drops every stream of a drone the service no longer keeps state for
 (:class:`common.limits.NameLimit`, a drone idle for ``drone_idle_s``), so that it leaves nothing
-behind, and starts afresh (a stream never seen) if it comes back.
+behind, and starts afresh (a stream never seen) if it comes back. What it parked of a drone it owns
+and holds (the others' views do not all name it yet) was this instance's to process, and those
+inputs no other instance took go to the service first, for their records ``evicted``.
 """
 
 from __future__ import annotations
@@ -355,12 +357,26 @@ class DroneShare:
         # this one owns it, and may not be taking it yet: the one it takes the drone over from
         return first == self.me and instance == owner(drone, self.assignment.live - {self.me})
 
-    def forget(self, drone: str) -> None:
+    def forget(self, drone: str, report: Callable[[str, int, int, Delivery], None] | None = None) -> None:
         """Drop every stream of ``drone``: what any instance finished of it, what this one took,
-        and what it parked (counted ``<name>.parked_dropped.evicted``)."""
+        and what it parked. Of a drone this instance owns and holds (the others' views do not all
+        name it yet), the parked inputs no other instance took (those a handover would take:
+        :meth:`_untaken`) are this one's to process, and nobody else tells them: each goes to
+        ``report(stream, seq, stamp_ns, item)`` first, for the service's record ``evicted``. The
+        rest, and every parked input without ``report``, are counted ``<name>.parked_dropped.evicted``
+        (those of a drone another instance owns: that one tells them). Until 2026-12-24 the held
+        ones were counted only, without the record a lossless replay waits for."""
+        mine = self.assignment.mine(drone)
+        for stream in sorted(self._streams_of.get(drone, ())):
+            dropped = len(self.parked.get(stream, ()))
+            if report is not None and mine:
+                for p in self._untaken(stream):
+                    dropped -= 1
+                    report(stream, p.pos[1], p.pos[0], p.item)
+            self._unpark_all(stream)
+            if dropped:
+                self.counters.inc(f"{self.name}.parked_dropped.evicted", dropped)
         for stream in self._streams_of.pop(drone, set()):
-            if parked := self._unpark_all(stream):
-                self.counters.inc(f"{self.name}.parked_dropped.evicted", len(parked))
             self.done.pop(stream, None)
             self.recent.pop(stream, None)
             self.mine_done.pop(stream, None)
@@ -380,6 +396,18 @@ class DroneShare:
         seen += [p.pos for p in self.parked.get(stream, ()) if p.pos[1] == seq]
         return max(seen) if seen else (0, seq)
 
+    def _taken_elsewhere(self, stream: str) -> Pos:
+        """The newest input of ``stream`` that any instance finished, or any other live one took."""
+        others = [v.taken.get(stream, NONE) for i, v in self.views.items() if i in self.assignment.live]
+        return max([self.done.get(stream, NONE), *others])
+
+    def _untaken(self, stream: str) -> list[_Parked]:
+        """The inputs parked of ``stream`` (all of them go) that no other instance took: newer than
+        :meth:`_taken_elsewhere`, or refused by the one taking it (nobody took it)."""
+        last = self._taken_elsewhere(stream)
+        unclaimed = self.unclaimed.get(stream, collections.OrderedDict())
+        return [p for p in self._unpark_all(stream) if p.pos > last or p.pos in unclaimed]
+
     def _changing(self, change: Callable[[], bool]) -> bool:
         """Apply ``change`` (true if what this instance sees changed); hand the parked inputs of
         the streams that became this instance's to the service. Whether it changed."""
@@ -389,15 +417,10 @@ class DroneShare:
         for stream in self.drone_of_stream:
             if stream in before or not self._active(stream):
                 continue
-            # newer than what any instance finished, and than what any other live one took, or
-            # refused by the one taking it (nobody took it)
-            others = [v.taken.get(stream, NONE) for i, v in self.views.items() if i in self.assignment.live]
-            last = max([self.done.get(stream, NONE), *others])
-            self.floor[stream] = last
+            last = self.floor[stream] = self._taken_elsewhere(stream)
             if not self.parked.get(stream):
                 continue
-            unclaimed = self.unclaimed.get(stream, collections.OrderedDict())
-            taken = [(p.pos, p.item) for p in self._unpark_all(stream) if p.pos > last or p.pos in unclaimed]
+            taken = [(p.pos, p.item) for p in self._untaken(stream)]
             for pos, item in taken:
                 self.handed[stream].add(pos)
                 self._reinject(item)

@@ -14,8 +14,9 @@ an instance leaves, its drones move and the new owner processes the buffered fra
 analyzer has reported (Progress), so a handover loses nothing the buffer holds.
 
 A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
-one when they are all taken: its view, share streams (its parked frames, counted), overlay picture
-and publishers go.
+one when they are all taken: its view, share streams, overlay picture and publishers go; of its
+frames parked for a handover, those this instance held to process (a drone it owns, until the
+others' views name it) are dropped ``evicted``, each with its Progress record, the others counted.
 """
 
 from __future__ import annotations
@@ -132,7 +133,7 @@ class Analyzer:
         # per drone (views, the share's streams, the overlay, publishers): at most MAX_DRONES of them;
         # one idle for drone_idle_s (``clock``, seconds) gives its place to a new one
         self.drones = NameLimit(self.name, "drone", MAX_DRONES, self.counters, idle_s=settings.drone_idle_s,
-                                on_evict=self._forget, clock=clock)  # fmt: skip
+                                on_evict=self._evict, clock=clock)  # fmt: skip
         self.views: dict[str, DroneView] = collections.defaultdict(DroneView)
         self.overlay: Any = None
         self.clock = ClockOffsets.resolve("analyzer", bundle=settings.bundle, clock_offset_s=settings.clock_offset_s,
@@ -193,9 +194,13 @@ class Analyzer:
             return
         if not p.final and p.status != REFUSED:  # a room notice: nothing about the frame
             return
-        # a record of this instance takes no place: the input it answers took one (an evicted
-        # drone's late record took it back)
-        kept = p.drone in self.drones if p.instance == self.share.me else self.drones.admit(p.drone, "progress")
+        # a record of this instance, or of a drone evicted, takes no place: the input it answers took
+        # one, or the drone went quiet (an evicted drone's late record, or the records of the frames
+        # another instance held of it, took its place back, evicting the next idle drone)
+        if p.instance == self.share.me or p.status == "evicted":
+            kept = p.drone in self.drones
+        else:
+            kept = self.drones.admit(p.drone, "progress")
         if not kept:
             return
         if p.final:
@@ -203,11 +208,26 @@ class Analyzer:
         else:  # an instance's intake refused the frame: nobody finished it, and maybe nobody took it
             self.share.refused(p.drone, p.seq, p.stamp_ns, p.instance)
 
-    def _forget(self, drone: str) -> None:
+    def _evict(self, drone: str) -> None:
+        """Forget ``drone`` (idle for ``drone_idle_s``: its place goes to a new drone): the frames of
+        it this instance holds parked (a drone it owns, until the others' views name this one) are
+        dropped and reported (``evicted``: :meth:`DroneShare.forget`), then its state goes."""
+        ctx = self.ctx
+        if ctx is None:  # not running: nothing parked
+            self._forget(drone)
+            return
+
+        def report(stream: str, seq: int, stamp_ns: int, item: Delivery) -> None:
+            self.counters.inc("frames.dropped.evicted")
+            self._report(ctx, stream, seq, stamp_ns, "evicted", [], item.arrive_ns)
+
+        self._forget(drone, report)
+
+    def _forget(self, drone: str, report: Callable[[str, int, int, Delivery], None] | None = None) -> None:
         """Drop what the analyzer holds of ``drone``, a drone it keeps no state for (idle for
-        ``drone_idle_s``: its place went to a new drone)."""
+        ``drone_idle_s``: its place went to a new drone); ``report``: as :meth:`DroneShare.forget`'s."""
         self.views.pop(drone, None)
-        self.share.forget(drone)
+        self.share.forget(drone, report)
         if self.overlay is not None:
             self.overlay.forget(drone)
         if self.ctx is not None:

@@ -12,7 +12,8 @@ and label are ones the projector keeps and its seq and stamp can be read from it
 
 A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
 one when they are all taken: its telemetry, camera, share streams and publishers go, and its
-heatmaps still waiting are dropped (``evicted``, each with its Progress record).
+heatmaps still waiting are dropped (``evicted``, each with its Progress record), as are those parked
+for a handover that this instance held to place (a drone it owns, until the others' views name it).
 """
 
 from __future__ import annotations
@@ -214,7 +215,9 @@ class Projector:
 
     def _evict(self, drone: str) -> None:
         """Forget ``drone`` (idle for ``drone_idle_s``: its place goes to a new drone): its heatmaps
-        waiting, for telemetry or for the geometry, are dropped and reported, then its state goes."""
+        waiting, for telemetry or for the geometry, and those this instance holds parked (a drone it
+        owns, until the others' views name this one: :meth:`DroneShare.forget`) are dropped and
+        reported, then its state goes."""
         timer = self.timers.pop(drone, None)
         if timer is not None:
             timer.cancel()
@@ -235,13 +238,24 @@ class Projector:
             self._room.set()
         if self.heat is not None:  # lossless, held at MAX_WAITING: its heatmaps still queued are taken
             self.heat.release(drone)  # (and refused or admitted afresh) rather than held until the stop
-        self._forget(drone)
+        ctx = self.ctx
+        if ctx is None:  # not running: nothing parked
+            self._forget(drone)
+            return
 
-    def _forget(self, drone: str) -> None:
-        """Drop what the projector holds of ``drone``, a drone it keeps no state for."""
+        def report(stream: str, seq: int, stamp_ns: int, item: Delivery) -> None:
+            # held parked (a drone this instance owns, until the others' views name it): nobody else tells it
+            self.counters.inc("heatmaps.dropped.evicted")
+            self._record(ctx, drone, stream.partition("/")[2], seq, stamp_ns, "evicted", item.arrive_ns, 0.0)
+
+        self._forget(drone, report)
+
+    def _forget(self, drone: str, report: Callable[[str, int, int, Delivery], None] | None = None) -> None:
+        """Drop what the projector holds of ``drone``, a drone it keeps no state for; ``report``: as
+        :meth:`DroneShare.forget`'s."""
         self.buffers.pop(drone, None)
         self.cameras.pop(drone, None)
-        self.share.forget(drone)
+        self.share.forget(drone, report)
         if self.ctx is not None:
             self.ctx.bus.forget_drone(drone)
 

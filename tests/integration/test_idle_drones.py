@@ -7,10 +7,12 @@ station running for months refused the 257th drone for good."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import threading
 from typing import Any
 
 import cv2
+import msgpack
 import numpy as np
 import pytest
 
@@ -18,6 +20,7 @@ from common.bus import Bus, Delivery, Qos
 from common.keys import Keys
 from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress, encode
 from services.analyzer import service as analyzer_service
+from services.analyzer.assign import owner
 from services.analyzer.service import Analyzer
 from services.analyzer.settings import AnalyzerSettings
 from services.projector import service as projector_service
@@ -29,6 +32,7 @@ from services.sources.settings import IngestSettings
 
 from .conftest import free_port, peer_cfg
 from .helpers import Collector, running
+from .test_refused import _counted
 
 KEYS = Keys()
 T0 = 1_000_000_000
@@ -385,3 +389,125 @@ def test_an_analyzer_evicting_a_drone_whose_batch_runs_leaves_nothing_of_it_once
                      "after": {"published": False, "view": False, "streams": []}}, facts  # fmt: skip
     assert [(p.drone, p.seq, p.status) for p in ps] == [("d0", 0, "ok")]
     assert analyzer.counters.get("drones.evicted") == 1 and analyzer.counters.get("frames.processed") == 1
+
+
+# -- a drone held (the instance owns it, and waits for a view naming it) and evicted: what it held
+# of it is told ``evicted``, as nobody else tells it
+ME, GHOST = "me", "ghost"  # GHOST: a live instance's token, and no view (``share = false``, another release)
+HELD = next(f"h{i}" for i in range(100) if owner(f"h{i}", [ME, GHOST]) == ME)
+
+
+async def _holding(client: Bus, service: str) -> None:
+    """Until ``service``'s instance ME says (``@stats``) it sees GHOST live, and is not cleared."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + 30.0
+    share: dict[str, Any] = {}
+    while share.get("live_instances") != sorted([ME, GHOST]):
+        assert loop.time() < deadline, share
+        replies = await client.get(KEYS.stats(service, ME), timeout=5.0)
+        share = next((msgpack.unpackb(p)["share"] for _, p in replies), {})
+    assert not share["cleared"], share
+
+
+def _streams_of(service: Analyzer | Projector, drone: str) -> list[str]:
+    share = service.share
+    streams = (*share.drone_of_stream, *share.recent, *share.done, *share.mine_done, *share.parked, *share.taken)
+    return [s for s in streams if s.partition("/")[0] == drone]
+
+
+def test_an_analyzer_tells_the_frames_it_held_of_a_drone_it_evicts(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Room for 2 drones. The analyzer ME shares the drones with GHOST, live and publishing no view,
+    so it holds the frames of HELD, a drone it owns, parked until a view names it. HELD (a camera,
+    frames 0 and 1 held) and x1 (at 30 s) take both places; at 60 s x2 takes HELD's place: each
+    frame held gets its record ``evicted`` (nobody else tells them; a lossless replay waits for
+    them), and such a record of another instance takes no place (at 95 s: not x1's, quiet for 65 s).
+    Until 2026-12-24 they went with a counter only (``frames.parked_dropped.evicted``)."""
+    monkeypatch.setattr(analyzer_service, "MAX_DRONES", 2)
+    clock = _Clock()
+
+    async def main() -> tuple[Analyzer, dict[str, object], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            client.declare_token(KEYS.alive("analyzer", GHOST))
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            settings = AnalyzerSettings(scale="default", backend="eager", threads=1, drone_idle_s=IDLE_S)
+            analyzer = Analyzer(settings, clock=clock)
+            held = _counted(analyzer, "frames.held", 2)
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance=ME)) as ctx:
+                assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
+                await _holding(client, "analyzer")
+                analyzer._on_telemetry(ctx, _camera(HELD))
+                for seq in (0, 1):
+                    client.put(KEYS.frame(HELD), _frame(HELD, seq), Qos.DATA)
+                await asyncio.wait_for(held.wait(), 60.0)
+                clock.now = 30.0
+                analyzer._on_telemetry(ctx, _camera("x1"))
+                clock.now = 60.0
+                analyzer._on_telemetry(ctx, _camera("x2"))  # HELD quiet for 60 s: its place goes to x2
+                ps = await progress.until(lambda ps: {p.seq for p in ps if p.drone == HELD} >= {0, 1})
+                gone = {"drones": _kept(analyzer, (HELD, "x1", "x2")), "streams": _streams_of(analyzer, HELD),
+                        "parked": analyzer.share.parked_bytes,
+                        "published": HELD in _drones_published(ctx.bus)}  # fmt: skip
+                clock.now = 95.0  # x1 quiet for 65 s: a record taking HELD's place back would take x1's
+                echo = dataclasses.replace(ps[0], instance=GHOST)
+                analyzer._on_progress(Delivery(KEYS.progress(HELD, "analyzer"), encode(echo), 0))
+                facts = {"gone": gone, "echoed": _kept(analyzer, (HELD, "x1", "x2"))}
+            return analyzer, facts, ps
+        finally:
+            await client.close()
+
+    analyzer, facts, ps = asyncio.run(main())
+    assert sorted((p.drone, p.seq, p.stamp_ns, p.status, p.instance) for p in ps) == [
+        (HELD, 0, T0, "evicted", ME), (HELD, 1, T0 + STEP, "evicted", ME)]  # fmt: skip
+    assert facts == {"gone": {"drones": ["x1", "x2"], "streams": [], "parked": 0, "published": False},
+                     "echoed": ["x1", "x2"]}, facts  # fmt: skip
+    c = analyzer.counters
+    assert c.get("frames.dropped.evicted") == 2 and c.get("frames.parked_dropped.evicted") == 0
+    assert c.get("frames.processed") == 0 and c.get("drones.evicted") == 1
+
+
+def test_a_projector_tells_the_heatmaps_it_held_of_a_drone_it_evicts(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Room for 2 drones. The projector ME shares the drones with GHOST, live and publishing no view,
+    so it holds the heatmaps of HELD, a drone it owns, parked until a view names it. HELD
+    (telemetry, heatmaps 0 and 1 held) and x1 (at 30 s) take both places; at 60 s x2 takes HELD's
+    place: each heatmap held gets its record ``evicted``, of its label, as those waiting for
+    telemetry do. Until 2026-12-24 they went with a counter only (``heatmaps.parked_dropped.evicted``)."""
+    monkeypatch.setattr(projector_service, "MAX_DRONES", 2)
+    clock = _Clock()
+
+    async def main() -> tuple[Projector, dict[str, object], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            client.declare_token(KEYS.alive("projector", GHOST))
+            progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
+            projector = Projector(ProjectorSettings(wait_s=30.0, drone_idle_s=IDLE_S), clock=clock)
+            async with running(projector, peer_cfg(endpoint, first=False, instance=ME)) as ctx:
+                assert await client.wait_alive(["projector"], timeout=30.0, count=2) == set()
+                await _holding(client, "projector")
+                projector._on_telemetry(ctx, _camera(HELD))
+                for t in (T0, T0 + STEP, T0 + 2 * STEP):
+                    projector._on_telemetry(ctx, _gps(HELD, t))
+                    projector._on_telemetry(ctx, _gimbal(HELD, t))
+                held = [projector._on_heatmap(ctx, _heat(HELD, seq)) for seq in (0, 1)]
+                clock.now = 30.0
+                projector._on_telemetry(ctx, _camera("x1"))
+                clock.now = 60.0
+                projector._on_telemetry(ctx, _camera("x2"))  # HELD quiet for 60 s: its place goes to x2
+                ps = await progress.until(lambda ps: {p.seq for p in ps if p.drone == HELD} >= {0, 1})
+                facts = {"held": held, "drones": _kept(projector, (HELD, "x1", "x2")),
+                         "streams": _streams_of(projector, HELD), "parked": projector.share.parked_bytes}  # fmt: skip
+            return projector, facts, ps
+        finally:
+            await client.close()
+
+    projector, facts, ps = asyncio.run(main())
+    assert sorted((p.drone, p.label, p.seq, p.stamp_ns, p.status, p.instance) for p in ps) == [
+        (HELD, "crowd", 0, T0, "evicted", ME), (HELD, "crowd", 1, T0 + STEP, "evicted", ME)]  # fmt: skip
+    assert facts == {"held": [None, None], "drones": ["x1", "x2"], "streams": [], "parked": 0}, facts
+    c = projector.counters
+    assert c.get("heatmaps.held") == 2 and c.get("heatmaps.dropped.evicted") == 2
+    assert c.get("heatmaps.parked_dropped.evicted") == 0 and c.get("regions.published") == 0

@@ -437,6 +437,35 @@ def test_a_drone_forgotten_leaves_no_stream_and_its_parked_inputs_are_counted() 
     )
 
 
+def test_a_drone_forgotten_tells_the_parked_inputs_it_held_that_no_other_instance_took() -> None:
+    """A drone this instance owns and holds (another live instance's view does not name it yet) has
+    its inputs parked here, to be processed here. Forgotten (evicted), those no other instance took
+    (newer than what any finished and what any other's view says it took: what a handover would
+    take) go to ``report``, for the service's record ``evicted``: nobody else tells them; the rest,
+    and the parked inputs of a drone another instance owns (which that one tells), are counted
+    ``parked_dropped.evicted``. Until 2026-12-24 all were counted only: a lossless replay waited
+    ``idle_timeout_s`` for the records of the held ones and failed."""
+    share, _, _ = _share("b", ["a"])
+    held, other = _drone_of("b", "a"), _drone_of("a", "b")
+    for seq in range(4):
+        assert not share.accept(held, held, seq, _ns(seq), _item(held, seq))
+        assert not share.accept(other, other, seq, _ns(seq), _item(other, seq))
+    assert share.counters.get("frames.held") == 4 and share.counters.get("frames.not_mine") == 4
+    share.finished(held, 0, _ns(0), "a")  # a, not knowing b, takes b's drone: it finished 0, took 1
+    share._on_view(_view("a", ["a"], {held: 1}))
+    told: list[tuple[str, int, int, int]] = []
+
+    def report(stream: str, seq: int, stamp_ns: int, item: Delivery) -> None:
+        told.append((stream, seq, stamp_ns, int.from_bytes(item.payload, "big")))
+
+    share.forget(held, report)
+    share.forget(other, report)
+    assert told == [(held, 2, _ns(2), 2), (held, 3, _ns(3), 3)], told
+    assert share.counters.get("frames.parked_dropped.evicted") == 2 + 4
+    streams = [*share.drone_of_stream, *share.done, *share.recent, *share.mine_done, *share.parked, *share.taken]
+    assert not streams and share.parked_bytes == 0, streams
+
+
 # -- an input refused by the instance taking its stream (its full intake): nobody took it, whatever
 # that instance took or finished after it. Until 2026-12-24 a handover's floor (the newest input
 # any instance finished or took) covered it: the heir dropped its parked copy, or the copy sent again
