@@ -14,9 +14,10 @@ an instance leaves, its drones move and the new owner processes the buffered fra
 analyzer has reported (Progress), so a handover loses nothing the buffer holds.
 
 A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
-one when they are all taken: its view, share streams, overlay picture and publishers go; of its
-frames parked for a handover, those this instance held to process (a drone it owns, until the
-others' views name it) are dropped ``evicted``, each with its Progress record, the others counted.
+one when they are all taken: its view, share streams, overlay picture and publishers go; its frames
+still queued, and those parked for a handover that this instance held to process (a drone it owns,
+until the others' views name it), are dropped ``evicted``, each with its Progress record (the
+others parked: counted).
 """
 
 from __future__ import annotations
@@ -139,6 +140,7 @@ class Analyzer:
         self.clock = ClockOffsets.resolve("analyzer", bundle=settings.bundle, clock_offset_s=settings.clock_offset_s,
                                           drone_clock_offsets=settings.drone_clock_offsets)  # fmt: skip
         self.share = DroneShare(self.name, "", enabled=False, buffer=1, counters=self.counters, name="frames")
+        self.frames: Intake | None = None  # the frames' intake, while running
         # the detector's own thread, niced: inference takes the cores that transport, decoding and
         # the other stages leave, instead of making them wait (2 cores: every stage's time doubled)
         self.pool = ThreadPoolExecutor(1, "infer", initializer=lower_priority, initargs=(settings.nice,))
@@ -209,11 +211,15 @@ class Analyzer:
             self.share.refused(p.drone, p.seq, p.stamp_ns, p.instance)
 
     def _evict(self, drone: str) -> None:
-        """Forget ``drone`` (idle for ``drone_idle_s``: its place goes to a new drone): the frames of
-        it this instance holds parked (a drone it owns, until the others' views name this one) are
-        dropped and reported (``evicted``: :meth:`DroneShare.forget`), then its state goes."""
+        """Forget ``drone`` (idle for ``drone_idle_s``: nothing of it taken for that long; its place
+        goes to a new drone): its frames still queued in the intake, and those this instance holds
+        parked (a drone it owns, until the others' views name this one: :meth:`DroneShare.forget`),
+        are dropped and reported (``evicted``), then its state goes. Taken after the eviction, the
+        queued ones took the drone's place back (or, with none idle, were refused with no record),
+        and were analyzed with none of the camera, heights and pitches the eviction dropped (until
+        2026-12-24). Frames of it that reach the intake later are the drone come back, afresh."""
         ctx = self.ctx
-        if ctx is None:  # not running: nothing parked
+        if ctx is None:  # not running: nothing queued or parked
             self._forget(drone)
             return
 
@@ -221,6 +227,14 @@ class Analyzer:
             self.counters.inc("frames.dropped.evicted")
             self._report(ctx, stream, seq, stamp_ns, "evicted", [], item.arrive_ns)
 
+        for item in self.frames.drain_group(drone) if self.frames is not None else ():
+            head = peek_seq(item.payload)  # (a frame not even that decodes is counted only)
+            if head is None:
+                self.counters.inc("frames.dropped.evicted")
+            # the share decides whose it is, as when taken: this instance's now (told here), held
+            # or another's (parked: told or counted by forget below), or done elsewhere (dropped)
+            elif self.share.accept(drone, drone, head[0], head[1], item):
+                report(drone, head[0], head[1], item)
         self._forget(drone, report)
 
     def _forget(self, drone: str, report: Callable[[str, int, int, Delivery], None] | None = None) -> None:
@@ -438,7 +452,7 @@ class Analyzer:
         ctx.extra_stats["share"] = self.share.stats
         # lossless, a frame the full intake refuses gets a record "refused": its sender sends it again;
         # a drone refused while none of its frames was queued gets a record "room" once there is room
-        frames = self.frames_intake(
+        frames = self.frames = self.frames_intake(
             lambda notice: notify_refused(ctx, "analyzer", self.drones, notice),
             lambda notice: notify_room(ctx, "analyzer", self.drones, notice),
         )

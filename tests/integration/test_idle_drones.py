@@ -18,7 +18,7 @@ import pytest
 
 from common.bus import Bus, Delivery, Qos
 from common.keys import Keys
-from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress, encode
+from common.messages import CameraInfo, Frame, Gimbal, Gps, Heatmap, Progress, ShareView, encode
 from services.analyzer import service as analyzer_service
 from services.analyzer.assign import owner
 from services.analyzer.service import Analyzer
@@ -391,22 +391,82 @@ def test_an_analyzer_evicting_a_drone_whose_batch_runs_leaves_nothing_of_it_once
     assert analyzer.counters.get("drones.evicted") == 1 and analyzer.counters.get("frames.processed") == 1
 
 
+def test_an_analyzer_evicting_a_drone_drops_its_frames_still_queued_each_with_its_record(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Room for 2 drones. d0's frame 0 is in the model (held there by the test) and its frames 1
+    and 2 wait in the intake when d1 (at 30 s) and d2 (at 60 s) come: d0, nothing of it taken for
+    60 s, gives its place to d2, and its frames still queued are dropped ``evicted``, each with its
+    record, taking no place back when the model is free again at 95 s. Until 2026-12-24 they stayed
+    queued and were taken then: they took d0's place back from d1, quiet by then for 65 s (the
+    eviction undone by its own backlog, analyzed with none of d0's camera, heights and pitches),
+    and where no drone was idle they were refused ``too_many_drones``, with no record."""
+    monkeypatch.setattr(analyzer_service, "MAX_DRONES", 2)
+    clock = _Clock()
+    entered, go = threading.Event(), threading.Event()
+
+    async def main() -> tuple[Analyzer, dict[str, object], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            settings = AnalyzerSettings(scale="default", share=False, backend="eager", threads=1, drone_idle_s=IDLE_S)
+            analyzer = Analyzer(settings, clock=clock)
+            infer = analyzer._infer
+
+            def held(*args: Any) -> Any:  # on the model's thread
+                entered.set()
+                go.wait(30.0)
+                return infer(*args)
+
+            analyzer._infer = held  # type: ignore[method-assign]
+            queued = _counted(analyzer, "frames.received", 3)
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as ctx:
+                try:
+                    assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
+                    analyzer._on_telemetry(ctx, _camera("d0"))
+                    client.put(KEYS.frame("d0"), _frame("d0", 0), Qos.DATA)
+                    assert await asyncio.to_thread(entered.wait, 30.0)  # d0's frame 0 is in the model
+                    for seq in (1, 2):
+                        client.put(KEYS.frame("d0"), _frame("d0", seq), Qos.DATA)
+                    await asyncio.wait_for(queued.wait(), 30.0)  # frames 1 and 2 wait in the intake
+                    clock.now = 30.0
+                    analyzer._on_telemetry(ctx, _camera("d1"))
+                    clock.now = 60.0
+                    analyzer._on_telemetry(ctx, _camera("d2"))  # d0 quiet for 60 s: its place goes to d2
+                    clock.now = 95.0  # d1 quiet for 65 s: d0's backlog taking its place back would take d1's
+                finally:
+                    go.set()
+                ps = await progress.until(lambda ps: {p.seq for p in ps if p.drone == "d0"} >= {0, 1, 2}, 60.0)
+                facts = {"drones": _kept(analyzer), "view": "d0" in analyzer.views,
+                         "published": "d0" in _drones_published(ctx.bus)}  # fmt: skip
+            return analyzer, facts, ps
+        finally:
+            await client.close()
+
+    analyzer, facts, ps = asyncio.run(main())
+    assert sorted((p.drone, p.seq, p.stamp_ns, p.status) for p in ps) == [
+        ("d0", 0, T0, "ok"), ("d0", 1, T0 + STEP, "evicted"), ("d0", 2, T0 + 2 * STEP, "evicted")]  # fmt: skip
+    assert facts == {"drones": ["d1", "d2"], "view": False, "published": False}, facts
+    c = analyzer.counters
+    assert c.get("frames.dropped.evicted") == 2 and c.get("frames.processed") == 1
+    assert c.get("drones.evicted") == 1 and c.get("frames.dropped.too_many_drones") == 0
+
+
 # -- a drone held (the instance owns it, and waits for a view naming it) and evicted: what it held
 # of it is told ``evicted``, as nobody else tells it
 ME, GHOST = "me", "ghost"  # GHOST: a live instance's token, and no view (``share = false``, another release)
 HELD = next(f"h{i}" for i in range(100) if owner(f"h{i}", [ME, GHOST]) == ME)
 
 
-async def _holding(client: Bus, service: str) -> None:
-    """Until ``service``'s instance ME says (``@stats``) it sees GHOST live, and is not cleared."""
+async def _holding(client: Bus, service: str, cleared: bool = False) -> None:
+    """Until ``service``'s instance ME says (``@stats``) it sees GHOST live, and is ``cleared`` or not."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + 30.0
     share: dict[str, Any] = {}
-    while share.get("live_instances") != sorted([ME, GHOST]):
+    while share.get("live_instances") != sorted([ME, GHOST]) or share.get("cleared") != cleared:
         assert loop.time() < deadline, share
         replies = await client.get(KEYS.stats(service, ME), timeout=5.0)
         share = next((msgpack.unpackb(p)["share"] for _, p in replies), {})
-    assert not share["cleared"], share
 
 
 def _streams_of(service: Analyzer | Projector, drone: str) -> list[str]:
@@ -511,3 +571,70 @@ def test_a_projector_tells_the_heatmaps_it_held_of_a_drone_it_evicts(
     c = projector.counters
     assert c.get("heatmaps.held") == 2 and c.get("heatmaps.dropped.evicted") == 2
     assert c.get("heatmaps.parked_dropped.evicted") == 0 and c.get("regions.published") == 0
+
+
+def test_a_sharing_analyzer_evicting_drones_tells_the_queued_frames_it_takes_not_anothers(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Room for 2 drones. The analyzer ME shares the drones with GHOST (a token, and a view naming
+    ME: ME takes HELD, GHOST takes OTHER). HELD's frame 0 is in the model (held by the test) while
+    HELD's frames 1 and 2 and OTHER's 0 and 1 wait in the intake; at 60 s x1 and x2 take both
+    places: HELD's queued frames get their records ``evicted`` from ME, OTHER's none (GHOST's to
+    tell: parked, counted). Until 2026-12-24 the queued frames were taken after the eviction and
+    refused (no drone idle), with no record."""
+    monkeypatch.setattr(analyzer_service, "MAX_DRONES", 2)
+    clock = _Clock()
+    entered, go = threading.Event(), threading.Event()
+    other = next(f"o{i}" for i in range(100) if owner(f"o{i}", [ME, GHOST]) == GHOST)
+
+    async def main() -> tuple[Analyzer, dict[str, object], list[Progress]]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            client.declare_token(KEYS.alive("analyzer", GHOST))
+            view = ShareView(stamp_ns=1, instance=GHOST, live=(GHOST, ME))
+            client.put(KEYS.share("analyzer", GHOST), view, Qos.CONTROL, history=1)
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            settings = AnalyzerSettings(scale="default", backend="eager", threads=1, drone_idle_s=IDLE_S)
+            analyzer = Analyzer(settings, clock=clock)
+            infer = analyzer._infer
+
+            def held(*args: Any) -> Any:  # on the model's thread
+                entered.set()
+                go.wait(30.0)
+                return infer(*args)
+
+            analyzer._infer = held  # type: ignore[method-assign]
+            queued = _counted(analyzer, "frames.received", 5)
+            async with running(analyzer, peer_cfg(endpoint, first=False, instance=ME)) as ctx:
+                try:
+                    assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
+                    await _holding(client, "analyzer", cleared=True)
+                    for d in (other, HELD):
+                        analyzer._on_telemetry(ctx, _camera(d))
+                    client.put(KEYS.frame(HELD), _frame(HELD, 0), Qos.DATA)
+                    assert await asyncio.to_thread(entered.wait, 30.0)  # HELD's frame 0 is in the model
+                    for seq in (1, 2):
+                        client.put(KEYS.frame(HELD), _frame(HELD, seq), Qos.DATA)
+                        client.put(KEYS.frame(other), _frame(other, seq - 1), Qos.DATA)
+                    await asyncio.wait_for(queued.wait(), 30.0)  # four frames wait in the intake
+                    clock.now = 60.0
+                    for d in ("x1", "x2"):  # OTHER (admitted at 0 s) goes, then HELD (its frame 0 taken at 0 s)
+                        analyzer._on_telemetry(ctx, _camera(d))
+                    evicted = _kept(analyzer, (HELD, other, "x1", "x2"))
+                finally:
+                    go.set()
+                ps = await progress.until(lambda ps: {p.seq for p in ps if p.drone == HELD} >= {0, 1, 2}, 60.0)
+                facts = {"evicted": evicted, "streams": _streams_of(analyzer, HELD) + _streams_of(analyzer, other),
+                         "parked": analyzer.share.parked_bytes}  # fmt: skip
+            return analyzer, facts, ps
+        finally:
+            await client.close()
+
+    analyzer, facts, ps = asyncio.run(main())
+    assert sorted((p.drone, p.seq, p.status, p.instance) for p in ps) == [
+        (HELD, 0, "ok", ME), (HELD, 1, "evicted", ME), (HELD, 2, "evicted", ME)]  # fmt: skip
+    assert facts == {"evicted": ["x1", "x2"], "streams": [], "parked": 0}, facts
+    c = analyzer.counters
+    assert c.get("frames.dropped.evicted") == 2 and c.get("frames.parked_dropped.evicted") == 2
+    assert c.get("frames.processed") == 1 and c.get("drones.evicted") == 2
+    assert c.get("frames.dropped.too_many_drones") == 0
