@@ -77,6 +77,21 @@ def _kept(service: Projector | Analyzer | Ingest, drones: tuple[str, ...] = ("d0
     return [d for d in drones if d in service.drones]
 
 
+def _hold(service: Any, method: str) -> tuple[threading.Event, threading.Event]:
+    """``service.method`` (its work on a thread of its own) made to wait, once called, until the
+    test sets ``go``: ``(entered, go)``."""
+    entered, go = threading.Event(), threading.Event()
+    work = getattr(service, method)
+
+    def held(*args: Any) -> Any:
+        entered.set()
+        go.wait(30.0)
+        return work(*args)
+
+    setattr(service, method, held)
+    return entered, go
+
+
 def _drones_published(bus: Bus) -> set[str]:
     """The drones the bus holds publishers for."""
     return {KEYS.parse(k).drone for k in bus._publishers} - {""}
@@ -281,21 +296,13 @@ def test_a_projector_evicting_a_drone_whose_geometry_runs_leaves_nothing_of_it_o
     they made again for d0 go too (they stayed until the projector stopped)."""
     monkeypatch.setattr(projector_service, "MAX_DRONES", 2)
     clock = _Clock()
-    entered, go = threading.Event(), threading.Event()
 
     async def main() -> tuple[Projector, dict[str, object], list[Progress]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
         try:
             progress = Collector(client, KEYS.progress_of_stage("projector"), Progress)
             projector = Projector(ProjectorSettings(share=False, wait_s=30.0, drone_idle_s=IDLE_S), clock=clock)
-            project = projector._project
-
-            def held(*args: Any) -> Any:  # on the geometry's thread
-                entered.set()
-                go.wait(30.0)
-                return project(*args)
-
-            projector._project = held  # type: ignore[method-assign]
+            entered, go = _hold(projector, "_project")  # on the geometry's thread
             async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
                 try:
                     assert await client.wait_alive(["projector"], timeout=30.0) == set()
@@ -344,7 +351,6 @@ def test_an_analyzer_evicting_a_drone_whose_batch_runs_leaves_nothing_of_it_once
     stayed until the analyzer stopped)."""
     monkeypatch.setattr(analyzer_service, "MAX_DRONES", 2)
     clock = _Clock()
-    entered, go = threading.Event(), threading.Event()
 
     async def main() -> tuple[Analyzer, dict[str, object], list[Progress]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
@@ -352,14 +358,7 @@ def test_an_analyzer_evicting_a_drone_whose_batch_runs_leaves_nothing_of_it_once
             progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
             settings = AnalyzerSettings(scale="default", share=False, backend="eager", threads=1, drone_idle_s=IDLE_S)
             analyzer = Analyzer(settings, clock=clock)
-            infer = analyzer._infer
-
-            def held(*args: Any) -> Any:  # on the model's thread
-                entered.set()
-                go.wait(30.0)
-                return infer(*args)
-
-            analyzer._infer = held  # type: ignore[method-assign]
+            entered, go = _hold(analyzer, "_infer")  # on the model's thread
             async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as ctx:
                 try:
                     assert await client.wait_alive(["analyzer"], timeout=60.0) == set()
@@ -403,7 +402,6 @@ def test_an_analyzer_evicting_a_drone_drops_its_frames_still_queued_each_with_it
     and where no drone was idle they were refused ``too_many_drones``, with no record."""
     monkeypatch.setattr(analyzer_service, "MAX_DRONES", 2)
     clock = _Clock()
-    entered, go = threading.Event(), threading.Event()
 
     async def main() -> tuple[Analyzer, dict[str, object], list[Progress]]:
         client = await Bus.open(peer_cfg(endpoint, first=True))
@@ -411,14 +409,7 @@ def test_an_analyzer_evicting_a_drone_drops_its_frames_still_queued_each_with_it
             progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
             settings = AnalyzerSettings(scale="default", share=False, backend="eager", threads=1, drone_idle_s=IDLE_S)
             analyzer = Analyzer(settings, clock=clock)
-            infer = analyzer._infer
-
-            def held(*args: Any) -> Any:  # on the model's thread
-                entered.set()
-                go.wait(30.0)
-                return infer(*args)
-
-            analyzer._infer = held  # type: ignore[method-assign]
+            entered, go = _hold(analyzer, "_infer")  # on the model's thread
             queued = _counted(analyzer, "frames.received", 3)
             async with running(analyzer, peer_cfg(endpoint, first=False, instance="analyzer")) as ctx:
                 try:
@@ -584,7 +575,6 @@ def test_a_sharing_analyzer_evicting_drones_tells_the_queued_frames_it_takes_not
     refused (no drone idle), with no record."""
     monkeypatch.setattr(analyzer_service, "MAX_DRONES", 2)
     clock = _Clock()
-    entered, go = threading.Event(), threading.Event()
     other = next(f"o{i}" for i in range(100) if owner(f"o{i}", [ME, GHOST]) == GHOST)
 
     async def main() -> tuple[Analyzer, dict[str, object], list[Progress]]:
@@ -596,14 +586,7 @@ def test_a_sharing_analyzer_evicting_drones_tells_the_queued_frames_it_takes_not
             progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
             settings = AnalyzerSettings(scale="default", backend="eager", threads=1, drone_idle_s=IDLE_S)
             analyzer = Analyzer(settings, clock=clock)
-            infer = analyzer._infer
-
-            def held(*args: Any) -> Any:  # on the model's thread
-                entered.set()
-                go.wait(30.0)
-                return infer(*args)
-
-            analyzer._infer = held  # type: ignore[method-assign]
+            entered, go = _hold(analyzer, "_infer")  # on the model's thread
             queued = _counted(analyzer, "frames.received", 5)
             async with running(analyzer, peer_cfg(endpoint, first=False, instance=ME)) as ctx:
                 try:
