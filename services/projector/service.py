@@ -12,8 +12,9 @@ and label are ones the projector keeps and its seq and stamp can be read from it
 
 A drone that sent nothing for ``drone_idle_s`` gives its place (one of :data:`MAX_DRONES`) to a new
 one when they are all taken: its telemetry, camera, share streams and publishers go, and its
-heatmaps still waiting are dropped (``evicted``, each with its Progress record), as are those parked
-for a handover that this instance held to place (a drone it owns, until the others' views name it).
+heatmaps still waiting are dropped (``evicted``, each with its Progress record), as are those still
+queued in the intake and those parked for a handover that this instance held to place (a drone it
+owns, until the others' views name it).
 """
 
 from __future__ import annotations
@@ -215,7 +216,7 @@ class Projector:
 
     def _evict(self, drone: str) -> None:
         """Forget ``drone`` (idle for ``drone_idle_s``: its place goes to a new drone): its heatmaps
-        waiting, for telemetry or for the geometry, and those this instance holds parked (a drone it
+        waiting, for telemetry or for the geometry, those still queued, and those this instance holds parked (a drone it
         owns, until the others' views name this one: :meth:`DroneShare.forget`) are dropped and
         reported, then its state goes."""
         timer = self.timers.pop(drone, None)
@@ -236,10 +237,8 @@ class Projector:
                 self.counters.inc("heatmaps.dropped.evicted")
         if waiting:
             self._room.set()
-        if self.heat is not None:  # lossless, held at MAX_WAITING: its heatmaps still queued are taken
-            self.heat.release(drone)  # (and refused or admitted afresh) rather than held until the stop
         ctx = self.ctx
-        if ctx is None:  # not running: nothing parked
+        if ctx is None:  # not running: nothing queued or parked
             self._forget(drone)
             return
 
@@ -248,7 +247,27 @@ class Projector:
             self.counters.inc("heatmaps.dropped.evicted")
             self._record(ctx, drone, stream.partition("/")[2], seq, stamp_ns, "evicted", item.arrive_ns, 0.0)
 
+        if self.heat is not None:  # its heatmaps still queued (lossless, held at MAX_WAITING: all the rest)
+            self._drain_evicted(ctx, self.heat, drone, report)
         self._forget(drone, report)
+
+    def _drain_evicted(self, ctx: Context, heat: Intake, drone: str,
+                       report: Callable[[str, int, int, Delivery], None]) -> None:  # fmt: skip
+        """Drop the heatmaps of ``drone`` (being evicted) still queued in the intake, each told
+        ``evicted`` where this instance is the one to place it (the share decides, as when taken;
+        another's are parked, for :meth:`DroneShare.forget`), and end its hold. Until 2026-12-24 the
+        hold was released and they were taken: refused ``too_many_drones`` without a record (a
+        lossless replay waited for them and failed), or, with a drone idle, they took the evicted
+        drone's place back."""
+        for stream in [g for g in heat.pending() if ctx.bus.keys.drone_of(g) == drone]:
+            label = ctx.bus.keys.parse(stream).label
+            for item in heat.drain_group(stream):
+                head = peek_seq(item.payload)  # (a heatmap not even that decodes is counted only)
+                if head is None:
+                    self.counters.inc("heatmaps.dropped.evicted")
+                elif self.share.accept(drone, f"{drone}/{label}", head[0], head[1], item):
+                    report(f"{drone}/{label}", head[0], head[1], item)
+        heat.release(drone)
 
     def _forget(self, drone: str, report: Callable[[str, int, int, Delivery], None] | None = None) -> None:
         """Drop what the projector holds of ``drone``, a drone it keeps no state for; ``report``: as

@@ -138,9 +138,10 @@ def test_a_held_drone_evicted_for_idleness_leaves_no_heatmap_held_in_the_intake(
 ) -> None:
     """Room for 2 drones. a is held (WAITING waiting, the rest in the intake), b is served; b sends
     again at 50 s; at 70 s c comes and a, quiet for 70 s, gives its place (drone_idle_s 60): its
-    waiting heatmaps are dropped ``evicted`` and the hold goes with it, so the intake hands over a's
-    heatmaps still queued (each refused now: the limit is b's and c's), where they stayed held
-    until the projector stopped."""
+    waiting heatmaps and those still queued are dropped ``evicted``, each with its record, and the
+    hold goes with it. Before, the queued ones stayed held until the projector stopped; then (the
+    same day) the hold was released and the intake handed them over, each refused
+    ``too_many_drones`` (the limit was b's and c's) without a record a lossless replay waits for."""
     monkeypatch.setattr(service, "MAX_WAITING", WAITING)
     monkeypatch.setattr(service, "MAX_DRONES", 2)
     now = [0.0]
@@ -154,17 +155,6 @@ def test_a_held_drone_evicted_for_idleness_leaves_no_heatmap_held_in_the_intake(
             async with running(projector, peer_cfg(endpoint, first=False, instance="projector")) as ctx:
                 assert await client.wait_alive(["projector"], timeout=30.0) == set()
                 seen = await _hold_a_then_place_b(client, projector, progress)
-                taken_after = asyncio.Event()
-                taken: list[str | None] = []
-                take = projector._on_heatmap
-
-                def taking(ctx: Context, item: Delivery) -> str | None:
-                    taken.append(KEYS.parse(item.key).drone)
-                    if taken.count("a") >= HELD - WAITING:
-                        taken_after.set()
-                    return take(ctx, item)
-
-                projector._on_heatmap = taking  # type: ignore[method-assign]
                 now[0] = 50.0
                 projector._on_telemetry(ctx, Delivery(KEYS.gps("b"), encode(Gps(
                     drone="b", stamp_ns=T0 + (OTHER + 2) * STEP, lat=40.0, lon=22.0, alt=150.0, alt_ref="ellipsoid",
@@ -173,18 +163,18 @@ def test_a_held_drone_evicted_for_idleness_leaves_no_heatmap_held_in_the_intake(
                 projector._on_telemetry(ctx, Delivery(KEYS.camera_info("c"), encode(CameraInfo(
                     drone="c", stamp_ns=0, width=640, height=480, focal_mm=4.0, sensor_w_mm=6.4,
                     sensor_h_mm=4.8)), 0))  # fmt: skip
-                evicted = await progress.until(lambda ps: len([p for p in ps if p.drone == "a"]) >= WAITING)
-                await asyncio.wait_for(taken_after.wait(), 10.0)
+                evicted = await progress.until(lambda ps: len([p for p in ps if p.drone == "a"]) >= HELD)
                 c = projector.counters
                 after = {"kept": sorted(d for d in ("a", "b", "c") if d in projector.drones),
                          "held": projector.heat is not None and projector.heat.holding("a"),
                          "queued": len(projector.heat) if projector.heat is not None else -1,
-                         "too_many": c.get("heatmaps.dropped.too_many_drones")}  # fmt: skip
+                         "too_many": c.get("heatmaps.dropped.too_many_drones"),
+                         "evicted": c.get("heatmaps.dropped.evicted")}  # fmt: skip
             return seen, [p for p in evicted if p.drone == "a"], after
         finally:
             await client.close()
 
     seen, a_progress, after = asyncio.run(main())
     assert seen["a_waiting"] == WAITING and seen["a_held"] is True
-    assert [(p.seq, p.status) for p in a_progress] == [(s, "evicted") for s in range(WAITING)]
-    assert after == {"kept": ["b", "c"], "held": False, "queued": 0, "too_many": HELD - WAITING}, after
+    assert sorted((p.seq, p.status) for p in a_progress) == [(s, "evicted") for s in range(HELD)]
+    assert after == {"kept": ["b", "c"], "held": False, "queued": 0, "too_many": 0, "evicted": HELD}, after
