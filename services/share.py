@@ -73,14 +73,14 @@ from __future__ import annotations
 import collections
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
 
 from common.bus import Bus, Delivery, Qos
 from common.counters import Counters
 from common.keys import KeyExprError
 from common.limits import PARKED_BYTES
-from common.messages import MAX_STREAMS, MessageError, ShareView, decode
+from common.messages import MAX_STREAMS, MessageError, ShareView, decode, peek_seq
 from common.newest import NewestSet
 
 from .analyzer.assign import Assignment, owner
@@ -221,6 +221,22 @@ class DroneShare:
 
     def _active(self, stream: str) -> bool:
         return self.assignment.mine(self.drone_of_stream.get(stream, "")) and self.cleared()
+
+    def take_evicted(self, drone: str, stream: str, items: Iterable[Delivery],
+                     report: Callable[[str, int, int, Delivery], None]) -> int:  # fmt: skip
+        """Of ``items``, inputs of ``stream`` still queued for ``drone`` as it is evicted, hand those
+        this instance takes to ``report(stream, seq, stamp_ns, item)`` (for the service's record
+        ``evicted``), as :meth:`accept` decides when an input is taken: another's, or this one's
+        held, are parked (told or counted by :meth:`forget`), one done elsewhere is dropped. The
+        number of those whose seq and stamp cannot be read (the service counts them only)."""
+        unread = 0
+        for item in items:
+            head = peek_seq(item.payload)
+            if head is None:
+                unread += 1
+            elif self.accept(drone, stream, head[0], head[1], item):
+                report(stream, head[0], head[1], item)
+        return unread
 
     def accept(self, drone: str, stream: str, seq: int, stamp_ns: int, item: Delivery) -> bool:
         """Whether this instance processes ``item`` (input ``seq`` stamped ``stamp_ns``) now;

@@ -227,14 +227,9 @@ class Analyzer:
             self.counters.inc("frames.dropped.evicted")
             self._report(ctx, stream, seq, stamp_ns, "evicted", [], item.arrive_ns)
 
-        for item in self.frames.drain_group(drone) if self.frames is not None else ():
-            head = peek_seq(item.payload)  # (a frame not even that decodes is counted only)
-            if head is None:
-                self.counters.inc("frames.dropped.evicted")
-            # the share decides whose it is, as when taken: this instance's now (told here), held
-            # or another's (parked: told or counted by forget below), or done elsewhere (dropped)
-            elif self.share.accept(drone, drone, head[0], head[1], item):
-                report(drone, head[0], head[1], item)
+        queued = self.frames.drain_group(drone) if self.frames is not None else []  # its frames still queued
+        if unread := self.share.take_evicted(drone, drone, queued, report):
+            self.counters.inc("frames.dropped.evicted", unread)  # (not even seq and stamp decode)
         self._forget(drone, report)
 
     def _forget(self, drone: str, report: Callable[[str, int, int, Delivery], None] | None = None) -> None:

@@ -259,14 +259,10 @@ class Projector:
         hold was released and they were taken: refused ``too_many_drones`` without a record (a
         lossless replay waited for them and failed), or, with a drone idle, they took the evicted
         drone's place back."""
-        for stream in [g for g in heat.pending() if ctx.bus.keys.drone_of(g) == drone]:
-            label = ctx.bus.keys.parse(stream).label
-            for item in heat.drain_group(stream):
-                head = peek_seq(item.payload)  # (a heatmap not even that decodes is counted only)
-                if head is None:
-                    self.counters.inc("heatmaps.dropped.evicted")
-                elif self.share.accept(drone, f"{drone}/{label}", head[0], head[1], item):
-                    report(f"{drone}/{label}", head[0], head[1], item)
+        for key in [g for g in heat.pending() if ctx.bus.keys.drone_of(g) == drone]:
+            stream = f"{drone}/{ctx.bus.keys.parse(key).label}"
+            if unread := self.share.take_evicted(drone, stream, heat.drain_group(key), report):
+                self.counters.inc("heatmaps.dropped.evicted", unread)  # (not even seq and stamp decode)
         heat.release(drone)
 
     def _forget(self, drone: str, report: Callable[[str, int, int, Delivery], None] | None = None) -> None:
