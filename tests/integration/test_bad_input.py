@@ -7,8 +7,10 @@ lossless replay finishes it as dropped instead of waiting for it."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import subprocess
 import sys
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -325,72 +327,16 @@ def test_a_frame_that_does_not_decode_is_told_dropped_for_a_drone_the_analyzer_k
     assert counters["frames.processed"] == 3
 
 
-def test_a_frame_that_does_not_decode_is_told_once_by_the_analyzer_that_owns_its_drone(endpoint: str) -> None:
-    """Two analyzers share the drones: both get every frame of d1 and keep d1, and only its owner
-    tells of the broken one; the other parks it with d1's other frames (its owner's record finishes
-    it there; at a handover the heir would take it, fail to decode it and tell it). Told by every
-    instance, its seq and stamp, which any frame's bytes may claim, moved every instance's newest
-    finished input of d1 past the frames its owner had yet to finish, which a handover then lost."""
+def _sharing_analyzers(
+    drone: str,
+) -> tuple[dict[str, Analyzer], dict[str, list[tuple[str, int, str]]], str, str]:
+    """Two lossless analyzers, ``an0`` and ``an1``, each ``_report`` noting ``(drone, seq, status)``
+    of every record it makes; and which of them owns ``drone``, and which does not."""
     from services.analyzer.assign import owner
-    from tests.integration.test_drone_restart import _views_settled
-    from tests.integration.test_refused import _counted
 
     names = ["an0", "an1"]
-    mine = owner("d1", names)
-    other = next(n for n in names if n != mine)
-    analyzers = {n: Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1))
-                 for n in names}  # fmt: skip
-    reported: dict[str, list[int]] = {n: [] for n in names}
-    for n, an in analyzers.items():
-        report = an._report
-
-        def counting(ctx: Context, drone: str, seq: int, *args: Any, report: Any = report, n: str = n) -> None:
-            reported[n].append(seq)
-            report(ctx, drone, seq, *args)
-
-        an._report = counting  # type: ignore[method-assign]
-    parked = _counted(analyzers[other], "frames.not_mine", 2)
-
-    async def main() -> list[Progress]:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
-            async with (
-                running(analyzers["an0"], peer_cfg(endpoint, first=False, instance="an0")),
-                running(analyzers["an1"], peer_cfg(endpoint, first=False, instance="an1")),
-            ):
-                assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
-                await _views_settled(client, "analyzer", names)
-                client.put(KEYS.frame("d1"), _frame("d1", 0))
-                client.put_bytes(KEYS.frame("d1"), _broken(_frame("d1", 1), width="wide"))
-                client.put(KEYS.frame("d1"), _frame("d1", 2))
-                got = await progress.until(lambda ps: 2 in {p.seq for p in ps}, timeout=60.0)
-                await asyncio.wait_for(parked.wait(), 30.0)  # the other's FIFO: the broken one before it
-                return got
-        finally:
-            await client.close()
-
-    got = asyncio.run(main())
-    assert sorted((p.seq, p.status, p.instance) for p in got) == [(0, "ok", mine), (1, "type", mine),
-                                                                  (2, "ok", mine)], got  # fmt: skip
-    assert reported == {mine: [0, 1, 2], other: []}, reported
-    assert "d1" in analyzers[other].drones  # (it keeps d1: only the share kept it from telling)
-
-
-def test_a_frame_naming_another_drone_is_told_once_by_the_owner_and_only_for_a_drone_kept(endpoint: str) -> None:
-    """Two analyzers share the drones: both keep d1 (its frame 0 came first) and get its frame 1,
-    whose payload names d7 (``drone_mismatch``): only d1's owner tells it, as a broken frame of a
-    kept drone; the other parks it. One on d9's key (a drone neither keeps anything of) is counted
-    only: no record, no place. Until 2026-12-24 the analyzer took its key's drone for it
-    (``NameLimit.keeps``: a free place, or an idle drone's) and every sharing instance told it (two
-    records of d1's frame 1, one of d9's frame 0 from each)."""
-    from services.analyzer.assign import owner
-    from tests.integration.test_drone_restart import _views_settled
-    from tests.integration.test_refused import _counted
-
-    names = ["an0", "an1"]
-    mine = owner("d1", names)
-    other = next(n for n in names if n != mine)
+    mine = owner(drone, names)
+    assert mine is not None
     analyzers = {n: Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1))
                  for n in names}  # fmt: skip
     reported: dict[str, list[tuple[str, int, str]]] = {n: [] for n in names}
@@ -403,29 +349,79 @@ def test_a_frame_naming_another_drone_is_told_once_by_the_owner_and_only_for_a_d
             report(ctx, drone, seq, stamp_ns, status, *args)
 
         an._report = counting  # type: ignore[method-assign]
+    return analyzers, reported, mine, next(n for n in names if n != mine)
+
+
+@contextlib.asynccontextmanager
+async def _sharing(endpoint: str, analyzers: dict[str, Analyzer]) -> AsyncIterator[tuple[Bus, Collector[Progress]]]:
+    """The test's peer (the first) and its collector of the analyzers' Progress, with ``analyzers``
+    running beside it, sharing the drones, each one's view naming all of them."""
+    from tests.integration.test_drone_restart import _views_settled
+
+    client = await Bus.open(peer_cfg(endpoint, first=True))
+    try:
+        progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+        async with contextlib.AsyncExitStack() as stack:
+            for n, an in analyzers.items():
+                await stack.enter_async_context(running(an, peer_cfg(endpoint, first=False, instance=n)))
+            assert await client.wait_alive(["analyzer"], timeout=60.0, count=len(analyzers)) == set()
+            await _views_settled(client, "analyzer", list(analyzers))
+            yield client, progress
+    finally:
+        await client.close()
+
+
+def test_a_frame_that_does_not_decode_is_told_once_by_the_analyzer_that_owns_its_drone(endpoint: str) -> None:
+    """Two analyzers share the drones: both get every frame of d1 and keep d1, and only its owner
+    tells of the broken one; the other parks it with d1's other frames (its owner's record finishes
+    it there; at a handover the heir would take it, fail to decode it and tell it). Told by every
+    instance, its seq and stamp, which any frame's bytes may claim, moved every instance's newest
+    finished input of d1 past the frames its owner had yet to finish, which a handover then lost."""
+    from tests.integration.test_refused import _counted
+
+    analyzers, reported, mine, other = _sharing_analyzers("d1")
+    parked = _counted(analyzers[other], "frames.not_mine", 2)
+
+    async def main() -> list[Progress]:
+        async with _sharing(endpoint, analyzers) as (client, progress):
+            client.put(KEYS.frame("d1"), _frame("d1", 0))
+            client.put_bytes(KEYS.frame("d1"), _broken(_frame("d1", 1), width="wide"))
+            client.put(KEYS.frame("d1"), _frame("d1", 2))
+            got = await progress.until(lambda ps: 2 in {p.seq for p in ps}, timeout=60.0)
+            await asyncio.wait_for(parked.wait(), 30.0)  # the other's FIFO: the broken one before it
+            return got
+
+    got = asyncio.run(main())
+    assert sorted((p.seq, p.status, p.instance) for p in got) == [(0, "ok", mine), (1, "type", mine),
+                                                                  (2, "ok", mine)], got  # fmt: skip
+    seqs = {n: [seq for _, seq, _ in told] for n, told in reported.items()}
+    assert seqs == {mine: [0, 1, 2], other: []}, reported
+    assert "d1" in analyzers[other].drones  # (it keeps d1: only the share kept it from telling)
+
+
+def test_a_frame_naming_another_drone_is_told_once_by_the_owner_and_only_for_a_drone_kept(endpoint: str) -> None:
+    """Two analyzers share the drones: both keep d1 (its frame 0 came first) and get its frame 1,
+    whose payload names d7 (``drone_mismatch``): only d1's owner tells it, as a broken frame of a
+    kept drone; the other parks it. One on d9's key (a drone neither keeps anything of) is counted
+    only: no record, no place. Until 2026-12-24 the analyzer took its key's drone for it
+    (``NameLimit.keeps``: a free place, or an idle drone's) and every sharing instance told it (two
+    records of d1's frame 1, one of d9's frame 0 from each)."""
+    from tests.integration.test_refused import _counted
+
+    analyzers, reported, mine, other = _sharing_analyzers("d1")
     mismatched = {n: _counted(an, "frames.dropped.drone_mismatch", 2) for n, an in analyzers.items()}
 
     async def main() -> tuple[list[Progress], dict[str, list[str]]]:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
-            async with (
-                running(analyzers["an0"], peer_cfg(endpoint, first=False, instance="an0")),
-                running(analyzers["an1"], peer_cfg(endpoint, first=False, instance="an1")),
-            ):
-                assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
-                await _views_settled(client, "analyzer", names)
-                client.put(KEYS.frame("d1"), _frame("d1", 0))
-                client.put(KEYS.frame("d9"), _frame("d7", 0))
-                client.put(KEYS.frame("d1"), _frame("d7", 1))
-                client.put(KEYS.frame("d1"), _frame("d1", 2))
-                got = await progress.until(lambda ps: ("d1", 2) in {(p.drone, p.seq) for p in ps}, timeout=60.0)
-                for n in names:  # (each analyzer's report of a mismatch, if any, is made as it counts it)
-                    await asyncio.wait_for(mismatched[n].wait(), 30.0)
-                kept = {n: [d for d in ("d1", "d7", "d9") if d in an.drones] for n, an in analyzers.items()}
-                return got, kept
-        finally:
-            await client.close()
+        async with _sharing(endpoint, analyzers) as (client, progress):
+            client.put(KEYS.frame("d1"), _frame("d1", 0))
+            client.put(KEYS.frame("d9"), _frame("d7", 0))
+            client.put(KEYS.frame("d1"), _frame("d7", 1))
+            client.put(KEYS.frame("d1"), _frame("d1", 2))
+            got = await progress.until(lambda ps: ("d1", 2) in {(p.drone, p.seq) for p in ps}, timeout=60.0)
+            for n in analyzers:  # (each analyzer's report of a mismatch, if any, is made as it counts it)
+                await asyncio.wait_for(mismatched[n].wait(), 30.0)
+            kept = {n: [d for d in ("d1", "d7", "d9") if d in an.drones] for n, an in analyzers.items()}
+            return got, kept
 
     got, kept = asyncio.run(main())
     stamp = _frame("d1", 0).stamp_ns
