@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 from common.sim.scene import SCENES
@@ -30,9 +29,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         angle_sigma=args.angle_noise,
         clock_offset_s=args.clock_offset,
     )
-    if args.frames == 0 and plan.pattern != "cover":
-        print("semmap simulate: --frames 0 (as many as the flight takes) needs --pattern cover", file=sys.stderr)
-        return 2
+    if args.frames == 0 and plan.pattern != "cover":  # main() prints it as every command's error line
+        msg = f"--frames 0 (as many as the flight takes) needs --pattern cover, got --pattern {plan.pattern}"
+        raise ValueError(msg)
     res = simulate(
         Path(args.out),
         scene_name=args.scene,
@@ -50,13 +49,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_score(args: argparse.Namespace) -> int:
-    from common.sim.score import ScoreError, score_files
+    from common.sim.score import score_files
 
-    try:
-        s = score_files(args.truth, args.pred)
-    except ScoreError as err:
-        print(f"semmap score: {err}", file=sys.stderr)
-        return 2
+    s = score_files(args.truth, args.pred)  # a ScoreError (a ValueError): main() prints its error line
     d = s.as_dict()
     if args.json:
         print(json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}))

@@ -132,7 +132,7 @@ def test_a_json_that_is_no_geojson_is_named_as_such(
     (tmp_path / "report.json").write_text(text)
     assert main(["score", "--truth", str(truth), "--pred", str(tmp_path / "report.json")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"semmap score: {tmp_path / 'report.json'}: not a GeoJSON FeatureCollection")
+    assert err.startswith(f"semmap score: error: {tmp_path / 'report.json'}: not a GeoJSON FeatureCollection")
     assert got in err and "lower" not in err and "Traceback" not in err
 
 
@@ -180,4 +180,4 @@ def test_a_region_file_that_cannot_be_regions_is_named_with_what_is_wrong(
                                                                          str(tmp_path / name)]):  # fmt: skip
         assert main(["score", *argv]) == 2
         err = capsys.readouterr().err
-        assert err.startswith(f"semmap score: {tmp_path / name}: ") and err.count("\n") == 1, err
+        assert err.startswith(f"semmap score: error: {tmp_path / name}: ") and err.count("\n") == 1, err

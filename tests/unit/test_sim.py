@@ -140,7 +140,9 @@ def test_frames_0_is_the_whole_cover_flight_and_needs_the_cover_pattern(
     assert not (tmp_path / "l").exists()  # refused before anything was written
     cli = ["simulate", "--out", str(tmp_path / "c"), "--frames", "0", "--pattern", "lawnmower"]
     assert main(cli) == 2
-    assert "--frames 0 (as many as the flight takes) needs --pattern cover" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    says = "--frames 0 (as many as the flight takes) needs --pattern cover, got --pattern lawnmower"
+    assert err == f"semmap simulate: error: {says}\n"  # the one error line every command prints
 
 
 def test_the_simulators_srt_focal_len_makes_its_own_camera_again(tmp_path: Path, cover_bundle) -> None:  # type: ignore[no-untyped-def]
