@@ -1,6 +1,6 @@
 """Telemetry as JSON lines (UDP datagrams, a TCP stream, HTTP POST bodies) -> Gps/Gimbal/CameraInfo.
 
-One JSON object per line (``docs/formats.md``, *Live telemetry as JSON lines*)::
+One JSON object per line (``docs/formats.md``, *Telemetry as JSON lines*)::
 
     {"type": "gps", "stamp_ns": 1781000000120000000, "lat": 47.3977418, "lon": 8.5455938,
      "alt": 488.2, "alt_ref": "amsl", "rel_alt": 41.5}
