@@ -34,6 +34,22 @@ stage's Progress records, so it knows the newest input of each stream some insta
   refused, then took (the copy sent again) and had not finished when the stream changed hands is
   taken by the new owner too, counted ``duplicates``.
 
+- **Out of order**: a stage finishes the inputs of a stream in their order (the analyzer a batch's
+  frames, the projector a drone's heatmaps, which wait for the telemetry after them), except an
+  input it drops as it takes it, ahead of those it took before: one that does not decode, or names
+  another drone (or label) than its key (its record so that a lossless replay does not wait for it).
+  Only an ``ok`` record raises the newest input any instance finished, the floor a handover starts
+  after (:meth:`DroneShare.finished`'s ``in_order``): a record's status alone does not tell a drop
+  as the input was taken from one in order (a projector's ``no_telemetry_after``), so no drop
+  raises it; every record still keeps its input from being taken again (``recent``, which holds
+  more than a stream parks: a handover skips what any instance finished above the floor as below
+  it). Until 2026-12-24 every record raised it: a malformed heatmap told while the heatmaps before
+  it waited for telemetry put the floor past them, and when its owner stopped, the heir dropped
+  them as done elsewhere, no record came, and the lossless replay waited ``idle_timeout_s`` for
+  them and failed. Left: an input told out of order by the old owner that the heir had not yet
+  taken (so not parked, not handed over) when the token went, behind one the old owner had not
+  finished (which ends the floor), is told again by the heir.
+
 An input is placed in its stream by its capture time, then its number: ``(stamp_ns, seq)``
 (:data:`Pos`), wherever "newer" or "the newest" is said here, in the views too. A drone's numbering
 starts again from 0 when its source restarts mid-flight (``semmap run ingest`` or its video source
@@ -326,15 +342,19 @@ class DroneShare:
             self.parked_bytes -= len(p.item.payload)
         return list(parked)
 
-    def finished(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
-        """A Progress record: ``instance`` finished input ``seq``, stamped ``stamp_ns``, of ``stream``."""
+    def finished(self, stream: str, seq: int, stamp_ns: int, instance: str, *, in_order: bool = True) -> None:
+        """A Progress record: ``instance`` finished input ``seq``, stamped ``stamp_ns``, of ``stream``.
+        ``in_order``: whether that instance had finished every input of the stream it took before
+        this one (the services pass whether the record is ``ok``: see "Out of order" in the module's
+        docstring); only such a record raises the newest finished, a handover's floor. Any record
+        makes the input one that a handover does not take again (``recent``)."""
         pos = (stamp_ns, seq)
         self._streams_of[stream.partition("/")[0]].add(stream)
         if instance == self.me:
             self.mine_done[stream].add(pos)
         elif pos in self.mine_done.get(stream, ()):
             self.counters.inc(f"{self.name}.duplicates")
-        if pos > self.done.get(stream, NONE):
+        if in_order and pos > self.done.get(stream, NONE):
             self.done[stream] = pos
         self.recent[stream].append(pos)
         if (unclaimed := self.unclaimed.get(stream)) is not None:
@@ -386,7 +406,9 @@ class DroneShare:
         for stream in sorted(self._streams_of.get(drone, ())):
             dropped = len(self.parked.get(stream, ()))
             if report is not None and mine:
-                for p in self._untaken(stream):
+                recent = self.recent.get(stream, ())
+                # (finished: a record out of order, above the newest in order, is no less finished)
+                for p in [p for p in self._untaken(stream) if p.pos not in recent]:
                     dropped -= 1
                     report(stream, p.pos[1], p.pos[0], p.item)
             self._unpark_all(stream)

@@ -205,8 +205,8 @@ class Analyzer:
             kept = self.drones.admit(p.drone, "progress")
         if not kept:
             return
-        if p.final:
-            self.share.finished(p.drone, p.seq, p.stamp_ns, p.instance)
+        if p.final:  # (a drop may be out of its stream's order: told as taken, see DroneShare.finished)
+            self.share.finished(p.drone, p.seq, p.stamp_ns, p.instance, in_order=p.ok)
         else:  # an instance's intake refused the frame: nobody finished it, and maybe nobody took it
             self.share.refused(p.drone, p.seq, p.stamp_ns, p.instance)
 
@@ -371,7 +371,7 @@ class Analyzer:
             decode_ms=decode_ms, work_ms=work_ms, encode_ms=encode_ms,
         )  # fmt: skip
         ctx.bus.put(ctx.bus.keys.progress(drone, "analyzer"), p, Qos.CONTROL)
-        self.share.finished(drone, seq, stamp_ns, ctx.instance)
+        self.share.finished(drone, seq, stamp_ns, ctx.instance, in_order=p.ok)
 
     def _report_unread(self, ctx: Context, drone: str, item: Delivery, reason: str) -> None:
         """The record of a frame on ``drone``'s key that does not decode (dropped, counted, for

@@ -209,8 +209,8 @@ class Projector:
             kept = admit_all("progress", (self.drones, p.drone), (self.labels, p.label))
         if not kept:
             return
-        if p.final:
-            self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
+        if p.final:  # (a drop may be out of its stream's order: told as taken, see DroneShare.finished)
+            self.share.finished(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance, in_order=p.ok)
         else:  # an instance's intake refused the heatmap: nobody finished it, and maybe nobody took it
             self.share.refused(f"{p.drone}/{p.label}", p.seq, p.stamp_ns, p.instance)
 
@@ -324,7 +324,7 @@ class Projector:
             work_ms=work_ms, encode_ms=encode_ms,
         )  # fmt: skip
         ctx.bus.put(ctx.bus.keys.progress(drone, "projector"), rec, Qos.CONTROL)
-        self.share.finished(f"{drone}/{label}", seq, stamp_ns, ctx.instance)
+        self.share.finished(f"{drone}/{label}", seq, stamp_ns, ctx.instance, in_order=rec.ok)
 
     def _report_unread(self, ctx: Context, drone: str, label: str, item: Delivery, reason: str,
                        decode_ms: float) -> None:  # fmt: skip

@@ -432,6 +432,77 @@ def test_a_frame_naming_another_drone_is_told_once_by_the_owner_and_only_for_a_d
     assert kept == {mine: ["d1"], other: ["d1"]}, kept  # d9's mismatched frame took no place
 
 
+def test_a_broken_frame_told_ahead_of_its_batch_does_not_make_the_heir_skip_the_batch(endpoint: str) -> None:
+    """Two analyzers share d1 (batches of 4); its owner takes frame 1, tells broken frame 2 dropped
+    as it takes it, takes 3, and is killed (cancelled, its session closed: no drain) while the
+    batch [1, 3] runs. The broken frame's record is of an input finished out of its stream's order:
+    the heir's handover floor is the newest ``ok`` record (0), not 2, so it analyzes 1 and 3 from
+    its buffer, and not 2 (its owner's record finished it). Until 2026-12-24 the floor was 2: the
+    heir dropped 1 as done elsewhere, it had no record, and a lossless replay waited
+    ``idle_timeout_s`` for it and failed."""
+    from services.analyzer.assign import owner
+    from tests.integration.test_drone_restart import _views_settled
+    from tests.integration.test_refused import _counted
+
+    names = ["an0", "an1"]
+    victim = owner("d1", names)
+    assert victim is not None
+    heir = next(n for n in names if n != victim)
+    analyzers = {n: Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1, batch=4))
+                 for n in names}  # fmt: skip
+    queued = _counted(analyzers[victim], "frames.received", 4)
+    parked = _counted(analyzers[heir], "frames.not_mine", 4)
+    first, gate = asyncio.Event(), asyncio.Event()
+    work, calls = analyzers[victim]._work, []
+
+    async def held(batch: Any) -> Any:
+        calls.append([f.seq for f, _ in batch])
+        if len(calls) == 1:  # frame 0 alone, until 1-3 are queued behind it
+            first.set()
+            await gate.wait()
+        else:  # the batch [1, 3] never ends: the owner is killed in it
+            await asyncio.Event().wait()
+        return await work(batch)
+
+    analyzers[victim]._work = held  # type: ignore[method-assign]
+
+    async def main() -> list[Progress]:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
+            async with running(analyzers[heir], peer_cfg(endpoint, first=False, instance=heir)):
+                an = analyzers[victim]
+                bus = await Bus.open(peer_cfg(endpoint, first=False, instance=victim))
+                ctx = Context(bus=bus, service="analyzer", instance=victim, counters=an.counters)
+                try:
+                    await an.warm_up()
+                    task = asyncio.create_task(an.run(ctx))
+                    assert await client.wait_alive(["analyzer"], timeout=60.0, count=2) == set()
+                    await _views_settled(client, "analyzer", names)
+                    client.put(KEYS.frame("d1"), _frame("d1", 0))
+                    await asyncio.wait_for(first.wait(), 30.0)
+                    client.put(KEYS.frame("d1"), _frame("d1", 1))
+                    client.put_bytes(KEYS.frame("d1"), _broken(_frame("d1", 2), width="wide"))
+                    client.put(KEYS.frame("d1"), _frame("d1", 3))
+                    await asyncio.wait_for(queued.wait(), 30.0)
+                    await asyncio.wait_for(parked.wait(), 30.0)
+                    gate.set()
+                    await progress.until(lambda ps: {p.seq for p in ps} >= {0, 2}, timeout=60.0)
+                    assert calls == [[0], [1, 3]], calls
+                    task.cancel()  # killed mid-batch
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await task
+                finally:
+                    await bus.close()
+                return await progress.until(lambda ps: {p.seq for p in ps} >= {0, 1, 2, 3}, timeout=60.0)
+        finally:
+            await client.close()
+
+    got = asyncio.run(main())
+    told = sorted((p.seq, p.status, p.instance) for p in got)
+    assert told == [(0, "ok", victim), (1, "ok", heir), (2, "type", victim), (3, "ok", heir)], got
+
+
 def test_a_heatmap_that_does_not_decode_or_mismatches_its_key_is_told_dropped_where_kept(endpoint: str) -> None:
     """Heatmaps on d1/crowd (both kept: d1's telemetry and heatmap 0 came first) with a field
     broken, or naming another drone or label than their key, their seq and stamp first, each get a

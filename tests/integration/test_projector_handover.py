@@ -1,10 +1,12 @@
 """Two projectors share a drone; the one that holds it stops while heatmaps wait for telemetry;
-the other places them once the telemetry comes. Real Zenoh peers on 127.0.0.1, both services in
-this test's event loop."""
+the other places them once the telemetry comes; also when a malformed heatmap after them was told
+dropped by the holder before it stopped. Real Zenoh peers on 127.0.0.1, both services in this
+test's event loop."""
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 
 import msgpack
 
@@ -50,7 +52,11 @@ async def _views_settled(client: Bus, names: list[str]) -> None:
                 break
 
 
-def test_a_stopping_projector_leaves_the_heatmaps_it_could_not_place_to_the_other(endpoint: str) -> None:
+def _handover(endpoint: str, malformed: Heatmap | None = None) -> tuple[str, str, list[Progress]]:
+    """Two lossless projectors share d1; its owner places heatmaps 0-2, then stops with 3-5 waiting
+    for the sample after them (and, given ``malformed``, once it told that heatmap after them
+    dropped); then the telemetry comes. The owner's name, the heir's, and every record until 0-5
+    are placed."""
     names = ["pa", "pb"]
     victim = owner("d1", names)
     assert victim is not None
@@ -75,6 +81,9 @@ def test_a_stopping_projector_leaves_the_heatmaps_it_could_not_place_to_the_othe
                     for s in range(6):
                         client.put(KEYS.heatmap("d1", "crowd"), _heat(s))
                     await progress.until(lambda ps: {p.seq for p in ps} >= {0, 1, 2}, timeout=30.0)
+                    if malformed is not None:  # told by the holder as it takes it, 3-5 still waiting
+                        client.put(KEYS.heatmap("d1", "crowd"), malformed)
+                        await progress.until(lambda ps: any(p.seq == malformed.seq for p in ps), timeout=30.0)
                 # the holder stopped with heatmaps 3-5 waiting for the sample after them
                 for t in range(T0 + 3 * STEP, T0 + 8 * STEP, STEP // 2):
                     client.put(KEYS.gps("d1"), _gps(t))
@@ -83,8 +92,29 @@ def test_a_stopping_projector_leaves_the_heatmaps_it_could_not_place_to_the_othe
         finally:
             await client.close()
 
-    got = asyncio.run(main())
+    return victim, heir, asyncio.run(main())
+
+
+def test_a_stopping_projector_leaves_the_heatmaps_it_could_not_place_to_the_other(endpoint: str) -> None:
+    victim, heir, got = _handover(endpoint)
     by = {(p.seq, p.instance): p.status for p in got}
     assert all(by.get((s, victim)) == "ok" for s in (0, 1, 2)), by
     assert all(by.get((s, heir)) == "ok" for s in (3, 4, 5)), by
     assert len(got) == 6, by  # each once: the holder reported nothing for what it left
+
+
+def test_a_malformed_heatmap_told_before_the_ones_waiting_ahead_of_it_does_not_make_the_heir_skip_them(
+    endpoint: str,
+) -> None:
+    """Heatmap 6 names another drone than its key: its holder tells it dropped the moment it takes
+    it, while 3-5 wait for telemetry. That record is of an input finished out of its stream's order:
+    the heir's handover floor is the newest ``ok`` record (2), not 6, so it places 3-5 from its
+    buffer. Until 2026-12-24 the floor was 6: the heir dropped 3-5 as done elsewhere, none had a
+    record, and a lossless replay waited ``idle_timeout_s`` for them and failed."""
+    bad = dataclasses.replace(_heat(6), drone="d2")
+    victim, heir, got = _handover(endpoint, bad)
+    by = {(p.seq, p.instance): p.status for p in got}
+    assert all(by.get((s, victim)) == "ok" for s in (0, 1, 2)), by
+    assert by.get((6, victim)) == "drone_mismatch", by
+    assert all(by.get((s, heir)) == "ok" for s in (3, 4, 5)), by
+    assert len(got) == 7, by  # each once: the heir took 6 from its buffer as finished, told by nobody else

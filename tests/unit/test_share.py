@@ -63,6 +63,22 @@ def test_the_heir_takes_the_parked_frames_its_old_owner_never_finished() -> None
     assert share.counters.get("frames.handed_over") == 3
 
 
+def test_the_heir_takes_the_parked_inputs_below_one_its_old_owner_told_out_of_order() -> None:
+    """The old owner finished 0 and told 3 dropped as it took it (malformed: ``in_order`` false),
+    before 1 and 2 it had taken: the floor stays 0, so the heir takes 1 and 2, and 3 (finished) is
+    not processed again. Until 2026-12-24 every record raised the floor: the heir took 4 only."""
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("a", "b")
+    for seq in range(5):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share.finished(drone, 0, _ns(0), "a")
+    share.finished(drone, 3, _ns(3), "a", in_order=False)
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert _of(taken) == [1, 2, 3, 4]
+    assert [share.accept(drone, drone, s, _ns(s), _item(drone, s)) for s in range(1, 5)] == [True, True, False, True]
+    assert share.counters.get("frames.done_elsewhere") == 1 and not share.counters.get("frames.duplicates")
+
+
 def test_a_frame_finished_while_its_handover_was_queued_is_not_processed_twice() -> None:
     share, taken, bus = _share("b", ["a"])
     drone = _drone_of("a", "b")
@@ -464,6 +480,21 @@ def test_a_drone_forgotten_tells_the_parked_inputs_it_held_that_no_other_instanc
     assert share.counters.get("frames.parked_dropped.evicted") == 2 + 4
     streams = [*share.drone_of_stream, *share.done, *share.recent, *share.mine_done, *share.parked, *share.taken]
     assert not streams and share.parked_bytes == 0, streams
+
+
+def test_a_drone_forgotten_does_not_tell_a_held_input_another_instance_told_out_of_order() -> None:
+    """As above, with a's record of 3 out of order (dropped as a took it, malformed): above the
+    newest input finished in order (0), yet finished, so not told ``evicted`` again."""
+    share, _, _ = _share("b", ["a"])
+    held = _drone_of("b", "a")
+    for seq in range(4):
+        assert not share.accept(held, held, seq, _ns(seq), _item(held, seq))
+    share.finished(held, 0, _ns(0), "a")
+    share.finished(held, 3, _ns(3), "a", in_order=False)
+    told: list[int] = []
+    share.forget(held, lambda stream, seq, stamp_ns, item: told.append(seq))
+    assert told == [1, 2], told
+    assert share.counters.get("frames.parked_dropped.evicted") == 2
 
 
 # -- an input refused by the instance taking its stream (its full intake): nobody took it, whatever
