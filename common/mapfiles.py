@@ -65,7 +65,9 @@ def _rank(el: ET.Element) -> int:
 def kml_document(kml: simplekml.Kml) -> str:
     """``kml`` as the text of a KML 2.2 file that validates against ``ogckml22.xsd``: the ``id``
     attributes dropped but a shared Style's (``style-1``, ``style-2`` ... in the file's order, and
-    every ``styleUrl`` pointing at it), each Document's and Folder's children in the schema's order.
+    every ``styleUrl`` pointing at it), each Document's and Folder's children in the schema's order,
+    each hole of a Polygon in an ``innerBoundaryIs`` of its own (simplekml put every hole's
+    ``LinearRing`` in one, which the schema refuses: until 2026-12-24, a region with two holes).
     The same map gives the same text in any process."""
     ET.register_namespace("", KML_NS)
     ET.register_namespace("gx", GX_NS)
@@ -79,6 +81,17 @@ def kml_document(kml: simplekml.Kml) -> str:
         ref = (el.text or "").strip()
         if ref.startswith("#") and ref[1:] in styles:
             el.text = f"#{styles[ref[1:]]}"
+    for polygon in root.iter(f"{{{KML_NS}}}Polygon"):  # one innerBoundaryIs a hole, as the schema has it
+        at = 0
+        for boundary in list(polygon):
+            at += 1
+            if boundary.tag == f"{{{KML_NS}}}innerBoundaryIs":
+                for ring in list(boundary)[1:]:
+                    boundary.remove(ring)
+                    one = ET.Element(boundary.tag)
+                    one.append(ring)
+                    polygon.insert(at, one)
+                    at += 1
     for tag in ("Document", "Folder"):
         for container in root.iter(f"{{{KML_NS}}}{tag}"):
             children = sorted(container, key=_rank)  # stable: features keep their order

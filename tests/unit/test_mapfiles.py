@@ -139,10 +139,17 @@ def test_the_kml_files_validate_against_the_ogc_schema(kml_schema: object) -> No
 
     ring = [(179.9995, 50.0), (-179.9995, 50.0), (-179.9995, 50.001), (179.9995, 50.001)]
     across = Polygon(ring, [[(179.9998, 50.0002), (179.9999, 50.0002), (179.9999, 50.0003)]])
-    polys = [box(22.95, 40.63, 22.951, 40.631), across]
+    # two holes: simplekml wrote both rings in one innerBoundaryIs, where the schema takes one each
+    holed = Polygon([(23.0, 40.6), (23.01, 40.6), (23.01, 40.61), (23.0, 40.61)],
+                    [[(23.001, 40.601), (23.002, 40.601), (23.002, 40.602)],
+                     [(23.005, 40.605), (23.006, 40.605), (23.006, 40.606)]])  # fmt: skip
+    polys = [box(22.95, 40.63, 22.951, 40.631), across, holed]
     for label in ("crowd", "car"):  # the crowd's style and the default one
-        text = kml_text(label, polys, [400.0, 80.0], SOURCES, 3, "evidence")
+        text = kml_text(label, polys, [400.0, 80.0, 1000.0], SOURCES, 3, "evidence")
         assert _invalid(kml_schema, text) == [], text
+        two = [pg for pg in ET.fromstring(text).iter(f"{KML}Polygon")
+               if len(pg.findall(f"{KML}innerBoundaryIs/{KML}LinearRing")) == 2]  # fmt: skip
+        assert [[len(b) for b in pg.findall(f"{KML}innerBoundaryIs")] for pg in two] == [[1, 1]], text
         assert _invalid(kml_schema, kml_text(label, [], [], (), 0, "union")) == []
     assert _invalid(kml_schema, live_kml(2.0)) == []
     assert _invalid(kml_schema, live_maps_kml(["crowd", "car"], 2.0)) == []
