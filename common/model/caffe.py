@@ -244,17 +244,32 @@ def _check_prototxt(path: Path) -> None:
 
 
 def _load_mean(path: Path) -> tuple[float, float, float]:
+    """The BGR mean of a .npy file: 3 values, or a mean image (3, H, W) or (1, 3, H, W) as Caffe's
+    ``blobproto_to_array`` gives it, or (H, W, 3) as an image reads (an array that is both, (3, H, 3),
+    is taken as Caffe's)."""
     try:
         mean = np.load(path, allow_pickle=False)
     except (ValueError, EOFError) as err:  # numpy's words ("pickled (object) data") without the file
         msg = f"{path}: not a .npy array of 3 BGR values or a mean image: {err}"
         raise CaffeFormatError(msg) from err
-    if mean.ndim == 3:  # a mean image (3, H, W) or (H, W, 3)
-        mean = mean.reshape(3, -1).mean(1) if mean.shape[0] == 3 else mean.reshape(-1, 3).mean(0)
-    mean = np.asarray(mean, dtype=np.float64).ravel()
-    if mean.shape != (3,):
-        msg = f"{path}: mean must be 3 BGR values or a 3-channel mean image, got shape {mean.shape}"
+    if not isinstance(mean, np.ndarray):  # np.load opens an .npz as an archive of arrays
+        mean.close()
+        msg = f"{path}: an .npz archive, not a .npy array of 3 BGR values or a mean image"
         raise CaffeFormatError(msg)
+    shape = mean.shape
+    if len(shape) == 4 and shape[0] == 1:
+        mean = mean[0]
+    if mean.ndim <= 2 and mean.size == 3:  # (3,), (1, 3), (3, 1)
+        mean = mean.reshape(3)
+    elif mean.ndim == 3 and mean.shape[0] == 3:
+        mean = mean.reshape(3, -1).mean(1)
+    elif mean.ndim == 3 and mean.shape[2] == 3:
+        mean = mean.reshape(-1, 3).mean(0)
+    if mean.shape != (3,):
+        msg = (f"{path}: mean must be 3 BGR values or a 3-channel mean image ((3, H, W), (1, 3, H, W) or"
+               f" (H, W, 3)), got shape {shape}")  # fmt: skip
+        raise CaffeFormatError(msg)
+    mean = np.asarray(mean, dtype=np.float64)
     return float(mean[0]), float(mean[1]), float(mean[2])
 
 
@@ -277,7 +292,9 @@ def import_caffe(
             msg = f"{caffemodel}: no weights for {name}"
             raise CaffeFormatError(msg)
         w_shape = tuple(state[f"{name}.weight"].shape)
-        if tuple(lay.blobs[0].data.reshape(-1).shape) != (int(np.prod(w_shape)),):
+        got_shape = lay.blobs[0].shape  # a blob of 4 dims must be (out, in, kh, kw); others by their count
+        wrong = got_shape != w_shape if len(got_shape) == 4 else lay.blobs[0].data.size != int(np.prod(w_shape))
+        if wrong:
             got = lay.blobs[0].shape
             msg = f"{caffemodel}: layer {lay.name} weights have shape {got}, DroneNet's {name} needs {w_shape}"
             raise CaffeFormatError(msg)

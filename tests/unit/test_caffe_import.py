@@ -219,6 +219,39 @@ def test_a_prototxt_or_a_mean_that_is_not_what_it_should_be_is_named(tmp_path: P
             import_caffe(tmp_path / "m.caffemodel", mean=tmp_path / "mean.npy")
 
 
+def test_a_mean_image_is_read_in_the_layouts_caffe_and_numpy_give_and_others_are_named(tmp_path: Path) -> None:
+    """An .npz mean was a traceback ('NpzFile' has no attribute 'ndim'); a (1, 3, H, W) mean, as
+    Caffe's blobproto_to_array gives it, was refused as shape (90,); an (H, W, 4) image was taken
+    and averaged into three wrong values."""
+    _write_caffemodel(tmp_path / "m.caffemodel", _random_weights(3))
+    bgr = np.array([101.0, 112.0, 125.0])
+    image = np.broadcast_to(bgr, (5, 6, 3)) + np.random.default_rng(0).normal(0, 1, (5, 6, 3))
+    for name, array in (("hwc", image), ("chw", image.transpose(2, 0, 1)), ("nchw", image.transpose(2, 0, 1)[None]),
+                        ("flat", bgr)):  # fmt: skip
+        np.save(tmp_path / f"{name}.npy", array)
+        _, got = import_caffe(tmp_path / "m.caffemodel", mean=tmp_path / f"{name}.npy")
+        np.testing.assert_allclose(got, image.reshape(-1, 3).mean(0) if name != "flat" else bgr, err_msg=name)
+    np.savez(tmp_path / "mean.npz", mean=bgr)
+    with pytest.raises(CaffeFormatError, match=r"mean.npz: an .npz archive, not a .npy array"):
+        import_caffe(tmp_path / "m.caffemodel", mean=tmp_path / "mean.npz")
+    for name, array in (("rgba", np.ones((5, 6, 4))), ("two", np.ones((2, 3, 5, 6))), ("four", np.ones(4))):
+        np.save(tmp_path / f"{name}.npy", array)
+        says = rf"{name}.npy: mean must be 3 BGR values or a 3-channel mean image .*, got shape {array.shape}"
+        with pytest.raises(CaffeFormatError, match=says.replace("(", r"\(").replace(")", r"\)")):
+            import_caffe(tmp_path / "m.caffemodel", mean=tmp_path / f"{name}.npy")
+
+
+def test_a_weights_blob_of_the_right_size_but_another_shape_is_refused(tmp_path: Path) -> None:
+    """Weights were checked by their count alone: a blob of conv2's count in another shape (its
+    axes swapped, as a converter that writes (in, out, kh, kw) does) was reshaped into nonsense."""
+    w = _random_weights(4)
+    w["conv2"][0] = np.ascontiguousarray(w["conv2"][0].transpose(1, 0, 2, 3))
+    _write_caffemodel(tmp_path / "t.caffemodel", w)
+    says = r"layer conv2 weights have shape \(48, 128, 3, 3\), DroneNet's conv2 needs \(128, 48, 3, 3\)"
+    with pytest.raises(CaffeFormatError, match=says):
+        import_caffe(tmp_path / "t.caffemodel")
+
+
 def test_weights_round_trip_through_semmap_format(tmp_path: Path) -> None:
     from common.model.detector import load_detector, load_weights
     from common.model.dronenet import MEAN_BGR
