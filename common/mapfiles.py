@@ -164,7 +164,7 @@ def geojson_text(label: str, polys: Sequence[Polygon], areas: Sequence[float], s
             "label": label,
             "version": version,
             "fusion": fusion,
-            "area_m2": round(sum(areas), 2),
+            "area_m2": round(float(sum(areas)), 2),  # 0.0 for an empty map, a number as every other
             "sources": [{"drone": s.drone, "frames": s.frames, "last_stamp_ns": s.last_stamp_ns} for s in sources],
         },
         "features": features,

@@ -1,4 +1,4 @@
-"""`semmap train` and `semmap model {eval,import-caffe,export,average,calibrate}`: the detector's commands."""
+"""`semmap train` and `semmap model {eval,import-caffe,export,average,calibrate,sheet}`: the detector's commands."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """DroneNet rewritten for inference: the same function, fewer passes over memory.
 
-Three exact rewrites of :class:`~common.model.dronenet.DroneNet` (equal up to rounding):
+Four exact rewrites of :class:`~common.model.dronenet.DroneNet` (equal up to rounding):
 
 - the input mean is folded into conv1's bias (``conv(x - m) = conv(x) - sum(W * m)``; exact because
   conv1 has no padding), so the network takes BGR 0-255 as it comes; in bf16 the integers 0-255 are

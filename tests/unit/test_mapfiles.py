@@ -72,6 +72,8 @@ def test_one_region_is_one_feature_and_one_placemark_whatever_its_parts() -> Non
     doc = json.loads(geojson_text("crowd", geo, [6600.0, 100.0], SOURCES, 1, "union"))
     assert [f["geometry"]["type"] for f in doc["features"]] == ["MultiPolygon", "Polygon"]
     assert [f["properties"]["region"] for f in doc["features"]] == [1, 2]
+    empty = json.loads(geojson_text("crowd", [], [], (), 0, "union"))["properties"]["area_m2"]
+    assert isinstance(empty, float) and empty == 0.0  # a number of one type for readers (was the integer 0)
     placemarks = list(ET.fromstring(kml_text("crowd", geo, [6600.0, 100.0], SOURCES, 1, "union")).iter(
         f"{KML}Placemark"))  # fmt: skip
     assert len(placemarks) == 2
