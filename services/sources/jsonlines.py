@@ -57,7 +57,7 @@ def parse_line(line: bytes, default_drone: str, arrive_ns: int) -> Message:
         raise LineError(f"not UTF-8: {err}", "not_utf8") from None
     try:
         obj = json.loads(text)
-    except json.JSONDecodeError as err:
+    except ValueError as err:  # a JSONDecodeError, or a number of over 4,300 digits (Python's int limit)
         raise LineError(f"not JSON: {err}", "not_json") from None
     if not isinstance(obj, dict):
         raise LineError(f"a line must be a JSON object, got {type(obj).__name__}", "not_object")

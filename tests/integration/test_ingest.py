@@ -314,6 +314,60 @@ def test_json_lines_over_udp_tcp_and_http_reach_the_bus_and_bad_lines_are_counte
     asyncio.run(main())
 
 
+def test_a_line_with_a_number_python_will_not_read_is_dropped_and_each_input_goes_on(endpoint: str) -> None:
+    """A number of over 4,300 digits is JSON, but Python's json refuses it with a ValueError that is no
+    JSONDecodeError: it went through the drop's handling, and the UDP input closed (asyncio closes a
+    datagram transport whose protocol raises), the TCP connection and the HTTP request ended unanswered."""
+    udp, tcp, web = free_port(socket.SOCK_DGRAM), free_port(), free_port()
+    huge = b'{"type": "gps", "lat": 1' + b"0" * 5000 + b', "lon": 22.9, "alt": 135.5}\n'
+
+    def line(lat: float) -> bytes:
+        gps = {
+            "type": "gps",
+            "stamp_ns": 1_781_000_000_000_000_000,
+            "lat": lat,
+            "lon": 22.9,
+            "alt": 135.5,
+            "alt_ref": "amsl",
+        }
+        return json.dumps(gps).encode() + b"\n"
+
+    def post(body: bytes) -> tuple[int, dict[str, Any]]:
+        c = http.client.HTTPConnection("127.0.0.1", web, timeout=10)
+        try:
+            c.request("POST", "/telemetry", body=body, headers={"Content-Type": "application/x-ndjson"})
+            r = c.getresponse()
+            return r.status, json.loads(r.read())
+        finally:
+            c.close()
+
+    async def main() -> None:
+        async with running(endpoint, json_udp=f"127.0.0.1:{udp}", json_tcp=f"127.0.0.1:{tcp}",
+                           http=f"127.0.0.1:{web}") as h:  # fmt: skip
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.sendto(huge + line(40.1), ("127.0.0.1", udp))
+            await h.until(lambda g: len(g) == 1)
+            s.sendto(line(40.2), ("127.0.0.1", udp))  # the input still open
+            s.close()
+            await h.until(lambda g: len(g) == 2)
+            _, writer = await asyncio.open_connection("127.0.0.1", tcp)
+            writer.write(huge + line(40.3))
+            await writer.drain()
+            writer.write(line(40.4))
+            await writer.drain()
+            writer.close()
+            await h.until(lambda g: len(g) == 4)
+            status, answer = await asyncio.to_thread(post, huge + line(40.5))
+            await h.until(lambda g: len(g) == 5)
+            counters = await h.counters()
+        assert (status, answer) == (200, {"accepted": 1, "dropped": 1})
+        assert [g.lat for g in h.of(Gps)] == [40.1, 40.2, 40.3, 40.4, 40.5]
+        drops = {k: v for k, v in counters.items() if ".dropped." in k}
+        assert drops == {"json_udp.dropped.not_json": 1, "json_tcp.dropped.not_json": 1, "http.dropped.not_json": 1}
+
+    asyncio.run(main())
+
+
 def test_video_from_a_file_arrives_as_jpeg_frames_with_capture_times(endpoint: str, tmp_path: Path) -> None:
     path = tmp_path / "clip.mp4"
     w = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), 10.0, (96, 64))
