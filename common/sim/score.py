@@ -129,6 +129,9 @@ def read_regions(path: str | Path) -> list[Polygon]:
     except json.JSONDecodeError as err:
         msg = f"{p}: not valid JSON: line {err.lineno}: {err.msg}"
         raise ScoreError(msg) from err
+    except ValueError as err:  # a number of over 4,300 digits (Python's int limit)
+        msg = f"{p}: not JSON Python reads: {err}"
+        raise ScoreError(msg) from err
     kind = doc.get("type") if isinstance(doc, dict) else None
     if kind not in ("FeatureCollection", "Feature", *GEOMETRY_TYPES):
         got = f"'type' {kind!r}" if isinstance(doc, dict) else f"a JSON {type(doc).__name__}"
@@ -154,7 +157,7 @@ def read_regions(path: str | Path) -> list[Polygon]:
             with warnings.catch_warnings():  # shapely warns of a NaN coordinate: _checked names it
                 warnings.simplefilter("ignore", RuntimeWarning)
                 polys = _polys(shape(geom))
-        except (ValueError, TypeError, AttributeError) as err:
+        except (ValueError, TypeError, AttributeError, OverflowError) as err:  # Overflow: a coordinate 1e400
             msg = f"{p}: feature {i}: bad geometry: {err}"
             raise ScoreError(msg) from err
         out += _checked(polys, p, f"feature {i}")

@@ -161,6 +161,11 @@ def test_a_feature_without_a_geometry_object_is_named(tmp_path: Path) -> None:
         ("lon.kml", b'<kml xmlns="http://www.opengis.net/kml/2.2"><Polygon><outerBoundaryIs><LinearRing>'
          b"<coordinates>0,0 1,1 200,0 0,0</coordinates></LinearRing></outerBoundaryIs></Polygon></kml>",
          "lon.kml: Polygon 0: a vertex is not a WGS84 lon, lat within .*: lon 200.0, lat 0.0"),
+        # an OverflowError traceback, and Python's int limit's words without the file
+        ("big.geojson", b'{"type": "Polygon", "coordinates": [[[0, 0], [1' + b"0" * 400 + b', 1], [1, 0], [0, 0]]]}',
+         "big.geojson: feature 0: bad geometry: int too large to convert to float"),
+        ("huge.geojson", b'{"type": "Polygon", "coordinates": [[[0, 0], [1' + b"0" * 5000 + b', 1], [1, 0], [0, 0]]]}',
+         r"huge.geojson: not JSON Python reads: Exceeds the limit \(4300 digits\)"),
     ],
 )  # fmt: skip
 def test_a_region_file_that_cannot_be_regions_is_named_with_what_is_wrong(
