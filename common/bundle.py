@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -98,10 +99,18 @@ def _need(meta: dict[str, Any], key: str, where: Path) -> Any:
 
 def _finite(value: Any, name: str, where: Path) -> float:
     """``value`` (bundle.json's ``name``) as a float, if it is a finite JSON number."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float):
         msg = f"bundle {where}: {name} must be a number, got {value!r}"
         raise BundleError(msg)
-    return float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # a JSON integer past a double's range (np.isfinite's TypeError until 2026-12-24)
+        msg = f"bundle {where}: {name} must be a number, got an integer of {len(str(abs(value)))} digits"
+        raise BundleError(msg) from None
+    if not math.isfinite(number):
+        msg = f"bundle {where}: {name} must be a number, got {value!r}"
+        raise BundleError(msg)
+    return number
 
 
 def _number(meta: dict[str, Any], key: str, where: Path, *, positive: bool = False) -> float:
@@ -218,7 +227,7 @@ def load_bundle(path: str | Path) -> Bundle:
     except FileNotFoundError:
         msg = f"{root} is not a flight bundle: no bundle.json"
         raise BundleError(msg) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+    except (OSError, ValueError) as err:  # ValueError: JSON's, UTF-8's, a number of over 4,300 digits
         msg = f"bundle {root}: cannot read bundle.json: {err}"
         raise BundleError(msg) from err
     if not isinstance(meta, dict) or meta.get("format") != "semmap-bundle":
@@ -276,6 +285,8 @@ def load_bundle(path: str | Path) -> Bundle:
     if frames < 0 or not frames.is_integer():
         msg = f"bundle {root}: frames must be a whole number >= 0, got {meta['frames']!r}"
         raise BundleError(msg)
+    # exact: through the float, a count past 2**53 was rounded
+    count = meta["frames"] if isinstance(meta["frames"], int) else int(frames)
     video = _file(root, _need(meta, "video", root), "video", required=True)
     assert video is not None
     return Bundle(
@@ -285,7 +296,7 @@ def load_bundle(path: str | Path) -> Bundle:
         origin=origin,
         camera=camera,
         fps=_number(meta, "fps", root, positive=True),
-        frames=int(frames),
+        frames=count,
         video_start_ns=start_ns,
         video=video,
         telemetry=telemetry,

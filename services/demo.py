@@ -43,11 +43,12 @@ def _bundle(root: Path, scene: str, seed: int, i: int) -> Path:
     meta_path = out / "bundle.json"
     if meta_path.exists():
         try:
-            if json.loads(meta_path.read_text()).get("demo_key") == key:
-                log.info("reusing the simulated flight in %s", out)
-                return out
-        except (OSError, json.JSONDecodeError):
-            pass
+            old = json.loads(meta_path.read_text())
+        except (OSError, ValueError):  # not ours to reuse: simulated again
+            old = None
+        if isinstance(old, dict) and old.get("demo_key") == key:
+            log.info("reusing the simulated flight in %s", out)
+            return out
     simulate(out, scene_name=scene, seed=seed, frames=0, plan=plan, drone=drone, force=True)  # the whole cover flight
     meta = json.loads(meta_path.read_text())
     meta["demo_key"] = key

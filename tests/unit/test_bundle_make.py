@@ -496,6 +496,9 @@ def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ),
         ("video_start_ns", 2.5, "video_start_ns must be a whole number of ns written as a JSON integer .*, got 2.5"),
         ("frames", 2.5, "frames must be a whole number >= 0, got 2.5"),
+        # past a double's range: np.isfinite's TypeError traceback
+        pytest.param("frames", 10**400, "frames must be a number, got an integer of 401 digits", id="frames-1e400"),
+        pytest.param("fps", -(10**400), "fps must be a number, got an integer of 401 digits", id="fps--1e400"),
         ("drone", "a/b", r"bundle.json's drone must match \[A-Za-z0-9_-\]\+ .*, got 'a/b'"),
         ("drone", 7, "bundle.json's drone must match .*, got 7"),
         # a layout of another semmap read as this one's, without a word
@@ -528,6 +531,27 @@ def test_a_bundle_json_field_of_the_wrong_kind_is_named_with_its_value(
     assert main(["bundle", "check", str(bundle)]) == 1
     out = capsys.readouterr().out
     assert re.search(f"ERROR   bundle: bundle {bundle}: {says}", out), out
+
+
+def test_a_bundle_json_with_a_number_python_will_not_read_is_named(made_bundle: Path, tmp_path: Path) -> None:
+    """A number of over 4,300 digits is JSON, but Python's json refuses it with a ValueError that is
+    no JSONDecodeError: it was an error line that named neither the bundle nor its bundle.json."""
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    text = (bundle / "bundle.json").read_text()
+    (bundle / "bundle.json").write_text(text.replace('"frames": ', '"frames": 1' + "0" * 5000 + ', "was": ', 1))
+    says = rf"bundle {bundle}: cannot read bundle.json: Exceeds the limit \(4300 digits\)"
+    with pytest.raises(BundleError, match=says):
+        load_bundle(bundle)
+
+
+def test_a_frame_count_is_read_exactly(made_bundle: Path, tmp_path: Path) -> None:
+    """It was read through a float: 2**53 + 1 frames came back as 2**53."""
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    meta = json.loads((bundle / "bundle.json").read_text())
+    (bundle / "bundle.json").write_text(json.dumps({**meta, "frames": 2**53 + 1}))
+    assert load_bundle(bundle).frames == 2**53 + 1
 
 
 @pytest.mark.parametrize(("written", "read"), [(START_NS + 123, START_NS + 123), (1e9, 10**9)], ids=["int", "float"])
