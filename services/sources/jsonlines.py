@@ -163,7 +163,11 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
         self.sink.counters.inc(f"{self.sink.name}.datagrams")
-        self.sink.lines(data.split(b"\n"), time.time_ns())
+        try:
+            self.sink.lines(data.split(b"\n"), time.time_ns())
+        except Exception:  # asyncio would close the transport: the input would take no datagram more
+            self.sink.counters.inc(f"{self.sink.name}.errors.internal")
+            log.exception("%s: a datagram from %s could not be handled; the input goes on", self.sink.name, addr)
 
     def error_received(self, exc: Exception) -> None:
         self.sink.counters.inc(f"{self.sink.name}.errors")

@@ -299,3 +299,37 @@ def test_an_http_request_trickled_under_idle_s_is_cut_at_request_s_with_408_and_
         assert len(got) == 4
 
     asyncio.run(main())
+
+
+def test_the_udp_input_outlives_a_datagram_whose_handling_raises() -> None:
+    """asyncio closes a datagram transport whose protocol raises: one datagram that the input's code
+    did not foresee (a number Python's json will not read, until 2026-12-24; here the bus's publish
+    failing once) stopped the UDP input for good, while the service went on without telemetry."""
+    from services.sources.jsonlines import serve_udp
+
+    async def main() -> None:
+        counters = Counters()
+        calls: list[Message] = []
+
+        def publish(msg: Message) -> bool:
+            calls.append(msg)
+            if len(calls) == 1:
+                msg = "the bus is gone"
+                raise RuntimeError(msg)
+            return True
+
+        transport = await serve_udp("127.0.0.1", 0, "d1", counters, publish)
+        port = transport.get_extra_info("sockname")[1]
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.sendto(LINE, ("127.0.0.1", port))
+            await _until(lambda: counters.get("json_udp.errors.internal") == 1)
+            assert not transport.is_closing()
+            s.sendto(LINE, ("127.0.0.1", port))
+            await _until(lambda: len(calls) == 2)
+        finally:
+            s.close()
+            transport.close()
+        assert isinstance(calls[1], Gps) and counters.get("json_udp.datagrams") == 2
+
+    asyncio.run(main())
