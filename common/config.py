@@ -264,11 +264,11 @@ def load_settings(
         path = Path(file)
         try:
             doc = tomllib.loads(path.read_text())
-        except (OSError, UnicodeDecodeError) as err:
-            msg = f"could not read the configuration file {path}: {err}"
-            raise ConfigError(msg) from err
         except tomllib.TOMLDecodeError as err:
             msg = f"configuration file {path}: {err}"
+            raise ConfigError(msg) from err
+        except (OSError, ValueError) as err:  # ValueError: UTF-8's, or a number of over 4,300 digits
+            msg = f"could not read the configuration file {path}: {err}"
             raise ConfigError(msg) from err
         for name, table in doc.items():
             if name not in sections and name in other_sections:

@@ -80,6 +80,15 @@ def test_a_file_that_is_not_text_is_named(tmp_path: Path) -> None:
         load_settings({"bus": BusConfig}, file=f, env={})
 
 
+def test_a_file_with_a_number_python_will_not_read_is_named(tmp_path: Path) -> None:
+    """Python's tomllib refuses an integer of over 4,300 digits with a ValueError that is no
+    TOMLDecodeError: the error line named neither the file nor the setting."""
+    f = tmp_path / "semmap.toml"
+    f.write_text("[analyzer]\nqueue_size = 1" + "0" * 5000 + "\n")
+    with pytest.raises(ConfigError, match=r"could not read the configuration file .*semmap.toml: Exceeds the limit"):
+        load_settings({"bus": BusConfig}, file=f, env={}, other_sections=("analyzer",))
+
+
 def test_every_service_command_line_builds_its_settings() -> None:
     from services.cli import build_parser
 
