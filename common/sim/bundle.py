@@ -30,6 +30,7 @@ from common.camera import NOMINAL_SENSOR_ASPECT, Camera, gimbal_to_cam2world
 from common.files import atomic_path, output_folder_problem, write_atomic
 from common.geopolygons import enu_to_lonlat
 from common.keys import check_name
+from common.telemetry.csv import GENERIC_COLUMNS
 from common.voxels import heightmap_ground, save_npz, write_bt
 
 from .flight import FlightPlan, Telemetry, cover_frames, fly, frame_times, sample_telemetry
@@ -116,21 +117,7 @@ def write_telemetry_csv(tel: Telemetry, focal35: float, path: Path) -> None:
     """The generic CSV: one row per sample, heights in metres above the WGS84 ellipsoid."""
     with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(
-            [
-                "stamp_ns",
-                "t_video",
-                "lat",
-                "lon",
-                "alt",
-                "alt_ref",
-                "rel_alt",
-                "gimbal_yaw",
-                "gimbal_pitch",
-                "gimbal_roll",
-                "focal_mm35",
-            ]
-        )
+        w.writerow(GENERIC_COLUMNS)
         for i in range(len(tel.t_video)):
             w.writerow(
                 [
