@@ -23,6 +23,8 @@ import numpy as np
 import pymap3d
 from numpy.typing import ArrayLike, NDArray
 
+from .choices import parse_member
+
 __all__ = ["GeoError", "GeoOrigin", "HeightRef"]
 
 F64 = NDArray[np.float64]
@@ -42,14 +44,7 @@ class HeightRef(enum.Enum):
     @classmethod
     def parse(cls, value: str | HeightRef) -> HeightRef:
         """Accept an enum member or its string value; name the bad value otherwise."""
-        if isinstance(value, HeightRef):
-            return value
-        try:
-            return cls(str(value).strip().lower())
-        except ValueError:
-            allowed = ", ".join(m.value for m in cls)
-            msg = f"alt_ref must be one of {allowed}, got {value!r}"
-            raise GeoError(msg) from None
+        return parse_member(cls, value, "alt_ref", GeoError)
 
 
 def _as_f64(name: str, value: ArrayLike) -> F64:

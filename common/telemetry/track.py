@@ -11,6 +11,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from common.choices import parse_member
 from common.geodesy import HeightRef
 
 from .errors import TelemetryError
@@ -43,14 +44,7 @@ class TelemetryFormat(enum.Enum):
     @classmethod
     def parse(cls, value: str | TelemetryFormat) -> TelemetryFormat:
         """Accept a member or its string value; name the bad value and the choices otherwise."""
-        if isinstance(value, TelemetryFormat):
-            return value
-        try:
-            return cls(str(value).strip().lower())
-        except ValueError:
-            allowed = ", ".join(m.value for m in cls)
-            msg = f"format must be one of {allowed}, got {value!r}"
-            raise TelemetryError(msg) from None
+        return parse_member(cls, value, "format", TelemetryError)
 
 
 class Clock(enum.Enum):
