@@ -25,7 +25,7 @@ import datetime as dt
 import io
 import math
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -348,6 +348,21 @@ class _Table:
         check_lat_lon(lat, lon, path=self.path, lat_line=self.line(row, lat_key), lon_line=self.line(row, lon_key))
         return lat, lon
 
+    def add_sample(
+        self,
+        row: _Row,
+        into: dict[str, list[float]],
+        lat_lon: tuple[str, str],
+        numbers: Mapping[str, tuple[str, float]],
+    ) -> None:
+        """Append the row's fix (:meth:`position` of the ``lat_lon`` columns) to ``into["lat"]`` and
+        ``into["lon"]``, then each ``numbers`` entry, track column -> (CSV column, scale), in order."""
+        lat, lon = self.position(row, *lat_lon)
+        into["lat"].append(lat)
+        into["lon"].append(lon)
+        for name, (key, scale) in numbers.items():
+            into[name].append(self.number(row, key, scale))
+
 
 _DATE_YMD = re.compile(
     r"(\d{4})[-/.](\d{1,2})[-/.](\d{1,2})[ T]+(\d{1,2}):(\d{2}):(\d{2})(?:[.,](\d{1,9}))?\s*([AaPp][Mm])?(?:Z|UTC)?"
@@ -460,19 +475,19 @@ def parse_dji_flight_csv(text: str, path: Path, opts: LogOptions | None = None) 
     h_scale = _scale(tab.cols["osd.height"], path) if "osd.height" in tab.cols else 1.0
     time_col = tab.cols["custom.updatetime"]
     date_col = tab.cols.get("custom.date")
-    cols: dict[str, list[float]] = {k: [] for k in ("lat", "lon", "rel_alt", "yaw", "pitch", "roll")}
+    numbers = {
+        "rel_alt": ("osd.height", h_scale),
+        "yaw": ("gimbal.yaw", 1.0),
+        "pitch": ("gimbal.pitch", 1.0),
+        "roll": ("gimbal.roll", 1.0),
+    }
+    cols: dict[str, list[float]] = {k: [] for k in ("lat", "lon", *numbers)}
     stamps: list[int] = []
     recording: list[bool] = []
     lines: list[int] = []
     for row in tab.data():
         cells = row.cells
-        lat, lon = tab.position(row, "osd.latitude", "osd.longitude")
-        cols["lat"].append(lat)
-        cols["lon"].append(lon)
-        cols["rel_alt"].append(tab.number(row, "osd.height", h_scale))
-        cols["yaw"].append(tab.number(row, "gimbal.yaw"))
-        cols["pitch"].append(tab.number(row, "gimbal.pitch"))
-        cols["roll"].append(tab.number(row, "gimbal.roll"))
+        tab.add_sample(row, cols, ("osd.latitude", "osd.longitude"), numbers)
         when = cells[time_col.index].strip()
         t_line = row.line_of(time_col.index)
         date: tuple[str, int] | None = None
@@ -517,21 +532,21 @@ def parse_airdata_csv(text: str, path: Path, opts: LogOptions | None = None) -> 
     amsl = "altitude_above_sealevel" in tab.cols
     a_scale = _scale(tab.cols["altitude_above_sealevel"], path) if amsl else 1.0
     r_scale = _scale(tab.cols["height_above_takeoff"], path) if "height_above_takeoff" in tab.cols else 1.0
-    cols: dict[str, list[float]] = {k: [] for k in ("lat", "lon", "alt", "rel_alt", "yaw", "pitch", "roll")}
+    numbers = {
+        "alt": ("altitude_above_sealevel", a_scale),
+        "rel_alt": ("height_above_takeoff", r_scale),
+        "yaw": ("gimbal_heading", 1.0),
+        "pitch": ("gimbal_pitch", 1.0),
+        "roll": ("gimbal_roll", 1.0),
+    }
+    cols: dict[str, list[float]] = {k: [] for k in ("lat", "lon", *numbers)}
     elapsed: list[int] = []
     wall: list[int] = []
     recording: list[bool] = []
     lines: list[int] = []
     for row in tab.data():
         cells = row.cells
-        lat, lon = tab.position(row, "latitude", "longitude")
-        cols["lat"].append(lat)
-        cols["lon"].append(lon)
-        cols["alt"].append(tab.number(row, "altitude_above_sealevel", a_scale))
-        cols["rel_alt"].append(tab.number(row, "height_above_takeoff", r_scale))
-        cols["yaw"].append(tab.number(row, "gimbal_heading"))
-        cols["pitch"].append(tab.number(row, "gimbal_pitch"))
-        cols["roll"].append(tab.number(row, "gimbal_roll"))
+        tab.add_sample(row, cols, ("latitude", "longitude"), numbers)
         t_line = row.line_of(t_col.index)
         ms = parse_float(cells[t_col.index], path=path, line=t_line, name=t_col.name, blank_ok=False)
         if not 0 <= ms * t_scale[t_col.unit] < 1e18:

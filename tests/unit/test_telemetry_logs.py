@@ -382,3 +382,23 @@ def test_a_damaged_header_near_the_end_does_not_hang_pyulog(tmp_path: Path) -> N
         f"damaged at byte {len(data)} (message type 0x00 is not a ULog message): kept the {len(data)} bytes "
         "before it, dropped the 13 after",
     )
+
+
+def test_table_add_sample_reads_fix_then_numbers_scaled_in_order() -> None:
+    """The row reader both flight-log parsers share: the fix, then each track column from its CSV
+    column and scale; a column the file lacks gives NaN, a bad cell names its own line."""
+    from common.telemetry.csv import _Table
+
+    text = "lat,lon,h [ft],pitch\n55.5,10.7,10,-45\n0,0,1,\n55.5,10.7,2,abc\n"
+    tab = _Table(text, Path("log.csv"), ("lat", "lon"))
+    numbers = {"rel_alt": ("h", 0.3048), "pitch": ("pitch", 1.0), "yaw": ("yaw", 1.0)}
+    cols: dict[str, list[float]] = {k: [] for k in ("lat", "lon", *numbers)}
+    rows = tab.data()
+    tab.add_sample(next(rows), cols, ("lat", "lon"), numbers)
+    tab.add_sample(next(rows), cols, ("lat", "lon"), numbers)
+    assert cols["lat"][0] == 55.5 and cols["lon"][0] == 10.7
+    assert cols["rel_alt"][0] == pytest.approx(3.048) and cols["pitch"][0] == -45.0
+    assert math.isnan(cols["yaw"][0])
+    assert math.isnan(cols["lat"][1]) and math.isnan(cols["lon"][1]) and math.isnan(cols["pitch"][1])
+    with pytest.raises(TelemetryParseError, match=r"log.csv line 4: pitch 'abc' is not a number"):
+        tab.add_sample(next(rows), cols, ("lat", "lon"), numbers)
