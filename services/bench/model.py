@@ -37,6 +37,8 @@ from common.model.dronenet import MEAN_BGR, DroneNet, output_size
 from common.model.selection import check_backend, default_check_dir, load_check_frames, reference_probs
 from common.model.train import bf16_supported
 
+from .timing import best_time
+
 W, H = 1920, 1080
 U8 = NDArray[np.uint8]
 log = logging.getLogger(__name__)
@@ -58,13 +60,8 @@ def dronenet_gflop(height: int, width: int) -> float:
 
 
 def _best_of(fn: Callable[[], Any], reps: int) -> float:
-    fn()
-    best = np.inf
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return float(best)
+    fn()  # warm-up
+    return best_time(fn, reps)
 
 
 def matmul_peak_gflops(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> float:

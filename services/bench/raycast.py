@@ -13,7 +13,7 @@ import contextlib
 import os
 import platform
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import numba
@@ -21,6 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.voxels import VoxelGrid, cast_rays, cast_rays_dense, heightmap_ground
+
+from .timing import best_time
 
 F64 = NDArray[np.float64]
 RES = 0.5
@@ -62,15 +64,6 @@ def make_rays(n: int, seed: int = 1) -> tuple[F64, F64]:
     az = rng.uniform(0, 2 * np.pi, n)
     d = np.column_stack([np.sin(off) * np.cos(az), np.sin(off) * np.sin(az), -np.cos(off)])
     return o, d
-
-
-def _best_time(fn: Callable[[], object], repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return float(best)
 
 
 @contextlib.contextmanager
@@ -118,11 +111,11 @@ def bench_terrain(name: str, n_rays: int, n_octomap: int, repeat: int = 3) -> di
     cast_rays_dense(grid, state, o[:10], d[:10], MAX_RANGE)
 
     numba.set_num_threads(threads)
-    t_sparse = _best_time(lambda: cast_rays(grid, o, d, MAX_RANGE), repeat)
-    t_dense = _best_time(lambda: cast_rays_dense(grid, state, o, d, MAX_RANGE), repeat)
+    t_sparse = best_time(lambda: cast_rays(grid, o, d, MAX_RANGE), repeat)
+    t_dense = best_time(lambda: cast_rays_dense(grid, state, o, d, MAX_RANGE), repeat)
     numba.set_num_threads(1)
-    t_sparse_1 = _best_time(lambda: cast_rays(grid, o, d, MAX_RANGE), repeat)
-    t_dense_1 = _best_time(lambda: cast_rays_dense(grid, state, o, d, MAX_RANGE), repeat)
+    t_sparse_1 = best_time(lambda: cast_rays(grid, o, d, MAX_RANGE), repeat)
+    t_dense_1 = best_time(lambda: cast_rays_dense(grid, state, o, d, MAX_RANGE), repeat)
     numba.set_num_threads(threads)
 
     ours = cast_rays(grid, o, d, MAX_RANGE)
