@@ -151,24 +151,16 @@ class FrameTracker:
             self.latencies.add("codec.source", st.encode_ms)
             self.latencies.add("codec.analyzer", p.decode_ms + p.encode_ms)
         elif p.stage == "projector":
-            if p.label in st.projector:
-                self.duplicates += 1
+            if not self._first_of_label("projector", st.projector, p):
                 return
-            st.projector[p.label] = p
-            if not p.ok:
-                self.drops[f"projector.{p.status}"] += 1
             if st.analyzer is not None:
                 self.latencies.add("transport.heatmap", (p.arrive_ns - st.analyzer.done_ns) / 1e6)
             self.latencies.add("projector", (p.done_ns - p.arrive_ns) / 1e6)
             self.latencies.add("codec", p.decode_ms + p.encode_ms)
             self.latencies.add("codec.projector", p.decode_ms + p.encode_ms)
         else:
-            if p.label in st.mapper:
-                self.duplicates += 1
+            if not self._first_of_label("mapper", st.mapper, p):
                 return
-            st.mapper[p.label] = p
-            if not p.ok:
-                self.drops[f"mapper.{p.status}"] += 1
             prj = st.projector.get(p.label)
             if prj is not None:
                 self.latencies.add("transport.regions", (p.arrive_ns - prj.done_ns) / 1e6)
@@ -176,6 +168,18 @@ class FrameTracker:
             self.latencies.add("codec", p.decode_ms)
             self.latencies.add("codec.mapper", p.decode_ms)
         self._check(p.drone, p.seq, st)
+
+    def _first_of_label(self, stage: str, records: dict[str, Progress], p: Progress) -> bool:
+        """Keep ``p``, a final record of the per-label ``stage`` (projector, mapper), in ``records``
+        by its label, counting its drop (``drops["<stage>.<status>"]``) where it says one; False,
+        counted a duplicate, where that label has one already."""
+        if p.label in records:
+            self.duplicates += 1
+            return False
+        records[p.label] = p
+        if not p.ok:
+            self.drops[f"{stage}.{p.status}"] += 1
+        return True
 
     def _on_refused(self, p: Progress, st: _FrameState) -> None:
         """Stage ``p.stage`` refused frame ``p.seq`` (or its input of ``p.label``): due again at its next record."""

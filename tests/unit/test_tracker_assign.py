@@ -43,6 +43,22 @@ def test_a_frame_is_done_when_every_label_reached_the_mapper_or_was_dropped() ->
     assert tr2.in_flight == 0
 
 
+def test_a_second_final_record_of_a_label_is_a_duplicate_at_the_projector_and_the_mapper() -> None:
+    """The first final record of a label is kept (its drop counted under its stage), a later one
+    for that label is counted a duplicate and changes nothing."""
+    tr = FrameTracker()
+    tr.published("d1", 0, 0, stamp_ns=1)
+    tr.on_progress(_p("analyzer", 0, labels=("crowd", "vehicle")))
+    tr.on_progress(_p("projector", 0, label="crowd"))
+    tr.on_progress(_p("projector", 0, status="telemetry_gap", label="crowd"))  # another instance's, late
+    tr.on_progress(_p("projector", 0, label="vehicle"))
+    tr.on_progress(_p("mapper", 0, status="stale", label="vehicle"))
+    tr.on_progress(_p("mapper", 0, label="vehicle"))
+    assert tr.duplicates == 2 and tr.report()["drops"] == {"mapper.stale": 1} and tr.in_flight == 1
+    tr.on_progress(_p("mapper", 0, label="crowd"))
+    assert ("d1", 0) in tr.done and tr.in_flight == 0
+
+
 def test_a_refused_record_finishes_nothing() -> None:
     """Not the analyzer's drop, nor the projector's (which finishes its label): nothing was done."""
     tr = FrameTracker()
