@@ -245,6 +245,18 @@ def _cast_dense_one(state, shape, p, d, t_limit, unknown_mode):  # type: ignore[
                 return False, t_cur, ix, iy, iz, steps
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _store_ray(r, ray, out_voxel, out_t, out_hit, out_steps):  # type: ignore[no-untyped-def]
+    """Write ray ``r``'s ``(hit, t_entry, ix, iy, iz, steps)`` into the caller's outputs."""
+    hit, t, ix, iy, iz, steps = ray
+    out_hit[r] = hit
+    out_t[r] = t
+    out_steps[r] = steps
+    out_voxel[r, 0] = ix
+    out_voxel[r, 1] = iy
+    out_voxel[r, 2] = iz
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def raycast_sparse(  # type: ignore[no-untyped-def]
     index, blocks, shift, shape, p, d, t_limit, unknown_mode, thr, out_voxel, out_t, out_hit, out_steps
@@ -257,28 +269,16 @@ def raycast_sparse(  # type: ignore[no-untyped-def]
     Fills out_voxel (N, 3) int64, out_t (N,) entry parameter, out_hit (N,) bool, out_steps (N,) int64.
     """
     for r in prange(p.shape[0]):
-        hit, t, ix, iy, iz, steps = _cast_sparse_one(
-            index, blocks, shift, shape, p[r], d[r], t_limit, unknown_mode, thr
-        )
-        out_hit[r] = hit
-        out_t[r] = t
-        out_steps[r] = steps
-        out_voxel[r, 0] = ix
-        out_voxel[r, 1] = iy
-        out_voxel[r, 2] = iz
+        ray = _cast_sparse_one(index, blocks, shift, shape, p[r], d[r], t_limit, unknown_mode, thr)
+        _store_ray(r, ray, out_voxel, out_t, out_hit, out_steps)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def raycast_dense(state, shape, p, d, t_limit, unknown_mode, out_voxel, out_t, out_hit, out_steps):  # type: ignore[no-untyped-def]
     """As :func:`raycast_sparse` over a dense uint8 state grid (DENSE_* codes), raveled in C order."""
     for r in prange(p.shape[0]):
-        hit, t, ix, iy, iz, steps = _cast_dense_one(state, shape, p[r], d[r], t_limit, unknown_mode)
-        out_hit[r] = hit
-        out_t[r] = t
-        out_steps[r] = steps
-        out_voxel[r, 0] = ix
-        out_voxel[r, 1] = iy
-        out_voxel[r, 2] = iz
+        ray = _cast_dense_one(state, shape, p[r], d[r], t_limit, unknown_mode)
+        _store_ray(r, ray, out_voxel, out_t, out_hit, out_steps)
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -246,3 +246,16 @@ def test_hits_match_octomap_castray_on_hilly_terrain() -> None:
         same += hit == ours.hit[i] and (not hit or np.allclose(end, ours.centre[i]))
     assert ours.hit.mean() > 0.9
     assert same / n >= 0.999
+
+
+def test_store_ray_writes_one_rays_result_into_the_outputs() -> None:
+    """The kernel helper both batched casts (sparse and dense) write each ray's result with."""
+    from common.voxels._kernels import _store_ray
+
+    voxel = np.zeros((2, 3), dtype=np.int64)
+    t = np.zeros(2)
+    hit = np.zeros(2, dtype=np.bool_)
+    steps = np.zeros(2, dtype=np.int64)
+    _store_ray(1, (True, 2.5, 3, -1, 7, 11), voxel, t, hit, steps)
+    assert voxel.tolist() == [[0, 0, 0], [3, -1, 7]] and t.tolist() == [0.0, 2.5]
+    assert hit.tolist() == [False, True] and steps.tolist() == [0, 11]
