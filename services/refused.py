@@ -14,6 +14,9 @@ which the replay sends again what that instance refused of the drone (until 2026
 went again only when a service restarted). The drone and label come from the input's key, the seq
 and stamp from the first bytes of its payload (:func:`~common.messages.peek_seq`: the rest, a
 frame's pixels, is not decoded, nor handed over).
+
+The other instances of the stage read the same key: :func:`share_record` gives them the records
+their share takes (finished and refused ones; a room notice is for the replay only).
 """
 
 from __future__ import annotations
@@ -21,12 +24,13 @@ from __future__ import annotations
 import time
 
 from common.bus import Delivery, Qos
+from common.counters import Counters
 from common.keys import KeyExprError
 from common.limits import NameLimit
-from common.messages import REFUSED, ROOM, MessageError, Progress, peek_seq
+from common.messages import REFUSED, ROOM, MessageError, Progress, decode, peek_seq
 from common.runtime import Context
 
-__all__ = ["notify_refused", "notify_room"]
+__all__ = ["notify_refused", "notify_room", "share_record"]
 
 
 def notify_refused(ctx: Context, stage: str, drones: NameLimit, notice: Delivery) -> bool:
@@ -42,6 +46,19 @@ def notify_room(ctx: Context, stage: str, drones: NameLimit, notice: Delivery) -
     intake's ``on_room``, on the event loop), with that input's seq, stamp and label; whether it
     went out (as :func:`notify_refused`)."""
     return _notify(ctx, stage, drones, notice, ROOM)
+
+
+def share_record(item: Delivery, counters: Counters) -> Progress | None:
+    """The Progress record ``item`` (of the stage's progress key) carries, if it is one for the
+    share: final (an input finished) or :data:`~common.messages.REFUSED`; None for a
+    :data:`~common.messages.ROOM` notice (nothing about an input: for the replay) and for a payload
+    that does not decode (counted ``progress.dropped.<reason>``)."""
+    try:
+        p = decode(item.payload, Progress)
+    except MessageError as err:
+        counters.inc(f"progress.dropped.{err.reason}")
+        return None
+    return p if p.final or p.status == REFUSED else None
 
 
 def _notify(ctx: Context, stage: str, drones: NameLimit, notice: Delivery, status: str) -> bool:

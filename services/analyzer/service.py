@@ -45,7 +45,6 @@ from common.counters import Counters
 from common.keys import KeyExprError
 from common.limits import MAX_DRONES, NameLimit
 from common.messages import (
-    REFUSED,
     CameraInfo,
     Frame,
     Gps,
@@ -59,7 +58,7 @@ from common.messages import (
 from common.model.errors import FrameTooSmallError
 from common.runtime import Context
 from services.clock import ClockOffsets
-from services.refused import notify_refused, notify_room
+from services.refused import notify_refused, notify_room, share_record
 from services.share import DroneShare
 
 from .settings import AnalyzerSettings
@@ -189,12 +188,8 @@ class Analyzer:
             view.add(view.pitches, msg.stamp_ns, msg.pitch)
 
     def _on_progress(self, item: Delivery) -> None:
-        try:
-            p = decode(item.payload, Progress)
-        except MessageError as err:
-            self.counters.inc(f"progress.dropped.{err.reason}")
-            return
-        if not p.final and p.status != REFUSED:  # a room notice: nothing about the frame
+        p = share_record(item, self.counters)  # (not a room notice: nothing about the frame)
+        if p is None:
             return
         # a record of this instance, or of a drone evicted, takes no place: the input it answers took
         # one, or the drone went quiet (an evicted drone's late record, or the records of the frames

@@ -35,7 +35,6 @@ from common.counters import Counters
 from common.keys import KeyExprError, Keys
 from common.limits import MAX_DRONES, MAX_LABELS, NameLimit, admit_all
 from common.messages import (
-    REFUSED,
     CameraInfo,
     GeoPolygon,
     Gps,
@@ -50,7 +49,7 @@ from common.messages import (
 from common.runtime import Context
 from common.voxels import VoxelGrid
 from services.clock import ClockOffsets
-from services.refused import notify_refused, notify_room
+from services.refused import notify_refused, notify_room, share_record
 from services.share import DroneShare
 
 from .geometry import GroundPolygon, Projection, project_heatmap
@@ -193,12 +192,8 @@ class Projector:
         return hm.drone
 
     def _on_progress(self, item: Delivery) -> None:
-        try:
-            p = decode(item.payload, Progress)
-        except MessageError as err:
-            self.counters.inc(f"progress.dropped.{err.reason}")
-            return
-        if not p.final and p.status != REFUSED:  # a room notice: nothing about the heatmap
+        p = share_record(item, self.counters)  # (not a room notice: nothing about the heatmap)
+        if p is None:
             return
         # a record of this instance, or of a drone evicted, takes no place: the input it answers took
         # one, or the drone went quiet (an evicted drone's dropped heatmaps' records took it back,
