@@ -17,7 +17,12 @@ stage's Progress records, so it knows the newest input of each stream some insta
   any of them took. So a join moves the drones at the cost of one round trip, processing nothing
   twice. (Instances that start within one round trip of each other, before either's liveliness
   query sees the other, can still both take an input; whoever sees the other's record counts it
-  as ``duplicates``.)
+  as ``duplicates``.) The instance that gave the drones up still finishes what it took; one that
+  stops first with some of it unfinished (a projector's heatmaps waiting for telemetry) tells each
+  ``refused`` (lossless: the winner takes it as unclaimed, below) or dropped (live: nothing sends it
+  again), where it tells none of those of a drone it still owns (its heir's floor is below them:
+  it takes them from its buffer). Until 2026-12-24 it told none: the winner's floor covered them,
+  nobody finished them, and the lossless replay waited ``idle_timeout_s`` for them and failed.
 - **Refused**: a lossless stage's full intake refuses an input (a Progress record ``refused``,
   :mod:`services.refused`), and the lossless replay sends it again later, so the instance taking a
   stream may take and finish inputs newer than one it refused (a smaller frame fitted in its

@@ -339,6 +339,35 @@ class Projector:
         if self.share.accept(drone, f"{drone}/{label}", seq, stamp_ns, item):
             self._record(ctx, drone, label, seq, stamp_ns, reason, item.arrive_ns, decode_ms)
 
+    def _leave(self, ctx: Context, drone: str, others: bool) -> None:
+        """At a stop, what becomes of the heatmaps of ``drone`` still waiting for telemetry (none
+        comes any more). Alone (``others`` false), each is dropped with its record ``stopping``.
+        With other instances live, where this one owns the drone, none is reported: its heir's
+        floor is the newest one finished, below them, and it places them from its buffer; a record
+        would tell it they were done. Where another instance owns the drone (it won it in a join
+        after this one had taken them: its floor is the newest heatmap this one took, above them),
+        nobody else places them. Lossless, each gets a record ``refused`` (the owner takes it as
+        unclaimed, however far below its floor: :meth:`DroneShare.refused`) and the drone one
+        ``room``, on which the lossless replay sends their frames again at once (it sends a refused
+        frame again at that instance's next record of the drone, and this one makes no more); live,
+        nothing sends them again: each is dropped with its record ``stopping``. Until 2026-12-24
+        those were dropped without a record too (``heatmaps.dropped.stopping``): nobody placed
+        them, and the lossless replay waited ``idle_timeout_s`` for them and failed."""
+        q = self.pending[drone]
+        mine = self.share.assignment.mine(drone)
+        last: Delivery | None = None
+        while q:
+            p = q.popleft()
+            if not others or (not mine and not self.s.lossless):
+                self._drop(ctx, p, "stopping")
+            elif not mine and notify_refused(ctx, "projector", self.drones, p.item):
+                self.counters.inc("heatmaps.refused.stopping")  # its owner takes the copy sent again
+                last = p.item
+            else:  # not reported: its record would tell the heir it is done
+                self.counters.inc("heatmaps.dropped.stopping")  # the heir takes it from its buffer
+        if last is not None:
+            notify_room(ctx, "projector", self.drones, last)
+
     # -- the geometry ---------------------------------------------------------------------------
     def _project(self, p: _Pending, pose: Pose, world: World, cam: CameraInfo) -> Projection:
         hm = p.heatmap
@@ -490,12 +519,7 @@ class Projector:
         others = self.share.others_live()
         for drone in list(self.pending):
             self._kick(ctx, drone)
-            while self.pending[drone]:
-                p = self.pending[drone].popleft()
-                if others:  # not reported: its record would tell the heir it is done
-                    self.counters.inc("heatmaps.dropped.stopping")  # the heir takes it from its buffer
-                else:
-                    self._drop(ctx, p, "stopping")
+            self._leave(ctx, drone, others)
         for timer in self.timers.values():
             timer.cancel()
         await self.work.join()
