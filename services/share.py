@@ -10,19 +10,22 @@ stage's Progress records, so it knows the newest input of each stream some insta
   inputs newer than the newest one any instance finished, so none is lost while the buffer holds
   them.
 - **Join**: an instance publishes what it sees (a :class:`~common.messages.ShareView`: the live
-  instances, and the newest input of each stream it took) whenever that changes. An instance
-  works only while every other live instance's latest view names it: until then another one may
-  not know it yet and still take its drones. Once they all do, none of them takes those drones
-  again (the winner outranks every instance it sees), and the winner starts after the newest input
-  any of them took. So a join moves the drones at the cost of one round trip, processing nothing
-  twice. (Instances that start within one round trip of each other, before either's liveliness
-  query sees the other, can still both take an input; whoever sees the other's record counts it
-  as ``duplicates``.) The instance that gave the drones up still finishes what it took; one that
-  stops first with some of it unfinished (a projector's heatmaps waiting for telemetry) tells each
-  ``refused`` (lossless: the winner takes it as unclaimed, below) or dropped (live: nothing sends it
-  again), where it tells none of those of a drone it still owns (its heir's floor is below them:
-  it takes them from its buffer). Until 2026-12-24 it told none: the winner's floor covered them,
-  nobody finished them, and the lossless replay waited ``idle_timeout_s`` for them and failed.
+  instances, and the newest input of each stream it took) whenever that changes. An instance works
+  only while every other live instance's latest view names it: until then another one may not know
+  it yet and still take its drones. Once they all do, none of them takes those drones again (the
+  winner outranks every instance it sees), and the winner starts after the newest input any of them
+  took, also in a stream it has not seen an input of yet (the views naming it may come first: the
+  lossless replay sends its frames again as its token comes up; until 2026-12-24 such a stream got
+  no floor, and the newcomer processed again an input the old owner took). So a join moves the
+  drones at the cost of one round trip, processing nothing twice. (Instances that start within one
+  round trip of each other, before either's liveliness query sees the other, can still both take an
+  input; whoever sees the other's record counts it as ``duplicates``.) The instance that gave the
+  drones up still finishes what it took; one that stops first with some of it unfinished (a
+  projector's heatmaps waiting for telemetry) tells each ``refused`` (lossless: the winner takes it
+  as unclaimed, below) or dropped (live: nothing sends it again), where it tells none of those of a
+  drone it still owns (its heir's floor is below them: it takes them from its buffer). Until
+  2026-12-24 it told none: the winner's floor covered them, nobody finished them, and the lossless
+  replay waited ``idle_timeout_s`` for them and failed.
 - **Refused**: a lossless stage's full intake refuses an input (a Progress record ``refused``,
   :mod:`services.refused`), and the lossless replay sends it again later, so the instance taking a
   stream may take and finish inputs newer than one it refused (a smaller frame fitted in its
@@ -240,8 +243,19 @@ class DroneShare:
         view = self.views.get(instance)
         return view is not None and self.me in view.live
 
+    def _drone_of(self, stream: str) -> str:
+        return self.drone_of_stream.get(stream) or stream.partition("/")[0]
+
     def _active(self, stream: str) -> bool:
-        return self.assignment.mine(self.drone_of_stream.get(stream, "")) and self.cleared()
+        return self.assignment.mine(self._drone_of(stream)) and self.cleared()
+
+    def _streams_to_hand(self) -> list[str]:
+        """The streams a handover may concern: those this instance saw an input of, and those the
+        live instances' views say they took (a stream it has not seen yet gets its floor too: the
+        views naming it may come before its inputs; until 2026-12-24 such a stream had none, and an
+        input the old owner took was processed again by the newcomer)."""
+        named = {s: None for i, v in self.views.items() if i in self.assignment.live for s in v.taken}
+        return list(dict.fromkeys([*self.drone_of_stream, *named]))
 
     def take_evicted(self, drone: str, stream: str, items: Iterable[Delivery],
                      report: Callable[[str, int, int, Delivery], None]) -> int:  # fmt: skip
@@ -454,13 +468,14 @@ class DroneShare:
     def _changing(self, change: Callable[[], bool]) -> bool:
         """Apply ``change`` (true if what this instance sees changed); hand the parked inputs of
         the streams that became this instance's to the service. Whether it changed."""
-        before = {s for s in self.drone_of_stream if self._active(s)}
+        live, cleared = frozenset(self.assignment.live), self.cleared()
         if not change():
             return False
-        for stream in self.drone_of_stream:
-            if stream in before or not self._active(stream):
-                continue
+        for stream in self._streams_to_hand():
+            if (cleared and owner(self._drone_of(stream), live) == self.me) or not self._active(stream):
+                continue  # this instance's already, or not yet
             last = self.floor[stream] = self._taken_elsewhere(stream)
+            self._streams_of[self._drone_of(stream)].add(stream)  # (forget drops its floor)
             if not self.parked.get(stream):
                 continue
             taken = [(p.pos, p.item) for p in self._untaken(stream)]

@@ -194,6 +194,32 @@ def test_an_input_another_instance_took_is_not_processed_when_it_reaches_the_new
     assert share.accept(drone, drone, 6, _ns(6), _item(drone, 6))
 
 
+def test_a_newcomer_starts_after_what_the_old_owner_took_of_a_stream_it_had_not_seen_yet() -> None:
+    """The old owner's view naming the newcomer came before any input of the drone did (a view
+    is small and goes first; the lossless replay sends the unfinished frames again as the token
+    comes up): the newcomer knew no stream of the drone when it was cleared, and one input the old
+    owner took and finishes reaches it later. Until 2026-12-24 no floor was set for a stream not
+    seen yet, and the newcomer processed it again (``frames.duplicates``; an analyzer's join in
+    tests/integration, found in review)."""
+    share, taken, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    share._on_view(_view("a", ["a", "b"], {drone: 5}))
+    assert taken == []
+    assert not share.accept(drone, drone, 4, _ns(4), _item(drone, 4))
+    assert not share.accept(drone, drone, 5, _ns(5), _item(drone, 5))
+    assert share.counters.get("frames.done_elsewhere") == 2
+    assert share.accept(drone, drone, 6, _ns(6), _item(drone, 6))
+
+
+def test_a_stream_first_seen_after_a_join_of_a_drone_this_instance_holds_all_along_is_taken_whole() -> None:
+    """Only a drone that becomes this instance's gets a floor from the others' views: one it held
+    before a view came (nobody else takes it) takes every input, whatever a stale view says."""
+    share, _, _ = _share("b", [])
+    drone = _drone_of("b", "a")
+    share._on_view(_view("a", ["a", "b"], {drone: 5}))  # a's view, its token not seen: not live
+    assert share.accept(drone, drone, 4, _ns(4), _item(drone, 4))
+
+
 def test_the_view_of_an_instance_that_is_not_live_does_not_move_the_handover() -> None:
     share, taken, _ = _share("b", ["a"])
     drone = _drone_of("b", "a")
