@@ -227,6 +227,17 @@ def test_mavlink_over_a_serial_port_reaches_the_bus(endpoint: str) -> None:
         os.close(slave)
 
 
+def _post(port: int, body: bytes) -> tuple[int, dict[str, Any]]:
+    """POST ``body`` (JSON lines) to the HTTP input on ``port``: the status and the JSON answer."""
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        c.request("POST", "/telemetry", body=body, headers={"Content-Type": "application/x-ndjson"})
+        r = c.getresponse()
+        return r.status, json.loads(r.read())
+    finally:
+        c.close()
+
+
 def test_json_lines_over_udp_tcp_and_http_reach_the_bus_and_bad_lines_are_counted(endpoint: str) -> None:
     udp, tcp, web = free_port(socket.SOCK_DGRAM), free_port(), free_port()
     gps = {
@@ -241,15 +252,6 @@ def test_json_lines_over_udp_tcp_and_http_reach_the_bus_and_bad_lines_are_counte
 
     def line(**kw: Any) -> bytes:
         return json.dumps({**gps, **kw}).encode() + b"\n"
-
-    def post(body: bytes) -> tuple[int, dict[str, Any]]:
-        c = http.client.HTTPConnection("127.0.0.1", web, timeout=10)
-        try:
-            c.request("POST", "/telemetry", body=body, headers={"Content-Type": "application/x-ndjson"})
-            r = c.getresponse()
-            return r.status, json.loads(r.read())
-        finally:
-            c.close()
 
     async def main() -> None:
         t0 = time.time_ns()
@@ -284,7 +286,8 @@ def test_json_lines_over_udp_tcp_and_http_reach_the_bus_and_bad_lines_are_counte
                 "sensor_w_mm": 6.17,
                 "sensor_h_mm": 4.55,
             }
-            status, answer = await asyncio.to_thread(post, line(lat=40.5) + b"nonsense\n" + json.dumps(camera).encode())
+            body = line(lat=40.5) + b"nonsense\n" + json.dumps(camera).encode()
+            status, answer = await asyncio.to_thread(_post, web, body)
             await h.until(lambda g: len(g) == 6)
             counters = await h.counters()
         assert status == 200 and answer == {"accepted": 2, "dropped": 1}
@@ -332,15 +335,6 @@ def test_a_line_with_a_number_python_will_not_read_is_dropped_and_each_input_goe
         }
         return json.dumps(gps).encode() + b"\n"
 
-    def post(body: bytes) -> tuple[int, dict[str, Any]]:
-        c = http.client.HTTPConnection("127.0.0.1", web, timeout=10)
-        try:
-            c.request("POST", "/telemetry", body=body, headers={"Content-Type": "application/x-ndjson"})
-            r = c.getresponse()
-            return r.status, json.loads(r.read())
-        finally:
-            c.close()
-
     async def main() -> None:
         async with running(endpoint, json_udp=f"127.0.0.1:{udp}", json_tcp=f"127.0.0.1:{tcp}",
                            http=f"127.0.0.1:{web}") as h:  # fmt: skip
@@ -357,7 +351,7 @@ def test_a_line_with_a_number_python_will_not_read_is_dropped_and_each_input_goe
             await writer.drain()
             writer.close()
             await h.until(lambda g: len(g) == 4)
-            status, answer = await asyncio.to_thread(post, huge + line(40.5))
+            status, answer = await asyncio.to_thread(_post, web, huge + line(40.5))
             await h.until(lambda g: len(g) == 5)
             counters = await h.counters()
         assert (status, answer) == (200, {"accepted": 1, "dropped": 1})
