@@ -72,6 +72,21 @@ again to every instance, and every unfinished one when a service restarts) is no
 until 2026-12-24 a handover below it handed both copies over, the first one taken ended the
 handover, and the second was processed again.
 
+- **Copies**: nor is an input taken twice by the instance that holds it. The lossless replay sends
+  every unfinished frame again when a service's token comes up (a restart, a join), so the same
+  input (its stream and ``(stamp_ns, seq)``) can come to an instance that took it and has not
+  finished it (a projector's heatmap waiting for telemetry, an analyzer's frame in a batch), or
+  that finished it after the copy arrived (the copy queued in its intake behind the first):
+  :meth:`DroneShare.accept` drops such a copy, counted ``<name>.copies`` (``frames.copies``,
+  ``heatmaps.copies``), and the first copy's record answers the replay. Sharing or not: the
+  share is where a service takes its inputs. A copy that arrives after this instance finished the
+  input (a flight replayed again with the same numbers; a frame sent again because a later stage
+  refused its heatmap, which the analyzer computes again) is taken, as is one of an input this
+  instance refused (the intake refused it before the share saw it: not held). Until 2026-12-24 the
+  copy was taken too: a projector placed the heatmap twice (two Regions, two final records,
+  counted ``duplicates`` by the replay), or told each of them ``refused`` at its stop; an analyzer
+  analyzed the frame twice.
+
 What is parked is bounded twice: the newest ``buffer`` inputs per stream (``parked_dropped``
 counts what that pushes out), and ``max_bytes`` of payload over every stream together: past it the
 input parked first, over every stream this instance does not own, goes
@@ -165,6 +180,11 @@ class DroneShare:
         # so a handover's floor does not cover them (:meth:`refused`)
         self._kept = kept
         self.unclaimed: dict[str, collections.OrderedDict[Pos, None]] = collections.defaultdict(collections.OrderedDict)
+        # per stream: the inputs this instance took and has not finished; and of those it finished,
+        # the newest ``kept``, with when it finished each (wall clock, as a Delivery's arrival): a
+        # copy that arrived before then came while this instance held the input (:meth:`_copy_of_held`)
+        self.holding: dict[str, set[Pos]] = collections.defaultdict(set)
+        self.held_until: dict[str, collections.OrderedDict[Pos, int]] = collections.defaultdict(collections.OrderedDict)
         # the newest ``buffer`` inputs per stream, ``max_bytes`` of payload over all of them: 16
         # frames of every drone not owned were bounded by the drones only (256 of them), 24 GiB of
         # raw 1080p frames
@@ -275,12 +295,34 @@ class DroneShare:
 
     def accept(self, drone: str, stream: str, seq: int, stamp_ns: int, item: Delivery) -> bool:
         """Whether this instance processes ``item`` (input ``seq`` stamped ``stamp_ns``) now;
-        otherwise it is parked (not ours, or not yet: another live instance may not know this one yet)."""
+        otherwise it is parked (not ours, or not yet: another live instance may not know this one
+        yet), or dropped: done elsewhere, or a copy of an input this instance holds
+        (``<name>.copies``: see "Copies" in the module's docstring)."""
         self.drone_of_stream[stream] = drone
         self._streams_of[drone].add(stream)
+        pos = (stamp_ns, seq)
+        if self._copy_of_held(stream, pos, item.arrive_ns):
+            self.handed.get(stream, set()).discard(pos)  # (a parked copy handed over: nothing to wait for)
+            self.counters.inc(f"{self.name}.copies")
+            return False
+        if not self._accept(stream, drone, pos, item):
+            return False
+        self.holding[stream].add(pos)
+        return True
+
+    def _copy_of_held(self, stream: str, pos: Pos, arrive_ns: int) -> bool:
+        """Whether an input ``pos`` of ``stream`` that arrived at ``arrive_ns`` is a copy of one this
+        instance holds: took and has not finished, or finished after that copy arrived."""
+        if pos in self.holding.get(stream, ()):
+            return True
+        held = self.held_until.get(stream)
+        finished_ns = held.get(pos) if held is not None else None
+        return finished_ns is not None and arrive_ns <= finished_ns
+
+    def _accept(self, stream: str, drone: str, pos: Pos, item: Delivery) -> bool:
+        """:meth:`accept` of an input that is not a copy of one this instance holds."""
         if not self.enabled:
             return True
-        pos = (stamp_ns, seq)
         if pos in self.handed.get(stream, ()):
             self.handed[stream].discard(pos)
             if pos in self.recent[stream]:  # finished by its old owner while the handover was queued
@@ -371,6 +413,13 @@ class DroneShare:
         self._streams_of[stream.partition("/")[0]].add(stream)
         if instance == self.me:
             self.mine_done[stream].add(pos)
+            if pos in self.holding.get(stream, ()):
+                self.holding[stream].discard(pos)
+                held = self.held_until[stream]
+                held.pop(pos, None)  # (re)inserted last: the newest
+                held[pos] = time.time_ns()
+                if len(held) > self._kept:
+                    held.popitem(last=False)
         elif pos in self.mine_done.get(stream, ()):
             self.counters.inc(f"{self.name}.duplicates")
         if in_order and pos > self.done.get(stream, NONE):
@@ -438,6 +487,8 @@ class DroneShare:
             self.recent.pop(stream, None)
             self.mine_done.pop(stream, None)
             self.unclaimed.pop(stream, None)
+            self.holding.pop(stream, None)
+            self.held_until.pop(stream, None)
             self.handed.pop(stream, None)
             self.drone_of_stream.pop(stream, None)
             self.taken.pop(stream, None)

@@ -230,8 +230,10 @@ def test_a_projector_that_gave_a_drone_up_in_a_join_and_stops_leaves_its_waiting
     oks = sorted((p.seq, p.instance) for p in got if p.ok)
     assert oks == [(0, old), (1, old), (2, old), (3, joiner), (4, joiner), (5, joiner)], oks  # each once
     refused = [p.seq for p in got if p.status == "refused"]
-    # (pb took the copies sent again too, as an owner takes what comes again: each waited twice there)
-    assert set(refused) == {3, 4, 5}, got
+    # each once: pb dropped the copies sent again as pa's token came up (it held 3-5, waiting);
+    # until 2026-12-24 it took them too, each waited twice there and was told refused twice
+    assert sorted(refused) == [3, 4, 5], got
+    assert first.counters.get("heatmaps.copies") == 3
     assert [p.instance for p in got if p.status == "room"] == [old], got
     assert first.counters.get("heatmaps.refused.stopping") == len(refused)
     assert first.counters.get("heatmaps.dropped.stopping") == 0

@@ -6,6 +6,7 @@ across processes is tests/integration/test_scaleout.py."""
 from __future__ import annotations
 
 import asyncio
+import time
 from types import SimpleNamespace
 from typing import Any
 
@@ -99,6 +100,41 @@ def test_a_replayed_flight_with_the_same_numbers_is_processed_again() -> None:
     assert share.accept("d0", "d0", 0, _ns(0), _item("d0", 0))
 
 
+def _arrived(drone: str, seq: int, arrive_ns: int) -> Delivery:
+    return Delivery(KEYS.frame(drone), seq.to_bytes(4, "big"), arrive_ns)
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_a_copy_of_an_input_this_instance_holds_is_dropped_and_one_after_it_finished_is_taken(
+    enabled: bool,
+) -> None:
+    """The lossless replay sends an input again (a token came up) while this instance holds it:
+    taken and not finished (a heatmap waiting for telemetry), or finished after the copy arrived (a
+    frame in a batch, the copy queued behind it). The copy is dropped (``frames.copies``); the
+    same input arriving after it was finished (a flight replayed again) is taken. Alone or not
+    sharing, the same. Until 2026-12-24 the copies were taken: processed twice."""
+    share = DroneShare("analyzer", "b", enabled=enabled, buffer=8, counters=Counters(), name="frames")
+    now = time.time_ns()
+    assert share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, now))
+    assert not share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, now + 1))  # held: not finished
+    queued = _arrived("d0", 0, time.time_ns())  # arrived while held (queued behind it)
+    share.finished("d0", 0, _ns(0), "b")
+    assert not share.accept("d0", "d0", 0, _ns(0), queued)
+    assert share.counters.get("frames.copies") == 2
+    assert share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, time.time_ns()))  # after it finished
+    assert share.accept("d0", "d0", 1, _ns(1), _arrived("d0", 1, now))  # another input: no copy
+    assert share.counters.get("frames.copies") == 2
+
+
+def test_a_copy_of_an_input_this_instance_refused_is_taken() -> None:
+    """A refused input is not held (the intake refused it before the share saw it): the copy the
+    replay sends again is taken, also one that arrived before another instance finished it."""
+    share, _, _ = _share("b", [])
+    share.refused("d0", 0, _ns(0), "b")
+    assert share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, 0))
+    assert not share.counters.get("frames.copies")
+
+
 def _view(instance: str, live: list[str], taken: dict[str, int] | None = None, numbering: int = 0) -> Delivery:
     taken = taken or {}
     stamps = tuple(_ns(q, numbering) for q in taken.values())
@@ -168,8 +204,8 @@ def test_a_view_names_the_streams_taken_most_recently_when_there_are_more_than_i
     share, _, bus = _share("a", [])
     views: list[ShareView] = []
     share._publish = views.append
-    for d in ("d1", "d2", "d3", "d1"):
-        assert share.accept(d, d, 7, _ns(7), _item(d, 7))
+    for d, seq in (("d1", 7), ("d2", 7), ("d3", 7), ("d1", 8)):
+        assert share.accept(d, d, seq, _ns(seq), _item(d, seq))
     share._on_alive(bus, KEYS.alive("analyzer", "zz"), True)
     assert views[-1].streams == ("d1", "d3")
 
@@ -548,7 +584,8 @@ def test_the_heir_takes_a_parked_input_its_old_owner_refused_below_the_newest_it
     assert share.accept(drone, drone, 1, _ns(1), taken[0])
     assert not share.accept(drone, drone, 1, _ns(1), _item(drone, 1))  # a copy sent again: taken already
     assert share.accept(drone, drone, 4, _ns(4), taken[1])
-    assert share.counters.get("frames.done_elsewhere") == 1
+    # (this instance holds 1: the copy is one of its own, not done elsewhere)
+    assert share.counters.get("frames.copies") == 1 and not share.counters.get("frames.done_elsewhere")
 
 
 def test_an_input_its_old_owner_refused_that_comes_again_after_the_handover_is_taken_once() -> None:
