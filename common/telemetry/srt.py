@@ -59,10 +59,15 @@ from .track import NO_STAMP, Clock, TelemetryFormat, Track, make_track
 __all__ = ["is_srt", "parse_srt"]
 
 _INDEX = re.compile(r"\d+")
-_TIMECODE = re.compile(r"\s*(\d+):(\d{1,2}):(\d{1,2})[,.](\d{1,3})\s*-->\s*(\d+):(\d{1,2}):(\d{1,2})[,.](\d{1,3})\s*")
+# hours: at most 6 digits (114 years), so a damaged one is refused as a timecode, not passed to int()
+# (over 308 digits overflowed the float sum, over 4,300 were Python's own ValueError without the file)
+_TIMECODE = re.compile(
+    r"\s*(\d{1,6}):(\d{1,2}):(\d{1,2})[,.](\d{1,3})\s*-->\s*(\d{1,6}):(\d{1,2}):(\d{1,2})[,.](\d{1,3})\s*"
+)
 _TAG = re.compile(r"</?font[^>]*>", re.IGNORECASE)
-# key: value pairs of the bracketed and colon styles ("[latitude : 1.5]", "BAROMETER:1.9", "rel_alt: 5 abs_alt: 6")
-_KV = re.compile(r"([A-Za-z][A-Za-z_]*)\s*:\s*([^\s\[\]:,]*)")
+# key: value pairs of the bracketed and colon styles ("[latitude : 1.5]", "BAROMETER:1.9", "rel_alt: 5 abs_alt: 6");
+# a key starts a word (the look-behind): tried at every letter, a long line of letters took quadratic time
+_KV = re.compile(r"(?<![A-Za-z_])([A-Za-z][A-Za-z_]*)\s*:\s*([^\s\[\]:,]*)")
 # a value that goes on past a comma or colon ("[altitude: 213,983002]"): read whole, so it is refused, not cut
 _KV_GOES_ON = re.compile(r"[,:][^\s\[\],:]")
 _KV_WHOLE_END = re.compile(r"[\s\[\]]")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -297,6 +298,17 @@ def _srt(tmp_path: Path, data: str | bytes, name: str = "bad.SRT") -> Path:
             TelemetryParseError,
             "bad.SRT line 2: timecode '00:12:3x,500 --> 00:12:34,533' is not HH:MM:SS,mmm --> HH:MM:SS,mmm",
         ),
+        # hours of 400 digits overflowed a float, of 5,000 digits were Python's ValueError without the file
+        (
+            GOOD_BLOCK.replace("00:12:34,500 -->", "9" * 400 + ":12:34,500 -->"),
+            TelemetryParseError,
+            "bad.SRT line 2: timecode '999",
+        ),
+        (
+            GOOD_BLOCK.replace("00:12:34,500 -->", "9" * 5000 + ":12:34,500 -->"),
+            TelemetryParseError,
+            "bad.SRT line 2: timecode '999",
+        ),
         (
             GOOD_BLOCK + "2\n00:12:34,533 --> 00:12:34,567\n#@!%& ~~~~\n",
             TelemetryParseError,
@@ -358,6 +370,14 @@ def test_a_damaged_value_in_a_real_file_names_its_line_field_and_value(
     with pytest.raises(TelemetryParseError) as err:
         read_track(_srt(tmp_path, "\n".join(lines), name))
     assert str(err.value).startswith(f"{name} line {line}: {message}")
+
+
+def test_a_long_line_of_letters_is_refused_in_linear_time(tmp_path: Path) -> None:
+    # the key: value pattern was tried at every letter: 60,000 letters took half a minute, a megabyte hours
+    start = time.perf_counter()
+    with pytest.raises(TelemetryParseError, match=r"bad.SRT line 5: 'xxxx.*' is not a subtitle telemetry line"):
+        read_track(_srt(tmp_path, GOOD_BLOCK.replace("[iso", "x" * 60_000 + "\n[iso", 1)))
+    assert time.perf_counter() - start < 5.0
 
 
 def test_a_one_line_height_of_n_a_is_absent(tmp_path: Path) -> None:
