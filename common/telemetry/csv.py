@@ -100,26 +100,34 @@ class _Row:
         return self.line if self.cell_lines is None else self.cell_lines[index]
 
 
-def _rows(text: str) -> list[_Row]:
+def _rows(text: str, path: Path) -> list[_Row]:
     reader = _csv.reader(io.StringIO(text, newline=""))
     out: list[_Row] = []
     start = 1
-    for cells in reader:
-        cell_lines: tuple[int, ...] | None = None
-        if reader.line_num > start:
-            at, starts = start, []
-            for c in cells:
-                starts.append(at)
-                at += len(_LINE_BREAK.findall(c))
-            cell_lines = tuple(starts)
-        out.append(_Row(start, cells, cell_lines))
-        start = reader.line_num + 1
+    try:
+        for cells in reader:
+            cell_lines: tuple[int, ...] | None = None
+            if reader.line_num > start:
+                at, starts = start, []
+                for c in cells:
+                    starts.append(at)
+                    at += len(_LINE_BREAK.findall(c))
+                cell_lines = tuple(starts)
+            out.append(_Row(start, cells, cell_lines))
+            start = reader.line_num + 1
+    except _csv.Error as err:  # a quote left open makes a cell of the rest of the file, past the field limit
+        what = (
+            f"a cell runs on past {_csv.field_size_limit():,} characters (a quote left open?)"
+            if "field limit" in str(err)
+            else f"not CSV: {err}"
+        )
+        raise TelemetryParseError(path, start, what) from None
     return out
 
 
 def parse_generic_csv(text: str, path: Path) -> Track:
     """Parse the generic CSV ``text`` read from ``path`` (named in errors)."""
-    rows = _rows(text)
+    rows = _rows(text, path)
     if not rows or not any(c.strip() for c in rows[0].cells):
         msg = f"{path.name}: no header line"
         raise EmptyFileError(msg)
@@ -297,7 +305,7 @@ class _Table:
 
     def __init__(self, text: str, path: Path, required: Sequence[str]) -> None:
         self.path = path
-        self.rows = _rows(text)
+        self.rows = _rows(text, path)
         if not self.rows or not any(c.strip() for c in self.rows[0].cells):
             msg = f"{path.name}: no header line"
             raise EmptyFileError(msg)

@@ -152,6 +152,8 @@ def test_truncated_last_row_is_dropped_and_said(tmp_path: Path) -> None:
         (BUNDLE_CSV.replace("ellipsoid,99.924", "amsl,99.924"), "line 3: alt_ref 'amsl' differs from 'ellipsoid' of"),
         (BUNDLE_CSV.replace("ellipsoid,99.924", "geoid,99.924"), "line 3: alt_ref 'geoid' is not one of ellipsoid"),
         (BUNDLE_CSV + "garbage line\n", "telemetry.csv line 4: 1 cells, the header has 11"),
+        # a quote left open: the csv module's own error (a traceback) at its field limit
+        (BUNDLE_CSV + '"0.5,' + "x" * 140_000 + "\n", "telemetry.csv line 4: a cell runs on past 131,072 characters"),
         (BUNDLE_CSV.replace(",alt_ref", ",ref"), "line 1: column alt needs an alt_ref column"),
         ("t_video,lat\n0.0,40.5\n", "telemetry.csv line 1: header lacks column(s) lon"),
         ("lat,lon,lat\n1,2,3\n", "telemetry.csv line 1: column 'lat' appears twice"),
