@@ -59,6 +59,8 @@ def parse_line(line: bytes, default_drone: str, arrive_ns: int) -> Message:
         obj = json.loads(text)
     except ValueError as err:  # a JSONDecodeError, or a number of over 4,300 digits (Python's int limit)
         raise LineError(f"not JSON: {err}", "not_json") from None
+    except RecursionError:  # arrays or objects nested past Python's recursion limit
+        raise LineError("not JSON Python reads: nested too deep", "not_json") from None
     if not isinstance(obj, dict):
         raise LineError(f"a line must be a JSON object, got {type(obj).__name__}", "not_object")
     kind = obj.get("type")

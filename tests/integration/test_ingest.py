@@ -317,12 +317,23 @@ def test_json_lines_over_udp_tcp_and_http_reach_the_bus_and_bad_lines_are_counte
     asyncio.run(main())
 
 
-def test_a_line_with_a_number_python_will_not_read_is_dropped_and_each_input_goes_on(endpoint: str) -> None:
-    """A number of over 4,300 digits is JSON, but Python's json refuses it with a ValueError that is no
-    JSONDecodeError: it went through the drop's handling, and the UDP input closed (asyncio closes a
-    datagram transport whose protocol raises), the TCP connection and the HTTP request ended unanswered."""
+@pytest.mark.parametrize(
+    "huge",
+    [
+        b'{"type": "gps", "lat": 1' + b"0" * 5000 + b', "lon": 22.9, "alt": 135.5}\n',
+        # arrays nested 5,000 deep: Python's json raises RecursionError, no ValueError at all
+        b'{"type": "gps", "lat": ' + b"[" * 5000 + b"]" * 5000 + b', "lon": 22.9, "alt": 135.5}\n',
+    ],
+    ids=["digits", "depth"],
+)
+def test_a_line_with_a_number_python_will_not_read_is_dropped_and_each_input_goes_on(
+    endpoint: str, huge: bytes
+) -> None:
+    """A number of over 4,300 digits (or arrays nested past Python's recursion limit) is JSON, but
+    Python's json refuses it with a ValueError that is no JSONDecodeError (a RecursionError): it went
+    through the drop's handling, and the UDP input closed (asyncio closes a datagram transport whose
+    protocol raises), the TCP connection and the HTTP request ended unanswered."""
     udp, tcp, web = free_port(socket.SOCK_DGRAM), free_port(), free_port()
-    huge = b'{"type": "gps", "lat": 1' + b"0" * 5000 + b', "lon": 22.9, "alt": 135.5}\n'
 
     def line(lat: float) -> bytes:
         gps = {
