@@ -230,6 +230,9 @@ def load_bundle(path: str | Path) -> Bundle:
     except (OSError, ValueError) as err:  # ValueError: JSON's, UTF-8's, a number of over 4,300 digits
         msg = f"bundle {root}: cannot read bundle.json: {err}"
         raise BundleError(msg) from err
+    except RecursionError:  # arrays or objects nested past Python's recursion limit
+        msg = f"bundle {root}: cannot read bundle.json: nested too deep"
+        raise BundleError(msg) from None
     if not isinstance(meta, dict) or meta.get("format") != "semmap-bundle":
         fmt = meta.get("format") if isinstance(meta, dict) else None
         msg = f"bundle {root}: bundle.json is not a semmap bundle (format {fmt!r})"
@@ -352,7 +355,7 @@ def remove_bundle(folder: Path, also: Iterable[str] = ()) -> None:
     meta_path = folder / "bundle.json"
     try:
         old = json.loads(meta_path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError):
+    except (OSError, ValueError, RecursionError):  # (RecursionError: nested past Python's limit)
         old = None
     _remove_file(folder, "bundle.json")
     video = old.get("video") if isinstance(old, dict) else None

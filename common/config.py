@@ -270,6 +270,9 @@ def load_settings(
         except (OSError, ValueError) as err:  # ValueError: UTF-8's, or a number of over 4,300 digits
             msg = f"could not read the configuration file {path}: {err}"
             raise ConfigError(msg) from err
+        except RecursionError:  # arrays or tables nested past Python's recursion limit
+            msg = f"could not read the configuration file {path}: values nested too deep"
+            raise ConfigError(msg) from None
         for name, table in doc.items():
             if name not in sections and name in other_sections:
                 continue

@@ -44,7 +44,7 @@ def _bundle(root: Path, scene: str, seed: int, i: int) -> Path:
     if meta_path.exists():
         try:
             old = json.loads(meta_path.read_text())
-        except (OSError, ValueError):  # not ours to reuse: simulated again
+        except (OSError, ValueError, RecursionError):  # not ours to reuse: simulated again
             old = None
         if isinstance(old, dict) and old.get("demo_key") == key:
             log.info("reusing the simulated flight in %s", out)

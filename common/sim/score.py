@@ -132,6 +132,9 @@ def read_regions(path: str | Path) -> list[Polygon]:
     except ValueError as err:  # a number of over 4,300 digits (Python's int limit)
         msg = f"{p}: not JSON Python reads: {err}"
         raise ScoreError(msg) from err
+    except RecursionError:  # arrays or objects nested past Python's recursion limit
+        msg = f"{p}: not JSON Python reads: nested too deep"
+        raise ScoreError(msg) from None
     kind = doc.get("type") if isinstance(doc, dict) else None
     if kind not in ("FeatureCollection", "Feature", *GEOMETRY_TYPES):
         got = f"'type' {kind!r}" if isinstance(doc, dict) else f"a JSON {type(doc).__name__}"

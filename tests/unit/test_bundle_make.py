@@ -545,6 +545,18 @@ def test_a_bundle_json_with_a_number_python_will_not_read_is_named(made_bundle: 
         load_bundle(bundle)
 
 
+def test_a_bundle_json_nested_past_pythons_recursion_limit_is_named(made_bundle: Path, tmp_path: Path) -> None:
+    """Python's json reads nested arrays by recursion: 5,000 deep was a RecursionError traceback."""
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    text = (bundle / "bundle.json").read_text()
+    (bundle / "bundle.json").write_text(
+        text.replace('"frames": ', '"was": ' + "[" * 5000 + "]" * 5000 + ', "frames": ', 1)
+    )
+    with pytest.raises(BundleError, match=rf"bundle {bundle}: cannot read bundle.json: nested too deep"):
+        load_bundle(bundle)
+
+
 def test_a_frame_count_is_read_exactly(made_bundle: Path, tmp_path: Path) -> None:
     """It was read through a float: 2**53 + 1 frames came back as 2**53."""
     bundle = tmp_path / "b"

@@ -89,6 +89,16 @@ def test_a_file_with_a_number_python_will_not_read_is_named(tmp_path: Path) -> N
         load_settings({"bus": BusConfig}, file=f, env={}, other_sections=("analyzer",))
 
 
+def test_a_file_nested_past_pythons_recursion_limit_is_named(tmp_path: Path) -> None:
+    """tomllib reads nested arrays by recursion: 5,000 deep was a RecursionError traceback."""
+    f = tmp_path / "semmap.toml"
+    f.write_text("[analyzer]\nlabels = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(
+        ConfigError, match=r"could not read the configuration file .*semmap.toml: values nested too deep"
+    ):
+        load_settings({"bus": BusConfig}, file=f, env={}, other_sections=("analyzer",))
+
+
 def test_every_service_command_line_builds_its_settings() -> None:
     from services.cli import build_parser
 

@@ -166,6 +166,8 @@ def test_a_feature_without_a_geometry_object_is_named(tmp_path: Path) -> None:
          "big.geojson: feature 0: bad geometry: int too large to convert to float"),
         ("huge.geojson", b'{"type": "Polygon", "coordinates": [[[0, 0], [1' + b"0" * 5000 + b', 1], [1, 0], [0, 0]]]}',
          r"huge.geojson: not JSON Python reads: Exceeds the limit \(4300 digits\)"),
+        ("deep.geojson", b'{"type": "Polygon", "coordinates": ' + b"[" * 5000 + b"]" * 5000 + b"}",
+         "deep.geojson: not JSON Python reads: nested too deep"),  # was a RecursionError traceback
     ],
 )  # fmt: skip
 def test_a_region_file_that_cannot_be_regions_is_named_with_what_is_wrong(
