@@ -425,9 +425,10 @@ async def serve_http(
             sink.drop("bad_request", "a POST without Content-Length")
             await respond(writer, 411, {"error": "Content-Length required"}, True)
             return False
-        try:
-            length = int(headers["content-length"])
-        except ValueError:
+        raw = headers["content-length"]
+        try:  # 1*DIGIT (RFC 9110): Python's int also takes "1_0", "+10", Arabic-Indic digits
+            length = int(raw) if raw.isascii() and raw.isdigit() else -1
+        except ValueError:  # over 4,300 digits
             length = -1
         if not 0 <= length <= max_body:
             sink.drop("bad_request", f"Content-Length {headers['content-length']!r}")

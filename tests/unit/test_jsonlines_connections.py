@@ -171,6 +171,35 @@ def test_http_requests_pipelined_in_one_write_are_answered_in_turn_and_a_head_ov
     asyncio.run(main())
 
 
+def test_a_content_length_that_is_not_ascii_digits_is_refused_not_read_as_python_reads_it() -> None:
+    """Python's int took "1_20" as 120 and "+120" too: a body length that an HTTP peer in front of the
+    input reads otherwise, or refuses (RFC 9110: 1*DIGIT)."""
+
+    async def main() -> None:
+        got: list[Message] = []
+        counters = Counters()
+        web = await serve_http("127.0.0.1", 0, "d1", counters, lambda m: got.append(m) is None, 1 << 16, 8, 0.3)
+        n = str(len(LINE))
+        answers = []
+        try:
+            for value in (n[:-1] + "_" + n[-1], "+" + n, n):
+                reader, writer = await asyncio.open_connection("127.0.0.1", _port(web))
+                writer.write(
+                    f"POST /t HTTP/1.1\r\nConnection: close\r\nContent-Length: {value}\r\n\r\n".encode() + LINE
+                )
+                await writer.drain()
+                answers.append(await asyncio.wait_for(reader.read(), 10.0))
+                writer.close()
+        finally:
+            web.close()
+            await web.wait_closed()
+        assert [a.split(b" ", 2)[1] for a in answers] == [b"400", b"400", b"200"]
+        assert len(got) == 1
+        assert counters.snapshot()["http.dropped.bad_request"] == 2
+
+    asyncio.run(main())
+
+
 def test_an_http_client_that_never_reads_its_answers_is_cut_after_idle_s_and_its_place_freed() -> None:
     """respond() waited for its answers to drain with no bound: a client that sent requests and
     never read the answers held its connection place (one of max_connections) for good."""
