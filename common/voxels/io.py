@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import logging
 import math
+import tokenize
 import zipfile
 import zlib
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +38,13 @@ _NPZ_VERSION = 1
 _FREE, _OCC, _INNER = 1, 2, 3
 #: What numpy raises reading a damaged .npz: a cut file (``BadZipFile``, ``EOFError``), a damaged
 #: member (``zlib.error``), a missing array (``KeyError``), a bad header (``ValueError``).
-NPZ_ERRORS = (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile, zlib.error)
+# what numpy, zipfile and the conversions of a damaged .npz raise: TypeError / OverflowError for an array
+# of the wrong shape or a non-finite integer (int() of [1, 2] or of inf), NotImplementedError for a zip
+# member's unknown compression method, TokenError for a member's damaged .npy header
+NPZ_ERRORS = (
+    OSError, EOFError, KeyError, ValueError, TypeError, OverflowError, NotImplementedError,
+    zipfile.BadZipFile, zlib.error, tokenize.TokenError,
+)  # fmt: skip
 _ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip's first member, or an empty zip
 
 
@@ -86,12 +94,21 @@ def load_npz(path: str | Path) -> VoxelGrid:
             if version != _NPZ_VERSION:
                 msg = f"{path}: unsupported grid file version {version} (expected {_NPZ_VERSION})"
                 raise VoxelError(msg)
+            n_params = len(fields(OccupancyParams))
+            if z["params"].shape != (n_params,):  # fewer were filled in with defaults, silently
+                msg = (
+                    f"{path}: params must be {n_params} probabilities (OccupancyParams), got shape {z['params'].shape}"
+                )
+                raise VoxelError(msg)
             params = OccupancyParams(*(float(x) for x in z["params"]))
             grid = VoxelGrid(float(z["resolution"]), z["key_lower"], z["shape"], block=int(z["block"]), params=params)
             grid.set_values(z["voxels"].astype(np.int64), z["values"])
     except NPZ_ERRORS as err:
-        if isinstance(err, VoxelError):
-            raise
+        if isinstance(err, VoxelError):  # the grid's own checks (a probability out of range) name no file
+            if str(path) in str(err):
+                raise
+            msg = f"{path}: {err}"
+            raise VoxelError(msg) from err
         msg = f"could not read grid file {path}: {type(err).__name__}: {err}"
         raise VoxelError(msg) from err
     return grid

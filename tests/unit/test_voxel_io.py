@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +80,69 @@ def test_a_file_that_is_not_a_grid_npz_is_named_with_what_is_wrong(
     with pytest.raises(VoxelError, match=says) as err:
         load_npz(p)
     assert str(p) in str(err.value)
+
+
+def test_a_grid_npz_whose_parameters_the_grid_refuses_is_named(tmp_path: Path) -> None:
+    """The grid's own check said "prob_miss must be a probability in (0, 1), got -0.4", naming no file."""
+    p = tmp_path / "terrain.npz"
+    save_npz(_random_grid(3), p)
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["params"][1] = -0.4
+    np.savez(p, **arrays)
+    with pytest.raises(VoxelError, match=rf"^{p}: prob_miss must be a probability in \(0, 1\), got -0.4"):
+        load_npz(p)
+
+
+def test_a_grid_npz_with_four_of_its_five_parameters_is_refused(tmp_path: Path) -> None:
+    """The grid took the default of the missing fifth (occupancy_threshold 0.5), silently."""
+    p = tmp_path / "terrain.npz"
+    save_npz(_random_grid(3), p)
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(p, **{**arrays, "params": arrays["params"][:4]})
+    with pytest.raises(VoxelError, match=rf"^{p}: params must be 5 probabilities .*, got shape \(4,\)"):
+        load_npz(p)
+
+
+def _npy(header: bytes) -> bytes:
+    """A .npy member of format 1.0 whose header dict is ``header`` (padded as numpy pads it)."""
+    header += b" " * (-(10 + len(header) + 1) % 64) + b"\n"
+    return b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header
+
+
+@pytest.mark.parametrize(
+    ("damage", "says"),
+    [
+        ({"resolution": np.array([0.5, 0.5])}, "TypeError: only 0-dimensional arrays"),
+        ({"version": np.array([1, 2])}, "TypeError: only 0-dimensional arrays"),
+        ({"block": np.array(np.inf)}, "OverflowError: cannot convert float infinity to integer"),
+        ("compression", "NotImplementedError: That compression method is not supported"),
+        ("header", "TokenError"),
+    ],
+)
+def test_a_damaged_grid_npz_is_named_with_what_is_wrong(
+    tmp_path: Path, damage: dict[str, object] | str, says: str
+) -> None:
+    """An array of the wrong shape or value, an unknown zip compression method and a damaged .npy header
+    raised what numpy and zipfile raise (TypeError, OverflowError, NotImplementedError, TokenError):
+    tracebacks, through `semmap bundle check` and the projector's terrain."""
+    p = tmp_path / "terrain.npz"
+    save_npz(_random_grid(3), p)
+    if isinstance(damage, dict):
+        with np.load(p) as z:
+            arrays = {k: z[k] for k in z.files}
+        np.savez(p, **{**arrays, **damage})
+    elif damage == "compression":
+        raw = bytearray(p.read_bytes())
+        at = raw.index(b"PK\x01\x02")  # the first central directory entry: its method at +10
+        raw[at + 10 : at + 12] = (99).to_bytes(2, "little")
+        p.write_bytes(bytes(raw))
+    else:
+        with zipfile.ZipFile(p, "w") as zf:
+            zf.writestr("version.npy", _npy(b"{'descr': '<i8', 'fortran_order': False, 'shape': (}"))
+    with pytest.raises(VoxelError, match=f"could not read grid file {p}: {says}"):
+        load_npz(p)
 
 
 def test_bt_round_trip(tmp_path: Path) -> None:
