@@ -118,11 +118,22 @@ def read_geotiff(path: str | Path, *, vertical: str = "amsl") -> Dem:
             page = tif.pages.first
             tags = dict(page.geotiff_tags or {})
             nodata_tag = page.tags.get(_TAG_NODATA)
+            need, have = math.prod(page.chunked), len(page.dataoffsets)
+            if need != have:  # a damaged width, height or strip count: tifffile would allocate the size said
+                msg = f"{have} strips or tiles for a {page.shape} raster that needs {need}"
+                raise DemError(msg)  # (named with the file below, as a ValueError)
             data = np.asarray(page.asarray())
     except (OSError, ValueError, RuntimeError, ImportError, zlib.error, tifffile.TiffFileError) as err:
         # a cut or damaged strip: imagecodecs' errors (RuntimeError) or zlib.error; ImportError: a
         # compression that nothing installed decodes
         msg = f"{p}: not a readable TIFF: {err}"
+        raise DemError(msg) from err
+    except MemoryError as err:  # a damaged width or height: a raster of many GiB
+        msg = f"{p}: not a readable TIFF: its raster does not fit in memory (a damaged size?): {err}"
+        raise DemError(msg) from None
+    except Exception as err:  # tifffile raises assorted errors on damaged tags or a header cut short
+        # (struct.error, IndexError, KeyError, TypeError, ZeroDivisionError met so far)
+        msg = f"{p}: not a readable TIFF: damaged header or tags ({type(err).__name__}: {err})"
         raise DemError(msg) from err
     if not tags:
         msg = f"{p.name}: a TIFF without GeoTIFF tags (no ModelTiepoint / ModelTransformation)"

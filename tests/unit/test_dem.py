@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +68,43 @@ def test_a_cut_deflate_geotiff_is_a_dem_error(tmp_path: Path) -> None:
     (tmp_path / "cut.tif").write_bytes(raw[: len(raw) * 9 // 10])
     with pytest.raises(DemError, match="cut.tif: not a readable TIFF"):
         read_geotiff(tmp_path / "cut.tif")
+
+
+def _set_tag(raw: bytearray, tag: int, value: int) -> None:
+    """Set ``tag`` of the first IFD of a little-endian TIFF to one LONG ``value``."""
+    ifd = struct.unpack_from("<I", raw, 4)[0]
+    for k in range(struct.unpack_from("<H", raw, ifd)[0]):
+        at = ifd + 2 + 12 * k
+        if struct.unpack_from("<H", raw, at)[0] == tag:
+            struct.pack_into("<HHII", raw, at, tag, 4, 1, value)
+
+
+@pytest.mark.parametrize(
+    ("damage", "says"),
+    [
+        ("cut at 5", r"damaged header or tags \(error: unpack requires a buffer of 4 bytes\)"),
+        ("byte 14", r"damaged header or tags \(TypeError: "),
+        ("huge", r"its raster does not fit in memory \(a damaged size\?\)"),
+        # 1 strip for 8 rows, 8 per strip: tifffile allocated the damaged height's raster (here 5 GiB)
+        ("tall", r"1 strips or tiles for a \(335544328, 8\) raster that needs 41943041"),
+    ],
+)
+def test_a_damaged_tiff_header_is_a_dem_error(tmp_path: Path, damage: str, says: str) -> None:
+    """tifffile raised struct.error, TypeError (and IndexError, KeyError) on damaged tags and
+    MemoryError for a damaged size: tracebacks, through `semmap bundle make --dem`."""
+    _write(tmp_path / "dem.tif", np.arange(64, dtype=np.float32).reshape(8, 8))
+    raw = bytearray((tmp_path / "dem.tif").read_bytes())
+    if damage == "cut at 5":
+        raw = raw[:5]
+    elif damage == "byte 14":
+        raw[14] = 17  # the first tag's count: a value that no longer fits its place
+    elif damage == "tall":
+        _set_tag(raw, 257, 335544328)
+    else:
+        _set_tag(raw, 256, 0xFFFFFFFF)  # ImageWidth: 8 rows of 2**32 - 1 pixels, 128 GiB
+    (tmp_path / "bad.tif").write_bytes(bytes(raw))
+    with pytest.raises(DemError, match=f"bad.tif: not a readable TIFF: {says}"):
+        read_geotiff(tmp_path / "bad.tif")
 
 
 @pytest.mark.parametrize(
