@@ -168,7 +168,13 @@ def _file(path: Path, name: Any, what: str, *, required: bool) -> Path | None:
             raise BundleError(msg)
         return None
     p = path / str(name)
-    if not p.exists():
+    try:
+        exists = p.exists()
+    except OSError as err:  # a name too long for the file system
+        shown = repr(name) if len(repr(name)) <= 60 else repr(name)[:57] + "..."
+        msg = f"bundle {path}: the {what} {shown} is not a file name this system takes: {err}"
+        raise BundleError(msg) from None
+    if not exists:
         if required:
             msg = f"bundle {path}: the {what} {name!r} is missing"
             raise BundleError(msg)
@@ -242,7 +248,7 @@ def load_bundle(path: str | Path) -> Bundle:
     try:
         origin = GeoOrigin(float(o["lat"]), float(o["lon"]), float(o.get("h", 0.0)),
                            float(o.get("geoid_undulation", 0.0)))  # fmt: skip
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, OverflowError) as err:  # OverflowError: an integer past a double
         msg = f"bundle {root}: bad origin {o!r}: {err}"
         raise BundleError(msg) from err
     c = _need(meta, "camera", root)
@@ -252,7 +258,7 @@ def load_bundle(path: str | Path) -> Bundle:
             sensor_w_mm=float(c["sensor_w_mm"]), sensor_h_mm=float(c["sensor_h_mm"]),
             fx=c.get("fx"), fy=c.get("fy"), cx=c.get("cx"), cy=c.get("cy"), dist=tuple(c.get("dist", ())),
         )  # fmt: skip
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, OverflowError) as err:  # OverflowError: int() of inf, float() of 1e400
         msg = f"bundle {root}: bad camera {c!r}: {err}"
         raise BundleError(msg) from err
     tel = meta.get("telemetry") or {}

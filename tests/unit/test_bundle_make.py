@@ -499,6 +499,19 @@ def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
         # past a double's range: np.isfinite's TypeError traceback
         pytest.param("frames", 10**400, "frames must be a number, got an integer of 401 digits", id="frames-1e400"),
         pytest.param("fps", -(10**400), "fps must be a number, got an integer of 401 digits", id="fps--1e400"),
+        # float() of an integer past a double, int() of inf: OverflowError tracebacks
+        ("origin", {"lat": 10**400, "lon": 22.9}, "bad origin .*: int too large to convert to float"),
+        (
+            "camera",
+            {"width": float("inf"), "height": 720, "focal_mm": 6.72, "sensor_w_mm": 9.6, "sensor_h_mm": 5.4},
+            "bad camera .*: cannot convert float infinity to integer",
+        ),
+        # an OSError (File name too long) traceback
+        (
+            "video",
+            "v" * 300 + ".mp4",
+            r"the video 'vvvv.*\.\.\. is not a file name this system takes: .*File name too long",
+        ),
         ("drone", "a/b", r"bundle.json's drone must match \[A-Za-z0-9_-\]\+ .*, got 'a/b'"),
         ("drone", 7, "bundle.json's drone must match .*, got 7"),
         # a layout of another semmap read as this one's, without a word
