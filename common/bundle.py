@@ -126,6 +126,9 @@ def _number(meta: dict[str, Any], key: str, where: Path, *, positive: bool = Fal
 _EXACT_FLOAT_MAX = 2**53
 
 
+_MAX_CLOCK_OFFSET_S = 2**62 / 1e9
+
+
 def _stamp_ns(meta: dict[str, Any], key: str, where: Path) -> int:
     """``meta[key]``, int64 ns since the epoch, read exactly: a JSON integer, or a JSON float that is
     a whole number no larger than ``_EXACT_FLOAT_MAX`` (where a double holds it exactly); another
@@ -282,7 +285,14 @@ def load_bundle(path: str | Path) -> Bundle:
         offset = _optional_number(clock["offset_s"], "clock.offset_s", root)
     else:
         offset = _optional_number(flight.get("clock_offset_s"), "flight.clock_offset_s", root)
+    if offset is not None and abs(offset) > _MAX_CLOCK_OFFSET_S:  # its ns overflowed int64 where frames are timed
+        msg = (
+            f"bundle {root}: the clock offset must be within +-{_MAX_CLOCK_OFFSET_S:.0f} s (146 years), got {offset!r}"
+        )
+        raise BundleError(msg)
     utc_offset = _optional_number(clock.get("utc_offset_s"), "clock.utc_offset_s", root)
+    # the take-off point's height, read where heights are placed (the projector, bundle check)
+    _optional_number(_table(meta, "takeoff", root).get("h_ellipsoid"), "takeoff.h_ellipsoid", root)
     drone = _need(meta, "drone", root)
     try:
         check_name("drone", drone)

@@ -411,6 +411,9 @@ def _overview(b: Bundle, rep: CheckReport) -> None:
         rep.add("warning", "overview", f"{name} without an overview_extent to place it: previews go without it")
 
 
+_MAX_TIMED_FRAMES = 2**31
+
+
 def check_bundle(path: str | Path) -> CheckReport:
     """Open every part of the bundle in ``path`` and report what it holds and what is wrong."""
     rep = CheckReport(Path(path))
@@ -426,7 +429,9 @@ def check_bundle(path: str | Path) -> CheckReport:
     }
     size = _video(b, rep)
     track = _telemetry(b, rep)
-    if track is not None:
+    if track is not None and b.frames > _MAX_TIMED_FRAMES:  # np.arange of their times: a ValueError traceback
+        rep.add("error", "timing", f"{b.frames} frames is more than 2**31 (100 days at 240 fps): not timed")
+    elif track is not None:
         _timing(b, track, rep)
     _camera(b, size, rep)
     _origin(b, track, rep)

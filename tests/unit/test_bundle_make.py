@@ -442,6 +442,17 @@ def test_bundle_check_reads_the_truth_as_process_scores_it(tmp_path: Path) -> No
     assert not rep.ok and errors and "truth.geojson: not a GeoJSON FeatureCollection" in errors[0], rep.format()
 
 
+def test_bundle_check_says_a_frame_count_too_large_to_time(made_bundle: Path, tmp_path: Path) -> None:
+    """2**64 frames: np.arange of their times was a ValueError traceback (Maximum allowed size exceeded)."""
+    bundle = tmp_path / "b"
+    shutil.copytree(made_bundle, bundle)
+    meta = json.loads((bundle / "bundle.json").read_text())
+    (bundle / "bundle.json").write_text(json.dumps({**meta, "frames": 2**64}))
+    rep = check_bundle(bundle)
+    errors = [f.text for f in rep.findings if f.part == "timing" and f.level == "error"]
+    assert errors == ["18446744073709551616 frames is more than 2**31 (100 days at 240 fps): not timed"], rep.format()
+
+
 def test_bundle_check_decodes_the_overview_as_the_previews_do(tmp_path: Path) -> None:
     """A damaged overview.png, or one without the extent that places it, was passed over by `bundle
     check`: the previews of `semmap process` and the ground station went without it later."""
@@ -496,6 +507,10 @@ def made_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ),
         ("video_start_ns", 2.5, "video_start_ns must be a whole number of ns written as a JSON integer .*, got 2.5"),
         ("frames", 2.5, "frames must be a whole number >= 0, got 2.5"),
+        # bundle check's OverflowError and AttributeError tracebacks
+        ("clock", {"offset_s": 2.0**64}, r"the clock offset must be within \+-4611686018 s \(146 years\), got 1.8"),
+        ("takeoff", [0, 0, 35.0], r"bundle.json's 'takeoff' must be an object, got \[0, 0, 35.0\]"),
+        ("takeoff", {"h_ellipsoid": "35"}, "takeoff.h_ellipsoid must be a number, got '35'"),
         # past a double's range: np.isfinite's TypeError traceback
         pytest.param("frames", 10**400, "frames must be a number, got an integer of 401 digits", id="frames-1e400"),
         pytest.param("fps", -(10**400), "fps must be a number, got an integer of 401 digits", id="fps--1e400"),
