@@ -100,18 +100,24 @@ def output_file_problem(path: StrPath) -> str | None:
     """Why ``path`` cannot be written as a file (a folder is there, or no folder to hold it), else
     None: for a command to say before its work what its write would say after it."""
     p = Path(path)
-    if p.is_dir():
-        return f"{p} is a folder"
-    if not p.parent.is_dir():
-        return f"{p.parent} is not a folder" if p.parent.exists() else f"the folder {p.parent} does not exist"
+    try:
+        if p.is_dir():
+            return f"{p} is a folder"
+        if not p.parent.is_dir():
+            return f"{p.parent} is not a folder" if p.parent.exists() else f"the folder {p.parent} does not exist"
+    except OSError as err:  # a name too long for the file system (is_dir raises what is not "missing")
+        return f"not a path this file system takes: {err.strerror}"
     return None
 
 
 def output_folder_problem(path: StrPath) -> str | None:
     """Why ``path`` cannot be (made) a folder: a file where it, or a folder above it, would be."""
     for p in (Path(path), *Path(path).parents):
-        if p.exists():
-            return None if p.is_dir() else f"{p} is a file, not a folder"
+        try:
+            if p.exists():
+                return None if p.is_dir() else f"{p} is a file, not a folder"
+        except OSError as err:  # a name too long for the file system
+            return f"not a path this file system takes: {err.strerror}"
     return None
 
 

@@ -195,6 +195,11 @@ def test_what_an_output_path_cannot_be_is_said(tmp_path: Path) -> None:
     assert output_folder_problem(tmp_path / "f") == f"{tmp_path / 'f'} is a file, not a folder"
     assert output_folder_problem(tmp_path / "f" / "a" / "b") == f"{tmp_path / 'f'} is a file, not a folder"
     assert output_folder_problem(tmp_path / "new" / "a") is None
+    # a name past the file system's 255 bytes: is_dir's and exists' OSError was a traceback (a
+    # `replay --report` of 300 letters, in a service's settings)
+    long = tmp_path / ("x" * 300)
+    assert output_file_problem(long) == "not a path this file system takes: File name too long"
+    assert output_folder_problem(long / "a") == "not a path this file system takes: File name too long"
 
 
 def test_the_file_gets_the_permissions_of_a_file_opened_plainly(tmp_path: Path) -> None:
