@@ -157,6 +157,9 @@ def _finite(where: str, value: Any) -> float:
     if isinstance(value, int | float | str) and not isinstance(value, bool):
         try:
             number = float(value)
+        except OverflowError:  # an integer past a double's range
+            msg = f"{where} must be a finite number, got an integer of {len(str(value).lstrip('-'))} digits"
+            raise ConfigError(msg) from None
         except ValueError:
             pass
         else:

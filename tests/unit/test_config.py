@@ -89,6 +89,14 @@ def test_a_file_with_a_number_python_will_not_read_is_named(tmp_path: Path) -> N
         load_settings({"bus": BusConfig}, file=f, env={}, other_sections=("analyzer",))
 
 
+def test_a_number_setting_past_a_doubles_range_is_named(tmp_path: Path) -> None:
+    """float() of a TOML integer of 400 digits: an OverflowError traceback."""
+    f = tmp_path / "semmap.toml"
+    f.write_text("[projector]\nwait_s = 1" + "0" * 400 + "\n")
+    with pytest.raises(ConfigError, match=r"projector.wait_s must be a finite number, got an integer of 401 digits"):
+        load_settings({"projector": ProjectorSettings}, file=f, env={})
+
+
 def test_a_file_nested_past_pythons_recursion_limit_is_named(tmp_path: Path) -> None:
     """tomllib reads nested arrays by recursion: 5,000 deep was a RecursionError traceback."""
     f = tmp_path / "semmap.toml"
