@@ -66,7 +66,9 @@ def _kml_ring(text: str | None, path: Path) -> list[tuple[float, float]]:
         try:
             lon, lat = float(parts[0]), float(parts[1])
         except (IndexError, ValueError):
-            msg = f"{path}: bad KML coordinate tuple {tup!r} (expected lon,lat[,alt])"
+            lon = lat = math.nan
+        if not (math.isfinite(lon) and math.isfinite(lat)):  # a NaN first vertex: GEOS's "not closed" traceback
+            msg = f"{path}: bad KML coordinate tuple {tup!r} (expected lon,lat[,alt] of finite numbers)"
             raise ScoreError(msg) from None
         pts.append((lon, lat))
     return pts
@@ -119,7 +121,7 @@ def read_regions(path: str | Path) -> list[Polygon]:
                 with warnings.catch_warnings():  # shapely warns of a NaN coordinate: _checked names it
                     warnings.simplefilter("ignore", RuntimeWarning)
                     polygon = Polygon(_kml_ring(outer.text, p), holes)
-            except ValueError as err:  # shapely: "A linearring requires at least 4 coordinates."
+            except (ValueError, shapely.errors.GEOSException) as err:  # "requires at least 4 coordinates."
                 msg = f"{p}: Polygon {i}: bad ring: {err}"
                 raise ScoreError(msg) from err
             out += _checked([polygon], p, f"Polygon {i}")
@@ -160,7 +162,8 @@ def read_regions(path: str | Path) -> list[Polygon]:
             with warnings.catch_warnings():  # shapely warns of a NaN coordinate: _checked names it
                 warnings.simplefilter("ignore", RuntimeWarning)
                 polys = _polys(shape(geom))
-        except (ValueError, TypeError, AttributeError, OverflowError) as err:  # Overflow: a coordinate 1e400
+        # Overflow: a coordinate 1e400; KeyError: a geometry without "coordinates" (or "geometries")
+        except (ValueError, TypeError, AttributeError, OverflowError, KeyError, shapely.errors.GEOSException) as err:
             msg = f"{p}: feature {i}: bad geometry: {err}"
             raise ScoreError(msg) from err
         out += _checked(polys, p, f"feature {i}")

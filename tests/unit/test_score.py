@@ -168,6 +168,13 @@ def test_a_feature_without_a_geometry_object_is_named(tmp_path: Path) -> None:
          r"huge.geojson: not JSON Python reads: Exceeds the limit \(4300 digits\)"),
         ("deep.geojson", b'{"type": "Polygon", "coordinates": ' + b"[" * 5000 + b"]" * 5000 + b"}",
          "deep.geojson: not JSON Python reads: nested too deep"),  # was a RecursionError traceback
+        # shapely's KeyError and GEOSException (a NaN first vertex: "not a closed linestring") tracebacks
+        ("nocoords.geojson", b'{"type": "Polygon"}', "nocoords.geojson: feature 0: bad geometry: 'coordinates'"),
+        ("open.geojson", b'{"type": "Polygon", "coordinates": [[[NaN, 0], [0, 1], [1, 0], [0, 0]]]}',
+         "open.geojson: feature 0: bad geometry: IllegalArgumentException: Points of LinearRing do not form a closed"),
+        ("nan.kml", b'<kml xmlns="http://www.opengis.net/kml/2.2"><Polygon><outerBoundaryIs><LinearRing>'
+         b"<coordinates>0,nan 1,1 1,0 0,0</coordinates></LinearRing></outerBoundaryIs></Polygon></kml>",
+         r"nan.kml: bad KML coordinate tuple '0,nan' \(expected lon,lat\[,alt\] of finite numbers\)"),
     ],
 )  # fmt: skip
 def test_a_region_file_that_cannot_be_regions_is_named_with_what_is_wrong(
