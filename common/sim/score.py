@@ -162,8 +162,11 @@ def read_regions(path: str | Path) -> list[Polygon]:
             with warnings.catch_warnings():  # shapely warns of a NaN coordinate: _checked names it
                 warnings.simplefilter("ignore", RuntimeWarning)
                 polys = _polys(shape(geom))
-        # Overflow: a coordinate 1e400; KeyError: a geometry without "coordinates" (or "geometries")
-        except (ValueError, TypeError, AttributeError, OverflowError, KeyError, shapely.errors.GEOSException) as err:
+        # Overflow: a coordinate 1e400; KeyError: a geometry without "coordinates" (or "geometries"); IndexError:
+        # coordinates of "" or []
+        except (
+            ValueError, TypeError, AttributeError, OverflowError, KeyError, IndexError, shapely.errors.GEOSException
+        ) as err:  # fmt: skip
             msg = f"{p}: feature {i}: bad geometry: {err}"
             raise ScoreError(msg) from err
         out += _checked(polys, p, f"feature {i}")

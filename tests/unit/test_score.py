@@ -170,6 +170,8 @@ def test_a_feature_without_a_geometry_object_is_named(tmp_path: Path) -> None:
          "deep.geojson: not JSON Python reads: nested too deep"),  # was a RecursionError traceback
         # shapely's KeyError and GEOSException (a NaN first vertex: "not a closed linestring") tracebacks
         ("nocoords.geojson", b'{"type": "Polygon"}', "nocoords.geojson: feature 0: bad geometry: 'coordinates'"),
+        ("emptycoords.geojson", b'{"type": "Polygon", "coordinates": ""}',
+         "emptycoords.geojson: feature 0: bad geometry: string index out of range"),
         ("open.geojson", b'{"type": "Polygon", "coordinates": [[[NaN, 0], [0, 1], [1, 0], [0, 0]]]}',
          "open.geojson: feature 0: bad geometry: IllegalArgumentException: Points of LinearRing do not form a closed"),
         ("nan.kml", b'<kml xmlns="http://www.opengis.net/kml/2.2"><Polygon><outerBoundaryIs><LinearRing>'
