@@ -42,6 +42,10 @@ def is_airsim_header(line: str) -> bool:
     return set(_REQUIRED) <= names
 
 
+MAX_OFFSET_M = 1e6
+"""The farthest a position may lie from the spawn point (1000 km): beyond it a local frame means nothing."""
+
+
 def parse_airsim(text: str, path: Path, origin: tuple[float, float, float] | None = None) -> Track:
     """Parse an AirSim recording read from ``path``; ``origin`` = (lat, lon, h) of the spawn point."""
     lat0, lon0, h0 = origin if origin is not None else AIRSIM_DEFAULT_ORIGIN
@@ -80,6 +84,10 @@ def parse_airsim(text: str, path: Path, origin: tuple[float, float, float] | Non
         stamps.append(check_stamp(ms * 1_000_000, path=path, line=i + 1, name="TimeStamp", shown=str(ms)))
         for c in _REQUIRED[1:]:
             vals[c].append(parse_float(cells[col[c]], path=path, line=i + 1, name=c, blank_ok=False))
+            if c.startswith("POS_") and abs(vals[c][-1]) > MAX_OFFSET_M:
+                # the local frame's conversion overflowed: a NaN latitude and a made-up longitude, silently
+                shown = cells[col[c]].strip()
+                raise TelemetryParseError(path, i + 1, f"{c} {shown!r} m is more than 1000 km from the spawn point")
         q = [vals[c][-1] for c in ("Q_W", "Q_X", "Q_Y", "Q_Z")]
         norm = math.sqrt(math.fsum(v * v for v in q))
         if not abs(norm - 1.0) <= 0.01:  # off unit length by more than 1 % (as the MAVLink input)

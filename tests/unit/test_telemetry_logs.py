@@ -217,6 +217,10 @@ def test_airsim_damage(tmp_path: Path) -> None:
     p.write_text(good.replace("-0.0884584", "nope", 1))
     with pytest.raises(TelemetryParseError, match=r"rec.txt line 2: POS_Y 'nope' is not a number"):
         read_track(p)
+    # the conversion from the local frame overflowed: latitude NaN (no fix) and longitude 57.86, silently
+    p.write_text(good.replace("-0.0884584", "1e300", 1))
+    with pytest.raises(TelemetryParseError, match=r"rec.txt line 2: POS_Y '1e300' m is more than 1000 km from the"):
+        read_track(p)
     p.write_text(good.replace("0.999988\t", "2.5\t", 1))
     with pytest.raises(TelemetryParseError, match=r"rec.txt line 2: quaternion \[2.5, .*\] is not of unit length"):
         read_track(p)
