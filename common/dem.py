@@ -43,6 +43,9 @@ _TAG_NODATA = 42113
 _USER_DEFINED = 32767
 _METRE = 9001
 _MAX_VOID_FRACTION = 0.2
+#: The most cells a DEM's raster may have (4 GiB of float32; a 1 m DEM 32 km square): a larger size
+#: is taken as damaged rather than allocated (tifffile allocates the size the tags say before reading)
+MAX_DEM_CELLS = 2**30
 
 
 class DemError(ValueError):
@@ -118,6 +121,9 @@ def read_geotiff(path: str | Path, *, vertical: str = "amsl") -> Dem:
             page = tif.pages.first
             tags = dict(page.geotiff_tags or {})
             nodata_tag = page.tags.get(_TAG_NODATA)
+            if math.prod(page.shape) > MAX_DEM_CELLS:
+                msg = f"a {page.shape} raster is over the {MAX_DEM_CELLS} cells a DEM may have (a damaged size?)"
+                raise DemError(msg)  # (named with the file below, as a ValueError)
             need, have = math.prod(page.chunked), len(page.dataoffsets)
             if need != have:  # a damaged width, height or strip count: tifffile would allocate the size said
                 msg = f"{have} strips or tiles for a {page.shape} raster that needs {need}"

@@ -84,9 +84,10 @@ def _set_tag(raw: bytearray, tag: int, value: int) -> None:
     [
         ("cut at 5", r"damaged header or tags \(error: unpack requires a buffer of 4 bytes\)"),
         ("byte 14", r"damaged header or tags \(TypeError: "),
-        ("huge", r"its raster does not fit in memory \(a damaged size\?\)"),
-        # 1 strip for 8 rows, 8 per strip: tifffile allocated the damaged height's raster (here 5 GiB)
-        ("tall", r"1 strips or tiles for a \(335544328, 8\) raster that needs 41943041"),
+        # refused before the allocation, on any machine's memory
+        ("huge", r"a \(8, 4294967295\) raster is over the 1073741824 cells a DEM may have \(a damaged size\?\)"),
+        # 1 strip for 8 rows, 8 per strip: tifffile allocated the damaged height's raster (here 1 GiB)
+        ("tall", r"1 strips or tiles for a \(33554432, 8\) raster that needs 4194304"),
     ],
 )
 def test_a_damaged_tiff_header_is_a_dem_error(tmp_path: Path, damage: str, says: str) -> None:
@@ -99,7 +100,7 @@ def test_a_damaged_tiff_header_is_a_dem_error(tmp_path: Path, damage: str, says:
     elif damage == "byte 14":
         raw[14] = 17  # the first tag's count: a value that no longer fits its place
     elif damage == "tall":
-        _set_tag(raw, 257, 335544328)
+        _set_tag(raw, 257, 33554432)
     else:
         _set_tag(raw, 256, 0xFFFFFFFF)  # ImageWidth: 8 rows of 2**32 - 1 pixels, 128 GiB
     (tmp_path / "bad.tif").write_bytes(bytes(raw))
