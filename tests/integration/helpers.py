@@ -84,3 +84,19 @@ class Collector(Generic[M]):
             assert item is not None
             self.items.append((item.key, decode(item.payload, self.cls)))
         return self.messages
+
+
+def held_in_first_batch(analyzer: Any) -> tuple[asyncio.Event, asyncio.Event]:
+    """``analyzer``'s (a services.analyzer Analyzer) first batch waits, once it has begun (the first
+    event), for the second to be set."""
+    begun, go = asyncio.Event(), asyncio.Event()
+    process = analyzer._process
+
+    async def held(ctx: Any, items: Any) -> None:
+        if not begun.is_set():
+            begun.set()
+            await go.wait()
+        await process(ctx, items)
+
+    analyzer._process = held
+    return begun, go

@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -28,7 +27,7 @@ from services.analyzer.settings import AnalyzerSettings
 from services.sources.replay import Replay
 from services.sources.settings import ReplaySettings
 from tests.integration.conftest import peer_cfg
-from tests.integration.helpers import Collector, running, small_flight
+from tests.integration.helpers import Collector, held_in_first_batch, running, small_flight
 from tests.integration.test_refused_handover import _until_cleared
 
 KEYS = Keys()
@@ -43,21 +42,6 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return small_flight(tmp_path_factory.mktemp("join_stop"), FRAMES)
 
 
-def _held_in_first_batch(analyzer: Analyzer) -> tuple[asyncio.Event, asyncio.Event]:
-    """``analyzer``'s first batch waits, once it has begun (the first event), for the second."""
-    begun, go = asyncio.Event(), asyncio.Event()
-    process = analyzer._process
-
-    async def held(ctx: Any, items: Any) -> None:
-        if not begun.is_set():
-            begun.set()
-            await go.wait()
-        await process(ctx, items)
-
-    analyzer._process = held  # type: ignore[method-assign]
-    return begun, go
-
-
 def test_an_analyzer_that_loses_a_drone_in_a_join_mid_batch_and_stops_loses_and_repeats_no_frame(
     flight: Path, endpoint: str
 ) -> None:
@@ -67,7 +51,7 @@ def test_an_analyzer_that_loses_a_drone_in_a_join_mid_batch_and_stops_loses_and_
             records = Collector(client, KEYS.progress_of_stage("analyzer"), Progress)
             settings = AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1)
             old, joiner = Analyzer(settings), Analyzer(settings)
-            begun, go = _held_in_first_batch(old)
+            begun, go = held_in_first_batch(old)
             replay = Replay(ReplaySettings(bundle=str(flight), drone=DRONE, lossless=True, window=FRAMES,
                                            wait_for=("analyzer",), complete_at="analyzer",
                                            idle_timeout_s=IDLE_S))  # fmt: skip

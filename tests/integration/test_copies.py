@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import collections
-from typing import Any
 
 from common.bus import Bus
 from common.keys import Keys
@@ -21,7 +20,7 @@ from services.projector.service import Projector
 from services.projector.settings import ProjectorSettings
 
 from .conftest import peer_cfg
-from .helpers import Collector, running
+from .helpers import Collector, held_in_first_batch, running
 from .test_bad_input import _jpeg
 from .test_projector_handover import STEP, T0, _gimbal, _gps, _heat
 from .test_refused import _counted
@@ -77,16 +76,7 @@ def test_an_analyzer_takes_no_copy_of_a_frame_it_holds_in_a_batch(endpoint: str)
     """Frame 0 is in the analyzer's batch (held there by a hook) when its copy comes, then frame 1:
     once the batch goes on, 0 is analyzed once and 1 once."""
     analyzer = Analyzer(AnalyzerSettings(scale="default", lossless=True, backend="eager", threads=1))
-    begun, go = asyncio.Event(), asyncio.Event()
-    process = analyzer._process
-
-    async def held(ctx: Any, items: Any) -> None:
-        if not begun.is_set():
-            begun.set()
-            await go.wait()
-        await process(ctx, items)
-
-    analyzer._process = held  # type: ignore[method-assign]
+    begun, go = held_in_first_batch(analyzer)
 
     async def main() -> list[Progress]:
         client = await Bus.open(peer_cfg(endpoint, first=True))

@@ -56,6 +56,17 @@ async def _views_settled(client: Bus, names: list[str]) -> None:
                 break
 
 
+async def _first_three_placed(client: Bus, cam: CameraInfo, progress: Collector[Progress]) -> None:
+    """d1's camera, telemetry up to 0.25 s and heatmaps 0-5 put; until 0-2 are placed (3-5 wait)."""
+    client.put(KEYS.camera_info("d1"), cam)
+    for t in range(T0, T0 + 3 * STEP, STEP // 2):  # samples up to 0.25 s: heatmaps 0-2 placed
+        client.put(KEYS.gps("d1"), _gps(t))
+        client.put(KEYS.gimbal("d1"), _gimbal(t))
+    for s in range(6):
+        client.put(KEYS.heatmap("d1", "crowd"), _heat(s))
+    await progress.until(lambda ps: {p.seq for p in ps} >= {0, 1, 2}, timeout=30.0)
+
+
 def _handover(endpoint: str, malformed: Heatmap | None = None) -> tuple[str, str, list[Progress]]:
     """Two lossless projectors share d1; its owner places heatmaps 0-2, then stops with 3-5 waiting
     for the sample after them (and, given ``malformed``, once it told that heatmap after them
@@ -78,13 +89,7 @@ def _handover(endpoint: str, malformed: Heatmap | None = None) -> tuple[str, str
                 async with running(Projector(settings()), peer_cfg(endpoint, first=False, instance=victim)):
                     assert await client.wait_alive(["projector"], timeout=30.0, count=2) == set()
                     await _views_settled(client, names)
-                    client.put(KEYS.camera_info("d1"), cam)
-                    for t in range(T0, T0 + 3 * STEP, STEP // 2):  # samples up to 0.25 s: heatmaps 0-2 placed
-                        client.put(KEYS.gps("d1"), _gps(t))
-                        client.put(KEYS.gimbal("d1"), _gimbal(t))
-                    for s in range(6):
-                        client.put(KEYS.heatmap("d1", "crowd"), _heat(s))
-                    await progress.until(lambda ps: {p.seq for p in ps} >= {0, 1, 2}, timeout=30.0)
+                    await _first_three_placed(client, cam, progress)
                     if malformed is not None:  # told by the holder as it takes it, 3-5 still waiting
                         client.put(KEYS.heatmap("d1", "crowd"), malformed)
                         await progress.until(lambda ps: any(p.seq == malformed.seq for p in ps), timeout=30.0)
@@ -182,13 +187,7 @@ def _join_then_stop(endpoint: str, *, lossless: bool) -> tuple[Projector, Projec
                 async with running(first, peer_cfg(endpoint, first=False, instance=old)):
                     assert await client.wait_alive(["projector"], timeout=30.0, count=1) == set()
                     await _views_settled(client, [old])
-                    client.put(KEYS.camera_info("d1"), cam)
-                    for t in range(T0, T0 + 3 * STEP, STEP // 2):  # samples up to 0.25 s: heatmaps 0-2 placed
-                        client.put(KEYS.gps("d1"), _gps(t))
-                        client.put(KEYS.gimbal("d1"), _gimbal(t))
-                    for s in range(6):
-                        client.put(KEYS.heatmap("d1", "crowd"), _heat(s))
-                    await progress.until(lambda ps: {p.seq for p in ps} >= {0, 1, 2}, timeout=30.0)
+                    await _first_three_placed(client, cam, progress)
                     held = _counted(second, "heatmaps.held", 3)
                     await joined.enter_async_context(running(second, peer_cfg(endpoint, first=False, instance=joiner)))
                     assert await client.wait_alive(["projector"], timeout=30.0, count=2) == set()
