@@ -9,7 +9,6 @@ folder of images in name order; frame ``i`` was captured at ``video_start_ns + i
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .documents import json_loads
 from .geodesy import GeoOrigin
 from .keys import KeyExprError, check_name
 
@@ -232,16 +232,13 @@ def load_bundle(path: str | Path) -> Bundle:
         msg = f"bundle folder {root} does not exist" if not root.exists() else f"{root} is a file, not a bundle folder"
         raise BundleError(msg)
     try:
-        meta = json.loads(meta_path.read_text())
+        meta = json_loads(meta_path.read_text())
     except FileNotFoundError:
         msg = f"{root} is not a flight bundle: no bundle.json"
         raise BundleError(msg) from None
-    except (OSError, ValueError) as err:  # ValueError: JSON's, UTF-8's, a number of over 4,300 digits
+    except (OSError, ValueError) as err:  # ValueError: all json_loads refuses, UTF-8's among it
         msg = f"bundle {root}: cannot read bundle.json: {err}"
         raise BundleError(msg) from err
-    except RecursionError:  # arrays or objects nested past Python's recursion limit
-        msg = f"bundle {root}: cannot read bundle.json: nested too deep"
-        raise BundleError(msg) from None
     if not isinstance(meta, dict) or meta.get("format") != "semmap-bundle":
         fmt = meta.get("format") if isinstance(meta, dict) else None
         msg = f"bundle {root}: bundle.json is not a semmap bundle (format {fmt!r})"
@@ -370,8 +367,8 @@ def remove_bundle(folder: Path, also: Iterable[str] = ()) -> None:
     Nothing else in ``folder`` is touched."""
     meta_path = folder / "bundle.json"
     try:
-        old = json.loads(meta_path.read_text())
-    except (OSError, ValueError, RecursionError):  # (RecursionError: nested past Python's limit)
+        old = json_loads(meta_path.read_text())
+    except (OSError, ValueError):
         old = None
     _remove_file(folder, "bundle.json")
     video = old.get("video") if isinstance(old, dict) else None

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from .documents import toml_loads
 from .keys import KeyExprError, Keys
 
 __all__ = ["DEFAULT_ENDPOINT", "BusConfig", "ConfigError", "build", "check_bounds", "load_settings"]
@@ -266,16 +267,13 @@ def load_settings(
     if file:
         path = Path(file)
         try:
-            doc = tomllib.loads(path.read_text())
+            doc = toml_loads(path.read_text())
         except tomllib.TOMLDecodeError as err:
             msg = f"configuration file {path}: {err}"
             raise ConfigError(msg) from err
-        except (OSError, ValueError) as err:  # ValueError: UTF-8's, or a number of over 4,300 digits
+        except (OSError, ValueError) as err:  # ValueError: UTF-8's, toml_loads' (too many digits, too deep)
             msg = f"could not read the configuration file {path}: {err}"
             raise ConfigError(msg) from err
-        except RecursionError:  # arrays or tables nested past Python's recursion limit
-            msg = f"could not read the configuration file {path}: values nested too deep"
-            raise ConfigError(msg) from None
         for name, table in doc.items():
             if name not in sections and name in other_sections:
                 continue

@@ -17,6 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from common.documents import json_loads
 from common.files import write_atomic
 from common.sim.flight import FlightPlan
 
@@ -43,8 +44,8 @@ def _bundle(root: Path, scene: str, seed: int, i: int) -> Path:
     meta_path = out / "bundle.json"
     if meta_path.exists():
         try:
-            old = json.loads(meta_path.read_text())
-        except (OSError, ValueError, RecursionError):  # not ours to reuse: simulated again
+            old = json_loads(meta_path.read_text())
+        except (OSError, ValueError):  # not ours to reuse: simulated again
             old = None
         if isinstance(old, dict) and old.get("demo_key") == key:
             log.info("reusing the simulated flight in %s", out)

@@ -21,6 +21,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon, shape
 from shapely.geometry.base import BaseGeometry
 
+from common.documents import json_loads
 from common.geodesy import GeoOrigin
 from common.geopolygons import lonlat_to_enu
 
@@ -127,16 +128,13 @@ def read_regions(path: str | Path) -> list[Polygon]:
             out += _checked([polygon], p, f"Polygon {i}")
         return out
     try:
-        doc = json.loads(text)
+        doc = json_loads(text)
     except json.JSONDecodeError as err:
         msg = f"{p}: not valid JSON: line {err.lineno}: {err.msg}"
         raise ScoreError(msg) from err
-    except ValueError as err:  # a number of over 4,300 digits (Python's int limit)
+    except ValueError as err:  # a number of over 4,300 digits, nesting too deep (json_loads)
         msg = f"{p}: not JSON Python reads: {err}"
         raise ScoreError(msg) from err
-    except RecursionError:  # arrays or objects nested past Python's recursion limit
-        msg = f"{p}: not JSON Python reads: nested too deep"
-        raise ScoreError(msg) from None
     kind = doc.get("type") if isinstance(doc, dict) else None
     if kind not in ("FeatureCollection", "Feature", *GEOMETRY_TYPES):
         got = f"'type' {kind!r}" if isinstance(doc, dict) else f"a JSON {type(doc).__name__}"

@@ -30,6 +30,7 @@ from typing import TypeVar
 import msgpack
 
 from common.counters import Counters
+from common.documents import json_loads
 from common.keys import KeyExprError, check_name
 from common.messages import SCHEMA_VERSION, CameraInfo, Gimbal, Gps, Message, MessageError, decode
 
@@ -56,11 +57,9 @@ def parse_line(line: bytes, default_drone: str, arrive_ns: int) -> Message:
     except UnicodeDecodeError as err:
         raise LineError(f"not UTF-8: {err}", "not_utf8") from None
     try:
-        obj = json.loads(text)
-    except ValueError as err:  # a JSONDecodeError, or a number of over 4,300 digits (Python's int limit)
+        obj = json_loads(text)
+    except ValueError as err:  # a JSONDecodeError, a number of over 4,300 digits, nesting too deep
         raise LineError(f"not JSON: {err}", "not_json") from None
-    except RecursionError:  # arrays or objects nested past Python's recursion limit
-        raise LineError("not JSON Python reads: nested too deep", "not_json") from None
     if not isinstance(obj, dict):
         raise LineError(f"a line must be a JSON object, got {type(obj).__name__}", "not_object")
     kind = obj.get("type")
