@@ -274,7 +274,7 @@ class DroneShare:
         live instances' views say they took (a stream it has not seen yet gets its floor too: the
         views naming it may come before its inputs; until 2026-12-24 such a stream had none, and an
         input the old owner took was processed again by the newcomer)."""
-        named = {s: None for i, v in self.views.items() if i in self.assignment.live for s in v.taken}
+        named = [s for i, v in self.views.items() if i in self.assignment.live for s in v.taken]
         return list(dict.fromkeys([*self.drone_of_stream, *named]))
 
     def take_evicted(self, drone: str, stream: str, items: Iterable[Delivery],

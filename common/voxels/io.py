@@ -36,11 +36,11 @@ TREE_DEPTH = 16
 KEY_OFFSET = 32768
 _NPZ_VERSION = 1
 _FREE, _OCC, _INNER = 1, 2, 3
-#: What numpy raises reading a damaged .npz: a cut file (``BadZipFile``, ``EOFError``), a damaged
-#: member (``zlib.error``), a missing array (``KeyError``), a bad header (``ValueError``).
-# what numpy, zipfile and the conversions of a damaged .npz raise: TypeError / OverflowError for an array
-# of the wrong shape or a non-finite integer (int() of [1, 2] or of inf), NotImplementedError for a zip
-# member's unknown compression method, TokenError for a member's damaged .npy header
+#: What numpy, zipfile and the conversions of a damaged .npz raise: a cut file (``BadZipFile``,
+#: ``EOFError``), a damaged member (``zlib.error``), a missing array (``KeyError``), a bad header
+#: (``ValueError``, or ``TokenError`` where the .npy header dict is cut), an array of the wrong shape
+#: or a non-finite integer (``TypeError`` / ``OverflowError``: ``int()`` of [1, 2] or of inf), a zip
+#: member's unknown compression method (``NotImplementedError``).
 NPZ_ERRORS = (
     OSError, EOFError, KeyError, ValueError, TypeError, OverflowError, NotImplementedError,
     zipfile.BadZipFile, zlib.error, tokenize.TokenError,
