@@ -28,13 +28,17 @@ from numpy.typing import NDArray
 from .keys import Stream, check_name
 
 __all__ = [
+    "ALT_RANGE_M",
     "ENCODINGS",
     "HEADER_BYTES",
     "KINDS",
     "REFUSED",
+    "REL_ALT_RANGE_M",
     "ROOM",
     "SCHEMA_VERSION",
     "STAGES",
+    "TILT_RANGE_DEG",
+    "YAW_RANGE_DEG",
     "CameraInfo",
     "Frame",
     "GeoPolygon",
@@ -61,6 +65,12 @@ MAX_IMAGE_SIDE = 16384
 MAX_BYTES = 64 * 1024 * 1024  # one message's binary field (a 4K bgr8 frame is 25 MB)
 MAX_VERTICES = 200_000  # over all rings of one message
 MAX_STREAMS = 4096  # streams (drone, or drone/label) one ShareView lists
+# the values a Gps or Gimbal may carry (closed ranges); the telemetry readers refuse a sample outside
+# them, naming its line (common.telemetry._values.check_range), so what they read can be sent
+ALT_RANGE_M = (-1000.0, 100_000.0)  # alt, above its alt_ref
+REL_ALT_RANGE_M = (-10_000.0, 100_000.0)  # rel_alt, above the take-off point
+YAW_RANGE_DEG = (-360.0, 360.0)
+TILT_RANGE_DEG = (-180.0, 180.0)  # pitch and roll
 F64 = NDArray[np.float64]
 
 # msgpack refuses larger declared sizes before allocating anything
@@ -338,7 +348,7 @@ class Gps(Message):
     KIND: ClassVar[str] = "gps"
     SPEC: ClassVar[dict[str, Checker]] = {
         "drone": _name("drone"), "stamp_ns": _STAMP, "lat": _float(-90.0, 90.0), "lon": _float(-180.0, 180.0),
-        "alt": _float(-1000.0, 100_000.0), "alt_ref": _choice(ALT_REFS), "rel_alt": _opt(_float(-10_000.0, 100_000.0)),
+        "alt": _float(*ALT_RANGE_M), "alt_ref": _choice(ALT_REFS), "rel_alt": _opt(_float(*REL_ALT_RANGE_M)),
     }  # fmt: skip
     OPTIONAL: ClassVar[frozenset[str]] = frozenset({"rel_alt"})
     drone: str
@@ -356,8 +366,8 @@ class Gimbal(Message):
 
     KIND: ClassVar[str] = "gimbal"
     SPEC: ClassVar[dict[str, Checker]] = {
-        "drone": _name("drone"), "stamp_ns": _STAMP, "yaw": _float(-360.0, 360.0),
-        "pitch": _float(-180.0, 180.0), "roll": _float(-180.0, 180.0),
+        "drone": _name("drone"), "stamp_ns": _STAMP, "yaw": _float(*YAW_RANGE_DEG),
+        "pitch": _float(*TILT_RANGE_DEG), "roll": _float(*TILT_RANGE_DEG),
     }  # fmt: skip
     drone: str
     yaw: float

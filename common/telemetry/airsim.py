@@ -24,7 +24,7 @@ import numpy as np
 from common.geodesy import GeoError, GeoOrigin, HeightRef
 
 from ._attitude import quat_ned_to_ypr
-from ._values import check_stamp, parse_float, parse_int
+from ._values import check_column, check_stamp, parse_float, parse_int
 from .errors import EmptyFileError, TelemetryError, TelemetryParseError
 from .track import Clock, TelemetryFormat, Track, make_track
 
@@ -67,6 +67,7 @@ def parse_airsim(text: str, path: Path, origin: tuple[float, float, float] | Non
     width = len(names)
     ends_clean = text.endswith(("\n", "\r"))
     stamps: list[int] = []
+    rows: list[int] = []  # the line of each sample
     vals: dict[str, list[float]] = {c: [] for c in _REQUIRED[1:]}
     warnings: list[str] = []
     last = len(lines)
@@ -82,6 +83,7 @@ def parse_airsim(text: str, path: Path, origin: tuple[float, float, float] | Non
             raise TelemetryParseError(path, i + 1, f"{len(cells)} tab-separated cells, the header has {width}")
         ms = parse_int(cells[col["TimeStamp"]], path=path, line=i + 1, name="TimeStamp")
         stamps.append(check_stamp(ms * 1_000_000, path=path, line=i + 1, name="TimeStamp", shown=str(ms)))
+        rows.append(i + 1)
         for c in _REQUIRED[1:]:
             vals[c].append(parse_float(cells[col[c]], path=path, line=i + 1, name=c, blank_ok=False))
             if c.startswith("POS_") and abs(vals[c][-1]) > MAX_OFFSET_M:
@@ -97,6 +99,8 @@ def parse_airsim(text: str, path: Path, origin: tuple[float, float, float] | Non
         raise EmptyFileError(msg)
     x, y, z = (np.asarray(vals[c]) for c in ("POS_X", "POS_Y", "POS_Z"))
     lat, lon, h = geo.to_geodetic(np.stack([y, x, -z], axis=1))  # NED -> ENU
+    check_column("rel_alt", -z, path=path, shown="-POS_Z", lines=rows)
+    check_column("alt", h, path=path, shown="the height (the origin's less POS_Z)", lines=rows)
     yaw, pitch, roll = quat_ned_to_ypr(vals["Q_W"], vals["Q_X"], vals["Q_Y"], vals["Q_Z"])
     st = np.asarray(stamps, dtype=np.int64)
     if origin is None:

@@ -33,7 +33,7 @@ import numpy as np
 
 from common.geodesy import HeightRef
 
-from ._values import check_lat_lon, check_stamp, parse_float, parse_int
+from ._values import RANGES, check_lat_lon, check_range, check_stamp, parse_float, parse_int
 from .errors import EmptyFileError, TelemetryError, TelemetryParseError
 from .sync import recording_runs, t_video_from_start
 from .track import NO_STAMP, Clock, TelemetryFormat, Track, make_track
@@ -163,7 +163,10 @@ def parse_generic_csv(text: str, path: Path) -> Track:
             raise TelemetryParseError(path, row.line, f"{len(cells)} cells, the header has {len(header)}")
         for cname, field in _FLOAT_COLUMNS.items():
             i = col.get(cname)
-            cols[field].append(math.nan if i is None else parse_float(cells[i], path=path, line=line_of(i), name=cname))
+            v = math.nan if i is None else parse_float(cells[i], path=path, line=line_of(i), name=cname)
+            if field in RANGES:
+                check_range(field, v, path=path, line=None if i is None else line_of(i), shown=cname)
+            cols[field].append(v)
         i = col.get("stamp_ns")
         s = cells[i].strip() if i is not None else ""
         if i is None or s in ("", "-1"):
@@ -364,12 +367,17 @@ class _Table:
         numbers: Mapping[str, tuple[str, float]],
     ) -> None:
         """Append the row's fix (:meth:`position` of the ``lat_lon`` columns) to ``into["lat"]`` and
-        ``into["lon"]``, then each ``numbers`` entry, track column -> (CSV column, scale), in order."""
+        ``into["lon"]``, then each ``numbers`` entry, track column -> (CSV column, scale), in order;
+        a value out of its track column's range (:data:`._values.RANGES`, after the scale) names its line."""
         lat, lon = self.position(row, *lat_lon)
         into["lat"].append(lat)
         into["lon"].append(lon)
         for name, (key, scale) in numbers.items():
-            into[name].append(self.number(row, key, scale))
+            v = self.number(row, key, scale)
+            if name in RANGES and key in self.cols:
+                shown = self.cols[key].name if scale == 1.0 else f"{self.cols[key].name} in metres"
+                check_range(name, v, path=self.path, line=self.line(row, key), shown=shown)
+            into[name].append(v)
 
 
 _DATE_YMD = re.compile(
@@ -483,7 +491,8 @@ def parse_dji_flight_csv(text: str, path: Path, opts: LogOptions | None = None) 
     h_scale = _scale(tab.cols["osd.height"], path) if "osd.height" in tab.cols else 1.0
     time_col = tab.cols["custom.updatetime"]
     date_col = tab.cols.get("custom.date")
-    numbers = {
+    numbers = {  # alt is rel_alt, in the range of both
+        "alt": ("osd.height", h_scale),
         "rel_alt": ("osd.height", h_scale),
         "yaw": ("gimbal.yaw", 1.0),
         "pitch": ("gimbal.pitch", 1.0),
@@ -512,7 +521,7 @@ def parse_dji_flight_csv(text: str, path: Path, opts: LogOptions | None = None) 
     _stamp_warnings(stamps, lines, time_col.name, warnings)
     t_video = _t_video(stamps, recording, opts, "CUSTOM.isVideo = Recording", warnings, lines, path)
     return make_track(
-        {**cols, "alt": cols["rel_alt"], "t_video": t_video},
+        {**cols, "t_video": t_video},
         stamps,
         alt_ref=HeightRef.TAKEOFF,
         format=TelemetryFormat.DJI_FLIGHT_CSV,
@@ -540,8 +549,8 @@ def parse_airdata_csv(text: str, path: Path, opts: LogOptions | None = None) -> 
     amsl = "altitude_above_sealevel" in tab.cols
     a_scale = _scale(tab.cols["altitude_above_sealevel"], path) if amsl else 1.0
     r_scale = _scale(tab.cols["height_above_takeoff"], path) if "height_above_takeoff" in tab.cols else 1.0
-    numbers = {
-        "alt": ("altitude_above_sealevel", a_scale),
+    numbers = {  # without a sea-level column, alt is rel_alt, in the range of both
+        "alt": ("altitude_above_sealevel", a_scale) if amsl else ("height_above_takeoff", r_scale),
         "rel_alt": ("height_above_takeoff", r_scale),
         "yaw": ("gimbal_heading", 1.0),
         "pitch": ("gimbal_pitch", 1.0),
@@ -576,7 +585,7 @@ def parse_airdata_csv(text: str, path: Path, opts: LogOptions | None = None) -> 
     _stamp_warnings(stamps, lines, t_col.name, warnings)
     t_video = _t_video(stamps, recording, opts, "isVideo = 1", warnings, lines, path)
     return make_track(
-        {**cols, "alt": cols["alt"] if amsl else cols["rel_alt"], "t_video": t_video},
+        {**cols, "t_video": t_video},
         stamps,
         alt_ref=HeightRef.AMSL if amsl else HeightRef.TAKEOFF,
         format=TelemetryFormat.AIRDATA_CSV,

@@ -52,7 +52,7 @@ from pathlib import Path
 
 from common.geodesy import HeightRef
 
-from ._values import check_lat_lon, check_stamp
+from ._values import check_lat_lon, check_range, check_stamp
 from .errors import EmptyFileError, TelemetryParseError
 from .track import NO_STAMP, Clock, TelemetryFormat, Track, make_track
 
@@ -160,7 +160,7 @@ def _cut_at(text: str) -> int | None:
 class _Block:
     """The parsed fields of one subtitle block."""
 
-    __slots__ = ("cut", "index_line", "lines", "stamp", "t_video", "values")
+    __slots__ = ("cut", "index_line", "lines", "names", "stamp", "t_video", "values")
 
     def __init__(self, index_line: int, t_video: float) -> None:
         self.index_line = index_line
@@ -170,11 +170,13 @@ class _Block:
         # field -> the (1-based) line its value was read from, so a check made on the whole block
         # (a latitude out of range, a position without its longitude) names the line the value is on
         self.lines: dict[str, int] = {}
+        self.names: dict[str, str] = {}  # field -> its key as the file writes it, for messages
         self.cut: str | None = None
 
-    def set(self, field: str, value: float, line: int) -> None:
+    def set(self, field: str, value: float, line: int, name: str = "") -> None:
         self.values[field] = value
         self.lines[field] = line
+        self.names[field] = name or field
 
 
 def _parse_tuple(kind: str, body: str, *, path: Path, line: int) -> tuple[float, float, float | None, bool]:
@@ -223,12 +225,12 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
         if len(parts) != 3:
             raise TelemetryParseError(path, line, f"G.PRY({m.group(2)}) needs pitch, roll, yaw")
         for p, axis in zip(parts, ("pitch", "roll", "yaw"), strict=True):
-            blk.set(axis, _number(p, path=path, line=line, name=f"G.PRY {axis}"), line)
+            blk.set(axis, _number(p, path=path, line=line, name=f"G.PRY {axis}"), line, f"G.PRY {axis}")
     m_h = _H.search(text) if "H " in text else None
     if m_h:
         recognised = True
         if m_h.group(1).lower() != "n/a":
-            blk.set("rel", _number(m_h.group(1), path=path, line=line, name="H"), line)
+            blk.set("rel", _number(m_h.group(1), path=path, line=line, name="H"), line, "H")
     if not recognised and _ONE_LINE.search(text):
         recognised = True
     hs = math.nan
@@ -240,15 +242,16 @@ def _parse_body_line(blk: _Block, raw: str, *, path: Path, line: int) -> None:
             continue
         if _KV_GOES_ON.match(text, m.end()):
             value = _KV_WHOLE_END.split(text[m.start(2) :], maxsplit=1)[0]
-        v = _number(value, path=path, line=line, name=_NAMES.get(key.lower(), key))
+        name = _NAMES.get(key.lower(), key)
+        v = _number(value, path=path, line=line, name=name)
         if field == "focal":
-            blk.set("focal", v if "." in value else v / 10.0, line)  # legacy files store focal_len x10
+            blk.set("focal", v if "." in value else v / 10.0, line, name)  # legacy files store focal_len x10
         elif field == "hs":
             hs = v
         else:
-            blk.set(field, v, line)
+            blk.set(field, v, line, name)
     if math.isnan(vals["rel"]) and not math.isnan(hs):
-        blk.set("rel", hs, line)
+        blk.set("rel", hs, line, "Hs")
     if blk.stamp == NO_STAMP and _date_line(blk, text, path=path, line=line):
         recognised = True
     if not recognised:
@@ -387,6 +390,14 @@ def _to_track(blocks: list[_Block], path: Path, warnings: list[str]) -> Track:
                 )
     has_abs = any(not math.isnan(x) for x in cols["abs"])
     alt = cols["abs"] if has_abs else cols["rel"]
+    # each height and angle within what a message carries; without abs_alt, rel_alt is alt as well
+    ranged = {"abs": ("alt",), "rel": ("rel_alt",) if has_abs else ("rel_alt", "alt"), "yaw": ("yaw",),
+              "pitch": ("pitch",), "roll": ("roll",)}  # fmt: skip
+    for b in blocks:
+        for f, fields in ranged.items():
+            for field in fields:
+                shown = b.names.get(f, f)
+                check_range(field, b.values[f], path=path, line=b.lines.get(f, b.index_line), shown=shown)
     if has_abs:
         _check_abs_alt(cols["abs"], cols["rel"], cols["lat"], warnings)
     return make_track(

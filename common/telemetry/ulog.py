@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from common.geodesy import HeightRef
 
 from ._attitude import quat_ned_to_ypr
+from ._values import check_column
 from .errors import EmptyFileError, TelemetryParseError
 from .sync import t_video_from_start
 from .track import NO_STAMP, Clock, TelemetryFormat, Track, make_track
@@ -133,6 +134,7 @@ def parse_ulog(data: bytes, path: Path, video_start_ns: int | None = None) -> Tr
             alt = np.full(n, math.nan)
         ref = HeightRef.AMSL
     alt = np.where(no_fix, np.nan, alt)
+    check_column("alt", alt, path=path, shown=f"{gps_name} altitude")
     utc = _field(gps, "time_utc_usec")
     stamps = np.full(n, NO_STAMP, dtype=np.int64)
     if utc is not None:

@@ -338,3 +338,137 @@ def test_a_time_from_a_date_and_a_time_cell_on_two_lines_names_the_line_of_the_w
     _set_cell(lines, 200, "CUSTOM.date", date)  # a date cell holding a line break: the time starts on line 201
     _set_cell(lines, 200, "CUSTOM.updateTime", time)
     assert _refusal(tmp_path / "flight.csv", lines).startswith(f"flight.csv line {line}: {message}")
+
+
+# --- a height or an angle no message can carry: refused, naming its line (1e300 m was read until 2026-12-24) ---
+
+
+@pytest.mark.parametrize(
+    ("name", "line", "old", "new", "message"),
+    [
+        # altitude is abs_alt: the alt range
+        (
+            "m2zoom.SRT.first1200lines",
+            239,
+            "[altitude: 213.983994]",
+            "[altitude: 1e300]",
+            "altitude 1e+300 is outside [-1000, 100000] m",
+        ),
+        (
+            "mavic_air2.srt",
+            59,
+            "[altitude: 28.800000]",
+            "[altitude: -2000]",
+            "altitude -2000.0 is outside [-1000, 100000] m",
+        ),
+        ("Avata360_clip.SRT", 23, "gb_yaw: -162.8", "gb_yaw: 400", "gb_yaw 400.0 is outside [-360, 360] degrees"),
+        ("Avata360_clip.SRT", 23, "gb_pitch: 0.0", "gb_pitch: -200", "gb_pitch -200.0 is outside [-180, 180] degrees"),
+        (
+            "Avata360_clip.SRT",
+            23,
+            "rel_alt: 5.400",
+            "rel_alt: 200000",
+            "rel_alt 200000.0 is outside [-10000, 100000] m",
+        ),
+        # no abs_alt in the file: the take-off height is alt too, held to the alt range
+        (
+            "mavic_pro.SRT.first600lines",
+            238,
+            "BAROMETER:59.2",
+            "BAROMETER:-5000",
+            "BAROMETER -5000.0 is outside [-1000, 100000] m",
+        ),
+        ("mavic_mini.SRT.first200lines", 159, "H 200.80m", "H 1e9m", "H 1000000000.0 is outside [-10000, 100000] m"),
+    ],
+)
+def test_a_height_or_angle_out_of_range_in_a_real_srt_names_its_line(
+    tmp_path: Path, name: str, line: int, old: str, new: str, message: str
+) -> None:
+    got = _refusal(tmp_path / name, _damage(REAL / "dji_srt" / name, line, old, new))
+    assert got == f"{name} line {line}: {message}"
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "message"),
+    [
+        ("OSD.height [m]", "1e300", "OSD.height [m] 1e+300 is outside [-1000, 100000] m"),  # alt, and rel_alt
+        ("GIMBAL.yaw", "720", "GIMBAL.yaw 720.0 is outside [-360, 360] degrees"),
+        ("GIMBAL.roll", "-181", "GIMBAL.roll -181.0 is outside [-180, 180] degrees"),
+    ],
+)
+def test_a_height_or_angle_out_of_range_in_a_real_dji_csv_names_its_line(
+    tmp_path: Path, column: str, value: str, message: str
+) -> None:
+    lines = _dji_csv_with_a_two_line_tip()
+    _set_cell(lines, 150, column, value)
+    assert _refusal(tmp_path / "flight.csv", lines) == f"flight.csv line 151: {message}"
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "message"),
+    [
+        # feet, held to the range in metres
+        (
+            "altitude_above_seaLevel(feet)",
+            "400000",
+            "altitude_above_seaLevel(feet) in metres 121920.0 is outside [-1000, 100000] m",
+        ),
+        (
+            "height_above_takeoff(feet)",
+            "-40000",
+            "height_above_takeoff(feet) in metres -12192.0 is outside [-10000, 100000] m",
+        ),
+        ("gimbal_pitch(degrees)", "270", "gimbal_pitch(degrees) 270.0 is outside [-180, 180] degrees"),
+    ],
+)
+def test_a_height_or_angle_out_of_range_in_an_airdata_csv_names_its_line(
+    tmp_path: Path, column: str, value: str, message: str
+) -> None:
+    lines = _AIRDATA.read_text().split("\n")
+    _set_cell(lines, 6, column, value)
+    assert _refusal(tmp_path / "airdata.csv", lines) == f"airdata.csv line 6: {message}"
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "message"),
+    [
+        ("alt", "1e300", "alt 1e+300 is outside [-1000, 100000] m"),
+        ("rel_alt", "-20000", "rel_alt -20000.0 is outside [-10000, 100000] m"),
+        ("gimbal_pitch", "-190", "gimbal_pitch -190.0 is outside [-180, 180] degrees"),
+    ],
+)
+def test_a_height_or_angle_out_of_range_in_a_generic_csv_names_its_line(
+    tmp_path: Path, column: str, value: str, message: str
+) -> None:
+    lines = _bundle_csv_from_real_srt(tmp_path)
+    _set_cell(lines, 80, column, value)
+    assert _refusal(tmp_path / "telemetry.csv", lines) == f"telemetry.csv line 81: {message}"
+
+
+def test_a_height_out_of_range_in_a_real_airsim_log_names_its_line(tmp_path: Path) -> None:
+    lines = (REAL / "airsim" / "airsim_rec_px4.txt").read_text().split("\n")
+    cells = lines[9].split("\t")
+    cells[4] = "-200000"  # POS_Z: 200 km up, within the 1000 km of the spawn point that the local frame takes
+    lines[9] = "\t".join(cells)
+    got = _refusal(tmp_path / "airsim_rec.txt", lines)
+    assert got == "airsim_rec.txt line 10: -POS_Z 200000.0 is outside [-10000, 100000] m"
+
+
+def test_a_height_out_of_range_in_a_real_ulog_names_its_sample(tmp_path: Path) -> None:
+    from pyulog import ULog
+
+    gps = ULog(str(REAL / "px4_ulog" / "sample_log_small.ulg"), ["vehicle_gps_position"]).data_list[0].data
+    k = 10  # a sample with a fix: its alt_ellipsoid (mm) set to 2000 km in the raw message
+    at = _ULOG.index(int(gps["timestamp"][k]).to_bytes(8, "little"))
+    old = int(gps["alt_ellipsoid"][k]).to_bytes(4, "little", signed=True)
+    field = _ULOG.index(old, at, at + 120)
+    data = bytearray(_ULOG)
+    data[field : field + 4] = (2_000_000_000).to_bytes(4, "little", signed=True)
+    p = tmp_path / "log.ulg"
+    p.write_bytes(bytes(data))
+    with pytest.raises(TelemetryError) as err:
+        read_track(p)
+    assert (
+        str(err.value)
+        == f"log.ulg: sample {k + 1}: vehicle_gps_position altitude 2000000.0 is outside [-1000, 100000] m"
+    )

@@ -23,6 +23,7 @@ from common.telemetry import (
     read_track,
     write_generic_csv,
 )
+from common.telemetry._values import RANGES
 
 # The header and first two rows of a real `semmap simulate` run, as quoted in docs/formats.md.
 BUNDLE_CSV = """stamp_ns,t_video,lat,lon,alt,alt_ref,rel_alt,gimbal_yaw,gimbal_pitch,gimbal_roll,focal_mm35
@@ -83,7 +84,14 @@ def test_the_simulators_writer_round_trips(tmp_path: Path) -> None:
     assert np.all(t.focal_mm35 == 26.4)
 
 
-_maybe = st.one_of(st.just(math.nan), st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False))
+def _maybe_in(lo: float, hi: float) -> st.SearchStrategy[float]:
+    return st.one_of(st.just(math.nan), st.floats(lo, hi, allow_nan=False, allow_infinity=False))
+
+
+_maybe = _maybe_in(-1e6, 1e6)
+# heights and angles over the whole range a reader takes (common.telemetry._values.RANGES, what a
+# message carries), ends included
+_ranged = {field: _maybe_in(lo, hi) for field, (lo, hi, _) in RANGES.items()}
 
 
 @st.composite
@@ -103,12 +111,12 @@ def tracks(draw: st.DrawFn) -> Track:
         stamp_ns=np.array(stamps, dtype=np.int64),
         lat=np.array(col(lat_e)),
         lon=np.array(col(lon_e)),
-        alt=np.array(col(_maybe)),
+        alt=np.array(col(_ranged["alt"])),
         alt_ref=draw(st.sampled_from(list(HeightRef))),
-        rel_alt=np.array(col(_maybe)),
-        yaw=np.array(col(_maybe)),
-        pitch=np.array(col(_maybe)),
-        roll=np.array(col(_maybe)),
+        rel_alt=np.array(col(_ranged["rel_alt"])),
+        yaw=np.array(col(_ranged["yaw"])),
+        pitch=np.array(col(_ranged["pitch"])),
+        roll=np.array(col(_ranged["roll"])),
         focal_mm35=np.array(col(_maybe)),
         format=TelemetryFormat.GENERIC_CSV,
         clock=Clock.UTC,
