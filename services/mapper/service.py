@@ -28,6 +28,7 @@ from shapely.geometry import Polygon
 
 from common.bus import Delivery, Intake, Overflow, Qos
 from common.counters import Counters
+from common.documents import json_loads
 from common.files import remove_stale_temporaries
 from common.geodesy import GeoOrigin
 from common.geopolygons import enu_to_lonlat
@@ -192,12 +193,13 @@ class Mapper:
         shape or dtype), and the journal tries an older one; ValueError for another mapper's (another
         fusion rule or cell size), which stops the mapper."""
         try:
-            meta = json.loads(str(arrays["meta"]))
+            meta = json_loads(str(arrays["meta"]))  # a ValueError for all it refuses, nesting too deep too
             origin = None if meta["origin"] is None else GeoOrigin(*(float(v) for v in meta["origin"]))
             labels = {str(label): (str(lm["rule"]), int(lm["version"]),
                                    {str(d): [int(v[0]), int(v[1])] for d, v in lm["sources"].items()})
                       for label, lm in meta["labels"].items()}  # fmt: skip
-        except (KeyError, IndexError, TypeError, ValueError, AttributeError) as err:  # GeoError is a ValueError
+        # GeoError is a ValueError; OverflowError: int() of an infinity (a number past a double's range)
+        except (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError) as err:
             msg = f"meta must be the mapper's JSON (origin, labels: rule, version, sources): {err!r}"
             raise SnapshotError(msg) from err
         extent = arrays.get("extent")
@@ -261,8 +263,14 @@ class Mapper:
                 self.counters.inc("journal.repairs")
             for _ in self.journal.passed_over:  # each passed over, set aside as <name>.unusable
                 self.counters.inc("journal.snapshots_unusable")
-            for payload in records:
-                self._apply(decode(payload, Regions))
+            for i, payload in enumerate(records, start=1):
+                try:
+                    regions = decode(payload, Regions)
+                except MessageError as err:  # whole (its CRC holds) but not a Regions: a bug's or another schema's
+                    log.warning("journal: record %d after the snapshot is not a Regions message (%s): skipped", i, err)
+                    self.counters.inc("journal.repairs")
+                    continue
+                self._apply(regions)
             return len(records)
 
         n = await asyncio.to_thread(recover)

@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import os
+import re
 import signal
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
@@ -31,6 +32,7 @@ from common.keys import Keys
 from common.messages import GeoPolygon, MapState, Progress, Regions, decode, encode
 from common.runtime import serve
 from services.mapper.fusion import EvidenceFusion
+from services.mapper.journal import Journal
 from services.mapper.service import Mapper
 from services.mapper.settings import MapperSettings
 
@@ -375,12 +377,23 @@ def test_a_restarted_mapper_recovers_its_map_from_snapshot_and_journal(endpoint:
     asyncio.run(main())
 
 
+def _with_version(meta: Any, version: str) -> Any:
+    """The snapshot's meta with each label's version written as ``version``."""
+    text, n = re.subn(r'"version": \d+', f'"version": {version}', str(meta))
+    assert n == 1, str(meta)
+    return np.array(text)
+
+
 @pytest.mark.parametrize(
     ("member", "damage"),
     [("crowd.logodds", lambda a: a.ravel()),  # the evidence raster, flattened
      ("crowd.coverage", lambda a: a.astype(np.float64)),  # WKB of another dtype
      ("extent", lambda a: a[:3]),
-     ("frames/d1/crowd", lambda a: a[:, :1])],
+     ("frames/d1/crowd", lambda a: a[:, :1]),
+     # the meta's JSON nested past the parser's depth (a RecursionError), and a version of 1e999 (int(inf):
+     # an OverflowError): until 2026-12-24 neither was a SnapshotError, and the mapper stopped at warm-up
+     ("meta", lambda a: np.array("[" * 100_000 + "]" * 100_000)),
+     ("meta", lambda a: _with_version(a, "1e999"))],
 )  # fmt: skip
 def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_passed_over_for_an_older_one(
     endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture, member: str, damage: Callable[[Any], Any]
@@ -458,3 +471,38 @@ def test_every_accepted_frame_counts_in_the_sources_even_one_that_saw_no_ground(
 
     final = asyncio.run(main())
     assert final.area_m2 == pytest.approx(AREA, abs=1.0)
+
+
+def test_a_whole_journal_record_that_is_not_regions_is_skipped_and_the_rest_recovered(
+    endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A record that passes its CRC but does not decode as Regions (a bug's, or another schema's) is
+    skipped, logged and counted, and the records after it are applied, as for a record failing its
+    CRC inside the journal. Until 2026-12-24 it stopped the mapper at warm-up."""
+    msgs = _frames()
+
+    async def run_once(instance: str, feed: list[Regions]) -> Mapper:
+        client = await Bus.open(peer_cfg(endpoint, first=True))
+        try:
+            progress = Collector(client, KEYS.progress_of(), Progress)
+            mapper = Mapper(_settings(tmp_path, snapshot_every=1000))  # no snapshot: every record in the journal
+            async with running(mapper, peer_cfg(endpoint, first=False, instance=instance)):
+                assert await client.wait_alive(["mapper"], timeout=10.0) == set()
+                await _publish(client, feed)
+                await progress.until(_all_done(feed))
+            return mapper
+        finally:
+            await client.close()
+
+    asyncio.run(run_once("m1", msgs[:3]))
+    journal = Journal(tmp_path / "state", fsync=False)
+    assert len(journal.recover()[1]) == 3
+    journal.append(msgpack.packb({"kind": "regions", "drone": "d1"}))  # whole, with its CRC; not a Regions
+    journal.close()
+    with caplog.at_level(logging.WARNING, logger="services.mapper.service"):
+        second = asyncio.run(run_once("m2", msgs[3:]))
+    assert "journal: record 4 after the snapshot is not a Regions message (" in caplog.text
+    assert second.counters.get("journal.repairs") == 1
+    m = second.maps["crowd"]
+    assert m.published is not None and m.published.area_m2 == pytest.approx(AREA, abs=1.0)
+    assert {s.drone: s.frames for s in m.published.sources} == {"d1": 3, "d2": 3}
