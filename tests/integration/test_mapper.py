@@ -377,6 +377,21 @@ def test_a_restarted_mapper_recovers_its_map_from_snapshot_and_journal(endpoint:
     asyncio.run(main())
 
 
+async def _map_and_stop(endpoint: str, out: Path, instance: str, feed: list[Regions], snapshot_every: int) -> Mapper:
+    """A mapper on ``out`` that takes ``feed``, every record of it finished, and stops."""
+    client = await Bus.open(peer_cfg(endpoint, first=True))
+    try:
+        progress = Collector(client, KEYS.progress_of(), Progress)
+        mapper = Mapper(_settings(out, snapshot_every=snapshot_every))
+        async with running(mapper, peer_cfg(endpoint, first=False, instance=instance)):
+            assert await client.wait_alive(["mapper"], timeout=10.0) == set()
+            await _publish(client, feed)
+            await progress.until(_all_done(feed))
+        return mapper
+    finally:
+        await client.close()
+
+
 def _with_version(meta: Any, version: str) -> Any:
     """The snapshot's meta with each label's version written as ``version``."""
     text, n = re.subn(r'"version": \d+', f'"version": {version}', str(meta))
@@ -408,22 +423,12 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
     msgs = _frames()
     state = tmp_path / "state"
 
-    async def run_once(instance: str, feed: list[Regions]) -> Mapper:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            progress = Collector(client, KEYS.progress_of(), Progress)
-            mapper = Mapper(_settings(tmp_path, snapshot_every=3))
-            async with running(mapper, peer_cfg(endpoint, first=False, instance=instance)):
-                assert await client.wait_alive(["mapper"], timeout=10.0) == set()
-                await _publish(client, feed)
-                await progress.until(_all_done(feed))
-            return mapper
-        finally:
-            await client.close()
+    def run_once(instance: str, feed: list[Regions]) -> Mapper:
+        return asyncio.run(_map_and_stop(endpoint, tmp_path, instance, feed, snapshot_every=3))
 
-    asyncio.run(run_once("m1", msgs[:3]))  # snapshot 1, and its journal, empty
+    run_once("m1", msgs[:3])  # snapshot 1, and its journal, empty
     more = _regions("d1", 3, [box(-100, 0, -80, 10)], box(-150, -50, -50, 50))  # 200 m2 more
-    first = asyncio.run(run_once("m2", [*msgs[3:], more]))  # 3 records in journal 1, snapshot 2, 1 record
+    first = run_once("m2", [*msgs[3:], more])  # 3 records in journal 1, snapshot 2, 1 record
     assert sorted(p.name for p in state.iterdir()) == [
         "journal-000001.log", "journal-000002.log", "snapshot-000001.npz", "snapshot-000002.npz"
     ]  # fmt: skip
@@ -433,7 +438,7 @@ def test_a_snapshot_whose_arrays_pass_their_crc_but_have_the_wrong_shape_is_pass
     arrays[member] = damage(arrays[member])
     np.savez(path, **arrays)  # with the CRCs of what it holds now
     with caplog.at_level(logging.WARNING, logger="services.mapper.service"):
-        second = asyncio.run(run_once("m3", []))
+        second = run_once("m3", [])
     assert f"snapshot 2 unusable ({member} must be " in caplog.text
     assert second.counters.get("journal.repairs") == 1 and first.counters.get("journal.repairs") == 0
     assert second.counters.get("journal.snapshots_unusable") == 1  # until 2026-12-24 logged, not counted apart
@@ -481,26 +486,16 @@ def test_a_whole_journal_record_that_is_not_regions_is_skipped_and_the_rest_reco
     CRC inside the journal. Until 2026-12-24 it stopped the mapper at warm-up."""
     msgs = _frames()
 
-    async def run_once(instance: str, feed: list[Regions]) -> Mapper:
-        client = await Bus.open(peer_cfg(endpoint, first=True))
-        try:
-            progress = Collector(client, KEYS.progress_of(), Progress)
-            mapper = Mapper(_settings(tmp_path, snapshot_every=1000))  # no snapshot: every record in the journal
-            async with running(mapper, peer_cfg(endpoint, first=False, instance=instance)):
-                assert await client.wait_alive(["mapper"], timeout=10.0) == set()
-                await _publish(client, feed)
-                await progress.until(_all_done(feed))
-            return mapper
-        finally:
-            await client.close()
+    def run_once(instance: str, feed: list[Regions]) -> Mapper:  # no snapshot: every record in the journal
+        return asyncio.run(_map_and_stop(endpoint, tmp_path, instance, feed, snapshot_every=1000))
 
-    asyncio.run(run_once("m1", msgs[:3]))
+    run_once("m1", msgs[:3])
     journal = Journal(tmp_path / "state", fsync=False)
     assert len(journal.recover()[1]) == 3
     journal.append(msgpack.packb({"kind": "regions", "drone": "d1"}))  # whole, with its CRC; not a Regions
     journal.close()
     with caplog.at_level(logging.WARNING, logger="services.mapper.service"):
-        second = asyncio.run(run_once("m2", msgs[3:]))
+        second = run_once("m2", msgs[3:])
     assert "journal: record 4 after the snapshot is not a Regions message (" in caplog.text
     assert second.counters.get("journal.repairs") == 1
     m = second.maps["crowd"]
