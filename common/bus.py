@@ -32,7 +32,7 @@ import logging
 import re
 import time
 from collections.abc import Awaitable, Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -147,11 +147,14 @@ class Qos(enum.Enum):
 
 @dataclass(frozen=True)
 class Delivery:
-    """One sample as handed to asyncio: key, payload bytes, wall-clock arrival (ns)."""
+    """One sample as handed to asyncio: key, payload bytes, wall-clock arrival (ns, for records and
+    latencies), and the monotonic clock's arrival (ns, made with the Delivery: for what compares
+    arrivals with moments of this process, which a step of the wall clock must not reorder)."""
 
     key: str
     payload: bytes
     arrive_ns: int
+    arrive_mono_ns: int = field(default_factory=time.monotonic_ns, compare=False)
 
 
 class Intake:
@@ -366,7 +369,7 @@ class Intake:
         ``on_refused``."""
         if self._on_refused is None:
             return None
-        return Delivery(item.key, item.payload[:HEADER_BYTES], item.arrive_ns)
+        return Delivery(item.key, item.payload[:HEADER_BYTES], item.arrive_ns, item.arrive_mono_ns)
 
     def refused(self, notice: Delivery) -> None:
         """An item was refused, ``notice`` (:meth:`notice_of`) standing for it (on the event loop's

@@ -181,7 +181,7 @@ class DroneShare:
         self._kept = kept
         self.unclaimed: dict[str, collections.OrderedDict[Pos, None]] = collections.defaultdict(collections.OrderedDict)
         # per stream: the inputs this instance took and has not finished; and of those it finished,
-        # the newest ``kept``, with when it finished each (wall clock, as a Delivery's arrival): a
+        # the newest ``kept``, with when it finished each (the monotonic clock, as a Delivery's arrive_mono_ns): a
         # copy that arrived before then came while this instance held the input (:meth:`_copy_of_held`)
         self.holding: dict[str, set[Pos]] = collections.defaultdict(set)
         self.held_until: dict[str, collections.OrderedDict[Pos, int]] = collections.defaultdict(collections.OrderedDict)
@@ -301,7 +301,7 @@ class DroneShare:
         self.drone_of_stream[stream] = drone
         self._streams_of[drone].add(stream)
         pos = (stamp_ns, seq)
-        if self._copy_of_held(stream, pos, item.arrive_ns):
+        if self._copy_of_held(stream, pos, item.arrive_mono_ns):
             self.handed.get(stream, set()).discard(pos)  # (a parked copy handed over: nothing to wait for)
             self.counters.inc(f"{self.name}.copies")
             return False
@@ -310,14 +310,16 @@ class DroneShare:
         self.holding[stream].add(pos)
         return True
 
-    def _copy_of_held(self, stream: str, pos: Pos, arrive_ns: int) -> bool:
-        """Whether an input ``pos`` of ``stream`` that arrived at ``arrive_ns`` is a copy of one this
-        instance holds: took and has not finished, or finished after that copy arrived."""
+    def _copy_of_held(self, stream: str, pos: Pos, arrive_mono_ns: int) -> bool:
+        """Whether an input ``pos`` of ``stream`` that arrived at ``arrive_mono_ns`` (the monotonic
+        clock's) is a copy of one this instance holds: took and has not finished, or finished after
+        that copy arrived (until 2026-12-24 compared on the wall clock, which a step back between the
+        copy's arrival and the finish reordered: the copy was taken)."""
         if pos in self.holding.get(stream, ()):
             return True
         held = self.held_until.get(stream)
         finished_ns = held.get(pos) if held is not None else None
-        return finished_ns is not None and arrive_ns <= finished_ns
+        return finished_ns is not None and arrive_mono_ns <= finished_ns
 
     def _accept(self, stream: str, drone: str, pos: Pos, item: Delivery) -> bool:
         """:meth:`accept` of an input that is not a copy of one this instance holds."""
@@ -417,7 +419,7 @@ class DroneShare:
                 self.holding[stream].discard(pos)
                 held = self.held_until[stream]
                 held.pop(pos, None)  # (re)inserted last: the newest
-                held[pos] = time.time_ns()
+                held[pos] = time.monotonic_ns()
                 if len(held) > self._kept:
                     held.popitem(last=False)
         elif pos in self.mine_done.get(stream, ()):

@@ -100,8 +100,8 @@ def test_a_replayed_flight_with_the_same_numbers_is_processed_again() -> None:
     assert share.accept("d0", "d0", 0, _ns(0), _item("d0", 0))
 
 
-def _arrived(drone: str, seq: int, arrive_ns: int) -> Delivery:
-    return Delivery(KEYS.frame(drone), seq.to_bytes(4, "big"), arrive_ns)
+def _arrived(drone: str, seq: int, arrive_mono_ns: int, arrive_ns: int = 0) -> Delivery:
+    return Delivery(KEYS.frame(drone), seq.to_bytes(4, "big"), arrive_ns, arrive_mono_ns)
 
 
 @pytest.mark.parametrize("enabled", [True, False])
@@ -114,16 +114,33 @@ def test_a_copy_of_an_input_this_instance_holds_is_dropped_and_one_after_it_fini
     same input arriving after it was finished (a flight replayed again) is taken. Alone or not
     sharing, the same. Until 2026-12-24 the copies were taken: processed twice."""
     share = DroneShare("analyzer", "b", enabled=enabled, buffer=8, counters=Counters(), name="frames")
-    now = time.time_ns()
+    now = time.monotonic_ns()
     assert share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, now))
     assert not share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, now + 1))  # held: not finished
-    queued = _arrived("d0", 0, time.time_ns())  # arrived while held (queued behind it)
+    queued = _arrived("d0", 0, time.monotonic_ns())  # arrived while held (queued behind it)
     share.finished("d0", 0, _ns(0), "b")
     assert not share.accept("d0", "d0", 0, _ns(0), queued)
     assert share.counters.get("frames.copies") == 2
-    assert share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, time.time_ns()))  # after it finished
+    assert share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, time.monotonic_ns()))  # after it finished
     assert share.accept("d0", "d0", 1, _ns(1), _arrived("d0", 1, now))  # another input: no copy
     assert share.counters.get("frames.copies") == 2
+
+
+def test_a_step_of_the_wall_clock_does_not_turn_a_copy_into_a_new_input_nor_the_reverse() -> None:
+    """The wall clock steps (a companion computer setting its clock from GPS or NTP after boot):
+    arrivals and finishes are compared on the monotonic clock. Until 2026-12-24 on the wall clock: a
+    copy that arrived, queued, an hour before the clock stepped back was taken, processed twice."""
+    share = DroneShare("analyzer", "b", enabled=False, buffer=8, counters=Counters(), name="frames")
+    wall = time.time_ns()
+    hour = 3600 * 10**9
+    assert share.accept("d0", "d0", 0, _ns(0), _arrived("d0", 0, time.monotonic_ns(), wall + hour))
+    queued = Delivery(KEYS.frame("d0"), (0).to_bytes(4, "big"), wall + hour)  # the wall clock an hour fast
+    share.finished("d0", 0, _ns(0), "b")  # and stepped back before the finish
+    assert not share.accept("d0", "d0", 0, _ns(0), queued)
+    assert share.counters.get("frames.copies") == 1
+    # the same input sent again after the finish, its wall arrival before it: a new input, taken
+    assert share.accept("d0", "d0", 0, _ns(0), Delivery(KEYS.frame("d0"), (0).to_bytes(4, "big"), wall - hour))
+    assert share.counters.get("frames.copies") == 1
 
 
 def test_a_copy_of_an_input_this_instance_refused_is_taken() -> None:
