@@ -378,7 +378,7 @@ def test_a_restarted_mapper_recovers_its_map_from_snapshot_and_journal(endpoint:
 
 
 async def _map_and_stop(endpoint: str, out: Path, instance: str, feed: list[Regions], snapshot_every: int) -> Mapper:
-    """A mapper on ``out`` that takes ``feed``, every record of it finished, and stops."""
+    """A mapper on ``out`` (its journal kept there) fed ``feed`` until it reported every frame, stopped."""
     client = await Bus.open(peer_cfg(endpoint, first=True))
     try:
         progress = Collector(client, KEYS.progress_of(), Progress)
@@ -386,7 +386,7 @@ async def _map_and_stop(endpoint: str, out: Path, instance: str, feed: list[Regi
         async with running(mapper, peer_cfg(endpoint, first=False, instance=instance)):
             assert await client.wait_alive(["mapper"], timeout=10.0) == set()
             await _publish(client, feed)
-            await progress.until(_all_done(feed))
+            await progress.until(lambda got: len(got) == len(feed))
         return mapper
     finally:
         await client.close()

@@ -30,6 +30,7 @@ from .test_mapper import (
     _all_done,
     _complete,
     _frames,
+    _map_and_stop,
     _publish,
     _regions,
     _settings,
@@ -42,21 +43,6 @@ def _flight(start_ns: int, crowd: Polygon, view: Polygon) -> list[Regions]:
     """Three frames of drone d1, numbered from 0, stamped from ``start_ns``."""
     return [dataclasses.replace(_regions("d1", seq, [crowd], view), stamp_ns=start_ns + seq * 100_000_000)
             for seq in range(3)]  # fmt: skip
-
-
-async def _run_once(endpoint: str, tmp_path: Path, instance: str, feed: list[Regions], snapshot_every: int) -> Mapper:
-    """A mapper over ``tmp_path`` (its journal kept there) fed ``feed`` until it reported every frame."""
-    client = await Bus.open(peer_cfg(endpoint, first=True))
-    try:
-        progress = Collector(client, KEYS.progress_of(), Progress)
-        mapper = Mapper(_settings(tmp_path, snapshot_every=snapshot_every))
-        async with running(mapper, peer_cfg(endpoint, first=False, instance=instance)):
-            assert await client.wait_alive(["mapper"], timeout=10.0) == set()
-            await _publish(client, feed)
-            await progress.until(lambda got: len(got) == len(feed))
-        return mapper
-    finally:
-        await client.close()
 
 
 def test_a_frame_sent_twice_is_fused_once_also_after_a_restart(endpoint: str, tmp_path: Path) -> None:
@@ -147,7 +133,7 @@ def test_which_frames_were_applied_survives_a_snapshot_and_journal_recovery(endp
     flights = [_flight(T0 + k * HOUR_NS, crowd, view) for k, (crowd, view) in
                enumerate([(CROWD_D1, VIEW_D1), (CROWD_D2, VIEW_D2), (CROWD_D1, VIEW_D1)])]  # fmt: skip
 
-    first = asyncio.run(_run_once(endpoint, tmp_path, "m1", flights[0] + flights[1], 4))
+    first = asyncio.run(_map_and_stop(endpoint, tmp_path, "m1", flights[0] + flights[1], 4))
     assert first.counters.get("regions.accepted") == 6
     # 4 frames in the snapshot, 2 in the journal after it
     assert sorted(p.name for p in (tmp_path / "state").iterdir()) == [
@@ -155,7 +141,7 @@ def test_which_frames_were_applied_survives_a_snapshot_and_journal_recovery(endp
     ]  # fmt: skip
     assert len(list(first.journal)) == 2
     # both flights again, then a third one of the same seqs: only the third is new
-    second = asyncio.run(_run_once(endpoint, tmp_path, "m2", flights[0] + flights[1] + flights[2], 4))
+    second = asyncio.run(_map_and_stop(endpoint, tmp_path, "m2", flights[0] + flights[1] + flights[2], 4))
     assert second.counters.get("regions.duplicates") == 6 and second.counters.get("regions.accepted") == 3
     assert {d: v[0] for d, v in second.maps["crowd"].sources.items()} == {"d1": 9}
 
@@ -166,7 +152,7 @@ def test_a_snapshot_of_seqs_without_stamps_still_dedups_as_it_did(endpoint: str,
     first, second = _flight(T0, CROWD_D1, VIEW_D1), _flight(T0 + HOUR_NS, CROWD_D2, VIEW_D2)
     later = dataclasses.replace(_regions("d1", 3, [CROWD_D2], VIEW_D2), stamp_ns=T0 + HOUR_NS + 300_000_000)
 
-    asyncio.run(_run_once(endpoint, tmp_path, "m1", first, 3))  # 3 frames: one snapshot, an empty journal after it
+    asyncio.run(_map_and_stop(endpoint, tmp_path, "m1", first, 3))  # 3 frames: one snapshot, an empty journal after it
     path = tmp_path / "state" / "snapshot-000001.npz"
     with np.load(path, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
@@ -174,7 +160,7 @@ def test_a_snapshot_of_seqs_without_stamps_still_dedups_as_it_did(endpoint: str,
     arrays["seen/d1/crowd"] = np.fromiter(sorted(int(q) for q in frames[:, 0]), np.int64)  # the old layout
     np.savez(path, **arrays)
 
-    mapper = asyncio.run(_run_once(endpoint, tmp_path, "m2", first + second + [later], 1))
+    mapper = asyncio.run(_map_and_stop(endpoint, tmp_path, "m2", first + second + [later], 1))
     assert mapper.counters.get("regions.duplicates") == 6 and mapper.counters.get("regions.accepted") == 1
     assert {d: v[0] for d, v in mapper.maps["crowd"].sources.items()} == {"d1": 4}
     with np.load(tmp_path / "state" / "snapshot-000002.npz", allow_pickle=False) as z:
