@@ -25,7 +25,11 @@ stage's Progress records, so it knows the newest input of each stream some insta
   as unclaimed, below) or dropped (live: nothing sends it again), where it tells none of those of a
   drone it still owns (its heir's floor is below them: it takes them from its buffer). Until
   2026-12-24 it told none: the winner's floor covered them, nobody finished them, and the lossless
-  replay waited ``idle_timeout_s`` for them and failed.
+  replay waited ``idle_timeout_s`` for them and failed. One that is killed (or cancelled mid-batch)
+  tells nothing: the winner keeps what it had parked below its floor that no instance finished
+  (``owed``, with the instances that may have taken each), drops each as its record comes, and
+  takes those left once the tokens of all that may have taken them are gone (``taken_owed``).
+  Until 2026-12-24 it dropped them at the handover, and they were lost.
 - **Refused**: a lossless stage's full intake refuses an input (a Progress record ``refused``,
   :mod:`services.refused`), and the lossless replay sends it again later, so the instance taking a
   stream may take and finish inputs newer than one it refused (a smaller frame fitted in its
@@ -208,6 +212,13 @@ class DroneShare:
         # per stream that became this instance's: the newest input another one may have taken;
         # an input up to it that reaches the service afterwards is not processed again
         self.floor: dict[str, Pos] = {}
+        # per stream that became this instance's: the inputs it had parked below the floor that no
+        # instance finished, each with the live instances that may have taken it (their views'
+        # newest taken is at or past it), the newest ``buffer``: if every one of those goes
+        # without a record of it, nobody will finish it, and this instance takes it (:meth:`_take_owed`)
+        self.owed: dict[str, collections.OrderedDict[Pos, tuple[Delivery, set[str]]]] = collections.defaultdict(
+            collections.OrderedDict
+        )
         self._reinject: Callable[[Delivery], None] = lambda d: None
         self._publish: Callable[[ShareView], None] = lambda v: None
         self._held_logged = -1
@@ -429,6 +440,8 @@ class DroneShare:
         self.recent[stream].append(pos)
         if (unclaimed := self.unclaimed.get(stream)) is not None:
             unclaimed.pop(pos, None)
+        if (owed := self.owed.get(stream)) is not None:
+            owed.pop(pos, None)
 
     def refused(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
         """A Progress record ``refused``: ``instance``'s full intake refused input ``seq``, stamped
@@ -445,6 +458,9 @@ class DroneShare:
         self._streams_of[drone].add(stream)
         if pos in self.recent.get(stream, ()):  # a copy of an input finished (sent again meanwhile)
             return
+        owed = self.owed.get(stream)
+        if owed is not None and pos in owed and instance in owed[pos][1]:
+            del owed[pos]  # its taker refused it: the copy sent again is taken as unclaimed
         if not self._taking(instance, drone):
             return
         unclaimed = self.unclaimed[stream]
@@ -491,6 +507,7 @@ class DroneShare:
             self.unclaimed.pop(stream, None)
             self.holding.pop(stream, None)
             self.held_until.pop(stream, None)
+            self.owed.pop(stream, None)
             self.handed.pop(stream, None)
             self.drone_of_stream.pop(stream, None)
             self.taken.pop(stream, None)
@@ -514,9 +531,61 @@ class DroneShare:
     def _untaken(self, stream: str) -> list[_Parked]:
         """The inputs parked of ``stream`` (all of them go) that no other instance took: newer than
         :meth:`_taken_elsewhere`, or refused by the one taking it (nobody took it)."""
+        return self._split(stream)[0]
+
+    def _split(self, stream: str) -> tuple[list[_Parked], list[_Parked]]:
+        """The inputs parked of ``stream`` (all of them go): those :meth:`_untaken` names, and of
+        the rest those that no instance finished (another live one took them, and may not finish them)."""
         last = self._taken_elsewhere(stream)
         unclaimed = self.unclaimed.get(stream, collections.OrderedDict())
-        return [p for p in self._unpark_all(stream) if p.pos > last or p.pos in unclaimed]
+        done, recent = self.done.get(stream, NONE), self.recent.get(stream, ())
+        untaken, unfinished = [], []
+        for p in self._unpark_all(stream):
+            if p.pos > last or p.pos in unclaimed:
+                untaken.append(p)
+            elif p.pos > done and p.pos not in recent:
+                unfinished.append(p)
+        return untaken, unfinished
+
+    def _owe(self, stream: str, unfinished: list[_Parked]) -> None:
+        """Keep ``unfinished`` (:meth:`_split`) with the live instances that may have taken each."""
+        live = self.assignment.live
+        owed = self.owed[stream]
+        for p in unfinished:
+            takers = {
+                i for i, v in self.views.items() if i in live and i != self.me and v.taken.get(stream, NONE) >= p.pos
+            }
+            if takers:
+                owed[p.pos] = (p.item, takers)
+                owed.move_to_end(p.pos)
+        while len(owed) > self.buffer:
+            owed.popitem(last=False)
+
+    def _take_owed(self, gone: str) -> None:
+        """Instance ``gone``'s token went: of the inputs owed to this one (:attr:`owed`), those that
+        no live instance may have taken any more are nobody's: this one takes each (unclaimed, so
+        below its floor too) where the stream is still its own, counted ``<name>.taken_owed``. Until
+        2026-12-24 they were dropped at the handover: an instance killed after giving its drones up
+        in a join left its unfinished inputs to nobody, and the lossless replay waited
+        ``idle_timeout_s`` for them and failed."""
+        for stream, owed in list(self.owed.items()):
+            free: list[tuple[Pos, Delivery]] = []
+            for pos, (item, takers) in list(owed.items()):
+                takers.discard(gone)
+                if not takers & self.assignment.live:
+                    del owed[pos]
+                    free.append((pos, item))
+            if not owed:
+                del self.owed[stream]
+            if not free or not self._active(stream):
+                continue
+            for pos, item in free:
+                self.unclaimed[stream][pos] = None
+                self.handed[stream].add(pos)
+                self._reinject(item)
+            self.counters.inc(f"{self.name}.taken_owed", len(free))
+            log.info("%s: %s went without finishing %d inputs of %s it took: taken here", self.me, gone, len(free),
+                     stream)  # fmt: skip
 
     def _changing(self, change: Callable[[], bool]) -> bool:
         """Apply ``change`` (true if what this instance sees changed); hand the parked inputs of
@@ -531,7 +600,9 @@ class DroneShare:
             self._streams_of[self._drone_of(stream)].add(stream)  # (forget drops its floor)
             if not self.parked.get(stream):
                 continue
-            taken = [(p.pos, p.item) for p in self._untaken(stream)]
+            untaken, unfinished = self._split(stream)
+            self._owe(stream, unfinished)
+            taken = [(p.pos, p.item) for p in untaken]
             for pos, item in taken:
                 self.handed[stream].add(pos)
                 self._reinject(item)
@@ -555,6 +626,8 @@ class DroneShare:
 
         if self._changing(change):
             self._publish_view()
+        if not alive:
+            self._take_owed(inst)
 
     def _on_view(self, item: Delivery) -> None:
         try:
