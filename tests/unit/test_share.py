@@ -717,3 +717,40 @@ def test_an_input_parked_twice_is_handed_over_once() -> None:
     share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
     assert _of(taken) == [1, 2] and share.counters.get("frames.handed_over") == 2
     assert all(share.accept(drone, drone, s, _ns(s), t) for s, t in zip((1, 2), taken, strict=True))
+
+
+def test_a_newcomer_takes_what_the_old_owner_took_below_its_floor_once_that_goes_without_finishing_it() -> None:
+    """b wins the drone from a in a join; a's view says it took up to 2, so b hands over 3 and keeps
+    0-2 for a (``owed``). a finishes 0 and refuses 1 (its copy sent again is b's, as unclaimed); then
+    a is killed, its token goes without a record of 2: b takes 2 from what it parked. Until
+    2026-12-24 b dropped 0-2 at the handover, and 2 was lost."""
+    share, taken, bus = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    for seq in range(4):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share._on_view(_view("a", ["a", "b"], {drone: 2}))
+    assert _of(taken) == [3] and share.accept(drone, drone, 3, _ns(3), taken[0])
+    assert sorted(p[1] for p in share.owed[drone]) == [0, 1, 2]
+    share.finished(drone, 0, _ns(0), "a")
+    share.refused(drone, 1, _ns(1), "a")
+    assert sorted(p[1] for p in share.owed[drone]) == [2]
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert _of(taken) == [3, 2] and share.accept(drone, drone, 2, _ns(2), taken[1])
+    assert share.accept(drone, drone, 1, _ns(1), _item(drone, 1))  # the refused one's copy, sent again
+    assert share.counters.get("frames.taken_owed") == 1 and not share.owed
+
+
+def test_what_an_old_owner_took_is_not_taken_while_another_that_may_have_taken_it_lives() -> None:
+    """c wins the drone in a join with a and b live, both of whose views say they took up to 1 (a
+    rolling handover): when a goes, 0 and 1 stay owed to b; when b goes too, c takes them."""
+    share, taken, bus = _share("c", ["a", "b"])
+    drone = next(f"d{i}" for i in range(1000) if owner(f"d{i}", ["a", "b", "c"]) == "c")
+    for seq in range(2):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share._on_view(_view("a", ["a", "b", "c"], {drone: 1}))
+    share._on_view(_view("b", ["a", "b", "c"], {drone: 1}))
+    assert taken == [] and len(share.owed[drone]) == 2
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert taken == [] and len(share.owed[drone]) == 2
+    share._on_alive(bus, KEYS.alive("analyzer", "b"), False)
+    assert _of(taken) == [0, 1] and share.counters.get("frames.taken_owed") == 2
