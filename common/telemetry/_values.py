@@ -97,6 +97,18 @@ def check_column(field: str, values: ArrayLike, *, path: Path, shown: str, lines
         )
 
 
+def check_lat_lon_columns(lat: ArrayLike, lon: ArrayLike, *, path: Path, shown: str) -> None:
+    """:func:`check_lat_lon` over the columns of a format without lines: the first sample out of
+    range is named (1-based), ``shown`` before the field (``vehicle_gps_position``)."""
+    for name, values, bound in (("latitude", lat, 90.0), ("longitude", lon, 180.0)):
+        v = np.asarray(values, dtype=np.float64)
+        bad = np.flatnonzero(np.abs(v) > bound)
+        if bad.size:
+            k = int(bad[0])
+            raise TelemetryParseError(path, None, f"sample {k + 1}: {shown} {name} {float(v[k])!r} is outside "
+                                                  f"[{-bound:g}, {bound:g}]")  # fmt: skip
+
+
 def check_stamp(ns: int, *, path: Path, line: int, name: str, shown: str) -> int:
     """An absolute time in ns since the epoch that fits ``stamp_ns`` (1970 to 2262), else an error."""
     if not 0 <= ns <= MAX_STAMP_NS:

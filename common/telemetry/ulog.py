@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from common.geodesy import HeightRef
 
 from ._attitude import quat_ned_to_ypr
-from ._values import check_column
+from ._values import check_column, check_lat_lon_columns
 from .errors import EmptyFileError, TelemetryParseError
 from .sync import t_video_from_start
 from .track import NO_STAMP, Clock, TelemetryFormat, Track, make_track
@@ -119,6 +119,7 @@ def parse_ulog(data: bytes, path: Path, video_start_ns: int | None = None) -> Tr
     if fix is not None:
         no_fix |= fix.astype(np.int64) < 2
     lat, lon = np.where(no_fix, np.nan, lat), np.where(no_fix, np.nan, lon)
+    check_lat_lon_columns(lat, lon, path=path, shown=gps_name)  # until 2026-12-24 a latitude of 200 was read
     ell_mm, ell_m = _field(gps, "alt_ellipsoid"), _field(gps, "altitude_ellipsoid_m")
     if ell_mm is not None and np.any(ell_mm != 0):
         alt, ref = ell_mm.astype(np.float64) / 1000.0, HeightRef.ELLIPSOID

@@ -454,21 +454,29 @@ def test_a_height_out_of_range_in_a_real_airsim_log_names_its_line(tmp_path: Pat
     assert got == "airsim_rec.txt line 10: -POS_Z 200000.0 is outside [-10000, 100000] m"
 
 
-def test_a_height_out_of_range_in_a_real_ulog_names_its_sample(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("alt_ellipsoid", 2_000_000_000, "vehicle_gps_position altitude 2000000.0 is outside [-1000, 100000] m"),  # mm
+        ("lat", 2_000_000_000, "vehicle_gps_position latitude 200.0 is outside [-90, 90]"),  # 1e-7 degrees
+        ("lon", -2_000_000_000, "vehicle_gps_position longitude -200.0 is outside [-180, 180]"),
+    ],
+)
+def test_a_value_out_of_range_in_a_real_ulog_names_its_sample(
+    tmp_path: Path, field: str, value: int, message: str
+) -> None:
+    """Until 2026-12-24 each was read (a latitude of 200 degrees, a height of 2000 km)."""
     from pyulog import ULog
 
     gps = ULog(str(REAL / "px4_ulog" / "sample_log_small.ulg"), ["vehicle_gps_position"]).data_list[0].data
-    k = 10  # a sample with a fix: its alt_ellipsoid (mm) set to 2000 km in the raw message
+    k = 10  # a sample with a fix: its field set to ``value`` in the raw message
     at = _ULOG.index(int(gps["timestamp"][k]).to_bytes(8, "little"))
-    old = int(gps["alt_ellipsoid"][k]).to_bytes(4, "little", signed=True)
-    field = _ULOG.index(old, at, at + 120)
+    old = int(gps[field][k]).to_bytes(4, "little", signed=True)
+    where = _ULOG.index(old, at, at + 120)
     data = bytearray(_ULOG)
-    data[field : field + 4] = (2_000_000_000).to_bytes(4, "little", signed=True)
+    data[where : where + 4] = value.to_bytes(4, "little", signed=True)
     p = tmp_path / "log.ulg"
     p.write_bytes(bytes(data))
     with pytest.raises(TelemetryError) as err:
         read_track(p)
-    assert (
-        str(err.value)
-        == f"log.ulg: sample {k + 1}: vehicle_gps_position altitude 2000000.0 is outside [-1000, 100000] m"
-    )
+    assert str(err.value) == f"log.ulg: sample {k + 1}: {message}"
