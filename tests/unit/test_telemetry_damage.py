@@ -3,16 +3,20 @@ cut, spliced and sprinkled with garbage at random places, and files of no suppor
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from common.messages import encode
 from common.telemetry import FormatDetectionError, TelemetryError, Track, read_track, write_generic_csv
+from services.sources.replay import telemetry_messages
 from tests.conftest import SHARED
 
 REAL = SHARED / "realdata"
+VIDEO_START_NS = 1_700_000_000 * 10**9  # a video of 2023, for samples on its clock only
 OURS = Path(__file__).resolve().parent.parent / "data" / "telemetry"
 TEXT_SAMPLES = [
     REAL / "dji_srt" / "air2s.srt",
@@ -50,6 +54,8 @@ def damaged(draw: st.DrawFn, data: bytes) -> bytes:
 
 
 def _read_or_refuse(path: Path) -> None:
+    """Read cleanly, and every sample read can be sent (its messages encode: until 2026-12-24 a
+    height of 1e300 m or a latitude of 200 was read), or refused with one line."""
     try:
         t = read_track(path)
     except TelemetryError as err:
@@ -57,6 +63,8 @@ def _read_or_refuse(path: Path) -> None:
         assert "\n" not in msg and msg, msg
         return
     assert isinstance(t, Track) and len(t) > 0
+    for _, _, m in telemetry_messages(t, "d1", VIDEO_START_NS):
+        encode(m)
 
 
 @pytest.mark.parametrize("name", sorted(_DATA))
@@ -480,3 +488,34 @@ def test_a_value_out_of_range_in_a_real_ulog_names_its_sample(
     with pytest.raises(TelemetryError) as err:
         read_track(p)
     assert str(err.value) == f"log.ulg: sample {k + 1}: {message}"
+
+
+@functools.cache
+def _ulog_fields() -> list[tuple[int, str, int]]:
+    """(sample, field, byte offset in the file) of the 4-byte GPS fields of every sample of the real ULog."""
+    from pyulog import ULog
+
+    gps = ULog(str(REAL / "px4_ulog" / "sample_log_small.ulg"), ["vehicle_gps_position"]).data_list[0].data
+    out = []
+    for k in range(len(gps["timestamp"])):
+        at = _ULOG.index(int(gps["timestamp"][k]).to_bytes(8, "little"))
+        for field in ("lat", "lon", "alt", "alt_ellipsoid"):
+            out.append((k, field, _ULOG.index(int(gps[field][k]).to_bytes(4, "little", signed=True), at, at + 120)))
+    return out
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_a_real_ulog_with_any_values_in_its_gps_fields_is_read_or_refused_cleanly(
+    data: st.DataObject, tmp_path: Path
+) -> None:
+    """Not random bytes (which mostly break the framing): whole values, any int32, in the positions
+    and heights of a few samples; what is read can be sent."""
+    fields = _ulog_fields()
+    out = bytearray(_ULOG)
+    for _ in range(data.draw(st.integers(1, 4))):
+        _, _, at = data.draw(st.sampled_from(fields))
+        out[at : at + 4] = data.draw(st.integers(-(2**31), 2**31 - 1)).to_bytes(4, "little", signed=True)
+    p = tmp_path / "v.ulg"
+    p.write_bytes(bytes(out))
+    _read_or_refuse(p)
