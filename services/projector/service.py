@@ -364,7 +364,10 @@ class Projector:
                 self.counters.inc("heatmaps.refused.stopping")  # its owner takes the copy sent again
                 last = p.item
             else:  # not reported: its record would tell the heir it is done
-                self.counters.inc("heatmaps.dropped.stopping")  # the heir takes it from its buffer
+                # the heir takes it from its buffer: above its floor (a drone this instance owns), or
+                # below it (the winner of a join, told nothing: it keeps it ``owed`` and takes it as
+                # this instance's token goes, services.share)
+                self.counters.inc("heatmaps.dropped.stopping")
         if last is not None:
             notify_room(ctx, "projector", self.drones, last)
 
