@@ -28,7 +28,8 @@ stage's Progress records, so it knows the newest input of each stream some insta
   replay waited ``idle_timeout_s`` for them and failed. One that is killed (or cancelled mid-batch)
   tells nothing: the winner keeps what it had parked below its floor that no instance finished
   (``owed``, with the instances that may have taken each), drops each as its record comes, and
-  takes those left once the tokens of all that may have taken them are gone (``taken_owed``).
+  takes those left once the tokens of all that may have taken them are gone (``taken_owed``;
+  ``max_bytes`` of them, as of what it parks).
   Until 2026-12-24 it dropped them at the handover, and they were lost.
 - **Refused**: a lossless stage's full intake refuses an input (a Progress record ``refused``,
   :mod:`services.refused`), and the lossless replay sends it again later, so the instance taking a
@@ -215,10 +216,12 @@ class DroneShare:
         # per stream that became this instance's: the inputs it had parked below the floor that no
         # instance finished, each with the live instances that may have taken it (their views'
         # newest taken is at or past it), the newest ``buffer``: if every one of those goes
-        # without a record of it, nobody will finish it, and this instance takes it (:meth:`_take_owed`)
+        # without a record of it, nobody will finish it, and this instance takes it (:meth:`_take_owed`);
+        # ``max_bytes`` of payload over every stream, as what is parked (past it: ``owed_dropped.budget``)
         self.owed: dict[str, collections.OrderedDict[Pos, tuple[Delivery, set[str]]]] = collections.defaultdict(
             collections.OrderedDict
         )
+        self.owed_bytes = 0
         self._reinject: Callable[[Delivery], None] = lambda d: None
         self._publish: Callable[[ShareView], None] = lambda v: None
         self._held_logged = -1
@@ -440,8 +443,7 @@ class DroneShare:
         self.recent[stream].append(pos)
         if (unclaimed := self.unclaimed.get(stream)) is not None:
             unclaimed.pop(pos, None)
-        if (owed := self.owed.get(stream)) is not None:
-            owed.pop(pos, None)
+        self._unowe(stream, pos)
 
     def refused(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
         """A Progress record ``refused``: ``instance``'s full intake refused input ``seq``, stamped
@@ -460,7 +462,7 @@ class DroneShare:
             return
         owed = self.owed.get(stream)
         if owed is not None and pos in owed and instance in owed[pos][1]:
-            del owed[pos]  # its taker refused it: the copy sent again is taken as unclaimed
+            self._unowe(stream, pos)  # its taker refused it: the copy sent again is taken as unclaimed
         if not self._taking(instance, drone):
             return
         unclaimed = self.unclaimed[stream]
@@ -507,7 +509,8 @@ class DroneShare:
             self.unclaimed.pop(stream, None)
             self.holding.pop(stream, None)
             self.held_until.pop(stream, None)
-            self.owed.pop(stream, None)
+            for pos in list(self.owed.get(stream, ())):
+                self._unowe(stream, pos)
             self.handed.pop(stream, None)
             self.drone_of_stream.pop(stream, None)
             self.taken.pop(stream, None)
@@ -550,16 +553,31 @@ class DroneShare:
     def _owe(self, stream: str, unfinished: list[_Parked]) -> None:
         """Keep ``unfinished`` (:meth:`_split`) with the live instances that may have taken each."""
         live = self.assignment.live
-        owed = self.owed[stream]
         for p in unfinished:
             takers = {
                 i for i, v in self.views.items() if i in live and i != self.me and v.taken.get(stream, NONE) >= p.pos
             }
-            if takers:
-                owed[p.pos] = (p.item, takers)
-                owed.move_to_end(p.pos)
-        while len(owed) > self.buffer:
-            owed.popitem(last=False)
+            if not takers:
+                continue
+            self._unowe(stream, p.pos)
+            if self.owed_bytes + len(p.item.payload) > self.max_bytes:
+                self.counters.inc(f"{self.name}.owed_dropped.budget")
+                continue
+            self.owed[stream][p.pos] = (p.item, takers)
+            self.owed_bytes += len(p.item.payload)
+        while len(self.owed.get(stream, ())) > self.buffer:
+            self._unowe(stream, next(iter(self.owed[stream])))
+
+    def _unowe(self, stream: str, pos: Pos) -> Delivery | None:
+        """Drop input ``pos`` of ``stream`` from :attr:`owed`; its Delivery, if it was there."""
+        owed = self.owed.get(stream)
+        got = owed.pop(pos, None) if owed is not None else None
+        if owed is not None and not owed:
+            del self.owed[stream]
+        if got is None:
+            return None
+        self.owed_bytes -= len(got[0].payload)
+        return got[0]
 
     def _take_owed(self, gone: str) -> None:
         """Instance ``gone``'s token went: of the inputs owed to this one (:attr:`owed`), those that
@@ -573,10 +591,8 @@ class DroneShare:
             for pos, (item, takers) in list(owed.items()):
                 takers.discard(gone)
                 if not takers & self.assignment.live:
-                    del owed[pos]
+                    self._unowe(stream, pos)
                     free.append((pos, item))
-            if not owed:
-                del self.owed[stream]
             if not free or not self._active(stream):
                 continue
             for pos, item in free:
@@ -669,4 +685,4 @@ class DroneShare:
 
     def stats(self) -> dict[str, Any]:
         return {"live_instances": sorted(self.assignment.live), "cleared": self.cleared() if self.enabled else True,
-                "parked_bytes": self.parked_bytes}  # fmt: skip
+                "parked_bytes": self.parked_bytes, "owed_bytes": self.owed_bytes}  # fmt: skip

@@ -754,3 +754,32 @@ def test_what_an_old_owner_took_is_not_taken_while_another_that_may_have_taken_i
     assert taken == [] and len(share.owed[drone]) == 2
     share._on_alive(bus, KEYS.alive("analyzer", "b"), False)
     assert _of(taken) == [0, 1] and share.counters.get("frames.taken_owed") == 2
+
+
+def test_what_is_owed_to_an_old_owner_is_bounded_by_the_parked_bytes_budget_and_leaves_nothing_counted() -> None:
+    """The inputs kept for an old owner (``owed``) leave the parked bytes; they have a budget of
+    their own, ``max_bytes``: past it one is not kept (``owed_dropped.budget``), and the bytes
+    counted go back to 0 as each is finished, taken or forgotten."""
+    share, taken, bus = _share("b", ["a"], max_bytes=1000)
+    drone = _drone_of("b", "a")
+    for seq in range(4):
+        assert not share.accept(drone, drone, seq, _ns(seq), _sized(drone, seq, 300))
+    share._on_view(_view("a", ["a", "b"], {drone: 3}))  # a took all four: 900 of their 1,200 bytes kept
+    assert sorted(p[1] for p in share.owed[drone]) == [0, 1, 2] and share.owed_bytes == 900
+    assert share.counters.get("frames.owed_dropped.budget") == 1 and share.parked_bytes == 0
+    share.finished(drone, 0, _ns(0), "a")
+    assert share.owed_bytes == 600 and share.stats()["owed_bytes"] == 600
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert [int.from_bytes(t.payload[:4], "big") for t in taken] == [1, 2] and share.owed_bytes == 0
+    assert not share.owed
+
+
+def test_a_drone_forgotten_drops_what_was_owed_of_it() -> None:
+    share, taken, _ = _share("b", ["a"], max_bytes=1000)
+    drone = _drone_of("b", "a")
+    for seq in range(2):
+        assert not share.accept(drone, drone, seq, _ns(seq), _sized(drone, seq, 300))
+    share._on_view(_view("a", ["a", "b"], {drone: 1}))
+    assert share.owed_bytes == 600
+    share.forget(drone)
+    assert share.owed_bytes == 0 and not share.owed and taken == []
