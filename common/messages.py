@@ -548,7 +548,9 @@ class ShareView(Message):
     process (it finishes those up to it itself); inputs are ordered by stamp, then seq, so that a
     numbering that starts again from 0 after a drone's restart comes after the first. An instance
     that wins a drone starts on it once every other live instance's view names it, after the
-    newest input they took."""
+    newest input they took. ``retaken_streams[i]``: input ``retaken[i]`` stamped ``retaken_ns[i]``
+    is one this instance refused (its full intake), then took when it came again, and has not
+    finished: the instance taking its stream over does not take it as unclaimed (nobody's)."""
 
     KIND: ClassVar[str] = "share"
     SPEC: ClassVar[dict[str, Checker]] = {
@@ -556,14 +558,21 @@ class ShareView(Message):
         "streams": _list_of(_text(200), "stream names", MAX_STREAMS),
         "taken": _list_of(_SEQ, "input numbers", MAX_STREAMS),
         "taken_ns": _list_of(_STAMP, "input stamps", MAX_STREAMS),
+        "retaken_streams": _list_of(_text(200), "stream names", MAX_STREAMS),
+        "retaken": _list_of(_SEQ, "input numbers", MAX_STREAMS),
+        "retaken_ns": _list_of(_STAMP, "input stamps", MAX_STREAMS),
     }  # fmt: skip
-    # before 2026-12-24 a view had no stamps: ``taken_ns`` empty, whatever ``streams`` names
-    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"taken_ns"})
+    # before 2026-12-24 a view had no stamps: ``taken_ns`` empty, whatever ``streams`` names; nor
+    # the inputs taken again (``retaken*``: empty)
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"taken_ns", "retaken_streams", "retaken", "retaken_ns"})
     instance: str
     live: tuple[str, ...]
     streams: tuple[str, ...] = ()
     taken: tuple[int, ...] = ()
     taken_ns: tuple[int, ...] = ()
+    retaken_streams: tuple[str, ...] = ()
+    retaken: tuple[int, ...] = ()
+    retaken_ns: tuple[int, ...] = ()
 
     def validate(self) -> None:
         if len(self.streams) != len(self.taken):
@@ -572,6 +581,10 @@ class ShareView(Message):
             raise _fail("taken_ns", len(self.taken_ns), f"needs one stamp per stream ({len(self.streams)})", "size")
         if self.instance not in self.live:
             raise _fail("live", list(self.live), f"must name the instance itself ({self.instance!r})", "range")
+        for name in ("retaken", "retaken_ns"):
+            if len(getattr(self, name)) != len(self.retaken_streams):
+                n = len(self.retaken_streams)
+                raise _fail(name, len(getattr(self, name)), f"needs one per retaken stream ({n})", "size")
 
 
 KINDS: dict[str, type[Message]] = {

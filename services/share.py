@@ -43,9 +43,11 @@ stage's Progress records, so it knows the newest input of each stream some insta
   owner dropped it (parked, or sent again: ``done_elsewhere``), no record came, and the lossless
   replay waited ``idle_timeout_s`` for it and failed. A refusal by another instance (each gets
   every input, and a busy one refuses those of drones it does not own, which their owner takes)
-  says nothing of the owner: a handover skips those inputs as ever. Left: an input its taker
-  refused, then took (the copy sent again) and had not finished when the stream changed hands is
-  taken by the new owner too, counted ``duplicates``.
+  says nothing of the owner: a handover skips those inputs as ever. An input its taker refused,
+  then took (the copy sent again) and has not finished is named in its views (``retaken``), so
+  that the instance taking the stream over does not take it as unclaimed too, whichever of the
+  view and the refusal it sees first (it keeps it ``owed``, below). Until 2026-12-24 it did: the
+  input was processed twice, counted ``duplicates``.
 
 - **Out of order**: a stage finishes the inputs of a stream in their order (the analyzer a batch's
   frames, the projector a drone's heatmaps, which wait for the telemetry after them), except an
@@ -147,10 +149,12 @@ class _Parked(NamedTuple):
 
 
 class _View(NamedTuple):
-    """Another instance's latest ShareView: whom it sees, and the newest input it took per stream."""
+    """Another instance's latest ShareView: whom it sees, the newest input it took per stream, and
+    the inputs it refused, then took again, and had not finished, per stream."""
 
     live: frozenset[str]
     taken: dict[str, Pos]
+    retaken: dict[str, frozenset[Pos]]
 
 
 MINE_KEPT = 4096  # at least this many of the inputs this instance finished are kept per stream
@@ -189,6 +193,10 @@ class DroneShare:
         # the newest ``kept``, with when it finished each (the monotonic clock, as a Delivery's arrive_mono_ns): a
         # copy that arrived before then came while this instance held the input (:meth:`_copy_of_held`)
         self.holding: dict[str, set[Pos]] = collections.defaultdict(set)
+        # per stream: the inputs this instance took as unclaimed (refused by the one taking them) and
+        # has not finished; its views name them, so that an instance taking the stream over does not
+        # take them as unclaimed too (until 2026-12-24 it did: processed twice, counted ``duplicates``)
+        self.retaken: dict[str, set[Pos]] = collections.defaultdict(set)
         self.held_until: dict[str, collections.OrderedDict[Pos, int]] = collections.defaultdict(collections.OrderedDict)
         # the newest ``buffer`` inputs per stream, ``max_bytes`` of payload over all of them: 16
         # frames of every drone not owned were bounded by the drones only (256 of them), 24 GiB of
@@ -349,6 +357,7 @@ class DroneShare:
             unclaimed = self.unclaimed.get(stream)
             if unclaimed is not None and pos in unclaimed:  # refused by the one taking it: nobody took it
                 del unclaimed[pos]  # taken now: a copy that comes again is this instance's
+                self.retaken[stream].add(pos)  # (its views say so, until it is finished)
             elif floor is not None and (
                 pos <= floor or (pos in self.recent[stream] and pos not in self.mine_done[stream])
             ):
@@ -443,6 +452,8 @@ class DroneShare:
         self.recent[stream].append(pos)
         if (unclaimed := self.unclaimed.get(stream)) is not None:
             unclaimed.pop(pos, None)
+        if (retaken := self.retaken.get(stream)) is not None:
+            retaken.discard(pos)
         self._unowe(stream, pos)
 
     def refused(self, stream: str, seq: int, stamp_ns: int, instance: str) -> None:
@@ -460,6 +471,8 @@ class DroneShare:
         self._streams_of[drone].add(stream)
         if pos in self.recent.get(stream, ()):  # a copy of an input finished (sent again meanwhile)
             return
+        if any(pos in v.retaken.get(stream, ()) for v in self.views.values()):
+            return  # a refusal older than the view of an instance that took the input again since
         owed = self.owed.get(stream)
         if owed is not None and pos in owed and instance in owed[pos][1]:
             self._unowe(stream, pos)  # its taker refused it: the copy sent again is taken as unclaimed
@@ -509,6 +522,7 @@ class DroneShare:
             self.unclaimed.pop(stream, None)
             self.holding.pop(stream, None)
             self.held_until.pop(stream, None)
+            self.retaken.pop(stream, None)
             for pos in list(self.owed.get(stream, ())):
                 self._unowe(stream, pos)
             self.handed.pop(stream, None)
@@ -662,8 +676,17 @@ class DroneShare:
                 taken = {s: (t, q) for s, t, q in zip(view.streams, view.taken_ns, view.taken, strict=True)}
             else:  # an instance of before 2026-12-24 (seqs only): during a rolling upgrade
                 taken = {s: self._position_of(s, q) for s, q in zip(view.streams, view.taken, strict=True)}
+            retaken: dict[str, set[Pos]] = collections.defaultdict(set)
+            for s, q, t in zip(view.retaken_streams, view.retaken, view.retaken_ns, strict=True):
+                retaken[s].add((t, q))
+            for s, poss in retaken.items():  # taken again by that instance: not nobody's any more
+                if (unclaimed := self.unclaimed.get(s)) is not None:
+                    for pos in poss:
+                        unclaimed.pop(pos, None)
             self.views.pop(view.instance, None)  # (re)inserted last: the newest
-            self.views[view.instance] = _View(frozenset(view.live), taken)
+            self.views[view.instance] = _View(
+                frozenset(view.live), taken, {s: frozenset(poss) for s, poss in retaken.items()}
+            )
             unseen = [i for i in self.views if i not in self.assignment.live]
             for inst in unseen[: max(len(unseen) - UNSEEN_VIEWS, 0)]:
                 del self.views[inst]
@@ -674,10 +697,14 @@ class DroneShare:
     def _publish_view(self) -> None:
         # the streams taken most recently first, as many as a view holds
         streams = list(reversed(self.taken))[:MAX_STREAMS]
+        # the inputs refused, then taken again and not finished, the newest first, as many as it holds
+        retaken = sorted(((pos, s) for s, poss in self.retaken.items() for pos in poss), reverse=True)[:MAX_STREAMS]
         try:
             view = ShareView(stamp_ns=time.time_ns(), instance=self.me, live=tuple(sorted(self.assignment.live)),
                              streams=tuple(streams), taken=tuple(self.taken[s][1] for s in streams),
-                             taken_ns=tuple(self.taken[s][0] for s in streams))  # fmt: skip
+                             taken_ns=tuple(self.taken[s][0] for s in streams),
+                             retaken_streams=tuple(s for _, s in retaken), retaken=tuple(p[1] for p, _ in retaken),
+                             retaken_ns=tuple(p[0] for p, _ in retaken))  # fmt: skip
             self._publish(view)
         except Exception as err:  # e.g. Zenoh's error at shutdown: a callback must not raise
             self.counters.inc(f"{self.name}.views_unsent")

@@ -152,11 +152,15 @@ def test_a_copy_of_an_input_this_instance_refused_is_taken() -> None:
     assert not share.counters.get("frames.copies")
 
 
-def _view(instance: str, live: list[str], taken: dict[str, int] | None = None, numbering: int = 0) -> Delivery:
+def _view(instance: str, live: list[str], taken: dict[str, int] | None = None, numbering: int = 0,
+          retaken: dict[str, list[int]] | None = None) -> Delivery:  # fmt: skip
     taken = taken or {}
     stamps = tuple(_ns(q, numbering) for q in taken.values())
+    again = [(s, q) for s, qs in (retaken or {}).items() for q in qs]
     view = ShareView(stamp_ns=1, instance=instance, live=tuple(live), streams=tuple(taken),
-                     taken=tuple(taken.values()), taken_ns=stamps)  # fmt: skip
+                     taken=tuple(taken.values()), taken_ns=stamps, retaken_streams=tuple(s for s, _ in again),
+                     retaken=tuple(q for _, q in again),
+                     retaken_ns=tuple(_ns(q, numbering) for _, q in again))  # fmt: skip
     return Delivery(KEYS.share("analyzer", instance), encode(view), 0)
 
 
@@ -783,3 +787,42 @@ def test_a_drone_forgotten_drops_what_was_owed_of_it() -> None:
     assert share.owed_bytes == 600
     share.forget(drone)
     assert share.owed_bytes == 0 and not share.owed and taken == []
+
+
+@pytest.mark.parametrize("view_first", [False, True])
+def test_an_input_the_old_owner_refused_then_took_again_is_not_taken_by_the_newcomer_too(view_first: bool) -> None:
+    """a refused 1 (its full intake), then took the copy sent again, and has not finished it when
+    b wins the drone: a's view names 1 taken again, so b does not take it as unclaimed (nobody's),
+    whichever of the view and a's refusal it sees first; it keeps it for a (owed). Until 2026-12-24
+    b took it too: processed twice, counted ``duplicates``."""
+    share, taken, _ = _share("b", ["a"])
+    drone = _drone_of("b", "a")
+    for seq in range(4):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    view = _view("a", ["a", "b"], {drone: 2}, retaken={drone: [1]})
+    if view_first:
+        share._on_view(view)
+        share.refused(drone, 1, _ns(1), "a")  # (a's record of the refusal, older than its view)
+    else:
+        share.refused(drone, 1, _ns(1), "a")
+        share._on_view(view)
+    assert _of(taken) == [3]
+    assert not share.accept(drone, drone, 1, _ns(1), _item(drone, 1))  # a copy sent again: a's
+    assert sorted(p[1] for p in share.owed[drone]) == [0, 1, 2]
+
+
+def test_a_view_names_the_inputs_taken_again_until_they_are_finished() -> None:
+    share, _, bus = _share("a", [])
+    views: list[ShareView] = []
+    share._publish = views.append
+    drone = _drone_of("b", "a")
+    assert share.accept(drone, drone, 0, _ns(0), _item(drone, 0))
+    share.refused(drone, 1, _ns(1), "a")  # its own intake refused 1
+    assert share.accept(drone, drone, 1, _ns(1), _item(drone, 1))  # the copy sent again: taken
+    share._on_alive(bus, KEYS.alive("analyzer", "b"), True)
+    assert list(zip(views[-1].retaken_streams, views[-1].retaken, views[-1].retaken_ns, strict=True)) == [
+        (drone, 1, _ns(1))
+    ]
+    share.finished(drone, 1, _ns(1), "a")
+    share._on_alive(bus, KEYS.alive("analyzer", "c"), True)
+    assert views[-1].retaken == () and views[-1].retaken_streams == ()
