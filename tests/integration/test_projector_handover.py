@@ -67,6 +67,28 @@ async def _first_three_placed(client: Bus, cam: CameraInfo, progress: Collector[
     await progress.until(lambda ps: {p.seq for p in ps} >= {0, 1, 2}, timeout=30.0)
 
 
+async def _joined_with_3_to_5_parked(
+    client: Bus, cam: CameraInfo, joiner: Projector, held: asyncio.Event, names: list[str]
+) -> None:
+    """``names`` (the old owner of d1, then ``joiner``, which wins it) are live; heatmaps 3-5 come
+    again, as the lossless replay sends them when a token comes up, and ``joiner`` parks them while
+    the old owner's view does not name it yet (``held``); until both views settle, with the
+    joiner's floor at 5, what the old owner took."""
+    client.put(KEYS.camera_info("d1"), cam)
+    for s in range(3, 6):
+        client.put(KEYS.heatmap("d1", "crowd"), _heat(s))
+    await asyncio.wait_for(held.wait(), 5.0)
+    await _views_settled(client, names)
+    assert joiner.share.floor.get("d1/crowd", (0, 0))[1] == 5
+
+
+def _telemetry_after_2(client: Bus) -> None:
+    """d1's samples from 0.3 s to 0.75 s: heatmaps 3-5 can be placed."""
+    for t in range(T0 + 3 * STEP, T0 + 8 * STEP, STEP // 2):
+        client.put(KEYS.gps("d1"), _gps(t))
+        client.put(KEYS.gimbal("d1"), _gimbal(t))
+
+
 def _handover(endpoint: str, malformed: Heatmap | None = None) -> tuple[str, str, list[Progress]]:
     """Two lossless projectors share d1; its owner places heatmaps 0-2, then stops with 3-5 waiting
     for the sample after them (and, given ``malformed``, once it told that heatmap after them
@@ -192,16 +214,9 @@ def _join_then_stop(endpoint: str, *, lossless: bool) -> tuple[Projector, Projec
                     await joined.enter_async_context(running(second, peer_cfg(endpoint, first=False, instance=joiner)))
                     assert await client.wait_alive(["projector"], timeout=30.0, count=2) == set()
                     told = _sees_refusals(second.share, old, {3, 4, 5})  # (its share is made as it starts)
-                    client.put(KEYS.camera_info("d1"), cam)
-                    for s in range(3, 6):  # what a lossless replay sends again when a token comes up
-                        client.put(KEYS.heatmap("d1", "crowd"), _heat(s))
-                    await asyncio.wait_for(held.wait(), 5.0)  # held: the old owner's view does not name pa yet
-                    await _views_settled(client, [old, joiner])
-                    assert second.share.floor.get("d1/crowd", (0, 0))[1] == 5  # what pb took
+                    await _joined_with_3_to_5_parked(client, cam, second, held, [old, joiner])
                 # pb stopped with 3-5 waiting for the samples after them
-                for t in range(T0 + 3 * STEP, T0 + 8 * STEP, STEP // 2):
-                    client.put(KEYS.gps("d1"), _gps(t))
-                    client.put(KEYS.gimbal("d1"), _gimbal(t))
+                _telemetry_after_2(client)
                 await progress.until(
                     lambda ps: {p.seq for p in ps if (p.ok if lossless else p.final)} >= set(range(6)), timeout=30.0
                 )

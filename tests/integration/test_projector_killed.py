@@ -21,7 +21,13 @@ from services.projector.settings import ProjectorSettings
 
 from .conftest import peer_cfg
 from .helpers import Collector, running
-from .test_projector_handover import KEYS, STEP, T0, _first_three_placed, _gimbal, _gps, _heat, _views_settled
+from .test_projector_handover import (
+    KEYS,
+    _first_three_placed,
+    _joined_with_3_to_5_parked,
+    _telemetry_after_2,
+    _views_settled,
+)
 from .test_refused import _counted
 
 
@@ -67,18 +73,11 @@ def test_a_projector_killed_after_giving_a_drone_up_in_a_join_leaves_its_waiting
             held = _counted(second, "heatmaps.held", 3)
             async with running(second, peer_cfg(endpoint, first=False, instance=joiner)):
                 assert await client.wait_alive(["projector"], timeout=30.0, count=2) == set()
-                client.put(KEYS.camera_info("d1"), cam)
-                for s in range(3, 6):  # what a lossless replay sends again when a token comes up
-                    client.put(KEYS.heatmap("d1", "crowd"), _heat(s))
-                await asyncio.wait_for(held.wait(), 5.0)  # held: the old owner's view does not name pa yet
-                await _views_settled(client, [old, joiner])
-                assert second.share.floor.get("d1/crowd", (0, 0))[1] == 5  # what pb took
+                await _joined_with_3_to_5_parked(client, cam, second, held, [old, joiner])
                 proc.kill()
                 proc.wait(timeout=30)
                 await _live_is(client, joiner, [joiner])
-                for t in range(T0 + 3 * STEP, T0 + 8 * STEP, STEP // 2):
-                    client.put(KEYS.gps("d1"), _gps(t))
-                    client.put(KEYS.gimbal("d1"), _gimbal(t))
+                _telemetry_after_2(client)
                 return await progress.until(lambda ps: {p.seq for p in ps if p.ok} >= set(range(6)), timeout=30.0)
         finally:
             await client.close()
