@@ -596,7 +596,9 @@ class DroneShare:
     def _take_owed(self, gone: str) -> None:
         """Instance ``gone``'s token went: of the inputs owed to this one (:attr:`owed`), those that
         no live instance may have taken any more are nobody's: this one takes each (unclaimed, so
-        below its floor too) where the stream is still its own, counted ``<name>.taken_owed``. Until
+        below its floor too) where the stream is still its own, counted ``<name>.taken_owed`` (held,
+        where the others' views do not all name it yet: parked, for the handover then; another's
+        now: dropped, counted ``<name>.owed_dropped.not_mine``). Until
         2026-12-24 they were dropped at the handover: an instance killed after giving its drones up
         in a join left its unfinished inputs to nobody, and the lossless replay waited
         ``idle_timeout_s`` for them and failed."""
@@ -607,10 +609,16 @@ class DroneShare:
                 if not takers & self.assignment.live:
                     self._unowe(stream, pos)
                     free.append((pos, item))
-            if not free or not self._active(stream):
+            if not free:
+                continue
+            if not self.assignment.mine(self._drone_of(stream)):  # another's now: its owner's floor decides
+                self.counters.inc(f"{self.name}.owed_dropped.not_mine", len(free))
                 continue
             for pos, item in free:
-                self.unclaimed[stream][pos] = None
+                self.unclaimed[stream][pos] = None  # nobody took it: below the floor too
+                if not self._active(stream):  # this one's, held until the others' views name it
+                    self._park(stream, pos, item)
+                    continue
                 self.handed[stream].add(pos)
                 self._reinject(item)
             self.counters.inc(f"{self.name}.taken_owed", len(free))

@@ -826,3 +826,34 @@ def test_a_view_names_the_inputs_taken_again_until_they_are_finished() -> None:
     share.finished(drone, 1, _ns(1), "a")
     share._on_alive(bus, KEYS.alive("analyzer", "c"), True)
     assert views[-1].retaken == () and views[-1].retaken_streams == ()
+
+
+def test_what_was_owed_to_an_instance_that_goes_while_this_one_holds_the_stream_is_handed_over_later() -> None:
+    """b won the drone from a (owed 0-2 to it); c joins, and b holds the drone until c's view names
+    it; a goes meanwhile: 0-2 are parked as nobody's, and handed over once c's view names b."""
+    share, taken, bus = _share("b", ["a"])
+    drone = next(f"d{i}" for i in range(1000) if owner(f"d{i}", ["a", "b"]) == owner(f"d{i}", ["a", "b", "c"]) == "b")
+    for seq in range(3):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share._on_view(_view("a", ["a", "b"], {drone: 2}))
+    assert taken == [] and len(share.owed[drone]) == 3
+    share._on_alive(bus, KEYS.alive("analyzer", "c"), True)
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert taken == [] and _parked(share) == {drone: [0, 1, 2]} and share.counters.get("frames.taken_owed") == 3
+    share._on_view(_view("c", ["b", "c"]))
+    assert _of(taken) == [0, 1, 2] and all(
+        share.accept(drone, drone, s, _ns(s), t) for s, t in zip(range(3), taken, strict=True)
+    )
+
+
+def test_what_was_owed_of_a_drone_that_moved_on_is_dropped_and_counted() -> None:
+    share, taken, bus = _share("b", ["a"])
+    drone = next(
+        f"d{i}" for i in range(1000) if owner(f"d{i}", ["a", "b"]) == "b" and owner(f"d{i}", ["a", "b", "c"]) == "c"
+    )
+    for seq in range(2):
+        assert not share.accept(drone, drone, seq, _ns(seq), _item(drone, seq))
+    share._on_view(_view("a", ["a", "b"], {drone: 1}))
+    share._on_alive(bus, KEYS.alive("analyzer", "c"), True)  # c wins it from b
+    share._on_alive(bus, KEYS.alive("analyzer", "a"), False)
+    assert taken == [] and not share.owed and share.counters.get("frames.owed_dropped.not_mine") == 2
