@@ -491,9 +491,8 @@ def parse_dji_flight_csv(text: str, path: Path, opts: LogOptions | None = None) 
     h_scale = _scale(tab.cols["osd.height"], path) if "osd.height" in tab.cols else 1.0
     time_col = tab.cols["custom.updatetime"]
     date_col = tab.cols.get("custom.date")
-    numbers = {  # alt is rel_alt, in the range of both
+    numbers = {  # alt, read and checked in alt's range (within rel_alt's), is rel_alt too
         "alt": ("osd.height", h_scale),
-        "rel_alt": ("osd.height", h_scale),
         "yaw": ("gimbal.yaw", 1.0),
         "pitch": ("gimbal.pitch", 1.0),
         "roll": ("gimbal.roll", 1.0),
@@ -521,7 +520,7 @@ def parse_dji_flight_csv(text: str, path: Path, opts: LogOptions | None = None) 
     _stamp_warnings(stamps, lines, time_col.name, warnings)
     t_video = _t_video(stamps, recording, opts, "CUSTOM.isVideo = Recording", warnings, lines, path)
     return make_track(
-        {**cols, "t_video": t_video},
+        {**cols, "rel_alt": cols["alt"], "t_video": t_video},
         stamps,
         alt_ref=HeightRef.TAKEOFF,
         format=TelemetryFormat.DJI_FLIGHT_CSV,
@@ -549,9 +548,11 @@ def parse_airdata_csv(text: str, path: Path, opts: LogOptions | None = None) -> 
     amsl = "altitude_above_sealevel" in tab.cols
     a_scale = _scale(tab.cols["altitude_above_sealevel"], path) if amsl else 1.0
     r_scale = _scale(tab.cols["height_above_takeoff"], path) if "height_above_takeoff" in tab.cols else 1.0
-    numbers = {  # without a sea-level column, alt is rel_alt, in the range of both
-        "alt": ("altitude_above_sealevel", a_scale) if amsl else ("height_above_takeoff", r_scale),
-        "rel_alt": ("height_above_takeoff", r_scale),
+    # without a sea-level column, alt is the take-off height, read once and checked in alt's range
+    # (within rel_alt's)
+    heights = {"alt": ("altitude_above_sealevel", a_scale), "rel_alt": ("height_above_takeoff", r_scale)}
+    numbers = {
+        **(heights if amsl else {"alt": heights["rel_alt"]}),
         "yaw": ("gimbal_heading", 1.0),
         "pitch": ("gimbal_pitch", 1.0),
         "roll": ("gimbal_roll", 1.0),
@@ -585,7 +586,7 @@ def parse_airdata_csv(text: str, path: Path, opts: LogOptions | None = None) -> 
     _stamp_warnings(stamps, lines, t_col.name, warnings)
     t_video = _t_video(stamps, recording, opts, "isVideo = 1", warnings, lines, path)
     return make_track(
-        {**cols, "t_video": t_video},
+        {**cols, "rel_alt": cols["rel_alt"] if amsl else cols["alt"], "t_video": t_video},
         stamps,
         alt_ref=HeightRef.AMSL if amsl else HeightRef.TAKEOFF,
         format=TelemetryFormat.AIRDATA_CSV,
