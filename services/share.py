@@ -582,16 +582,16 @@ class DroneShare:
         while len(self.owed.get(stream, ())) > self.buffer:
             self._unowe(stream, next(iter(self.owed[stream])))
 
-    def _unowe(self, stream: str, pos: Pos) -> Delivery | None:
-        """Drop input ``pos`` of ``stream`` from :attr:`owed`; its Delivery, if it was there."""
+    def _unowe(self, stream: str, pos: Pos) -> None:
+        """Drop input ``pos`` of ``stream`` from :attr:`owed` (and its bytes from :attr:`owed_bytes`)."""
         owed = self.owed.get(stream)
-        got = owed.pop(pos, None) if owed is not None else None
-        if owed is not None and not owed:
+        if owed is None:
+            return
+        got = owed.pop(pos, None)
+        if not owed:
             del self.owed[stream]
-        if got is None:
-            return None
-        self.owed_bytes -= len(got[0].payload)
-        return got[0]
+        if got is not None:
+            self.owed_bytes -= len(got[0].payload)
 
     def _take_owed(self, gone: str) -> None:
         """Instance ``gone``'s token went: of the inputs owed to this one (:attr:`owed`), those that
